@@ -1,0 +1,1 @@
+"""Network: Zenoh sessions and keys, the msgpack codec, and the netem-like shim."""

@@ -1,0 +1,1 @@
+"""One module per `orchestrator` subcommand, each with ``command(args) -> int``: the thin imperative shell."""

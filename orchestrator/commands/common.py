@@ -1,0 +1,31 @@
+"""Helpers every subcommand shares: loading the config with overrides, JSON output."""
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any
+
+from ..config import ConfigError, load, resolved
+
+
+def load_config(args, **extra_overrides: Any) -> dict:
+    """The resolved config dict of ``args.config`` with ``--set`` overrides (and extra key=value pairs)."""
+    overrides = list(args.overrides) + [f"{k}={json.dumps(v)}" for k, v in extra_overrides.items() if v is not None]
+    return resolved(load(args.config, overrides))
+
+
+def print_json(data: Any) -> None:
+    json.dump(data, sys.stdout, indent=2, default=_jsonable)
+    sys.stdout.write("\n")
+
+
+def _jsonable(obj: Any):
+    import numpy as np
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+
+
+__all__ = ["ConfigError", "load_config", "print_json"]
