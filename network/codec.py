@@ -1,0 +1,94 @@
+"""Wire format of a state message: one msgpack array, sent every step by every peer.
+
+    [version, run_id, sender, step, x_copy, v_copy, send_ns]
+
+version   int, :data:`VERSION` (1); a receiver rejects any other
+run_id    str, the run's id (:func:`network.keys.check_run_id` rules: 1-64 of [A-Za-z0-9_-])
+sender    int >= 0, the sending peer's index
+step      int >= 0, k: the message carries the state *after* update k (k = 0: initial state)
+x_copy    float, x_O of the sender's SVO copy [m]
+v_copy    float, ẋ_O [m/s]
+send_ns   int >= 0, time.time_ns() at the sender when encoded [ns]
+
+About 40 bytes. Decoding is strict, because the receiver must never use a bad message:
+exactly seven fields; ints must be msgpack ints (a bool is not an int, a float is not an
+int); x and v must be msgpack floats (an int is not accepted) and finite (a NaN or inf
+state would poison the receiver's coupler; a diverged sender shows up as rejected
+messages on its links rather than as NaN everywhere); no trailing bytes; at most
+:data:`MAX_SIZE` bytes. Anything else raises :class:`CodecError`, and only that.
+"""
+from __future__ import annotations
+
+import math
+import re
+from typing import NamedTuple
+
+import msgpack
+
+VERSION = 1
+MAX_SIZE = 256          # bytes; a valid message is ~40-110 bytes
+_UINT64_MAX = 2**64 - 1
+_RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+class CodecError(ValueError):
+    """A payload that is not a valid state message; ``reason`` is a short tag for counters."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+class StateMessage(NamedTuple):
+    run_id: str
+    sender: int
+    step: int
+    x_copy: float     # [m]
+    v_copy: float     # [m/s]
+    send_ns: int      # time.time_ns() at the sender
+
+
+def encode_state(run_id: str, sender: int, step: int, x_copy: float, v_copy: float, send_ns: int) -> bytes:
+    """The payload of one state message (≈1 µs; packb, not a shared Packer, so any thread may call it). Arguments are not validated (the hot path);
+    ``float()`` makes numpy scalars and ints travel as msgpack floats."""
+    return msgpack.packb((VERSION, run_id, sender, step, float(x_copy), float(v_copy), send_ns))
+
+
+def _int(value, name: str, hi: int = _UINT64_MAX) -> int:
+    if type(value) is not int:   # excludes bool (a subclass of int)
+        raise CodecError("wrong_type", f"{name} must be an int, got {type(value).__name__}")
+    if not 0 <= value <= hi:
+        raise CodecError("out_of_range", f"{name} = {value}")
+    return value
+
+
+def _float(value, name: str) -> float:
+    if type(value) is not float:
+        raise CodecError("wrong_type", f"{name} must be a float, got {type(value).__name__}")
+    if not math.isfinite(value):
+        raise CodecError("non_finite", f"{name} = {value}")
+    return value
+
+
+def decode_state(data: bytes) -> StateMessage:
+    """Parse and validate one payload. Raises :class:`CodecError` (only) for anything malformed."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise CodecError("not_bytes", type(data).__name__)
+    if len(data) > MAX_SIZE:
+        raise CodecError("too_large", f"{len(data)} bytes")
+    try:
+        obj = msgpack.unpackb(data, raw=False, use_list=True, strict_map_key=True)
+    except Exception as exc:  # msgpack raises many kinds (ExtraData, ValueError, UnicodeDecodeError, ...)
+        reason = "trailing_bytes" if isinstance(exc, msgpack.ExtraData) else "undecodable"
+        raise CodecError(reason, type(exc).__name__) from None
+    if type(obj) is not list:
+        raise CodecError("not_array", type(obj).__name__)
+    if len(obj) != 7:
+        raise CodecError("wrong_length", f"{len(obj)} fields")
+    version, run_id, sender, step, x, v, send_ns = obj
+    if type(version) is not int or version != VERSION:
+        raise CodecError("wrong_version", repr(version)[:40])
+    if type(run_id) is not str or not _RUN_ID.fullmatch(run_id):
+        raise CodecError("bad_run_id", repr(run_id)[:80])
+    return StateMessage(run_id, _int(sender, "sender", 2**31 - 1), _int(step, "step", 2**62),
+                        _float(x, "x_copy"), _float(v, "v_copy"), _int(send_ns, "send_ns"))
