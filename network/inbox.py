@@ -1,0 +1,240 @@
+"""The receiver side of the shim: one peer's inbox of neighbour states. Pure, thread-safe, no Zenoh.
+
+The transport (Zenoh, reliable) delivers every state message once; the shim is applied
+here, at the receiver, from the same seeded :func:`network.shim.link_schedule` the
+reference simulator uses. :meth:`Inbox.deliver` (the subscriber thread) decodes and
+validates a payload, drops shim-lost messages and keeps the others pending until their
+usable step; :meth:`Inbox.take` (the 1 kHz loop) returns, per neighbour, the newest
+message with usable_step <= k.
+
+Clocks:
+
+* lockstep (``start_ns=None``): steps are virtual; the peer calls :meth:`wait` until
+  :meth:`missing` is empty, then :meth:`take`. Given every message, ``take(k)`` returns
+  exactly ``used_steps(link_schedule(...))[k]`` for every neighbour. Realised delay is
+  the drawn one and nothing is late.
+* realtime: update k runs at ``start_ns + k·T``. A message usable at step u that arrives
+  after ``start_ns + u·T`` is *late by transport*; it is used at the first update after
+  its arrival if it is still the newest. Its *realised* delay is
+  ``max(drawn, arrival − send)``: the drawn delay plus whatever the real transport added
+  beyond it (a transport faster than the drawn delay is hidden by the shim's wait).
+
+Counters per incoming link (see :meth:`link_stats`): sent (distinct valid messages the
+transport brought), lost (by the shim), delivered = sent − lost, duplicated (the shim's
+second copy reached the receiver: seen and discarded), stale (delivered but never used,
+because a newer one was already usable — reordering through jitter), late_by_transport,
+rejected (bad step, or a transport-level repeat of a message already seen).
+Payloads that cannot be attributed to a link (undecodable, foreign run, sender out of
+range or equal to the receiver) go to :meth:`rejected` by reason; link-attributable
+rejections are counted there too. Nothing rejected is ever used, and nothing raises.
+"""
+from __future__ import annotations
+
+import heapq
+import threading
+from collections import Counter
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .codec import CodecError, decode_state
+from .shim import link_schedule, used_steps
+
+
+class _Link:
+    """Per-sender state. Mutated only under the inbox lock."""
+
+    __slots__ = ("src", "usable", "lost", "duplicated", "delay_ms", "expected", "arrived", "pending",
+                 "newest", "x", "v", "sent", "n_lost", "n_duplicated", "stale", "late", "rejected",
+                 "realised_ms")
+
+    def __init__(self, src: int, sched, n_steps: int, x0: float, v0: float):
+        self.src = src
+        self.usable = sched.usable_step.tolist()       # plain ints: cheap indexing in deliver()
+        self.lost = sched.lost.tolist()
+        self.duplicated = sched.duplicated.tolist()
+        self.delay_ms = sched.delay_ms.tolist()
+        self.expected = used_steps(sched, n_steps).tolist()
+        self.arrived = bytearray(len(self.usable))
+        self.pending: list[tuple] = []                 # heap of (usable, m, x, v, arrival_ns)
+        self.newest, self.x, self.v = -1, x0, v0
+        self.sent = self.n_lost = self.n_duplicated = self.stale = self.late = self.rejected = 0
+        self.realised_ms: list[float] = []
+
+
+class Inbox:
+    """Neighbour states of peer ``receiver`` in one run (see the module docstring).
+
+    run_id:       only messages of this run are accepted
+    receiver:     this peer's index, 0 … n_users-1
+    network_cfg:  the resolved ``network`` section (defaults, links, schedule, seed)
+    rate_hz:      1/T
+    n_steps:      updates in the run; messages carry steps 0 … n_steps
+    start_ns:     time.time_ns() of step 0 in realtime; None for lockstep
+    initial:      (x_O0, v_O0) used for a neighbour not heard from yet (step -1), or a
+                  sequence of such pairs indexed by sender
+    """
+
+    def __init__(self, run_id: str, receiver: int, n_users: int, network_cfg: Mapping[str, Any],
+                 rate_hz: float, n_steps: int, start_ns: int | None = None,
+                 initial: tuple[float, float] | Sequence[tuple[float, float]] = (0.0, 0.0)):
+        if not 0 <= receiver < n_users:
+            raise ValueError(f"receiver must be in 0 … {n_users - 1}, got {receiver}")
+        self.run_id, self.receiver, self.n_users = run_id, int(receiver), int(n_users)
+        self.rate_hz, self.n_steps = float(rate_hz), int(n_steps)
+        self.start_ns = None if start_ns is None else int(start_ns)
+        self.period_ns = 1e9 / self.rate_hz
+        per_sender = (isinstance(initial, Sequence) and len(initial) == n_users
+                      and all(isinstance(p, Sequence) for p in initial))
+        self.senders = [s for s in range(n_users) if s != receiver]
+        self._links: dict[int, _Link] = {}
+        for s in self.senders:
+            x0, v0 = initial[s] if per_sender else initial
+            sched = link_schedule(network_cfg, s, receiver, self.n_steps + 1, self.rate_hz)
+            self._links[s] = _Link(s, sched, self.n_steps, float(x0), float(v0))
+        self._order = [self._links[s] for s in self.senders]
+        self._rejected: Counter[str] = Counter()
+        self._cond = threading.Condition(threading.Lock())
+
+    # ------------------------------------------------------------ subscriber thread
+
+    def deliver(self, payload: bytes, arrival_ns: int) -> None:
+        """Accept one payload from the transport, received at ``arrival_ns`` (time.time_ns())."""
+        try:
+            msg = decode_state(payload)
+        except CodecError as exc:
+            with self._cond:
+                self._rejected[exc.reason] += 1
+            return
+        except Exception:  # noqa: BLE001 — the subscriber thread must survive anything
+            with self._cond:
+                self._rejected["undecodable"] += 1
+            return
+        reason = None
+        if msg.run_id != self.run_id:
+            reason = "foreign_run"
+        elif msg.sender >= self.n_users:
+            reason = "sender_out_of_range"
+        elif msg.sender == self.receiver:
+            reason = "own_sender"
+        link = self._links.get(msg.sender) if reason is None else None
+        m = msg.step
+        with self._cond:
+            if link is None:
+                self._rejected[reason or "unknown_sender"] += 1
+                return
+            if m >= len(link.usable):
+                link.rejected += 1
+                self._rejected["step_out_of_range"] += 1
+                return
+            if link.arrived[m]:
+                link.rejected += 1
+                self._rejected["repeated"] += 1
+                return
+            link.arrived[m] = 1
+            link.sent += 1
+            if link.lost[m]:
+                link.n_lost += 1
+                return
+            if link.duplicated[m]:
+                link.n_duplicated += 1
+            usable = link.usable[m]
+            drawn = link.delay_ms[m]
+            if self.start_ns is None:
+                link.realised_ms.append(drawn)
+            else:
+                link.realised_ms.append(max(drawn, (arrival_ns - msg.send_ns) / 1e6))
+                if arrival_ns > self.start_ns + usable * self.period_ns:
+                    link.late += 1
+            heapq.heappush(link.pending, (usable, m, msg.x_copy, msg.v_copy, int(arrival_ns)))
+            self._cond.notify_all()
+
+    # ------------------------------------------------------------ control loop
+
+    def take(self, k: int, now_ns: int | None = None) -> tuple[list[int], list[float], list[float]]:
+        """Neighbour states for update k, ascending sender order: (steps, x, v).
+
+        Per neighbour, the newest arrived message with usable_step <= k (kept from earlier
+        updates if nothing newer), or (-1, x0, v0) if none yet. ``now_ns``, if given, also
+        holds back messages whose arrival_ns is later (for replaying recorded arrivals).
+        """
+        steps: list[int] = []
+        xs: list[float] = []
+        vs: list[float] = []
+        with self._cond:
+            for link in self._order:
+                heap = link.pending
+                if heap and heap[0][0] <= k:
+                    newest, fresh = link.newest, False
+                    early = None
+                    while heap and heap[0][0] <= k:
+                        item = heapq.heappop(heap)
+                        if now_ns is not None and item[4] > now_ns:
+                            (early := early or []).append(item)
+                            continue
+                        if item[1] > newest:
+                            if fresh:
+                                link.stale += 1   # superseded within this update, never used
+                            newest, link.x, link.v, fresh = item[1], item[2], item[3], True
+                        else:
+                            link.stale += 1       # older than what is already in use
+                    link.newest = newest
+                    if early:
+                        for item in early:
+                            heapq.heappush(heap, item)
+                steps.append(link.newest)
+                xs.append(link.x)
+                vs.append(link.v)
+        return steps, xs, vs
+
+    def _missing(self, k: int) -> list[int]:
+        kk = min(max(int(k), 0), self.n_steps)
+        out = []
+        for link in self._order:
+            e = link.expected[kk]
+            if e >= 0 and not link.arrived[e]:
+                out.append(link.src)
+        return out
+
+    def missing(self, k: int) -> list[int]:
+        """Lockstep: senders whose newest non-lost message with usable_step <= k has not arrived."""
+        with self._cond:
+            return self._missing(k)
+
+    def wait(self, k: int, timeout_s: float) -> list[int]:
+        """Block until :meth:`missing` (k) is empty or ``timeout_s`` passed; return what is still missing."""
+        with self._cond:
+            self._cond.wait_for(lambda: not self._missing(k), timeout=max(0.0, timeout_s))
+            return self._missing(k)
+
+    # ------------------------------------------------------------ statistics
+
+    def link_stats(self) -> list[dict]:
+        """One dict per incoming link src→receiver, ascending src (delays in ms; None if no data)."""
+        out = []
+        with self._cond:
+            for link in self._order:
+                d = np.asarray(link.realised_ms, dtype=float)
+                have = d.size > 0
+                out.append({
+                    "src": link.src, "dst": self.receiver,
+                    "sent": link.sent,
+                    "delivered": link.sent - link.n_lost,
+                    "lost": link.n_lost,
+                    "duplicated": link.n_duplicated,
+                    "stale": link.stale,
+                    "loss_rate": link.n_lost / link.sent if link.sent else 0.0,
+                    "delay_ms_mean": float(d.mean()) if have else None,
+                    "delay_ms_std": float(d.std()) if have else None,
+                    "delay_ms_p99": float(np.percentile(d, 99)) if have else None,
+                    "late_by_transport": link.late,
+                    "rejected": link.rejected,
+                    "pending": len(link.pending),
+                })
+        return out
+
+    def rejected(self) -> dict[str, int]:
+        """Receiver-wide rejected payloads by reason (codec reasons, foreign_run, own_sender, …)."""
+        with self._cond:
+            return dict(self._rejected)
+

@@ -1,0 +1,179 @@
+"""network.inbox: the receiver reproduces the reference's used_steps, counts what it drops."""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from network.codec import encode_state
+from network.inbox import Inbox
+from network.shim import link_schedule, used_steps
+
+RATE = 1000.0
+N_STEPS = 3000
+
+ROUGH = {
+    "delay_ms": 4.0, "jitter_ms": 3.0, "jitter_distribution": "normal", "jitter_correlation": 10.0,
+    "loss": 5.0, "loss_correlation": 20.0, "duplicate": 5.0, "seed": 11,
+    "links": [{"src": 2, "dst": 0, "gemodel": {"p": 2.0, "r": 30.0, "one_minus_h": 90.0, "one_minus_k": 1.0},
+               "jitter_distribution": "paretonormal", "jitter_ms": 6.0}],
+    "schedule": [{"start_s": 1.0, "delay_ms": 9.0},
+                 {"start_s": 2.0, "end_s": 2.5, "loss": 100.0},
+                 {"start_s": 0.5, "end_s": 0.7, "src": 1, "jitter_distribution": "pareto", "jitter_ms": 8.0}],
+}
+
+
+def _x(src, m):
+    return src * 1000.0 + m * 1e-3
+
+
+def _feed_in_order(inbox, n_users, receiver, n_steps):
+    """All messages of step m from every sender, in step order (a reliable transport)."""
+    for m in range(n_steps + 1):
+        for s in range(n_users):
+            if s != receiver:
+                inbox.deliver(encode_state("run", s, m, _x(s, m), -_x(s, m), time.time_ns()), 0)
+
+
+@pytest.mark.parametrize("network", [{"delay_ms": 1.0, "seed": 1}, ROUGH], ids=["constant", "rough"])
+def test_lockstep_take_equals_used_steps(network):
+    n_users, receiver = 4, 0
+    inbox = Inbox("run", receiver, n_users, network, RATE, N_STEPS, initial=(0.25, 0.0))
+    expected = {s: used_steps(link_schedule(network, s, receiver, N_STEPS + 1, RATE), N_STEPS)
+                for s in (1, 2, 3)}
+    # Interleave: deliver messages of step m, then take(m + 1), as a lockstep peer would,
+    # after checking missing() — the shape of the real loop.
+    for m in range(N_STEPS + 1):
+        for s in (1, 2, 3):
+            inbox.deliver(encode_state("run", s, m, _x(s, m), -_x(s, m), 0), 0)
+        k = m + 1
+        if k > N_STEPS:
+            break
+        assert inbox.missing(k) == []
+        steps, xs, vs = inbox.take(k)
+        assert steps == [int(expected[s][k]) for s in (1, 2, 3)], k
+        for s, step, x, v in zip((1, 2, 3), steps, xs, vs):
+            assert (x, v) == ((0.25, 0.0) if step < 0 else (_x(s, step), -_x(s, step)))
+    stats = inbox.link_stats()
+    assert [d["src"] for d in stats] == [1, 2, 3]
+    for d in stats:
+        sched = link_schedule(network, d["src"], receiver, N_STEPS + 1, RATE)
+        assert d["sent"] == N_STEPS + 1
+        assert d["lost"] == int(sched.lost.sum())
+        assert d["duplicated"] == int(sched.duplicated.sum())
+        assert d["late_by_transport"] == 0
+        assert d["delay_ms_mean"] == pytest.approx(float(sched.delay_ms[~sched.lost].mean()))
+    if network is ROUGH:
+        assert all(d["lost"] > 0 and d["duplicated"] > 0 and d["stale"] > 0 for d in stats)
+
+
+def test_take_all_at_once_after_bulk_delivery():
+    """Delivering everything first (reordered arrival order too) gives the same table."""
+    inbox = Inbox("run", 1, 3, ROUGH, RATE, 1500)
+    msgs = [(s, m) for m in range(1501) for s in (0, 2)]
+    rng = np.random.default_rng(0)
+    rng.shuffle(msgs)
+    for s, m in msgs:
+        inbox.deliver(encode_state("run", s, m, _x(s, m), 0.0, 0), 0)
+    exp = [used_steps(link_schedule(ROUGH, s, 1, 1501, RATE), 1500) for s in (0, 2)]
+    # Taking only at k (skipping updates) must still give the newest usable.
+    for k in (1, 10, 500, 999, 1000, 1200, 1500):
+        assert inbox.take(k)[0] == [int(exp[0][k]), int(exp[1][k])]
+
+
+def test_missing_and_wait():
+    net = {"delay_ms": 2.0}
+    inbox = Inbox("run", 0, 3, net, RATE, 100)
+    assert inbox.missing(1) == []            # nothing usable before step 2 with 2 ms
+    assert inbox.missing(2) == [1, 2]
+    inbox.deliver(encode_state("run", 1, 0, 1.0, 0.0, 0), 0)
+    assert inbox.missing(2) == [2]
+    t0 = time.perf_counter()
+    assert inbox.wait(2, 0.05) == [2]
+    assert time.perf_counter() - t0 >= 0.04
+
+    def later():
+        time.sleep(0.02)
+        inbox.deliver(encode_state("run", 2, 0, 2.0, 0.0, 0), 0)
+
+    th = threading.Thread(target=later)
+    th.start()
+    assert inbox.wait(2, 2.0) == []
+    th.join()
+    assert inbox.take(2) == ([0, 0], [1.0, 2.0], [0.0, 0.0])
+
+
+def test_lost_messages_are_never_waited_for():
+    net = {"delay_ms": 1.0, "schedule": [{"start_s": 0.010, "end_s": 0.020, "loss": 100.0}]}
+    inbox = Inbox("run", 0, 2, net, RATE, 40)
+    for m in range(41):
+        inbox.deliver(encode_state("run", 1, m, float(m), 0.0, 0), 0)
+    for k in range(1, 41):
+        assert inbox.missing(k) == []
+        step = inbox.take(k)[0][0]
+        assert step == (9 if 11 <= k <= 20 else k - 1)
+    assert inbox.link_stats()[0]["lost"] == 10
+
+
+def test_bad_input_is_dropped_and_counted():
+    inbox = Inbox("run", 0, 3, {"delay_ms": 1.0}, RATE, 10, initial=(0.5, 0.1))
+    bad = [b"", b"\xff\xfe", b"\x93\x01\x02\x03", encode_state("other", 1, 0, 1.0, 0.0, 0),
+           encode_state("run", 7, 0, 1.0, 0.0, 0), encode_state("run", 0, 0, 1.0, 0.0, 0),
+           encode_state("run", 1, 11, 1.0, 0.0, 0), encode_state("run", 1, 0, float("nan"), 0.0, 0),
+           encode_state("run", True, 0, 1.0, 0.0, 0), None, 12345]
+    for payload in bad:
+        inbox.deliver(payload, 0)
+    good = encode_state("run", 1, 0, 1.0, 0.0, 0)
+    inbox.deliver(good, 0)
+    inbox.deliver(good, 0)                     # a transport repeat
+    rej = inbox.rejected()
+    assert rej["foreign_run"] == 1 and rej["sender_out_of_range"] == 1 and rej["own_sender"] == 1
+    assert rej["step_out_of_range"] == 1 and rej["non_finite"] == 1 and rej["repeated"] == 1
+    assert sum(rej.values()) == len(bad) + 1
+    stats = inbox.link_stats()
+    assert stats[0]["sent"] == 1 and stats[0]["rejected"] == 2
+    assert inbox.take(1) == ([0, -1], [1.0, 0.5], [0.0, 0.1])
+
+
+def test_realtime_late_and_realised_delay():
+    start = 1_000_000_000_000
+    T = 1_000_000  # ns
+    inbox = Inbox("run", 0, 2, {"delay_ms": 2.0}, RATE, 100, start_ns=start)
+    # message 0 sent at start, usable at step 2 (start + 2 ms). It arrives at +1 ms: on time,
+    # realised 2 ms. Message 1 sent at start + 1 ms arrives at start + 5 ms (usable at 3): late,
+    # realised 4 ms.
+    inbox.deliver(encode_state("run", 1, 0, 0.0, 0.0, start), start + T)
+    inbox.deliver(encode_state("run", 1, 1, 1.0, 0.0, start + T), start + 5 * T)
+    assert inbox.take(3, now_ns=start + 3 * T)[0] == [0]   # message 1 not arrived by then
+    assert inbox.take(5, now_ns=start + 5 * T)[0] == [1]   # used at the first update after arrival
+    d = inbox.link_stats()[0]
+    assert d["late_by_transport"] == 1
+    assert d["delay_ms_mean"] == pytest.approx(3.0)
+    assert d["delay_ms_p99"] == pytest.approx(3.98)
+
+
+def test_stale_counting_on_reordering():
+    # Force reordering: message 0 has a long delay (schedule), message 1 a short one.
+    net = {"delay_ms": 1.0, "schedule": [{"start_s": 0.0, "end_s": 0.001, "delay_ms": 5.0}]}
+    inbox = Inbox("run", 0, 2, net, RATE, 10)
+    for m in range(11):
+        inbox.deliver(encode_state("run", 1, m, float(m), 0.0, 0), 0)
+    assert [inbox.take(k)[0][0] for k in range(1, 8)] == [-1, 1, 2, 3, 4, 5, 6]
+    assert inbox.link_stats()[0]["stale"] == 1      # message 0, usable at 5, long superseded
+
+
+def test_take_is_cheap_for_16_users():
+    n, rx = 16, 0
+    inbox = Inbox("run", rx, n, {"delay_ms": 1.0, "jitter_ms": 0.5}, RATE, 2000)
+    payloads = [[encode_state("run", s, m, 0.0, 0.0, 0) for s in range(1, n)] for m in range(2001)]
+    total = 0.0
+    for m in range(2000):
+        for p in payloads[m]:
+            inbox.deliver(p, 0)
+        t0 = time.perf_counter_ns()
+        inbox.take(m + 1)
+        total += time.perf_counter_ns() - t0
+    per_take_us = total / 2000 / 1e3
+    assert per_take_us < 60, per_take_us   # ~10-20 µs on a quiet core; slack for shared CI cores
