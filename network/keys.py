@@ -38,3 +38,9 @@ def status(run_id: str, peer: int | str = "*") -> str:
 def trace(run_id: str, peer: int | str = "*") -> str:
     """Queryable on each peer: its recorded trace and statistics, fetched at the end of a run."""
     return f"{PREFIX}/{run_id}/trace/{peer}"
+
+
+def config(run_id: str) -> str:
+    """Queryable on the orchestrator: the run's resolved config (JSON), so a peer started by
+    hand on another host needs only the run id, its index and an endpoint."""
+    return f"{PREFIX}/{run_id}/config"

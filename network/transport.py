@@ -1,0 +1,126 @@
+"""One Zenoh session per process, opened from a config's ``zenoh:`` section.
+
+Everything Zenoh-specific the peers and the orchestrator share lives here, spelled out in a
+few lines like zenoh-python's examples/z_pub.py:
+
+* the session: ``mode`` (peer by default), ``listen`` endpoints (default: one
+  ``tcp/127.0.0.1:<port>`` chosen by the orchestrator, so nothing listens beyond the
+  loopback unless the config asks for it), ``connect`` endpoints (the orchestrator's, plus
+  any from the config), multicast scouting off, and raw ``options`` passed through with
+  ``Config.insert_json5``. Peers connect to the orchestrator; gossip scouting (Zenoh's
+  default in peer mode) tells them each other's locators, so they mesh directly.
+* the SVO state publisher: express (no batching), priority REAL_TIME, reliable, congestion
+  control BLOCK (lockstep must never lose a message in the transport: the only losses are
+  the shim's seeded ones).
+"""
+from __future__ import annotations
+
+import json
+import socket
+from typing import Any, Callable, Iterable, Mapping
+
+import zenoh
+
+_LOG_INITIALISED = False
+
+
+def init_log() -> None:
+    """Zenoh's own log, to stdout, from RUST_LOG (default: errors only). Idempotent."""
+    global _LOG_INITIALISED
+    if not _LOG_INITIALISED:
+        zenoh.init_log_from_env_or("error")
+        _LOG_INITIALISED = True
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free right now on ``host`` (the kernel's choice)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """``n`` distinct free ports (held open together while choosing, so they differ)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind((host, 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def loopback_endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def _option_key(key: str) -> str:
+    """Config ``options`` keys may be dotted (``transport.link.tx.lease``) or Zenoh's own slashes."""
+    return key if "/" in key else key.replace(".", "/")
+
+
+def session_config(zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | None = None,
+                   connect: Iterable[str] = ()) -> zenoh.Config:
+    """The zenoh.Config of one process.
+
+    ``zenoh_cfg``: the resolved config's ``zenoh`` section (mode, listen, connect,
+    multicast_scouting, options). ``listen``: this process's endpoints (the section's
+    ``listen`` is used only when this is None: the orchestrator's; a peer always gets its
+    own). ``connect``: endpoints to connect to in addition to the section's own (the
+    orchestrator's endpoint for a peer).
+    """
+    zc = dict(zenoh_cfg or {})
+    endpoints = list(listen if listen is not None else (zc.get("listen") or []))
+    peers = list(dict.fromkeys(list(connect) + list(zc.get("connect") or [])))
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(zc.get("mode", "peer")))
+    conf.insert_json5("listen/endpoints", json.dumps(endpoints))
+    conf.insert_json5("connect/endpoints", json.dumps(peers))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc.get("multicast_scouting", False))))
+    for key, value in (zc.get("options") or {}).items():
+        conf.insert_json5(_option_key(key), json.dumps(value))
+    return conf
+
+
+def open_session(zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | None = None,
+                 connect: Iterable[str] = ()) -> zenoh.Session:
+    init_log()
+    return zenoh.open(session_config(zenoh_cfg, listen, connect))
+
+
+def state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """The per-step SVO state publisher: express, REAL_TIME, reliable, BLOCK."""
+    return session.declare_publisher(
+        key,
+        express=True,
+        priority=zenoh.Priority.REAL_TIME,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
+
+
+def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Status / control messages: reliable, BLOCK, but below the state traffic."""
+    return session.declare_publisher(
+        key,
+        priority=zenoh.Priority.INTERACTIVE_HIGH,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
+
+
+def subscribe(session: zenoh.Session, key: str, on_payload: Callable[[bytes], None]):
+    """A subscriber calling ``on_payload(bytes)`` from Zenoh's thread for every sample."""
+    return session.declare_subscriber(key, lambda sample: on_payload(sample.payload.to_bytes()))
+
+
+def query_one(session: zenoh.Session, selector: str, timeout_s: float) -> bytes | None:
+    """The payload of the first OK reply to ``selector``, or None (no queryable answered in time)."""
+    for reply in session.get(selector, timeout=timeout_s):
+        ok = reply.ok
+        if ok is not None:
+            return ok.payload.to_bytes()
+    return None

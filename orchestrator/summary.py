@@ -1,0 +1,97 @@
+"""summary.json of a distributed run: what ran, how well it kept time, how close it is to the model.
+
+``reference_max_error_m``: largest |x_copy(run) − x_copy(reference)| over every user and step,
+the reference being :func:`orchestrator.reference.simulate` with the same seeded shim.
+``replay_max_error_m``: the same against ``simulate(cfg, used_step=<what the peers recorded>)``:
+it isolates the arithmetic from the network (≈0 always); the reference error is 0 in lockstep
+and whenever no message was late in real time.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from orchestrator.metrics import delta
+from orchestrator.reference import Trace, simulate
+
+PEER_FIELDS = ("steps", "deadline_misses", "lateness_us_p50", "lateness_us_p99", "lateness_us_max",
+               "messages_sent", "messages_received")
+
+
+def _max_abs(a: np.ndarray, b: np.ndarray) -> float | None:
+    if a.size == 0:
+        return None
+    d = np.abs(a - b)
+    return float(np.nanmax(d)) if np.isfinite(d).any() else None
+
+
+def stable_trace(trace: Trace, bound_m: float = 1.0) -> bool:
+    """No NaN/inf and every position bounded (the runs here move by centimetres)."""
+    x = np.concatenate([trace.x_copy, trace.x_device], axis=1)
+    return bool(x.size) and bool(np.isfinite(x).all()) and float(np.abs(x).max()) < bound_m
+
+
+def _stable(trace: Trace) -> bool:
+    try:
+        from orchestrator.stability import divergence   # the model helper's detector, if it has one
+        return not bool(divergence(trace.x_copy))
+    except Exception:
+        return stable_trace(trace)
+
+
+def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[int, int | None],
+          wall_s: float, run_id: str, interrupted: bool = False, error: str | None = None) -> dict[str, Any]:
+    n = len(cfg["users"])
+    summary: dict[str, Any] = {
+        "run_id": run_id,
+        "config": cfg,
+        "clock": cfg.get("clock", "realtime"),
+        "n_users": n,
+        "steps": steps,
+        "n_steps_planned": int(round(float(cfg["duration_s"]) * float(cfg["rate_hz"]))),
+        "wall_s": wall_s,
+        "interrupted": bool(interrupted),
+        "error": error,
+    }
+    if steps > 0:
+        ref = simulate(cfg, n_steps=steps)
+        replay = simulate(cfg, used_step=trace.used_step, n_steps=steps)
+        late = int(np.sum(trace.used_step != ref.used_step))
+        summary.update(
+            stable=_stable(trace),
+            delta_final_m=float(delta(trace.x_copy[-1])),
+            delta_reference_final_m=float(delta(ref.x_copy[-1])),
+            positions_final_m=[float(x) for x in trace.x_copy[-1]],
+            device_positions_final_m=[float(x) for x in trace.x_device[-1]],
+            reference_positions_final_m=[float(x) for x in ref.x_copy[-1]],
+            reference_max_error_m=_max_abs(trace.x_copy, ref.x_copy),
+            replay_max_error_m=_max_abs(trace.x_copy, replay.x_copy),
+            used_step_differences=late,   # entries where a peer used another state than the seeded shim says
+        )
+    else:
+        summary.update(stable=False, delta_final_m=None, positions_final_m=None,
+                       reference_max_error_m=None, replay_max_error_m=None)
+    peers, links, rejected = [], [], {}
+    for i in range(n):
+        r = results[i] if i < len(results) else None
+        entry: dict[str, Any] = {"index": i}
+        if r is not None:
+            entry["pid"] = r.stats.get("pid")
+            entry.update({k: r.stats.get(k) for k in PEER_FIELDS})
+            entry["wall_s"] = r.stats.get("wall_s")
+            for link in r.links:
+                links.append({"dst": i, **link} if "dst" not in link else link)
+            if r.rejected:
+                rejected[str(i)] = r.rejected
+        else:
+            entry.update({"pid": None, **{k: None for k in PEER_FIELDS}})
+        entry["exit"] = exit_codes.get(i)
+        peers.append(entry)
+    summary["peers"] = peers
+    summary["links"] = links
+    summary["rejected"] = rejected
+    total = sum(p["steps"] or 0 for p in peers)
+    misses = sum(p["deadline_misses"] or 0 for p in peers)
+    summary["deadline_miss_rate"] = misses / total if total else None
+    return summary

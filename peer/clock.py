@@ -1,0 +1,71 @@
+"""The peer's clocks.
+
+``RealtimeClock``: update k is due at ``start_ns + k·period_ns`` on the monotonic clock
+(absolute deadlines: a late tick never shifts the later ones, so there is no drift). It
+sleeps until ~``spin_ns`` before the deadline and spins the rest (releasing the GIL, so
+Zenoh's callback thread can deliver meanwhile), then records how late the work started.
+A tick that starts more than one period late is a deadline miss.
+
+Lockstep has no clock: virtual time advances as soon as the inbox has every usable message.
+
+Time base (``now_ns``): the monotonic clock shifted once, at import, onto the Unix epoch.
+It never jumps (monotonic), and on hosts whose clocks are NTP-synchronised it agrees
+across machines to NTP accuracy, so an orchestrator's start time and a sender's
+``t_send_ns`` mean the same thing in every peer. On one host it is the same for all.
+"""
+from __future__ import annotations
+
+import ctypes
+import sys
+import time
+
+import numpy as np
+
+_OFFSET_NS = time.time_ns() - time.monotonic_ns()
+_monotonic_ns = time.monotonic_ns
+
+
+def now_ns() -> int:
+    """Monotonic time on the Unix epoch [ns] (see the module docstring)."""
+    return _monotonic_ns() + _OFFSET_NS
+
+
+def tune_for_realtime() -> None:
+    """Best-effort, unprivileged: 1 ns timer slack (precise sleeps), short GIL switch interval."""
+    sys.setswitchinterval(0.0002)
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(29, 1, 0, 0, 0)   # PR_SET_TIMERSLACK = 29
+        except (OSError, AttributeError):
+            pass
+
+
+class RealtimeClock:
+    """Absolute-deadline ticker for updates 1 … n_steps; lateness per tick in ``lateness_ns``."""
+
+    def __init__(self, start_ns: int, period_ns: int, n_steps: int, spin_ns: int = 150_000):
+        self.start_ns = int(start_ns)
+        self.period_ns = int(period_ns)
+        self.spin_ns = int(spin_ns)
+        self.lateness_ns = np.zeros(n_steps + 1, dtype=np.int64)
+        self.misses = 0
+
+    def deadline(self, k: int) -> int:
+        return self.start_ns + k * self.period_ns
+
+    def wait(self, k: int) -> int:
+        """Block until update k is due; returns the time work starts (now_ns), records lateness."""
+        deadline = self.start_ns + k * self.period_ns
+        remaining = deadline - now_ns()
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) * 1e-9)
+        now = now_ns()
+        while now < deadline:
+            time.sleep(0)            # releases the GIL for the subscriber thread
+            now = now_ns()
+        late = now - deadline
+        self.lateness_ns[k] = late
+        if late > self.period_ns:
+            self.misses += 1
+        return now

@@ -1,0 +1,468 @@
+"""`peer`: one user site as its own OS process, stepping its SVO copy at 1 kHz over Zenoh.
+
+Normally launched by ``orchestrator run``; a peer on another host is started by hand with
+only the run id, its index and an endpoint of the orchestrator (see README, "Running peers
+by hand / across hosts")::
+
+    peer --run-id R --index 2 --connect tcp/10.0.0.1:7447 --listen tcp/0.0.0.0:7448
+
+Protocol (keys from network.keys, all under ``haptic/<run>/``):
+
+1. open the session, fetch the resolved config from the orchestrator's queryable
+   ``config`` (unless ``--config FILE``), subscribe to ``svo/*`` and ``ctl/*``, declare the
+   ``trace/<i>`` queryable, then the liveliness token ``alive/<i>``.
+2. publish ``status/<i>`` (JSON) ~10 Hz: phase ``joining`` until the tokens of every other
+   peer are seen, then ``ready``; ``running`` with step, misses, lateness; ``done``.
+3. ``ctl/start`` {"start_ns": t} (Unix epoch ns, the common start time) starts the loop;
+   ``ctl/stop`` ends it early (the trace so far is kept); ``ctl/exit`` ends the process.
+4. at the end the ``trace/<i>`` queryable serves the recorded arrays and statistics
+   (msgpack, see :func:`pack_result`), until ``ctl/exit``, the orchestrator's token
+   ``alive/orchestrator`` goes away, or ``--linger`` seconds pass.
+
+The peer exits by itself when the orchestrator disappears: its liveliness token goes, or
+(when launched locally, ``--parent-pid``) the parent process dies (PR_SET_PDEATHSIG on Linux,
+plus a parent-pid check).
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from network import keys
+from network.transport import control_publisher, free_port, loopback_endpoint, open_session, query_one, state_publisher
+from peer.clock import RealtimeClock, now_ns, tune_for_realtime
+from peer.couplers import neighbour_mean
+from peer.dynamics import SiteState, step
+from peer.params import initial_state, n_steps as config_steps, site_params, users_of
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_ORPHANED = 0, 1, 2, 3
+ORCHESTRATOR = "orchestrator"
+
+
+def _set_parent_death_signal(parent_pid: int) -> None:
+    """Linux: SIGTERM when the parent dies; then make sure it is still alive (race)."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)   # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:
+        sys.exit(EXIT_ORPHANED)
+
+
+class Recorder:
+    """Preallocated per-step columns of one site: rows 0 … n_steps (row 0 = initial state)."""
+
+    FLOATS = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination")
+
+    def __init__(self, n_steps: int, n_users: int, index: int, init: tuple[float, float, float, float]):
+        rows = n_steps + 1
+        self.index = index
+        self.n_steps = n_steps
+        self.x_device, self.v_device, self.x_copy, self.v_copy, self.f_coupling, self.f_coordination = (
+            np.zeros(rows) for _ in range(6))
+        self.used_step = np.full((rows, n_users), -1, dtype=np.int64)
+        self.t_ns = np.zeros(rows, dtype=np.int64)       # when the row's work started (now_ns)
+        self.work_ns = np.zeros(rows, dtype=np.int64)    # take + step + publish
+        self.others = [j for j in range(n_users) if j != index]
+        self.x_device[0], self.v_device[0], self.x_copy[0], self.v_copy[0] = init
+        self.steps_done = 0
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        n = self.steps_done + 1
+        out = {name: getattr(self, name)[:n] for name in self.FLOATS}
+        out.update(used_step=self.used_step[:n], t_ns=self.t_ns[:n], work_ns=self.work_ns[:n])
+        return out
+
+
+def pack_arrays(arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    return {name: {"dtype": a.dtype.str, "shape": list(a.shape), "data": np.ascontiguousarray(a).tobytes()}
+            for name, a in arrays.items()}
+
+
+def unpack_arrays(packed: dict[str, Any]) -> dict[str, np.ndarray]:
+    return {name: np.frombuffer(d["data"], dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
+            for name, d in packed.items()}
+
+
+def _percentiles_us(lateness_ns: np.ndarray) -> dict[str, float]:
+    if lateness_ns.size == 0:
+        return {"lateness_us_p50": 0.0, "lateness_us_p99": 0.0, "lateness_us_max": 0.0}
+    p50, p99 = np.percentile(lateness_ns, [50, 99]) / 1000.0
+    return {"lateness_us_p50": float(p50), "lateness_us_p99": float(p99),
+            "lateness_us_max": float(lateness_ns.max() / 1000.0)}
+
+
+class Peer:
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        self.run_id = keys.check_run_id(args.run_id)
+        self.index = args.index
+        self.session = None
+        self.phase = "joining"
+        self.stop_requested = False
+        self.exit_requested = False
+        self.orchestrator_seen = False
+        self.orchestrator_gone = False
+        self.start_ns: int | None = None
+        self.start_event = threading.Event()
+        self.wake = threading.Event()
+        self.present: set[str] = set()
+        self.sent = 0
+        self.received = 0
+        self.result: bytes | None = None
+        self.error: str | None = None
+        self.cfg: dict | None = None
+        self.inbox = None
+        self.lateness_ns = np.zeros(0, dtype=np.int64)
+        self._early: list[tuple[bytes, int]] = []
+        self._early_lock = threading.Lock()
+
+    # ------------------------------------------------------------ Zenoh callbacks (Zenoh's threads)
+
+    def _on_state(self, sample) -> None:
+        t = now_ns()
+        self.received += 1
+        inbox = self.inbox
+        if inbox is None:            # before ctl/start reached us (realtime): keep it for the inbox
+            with self._early_lock:
+                if self.inbox is None:
+                    self._early.append((sample.payload.to_bytes(), t))
+                    return
+                inbox = self.inbox
+        inbox.deliver(sample.payload.to_bytes(), t)
+
+    def _make_inbox(self, start_ns: int | None) -> None:
+        from network.inbox import Inbox
+        cfg = self.cfg
+        inbox = Inbox(self.run_id, self.index, self.n_users, cfg["network"], float(cfg["rate_hz"]), self.n_steps,
+                      start_ns=start_ns, initial=(self.init[2], self.init[3]))
+        with self._early_lock:
+            for payload, t in self._early:
+                inbox.deliver(payload, t)
+            self._early.clear()
+            self.inbox = inbox
+
+    def _on_control(self, sample) -> None:
+        what = str(sample.key_expr).rsplit("/", 1)[-1]
+        try:
+            body = json.loads(sample.payload.to_bytes() or b"{}")
+        except ValueError:
+            body = {}
+        if what == "start" and self.start_ns is None:
+            self.start_ns = int(body.get("start_ns") or now_ns())
+            self.start_event.set()
+        elif what == "stop":
+            self.stop_requested = True
+            self.start_event.set()
+        elif what == "exit":
+            self.stop_requested = self.exit_requested = True
+            self.start_event.set()
+        self.wake.set()
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.present.add(who)
+            if who == ORCHESTRATOR:
+                self.orchestrator_seen = True
+        else:
+            self.present.discard(who)
+            if who == ORCHESTRATOR:
+                self.orchestrator_gone = True
+                self.stop_requested = True
+                self.start_event.set()
+        self.wake.set()
+
+    def _on_trace_query(self, query) -> None:
+        if self.result is not None:
+            query.reply(keys.trace(self.run_id, self.index), self.result)
+        else:
+            query.reply_err(json.dumps({"phase": self.phase}).encode())
+
+    # ------------------------------------------------------------ setup
+
+    def _fetch_config(self) -> dict:
+        if self.args.config:
+            from orchestrator.config import load, resolved   # a peer started by hand with a YAML file
+            return resolved(load(self.args.config, self.args.overrides))
+        deadline = time.monotonic() + self.args.join_timeout
+        while time.monotonic() < deadline:
+            raw = query_one(self.session, keys.config(self.run_id), timeout_s=1.0)
+            if raw is not None:
+                return json.loads(raw)
+            if self.stop_requested:
+                break
+            time.sleep(0.1)
+        raise RuntimeError(f"no config from the orchestrator at {keys.config(self.run_id)} "
+                           f"within {self.args.join_timeout:g} s (is --connect right?)")
+
+    def setup(self) -> None:
+        listen = self.args.listen or [loopback_endpoint(free_port())]
+        # The session starts before the config is fetched, so the zenoh section (mode,
+        # extra connect endpoints, raw options) comes on the command line: --zenoh JSON.
+        zenoh_cfg = json.loads(self.args.zenoh) if self.args.zenoh else {}
+        if self.args.mode:
+            zenoh_cfg["mode"] = self.args.mode
+        self.session = open_session(zenoh_cfg, listen=listen, connect=self.args.connect)
+        self.alive_sub = self.session.liveliness().declare_subscriber(keys.alive(self.run_id), self._on_alive, history=True)
+        self.ctl_sub = self.session.declare_subscriber(keys.control(self.run_id), self._on_control)
+        self.cfg = cfg = self._fetch_config()
+        self.n_users = n = len(users_of(cfg))
+        if not 0 <= self.index < n:
+            raise ValueError(f"--index must be in 0 … {n - 1}, got {self.index}")
+        self.n_steps = config_steps(cfg)
+        self.clock_kind = cfg.get("clock", "realtime")
+        self.params = site_params(cfg, self.index)
+        self.integrator = cfg.get("integrator", "forward_euler")
+        self.init = init = initial_state(cfg, self.index)
+        self.state = SiteState(*init)
+        self.rec = Recorder(self.n_steps, n, self.index, init)
+        self.period_ns = int(round(1e9 / float(cfg["rate_hz"])))
+        if self.clock_kind == "lockstep":
+            self._make_inbox(None)
+        import zenoh
+        self.state_sub = self.session.declare_subscriber(keys.svo_state(self.run_id), self._on_state,
+                                                         allowed_origin=zenoh.Locality.REMOTE)
+        self.pub = state_publisher(self.session, keys.svo_state(self.run_id, self.index))
+        self.status_pub = control_publisher(self.session, keys.status(self.run_id, self.index))
+        self.trace_q = self.session.declare_queryable(keys.trace(self.run_id, self.index), self._on_trace_query)
+        self.token = self.session.liveliness().declare_token(keys.alive(self.run_id, self.index))
+
+    # ------------------------------------------------------------ status
+
+    def _peers_seen(self) -> list[int]:
+        return sorted(int(p) for p in self.present if p.isdigit() and int(p) != self.index)
+
+    def status(self, **extra) -> None:
+        body = {"index": self.index, "phase": self.phase, "pid": os.getpid(), "step": self.rec.steps_done,
+                "n_steps": self.n_steps, "misses": self._clock.misses if self._clock else 0,
+                "sent": self.sent, "received": self.received, "seen": self._peers_seen(), **extra}
+        self.status_pub.put(json.dumps(body).encode())
+
+    _clock: RealtimeClock | None = None
+
+    def _orphaned(self) -> bool:
+        return self.orchestrator_gone or (self.args.parent_pid is not None and os.getppid() != self.args.parent_pid)
+
+    def join(self) -> bool:
+        """Announce status until every other peer is seen and ``ctl/start`` arrives."""
+        others = set(range(self.n_users)) - {self.index}
+        deadline = time.monotonic() + self.args.join_timeout
+        while not self.start_event.is_set():
+            if self._orphaned():
+                self.stop_requested = True
+                return False
+            self.phase = "ready" if others <= set(self._peers_seen()) else "joining"
+            self.status()
+            if time.monotonic() > deadline:
+                self.error = f"not started within {self.args.join_timeout:g} s (peers seen: {self._peers_seen()})"
+                return False
+            self.start_event.wait(0.1)
+        return not self.stop_requested
+
+    # ------------------------------------------------------------ the loops
+
+    def _publish(self, k: int, t: int) -> None:
+        self.pub.put(encode_state(self.run_id, self.index, k, self.state.x_copy, self.state.v_copy, t))
+        self.sent += 1
+
+    def _update(self, k: int, t: int, now: int | None) -> None:
+        """Update producing state k: newest usable neighbour states, one step, publish, record."""
+        rec = self.rec
+        steps, xs, vs = self.inbox.take(k, now)
+        s, f = step(self.params, self.state, neighbour_mean(xs), neighbour_mean(vs), self.integrator)
+        self.state = s
+        self._publish(k, t)
+        rec.x_device[k], rec.v_device[k], rec.x_copy[k], rec.v_copy[k] = s
+        rec.f_coupling[k], rec.f_coordination[k] = f
+        row = rec.used_step[k]
+        for j, used in zip(rec.others, steps):
+            row[j] = used
+        rec.t_ns[k] = t
+        rec.steps_done = k
+
+    def run_realtime(self) -> None:
+        self._make_inbox(self.start_ns)
+        tune_for_realtime()
+        clock = self._clock = RealtimeClock(self.start_ns, self.period_ns, self.n_steps)
+        status_every = max(1, int(round(float(self.cfg["rate_hz"]) / 10)))
+        t0 = clock.wait(0)
+        self.rec.t_ns[0] = t0
+        self._publish(0, t0)
+        rec = self.rec
+        for k in range(1, self.n_steps + 1):
+            t = clock.wait(k)
+            self._update(k, t, None)
+            rec.work_ns[k] = now_ns() - t
+            if k % status_every == 0:
+                if self.stop_requested or self._orphaned():
+                    break
+                lat = clock.lateness_ns[max(1, k - status_every + 1):k + 1]
+                self.status(late_us_max=float(lat.max()) / 1000.0)
+            elif self.stop_requested:
+                break
+        self.lateness_ns = clock.lateness_ns[1:rec.steps_done + 1]
+
+    def run_lockstep(self) -> None:
+        t_status = time.monotonic()
+        self._publish(0, now_ns())
+        rec = self.rec
+        for k in range(1, self.n_steps + 1):
+            while self.inbox.wait(k, 0.1):     # senders still missing: keep waiting, but stay responsive
+                if self.stop_requested or self._orphaned():
+                    break
+                self.status()
+            if self.stop_requested or self._orphaned():
+                break
+            t = now_ns()
+            self._update(k, t, None)
+            rec.work_ns[k] = now_ns() - t
+            if (k & 63) == 0 and time.monotonic() - t_status > 0.1:
+                t_status = time.monotonic()
+                self.status()
+        self.lateness_ns = np.zeros(0, dtype=np.int64)
+
+    # ------------------------------------------------------------ results
+
+    def pack_result(self, wall_s: float) -> bytes:
+        stats = {"index": self.index, "pid": os.getpid(), "clock": self.clock_kind,
+                 "steps": self.rec.steps_done, "n_steps": self.n_steps,
+                 "deadline_misses": self._clock.misses if self._clock else 0,
+                 **_percentiles_us(self.lateness_ns),
+                 "messages_sent": self.sent, "messages_received": self.received,
+                 "wall_s": wall_s, "interrupted": self.rec.steps_done < self.n_steps,
+                 "orphaned": self.orchestrator_gone, "error": self.error}
+        try:
+            links = self.inbox.link_stats()
+        except Exception as exc:   # the stats must never cost the trace
+            links = [{"error": repr(exc)}]
+        try:
+            rejected = self.inbox.rejected()
+        except Exception:
+            rejected = {}
+        arrays = self.rec.arrays()
+        arrays["lateness_ns"] = np.concatenate([[0], self.lateness_ns]).astype(np.int64) if self.lateness_ns.size else \
+            np.zeros(arrays["x_copy"].shape[0], dtype=np.int64)
+        return msgpack.packb({"stats": stats, "links": links, "rejected": rejected, "arrays": pack_arrays(arrays)},
+                             default=_msgpack_default)
+
+    def run(self) -> int:
+        self.setup()
+        if not self.join():
+            self.phase = "stopped"
+            self.status(error=self.error)
+            return EXIT_ORPHANED if self._orphaned() else EXIT_ERROR
+        self.phase = "running"
+        self.status()
+        gc.collect()
+        gc.disable()
+        t_wall = time.monotonic()
+        try:
+            if self.clock_kind == "lockstep":
+                self.run_lockstep()
+            else:
+                self.run_realtime()
+        finally:
+            gc.enable()
+        wall_s = time.monotonic() - t_wall
+        self.phase = "done" if self.rec.steps_done == self.n_steps else "stopped"
+        self.result = self.pack_result(wall_s)
+        self.status(misses=self._clock.misses if self._clock else 0)
+        # Serve the trace until told to exit, the orchestrator goes away, or --linger passes.
+        deadline = time.monotonic() + self.args.linger
+        last = 0.0
+        while not self.exit_requested and not self._orphaned() and time.monotonic() < deadline:
+            if time.monotonic() - last > 0.5:
+                last = time.monotonic()
+                self.status()
+            self.wake.wait(0.1)
+            self.wake.clear()
+        return EXIT_ORPHANED if self._orphaned() and not self.exit_requested else EXIT_OK
+
+    def close(self) -> None:
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:
+                pass
+
+
+def _msgpack_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not serialisable: {type(obj).__name__}")
+
+
+def encode_state(*a):   # bound at import time below, from network.codec
+    raise RuntimeError("network.codec is missing")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="peer", description="One user site of a haptic-coop run (see README).")
+    p.add_argument("--run-id", required=True, help="the run's id, as printed by `orchestrator run`")
+    p.add_argument("--index", required=True, type=int, help="this site's user index, 0-based")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447 (the orchestrator's); repeatable")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (default: tcp/127.0.0.1:<free port>); repeatable")
+    p.add_argument("--mode", choices=["peer", "client"], help="Zenoh mode (default: the --zenoh section's, else peer)")
+    p.add_argument("--zenoh", metavar="JSON", help="the config's zenoh section as JSON (mode, connect, multicast_scouting, options)")
+    p.add_argument("--config", help="read the config from this YAML file instead of asking the orchestrator")
+    p.add_argument("--set", dest="overrides", action="append", default=[], help="with --config: key.path=value")
+    p.add_argument("--parent-pid", type=int, help="exit when this process (the launcher) dies")
+    p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for config and start")
+    p.add_argument("--linger", type=float, default=120.0, help="seconds to serve the trace after the run")
+    return p
+
+
+def _terminate(signum, frame):
+    raise SystemExit(128 + signum)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.parent_pid is not None:
+        _set_parent_death_signal(args.parent_pid)
+    try:
+        keys.check_run_id(args.run_id)
+    except ValueError as exc:
+        print(f"peer: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    # SIGTERM (launcher's kill, PDEATHSIG) → orderly stop through KeyboardInterrupt-like path.
+    signal.signal(signal.SIGTERM, _terminate)
+    global encode_state
+    from network.codec import encode_state as _enc
+    encode_state = _enc
+    peer = Peer(args)
+    try:
+        return peer.run()
+    except KeyboardInterrupt:
+        return 130
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    except Exception as exc:
+        print(f"peer {args.index}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        if os.environ.get("HAPTIC_DEBUG"):
+            raise
+        return EXIT_ERROR
+    finally:
+        peer.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
