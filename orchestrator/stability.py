@@ -31,7 +31,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from network.shim import delay_steps
+from network.shim import delay_steps, link_conditions
 from peer.params import site_params, users_of
 
 VARIABLES = ("svo.mass_kg", "coordination.stiffness")
@@ -45,13 +45,17 @@ _TRANSLATION_TOL = 1e-9
 # ---------------------------------------------------------------- the state matrix
 
 def link_delay_steps(cfg: Mapping[str, Any]) -> np.ndarray:
-    """(N, N) int array, [i, j] = delay of link j→i in steps (nominal: no jitter, no loss); diagonal 0."""
+    """(N, N) int array, [i, j] = delay of link j→i in steps; diagonal 0.
+
+    Nominal: the link's conditions at t = 0 (network defaults refined by ``network.links``,
+    as the shim resolves them), jitter and loss ignored.
+    """
     n = len(users_of(cfg))
-    net = cfg["network"]
-    delay_ms = np.full((n, n), float(net["delay_ms"]))
-    for link in net.get("links") or []:
-        if link.get("delay_ms") is not None:
-            delay_ms[link["dst"], link["src"]] = float(link["delay_ms"])
+    delay_ms = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                delay_ms[i, j] = float(link_conditions(cfg["network"], j, i)[0][2]["delay_ms"])
     d = delay_steps(delay_ms, float(cfg["rate_hz"]))
     np.fill_diagonal(d, 0)
     return d
@@ -195,11 +199,29 @@ def diverges(trace, windows: int = 10) -> bool:
     return bool(last > middle)
 
 
+def excited(cfg: Mapping[str, Any], size_m: float = 1e-4) -> dict:
+    """A copy of ``cfg`` whose device start positions are nudged by distinct, asymmetric offsets [m].
+
+    Users with equal parameters and starts compute bit-identical states, so a mode that
+    breaks their symmetry is exactly zero forever in the simulation, however unstable (the
+    paper's pattern at N = 8 hides the Nyquist mode this way). Offsets of about ``size_m``,
+    different for every user (fractional parts of i·φ), excite every mode.
+    """
+    out = copy.deepcopy(dict(cfg))
+    golden = (1 + math.sqrt(5)) / 2
+    out["users"] = [{**u, "x0_m": float(u["x0_m"]) + size_m * ((i + 1) * golden % 1.0 - 0.5)}
+                    for i, u in enumerate(users_of(cfg))]
+    return out
+
+
 def simulate_stable(cfg: Mapping[str, Any], duration_s: float = 10.0) -> bool:
-    """Time-domain verdict: run the reference simulation for ``duration_s`` [s] and apply :func:`diverges`."""
+    """Time-domain verdict: simulate :func:`excited` ``cfg`` for ``duration_s`` [s], apply :func:`diverges`.
+
+    Resolves |ρ - 1| down to a few times 1/(duration_s · rate_hz).
+    """
     from .reference import simulate  # late: the reference imports nothing from here
 
-    run = copy.deepcopy(dict(cfg))
+    run = excited(cfg)
     run["duration_s"] = float(duration_s)
     with np.errstate(over="ignore", invalid="ignore"):
         return not diverges(simulate(run))
@@ -345,5 +367,5 @@ def grid_search(cfg: Mapping[str, Any], vary: str, step: float, method: str = "e
 
 
 __all__ = ["Boundary", "GridResult", "METHODS", "STABLE_SIDE", "VARIABLES", "boundary", "deflated_eigenvalues",
-           "diverges", "grid_search", "is_stable", "link_delay_steps", "simulate_stable", "spectral_radius",
+           "diverges", "excited", "grid_search", "is_stable", "link_delay_steps", "simulate_stable", "spectral_radius",
            "state_matrix", "translation_mode", "with_value"]
