@@ -1,0 +1,42 @@
+"""Writing a run's trajectories to disk: every array in trace.npz, one row per step in trace.csv.
+
+Works for any :class:`orchestrator.reference.Trace` (reference or distributed run).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+# Per-user columns of trace.csv, in this order for every user i.
+CSV_FIELDS = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination")
+
+
+def csv_header(n_users: int) -> list[str]:
+    """Column names of trace.csv: t_s, then for each user i the CSV_FIELDS suffixed _i."""
+    return ["t_s"] + [f"{name}_{i}" for i in range(n_users) for name in CSV_FIELDS]
+
+
+def csv_table(trace) -> np.ndarray:
+    """(n_steps+1, 1 + 6N) array: t_s [s], then per user x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], F_VC, F_T [N]."""
+    per_user = np.stack([getattr(trace, name) for name in CSV_FIELDS], axis=-1)   # (rows, N, 6)
+    return np.column_stack([trace.t_s, per_user.reshape(per_user.shape[0], -1)])
+
+
+def write_traces(out_dir: str | Path, trace) -> list[Path]:
+    """Write ``trace.npz`` (every array of the Trace, by field name) and ``trace.csv``; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    npz = out / "trace.npz"
+    np.savez_compressed(npz, **trace.arrays())
+    csv = out / "trace.csv"
+    # repr-exact floats (%.17g) so a CSV round trip is bit-exact.
+    np.savetxt(csv, csv_table(trace), delimiter=",", fmt="%.17g",
+               header=",".join(csv_header(trace.n_users)), comments="")
+    return [npz, csv]
+
+
+def read_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a trace.npz, by field name (to rebuild a Trace: ``Trace(**read_npz(p))``)."""
+    with np.load(path) as data:
+        return {name: data[name] for name in data.files}
