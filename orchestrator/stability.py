@@ -311,9 +311,8 @@ def boundary(cfg: Mapping[str, Any], vary: str, method: str = "eigen", resolutio
     while True:
         nxt = v * step
         if not floor <= nxt <= ceiling:
-            note = (f"stable over the whole scanned range down to {floor}" if here and side == "above" else
-                    f"stable over the whole scanned range up to {ceiling}" if here else
-                    f"unstable over the whole scanned range")
+            scanned = f"[{min(v, _value(cfg, vary)):g}, {max(v, _value(cfg, vary)):g}]"
+            note = f"{'stable' if here else 'unstable'} over the whole scanned range {scanned}"
             return Boundary(vary, method, None, side, None, resolution, evaluations, note)
         if stable(nxt) != here:
             break
