@@ -87,15 +87,18 @@ def bench_udp(samples: int, interval_s: float) -> np.ndarray:
 
 # ---------------------------------------------------------------- Zenoh
 
-def _zenoh_session(listen_port: int, connect_port: int):
+def _zenoh_session(listen_port: int, connect_port: int, lowlatency: bool = False):
     import zenoh
-    conf = zenoh.Config.from_json5(json.dumps({
+    conf = {
         "mode": "peer",
         "listen": {"endpoints": [f"tcp/127.0.0.1:{listen_port}"]},
         "connect": {"endpoints": [f"tcp/127.0.0.1:{connect_port}"]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-    }))
-    return zenoh.open(conf)
+    }
+    if lowlatency:
+        # Zenoh's low-latency unicast transport: no batching/QoS lanes (priority is then moot).
+        conf["transport"] = {"unicast": {"lowlatency": True, "qos": {"enabled": False}}}
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
 
 
 def _publisher(session, key: str):
@@ -105,8 +108,8 @@ def _publisher(session, key: str):
                                      reliability=zenoh.Reliability.RELIABLE)
 
 
-def _zenoh_echo(port: int, peer_port: int, n: int, out) -> None:
-    session = _zenoh_session(port, peer_port)
+def _zenoh_echo(port: int, peer_port: int, n: int, out, lowlatency: bool) -> None:
+    session = _zenoh_session(port, peer_port, lowlatency)
     pub = _publisher(session, f"haptic/{RUN}/svo/1")
     lat: list[int] = []
     done = threading.Event()
@@ -128,11 +131,11 @@ def _zenoh_echo(port: int, peer_port: int, n: int, out) -> None:
     session.close()
 
 
-def bench_zenoh(samples: int, interval_s: float) -> np.ndarray:
+def bench_zenoh(samples: int, interval_s: float, lowlatency: bool = False) -> np.ndarray:
     pa, pb = free_port(), free_port()
     ctx = mp.get_context("spawn")
     rx, tx = ctx.Pipe(duplex=False)
-    session = _zenoh_session(pa, pb)
+    session = _zenoh_session(pa, pb, lowlatency)
     pub = _publisher(session, f"haptic/{RUN}/svo/0")
     lat: list[int] = []
     got = threading.Event()
@@ -146,7 +149,7 @@ def bench_zenoh(samples: int, interval_s: float) -> np.ndarray:
 
     sub = session.declare_subscriber(f"haptic/{RUN}/svo/1", on_sample)
     # Handshake pings carry step 0; both sides count only steps >= 1.
-    child = ctx.Process(target=_zenoh_echo, args=(pb, pa, samples + WARMUP, tx), daemon=True)
+    child = ctx.Process(target=_zenoh_echo, args=(pb, pa, samples + WARMUP, tx, lowlatency), daemon=True)
     child.start()
     deadline = time.monotonic() + 30
     while not got.is_set():  # until both sessions see each other's subscriber
@@ -183,16 +186,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=5000, help="exchanges per transport (each gives 2 one-way samples)")
     ap.add_argument("--interval-ms", type=float, default=1.0, help="time between exchanges; 0 = back to back")
+    ap.add_argument("--lowlatency", action="store_true",
+                    help="also measure Zenoh with transport.unicast.lowlatency (QoS off)")
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args(argv)
     interval = args.interval_ms / 1000.0
     results = {"udp": summary(bench_udp(args.samples, interval)),
                "zenoh": summary(bench_zenoh(args.samples, interval))}
+    if args.lowlatency:
+        results["zenoh-lowlat"] = summary(bench_zenoh(args.samples, interval, lowlatency=True))
     ratio = {k: results["zenoh"][k] / results["udp"][k] for k in ("p50_us", "p99_us")}
     print(f"one-way latency, {args.samples} exchanges every {args.interval_ms} ms, both directions pooled")
-    print(f"{'transport':<10}{'n':>8}{'p50 µs':>10}{'p99 µs':>10}{'max µs':>10}{'mean µs':>10}")
+    print(f"{'transport':<14}{'n':>8}{'p50 µs':>10}{'p99 µs':>10}{'max µs':>10}{'mean µs':>10}")
     for name, r in results.items():
-        print(f"{name:<10}{r['n']:>8}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}{r['mean_us']:>10.1f}")
+        print(f"{name:<14}{r['n']:>8}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}{r['mean_us']:>10.1f}")
     print(f"zenoh/udp: p50 ×{ratio['p50_us']:.2f}, p99 ×{ratio['p99_us']:.2f}")
     if args.json:
         args.json.write_text(json.dumps({"args": vars(args) | {"json": str(args.json)}, **results,
