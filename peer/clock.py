@@ -16,6 +16,7 @@ across machines to NTP accuracy, so an orchestrator's start time and a sender's
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 import time
 
@@ -30,15 +31,27 @@ def now_ns() -> int:
     return _monotonic_ns() + _OFFSET_NS
 
 
-def tune_for_realtime() -> None:
-    """Best-effort, unprivileged: 1 ns timer slack (precise sleeps), short GIL switch interval."""
+def tune_for_realtime(rt_priority: int | None = None) -> str:
+    """Best-effort: 1 ns timer slack (precise sleeps), short GIL switch interval, and, if
+    ``rt_priority`` (or $HAPTIC_RT_PRIORITY) is set and allowed, SCHED_FIFO for the loop thread.
+    Returns the scheduling policy in effect ("fifo:<prio>" or "other")."""
     sys.setswitchinterval(0.0002)
+    policy = "other"
+    if rt_priority is None and os.environ.get("HAPTIC_RT_PRIORITY"):
+        rt_priority = int(os.environ["HAPTIC_RT_PRIORITY"])
+    if rt_priority and hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            policy = f"fifo:{rt_priority}"
+        except (OSError, PermissionError):
+            pass
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(29, 1, 0, 0, 0)   # PR_SET_TIMERSLACK = 29
         except (OSError, AttributeError):
             pass
+    return policy
 
 
 class RealtimeClock:

@@ -118,7 +118,10 @@ def execute(cfg: dict, *, run_id: str | None = None, log_dir: Path | None = None
                     return f"peer {i} exited with status {rc} before the start: {group.log_tail(i) or 'no output'}"
                 return None
 
-            missing = link.wait_ready(join_timeout_s if not external else max(join_timeout_s, 300.0), launched_exit)
+            try:
+                missing = link.wait_ready(join_timeout_s, launched_exit)
+            except RuntimeError as exc:
+                raise RunError(str(exc)) from None
             if missing:
                 never = [i for i in missing if i not in link.ever_present]
                 blind = [i for i in missing if i in link.ever_present]
@@ -327,6 +330,7 @@ def command(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     external = [int(x) for x in str(getattr(args, "remote", "") or "").split(",") if x.strip()]
     res = execute(cfg, run_id=run_id, log_dir=out / "logs", progress=not args.json and sys.stderr.isatty(),
+                  join_timeout_s=300.0 if external else 30.0,
                   external=external, announce=lambda text: print(text, file=sys.stderr))
     write_outputs(out, res, plots=not getattr(args, "no_plots", False))
     if args.json:

@@ -1,0 +1,26 @@
+"""Shared helpers of the process tests (real peer processes over Zenoh on 127.0.0.1)."""
+from __future__ import annotations
+
+import os
+
+import psutil
+
+from orchestrator.config import load, resolved
+
+CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
+
+
+def config(name: str, *overrides: str) -> dict:
+    return resolved(load(os.path.join(CONFIGS, name), list(overrides)))
+
+
+def assert_no_peer_left(summary: dict) -> None:
+    for p in summary["peers"]:
+        pid = p.get("pid")
+        if pid and psutil.pid_exists(pid):
+            try:
+                proc = psutil.Process(pid)
+                alive = proc.status() != psutil.STATUS_ZOMBIE
+            except psutil.NoSuchProcess:
+                alive = False
+            assert not alive, f"peer {p['index']} (pid {pid}) outlived the run"
