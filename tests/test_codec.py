@@ -39,7 +39,7 @@ def test_arbitrary_bytes(data):
 
 msgpack_objects = st.recursive(
     st.none() | st.booleans() | st.integers(-2**64, 2**64 - 1) | st.floats() | st.text(max_size=70)
-    | st.binary(max_size=20),
+    | st.binary(max_size=20) | st.builds(msgpack.ExtType, st.integers(0, 127), st.binary(max_size=12)),
     lambda inner: st.lists(inner, max_size=8) | st.dictionaries(st.text(max_size=5), inner, max_size=4),
     max_leaves=20)
 
@@ -88,7 +88,9 @@ def test_each_rule_is_enforced():
     good = encode_state("run", 1, 2, 0.5, -0.5, 123)
     for data, reason in ((good + b"\x00", "trailing_bytes"), (good[:-3], "undecodable"), (b"", "undecodable"),
                          (msgpack.packb(ok[:6]), "wrong_length"), (msgpack.packb(ok + [0]), "wrong_length"),
-                         (msgpack.packb({"a": 1}), "not_array"), (b"\x00" * 300, "too_large")):
+                         (msgpack.packb({"a": 1}), "not_array"), (b"\x00" * 300, "too_large"),
+                         (b"\xc7\x03\xff\x00\x00\x00", "undecodable"),       # a malformed timestamp ext
+                         (b"\x97" + b"\xd6\xff\x00\x00\x00\x00" * 7, "wrong_version")):
         with pytest.raises(CodecError) as e:
             decode_state(data)
         assert e.value.reason == reason

@@ -177,3 +177,35 @@ def test_take_is_cheap_for_16_users():
         total += time.perf_counter_ns() - t0
     per_take_us = total / 2000 / 1e3
     assert per_take_us < 60, per_take_us   # ~10-20 µs on a quiet core; slack for shared CI cores
+
+
+def test_concurrent_deliver_and_take():
+    """The subscriber thread delivers while the loop takes; the end state is the reference's."""
+    n_steps = 2000
+    inbox = Inbox("run", 0, 3, ROUGH, RATE, n_steps)
+    payloads = [encode_state("run", s, m, _x(s, m), 0.0, 0) for m in range(n_steps + 1) for s in (1, 2)]
+    errors = []
+
+    def feed():
+        try:
+            for i, p in enumerate(payloads):
+                inbox.deliver(p, 0)
+                if i % 64 == 0:
+                    time.sleep(0)
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    th = threading.Thread(target=feed)
+    th.start()
+    k = 1
+    while k <= n_steps:
+        if not inbox.wait(k, 5.0):
+            steps = inbox.take(k)[0]
+            exp = [int(used_steps(link_schedule(ROUGH, s, 0, n_steps + 1, RATE), n_steps)[k]) for s in (1, 2)] \
+                if k % 250 == 0 else None
+            if exp is not None:
+                assert steps == exp
+            k += 1
+    th.join()
+    assert not errors
+    assert sum(d["sent"] for d in inbox.link_stats()) == len(payloads)
