@@ -1,0 +1,33 @@
+"""Issue-3 integration: two real peer processes over Zenoh on 127.0.0.1, 1 kHz realtime,
+delay 5 ms, jitter 1 ms (uniform), loss 10 %: the measured per-link figures match the configuration."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from _runhelp import assert_no_peer_left, config
+from orchestrator.commands.run import execute
+
+pytestmark = pytest.mark.processes
+
+
+def test_two_peers_link_figures():
+    cfg = config("three_users_avg.yaml", "clock=realtime", "duration_s=3.0",
+                 "users=[{force_n: 5.0, x0_m: -0.15}, {force_n: -5.0, x0_m: 0.15}]",
+                 "network.delay_ms=5", "network.jitter_ms=1", "network.loss=10", "network.seed=11")
+    res = execute(cfg, join_timeout_s=30)
+    s = res.summary
+    assert s["error"] is None, s["error"]
+    assert s["n_users"] == 2 and s["steps"] == 3000
+    links = {(l["src"], l["dst"]): l for l in s["links"]}
+    assert set(links) == {(0, 1), (1, 0)}
+    for key, l in links.items():
+        assert l["sent"] == 3001, (key, l)                          # the transport lost nothing
+        assert l["loss_rate"] == pytest.approx(0.10, abs=0.03), (key, l)
+        assert l["delay_ms_mean"] == pytest.approx(5.0, abs=0.3), (key, l)
+        # uniform jitter ±1 ms: std 1/sqrt(3) ms; the real transport adds a little beyond the drawn delay
+        assert l["delay_ms_std"] == pytest.approx(1 / math.sqrt(3), abs=0.2), (key, l)
+    assert s["replay_max_error_m"] <= 1e-9
+    assert s["stable"] is True
+    assert_no_peer_left(s)
