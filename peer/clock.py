@@ -34,11 +34,16 @@ def now_ns() -> int:
 def tune_for_realtime(rt_priority: int | None = None) -> str:
     """Best-effort: 1 ns timer slack (precise sleeps), short GIL switch interval, and, if
     ``rt_priority`` (or $HAPTIC_RT_PRIORITY) is set and allowed, SCHED_FIFO for the loop thread.
-    Returns the scheduling policy in effect ("fifo:<prio>" or "other")."""
+    Returns the scheduling policy in effect ("fifo:<prio>" or "other").
+
+    Default priority: $HAPTIC_RT_PRIORITY, else 10; 0 keeps the normal scheduler. The
+    loop sleeps most of every period and spins at most ``spin_ns``, so a FIFO loop leaves
+    the CPU to everyone else ~85 % of the time; unprivileged users silently get "other".
+    """
     sys.setswitchinterval(0.0002)
     policy = "other"
-    if rt_priority is None and os.environ.get("HAPTIC_RT_PRIORITY"):
-        rt_priority = int(os.environ["HAPTIC_RT_PRIORITY"])
+    if rt_priority is None:
+        rt_priority = int(os.environ.get("HAPTIC_RT_PRIORITY", "10") or 0)
     if rt_priority and hasattr(os, "sched_setscheduler"):
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))

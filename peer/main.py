@@ -143,6 +143,18 @@ class Peer:
                 inbox = self.inbox
         inbox.deliver(sample.payload.to_bytes(), t)
 
+    def _drain(self, arrival_ns: int) -> None:
+        """Realtime: hand every sample queued since the last tick to the inbox. They were all
+        there for this update, so they count as arrived by ``arrival_ns`` (its deadline, or
+        the time of the drain if that is earlier)."""
+        recv = self.state_sub.handler.try_recv
+        deliver = self.inbox.deliver
+        sample = recv()
+        while sample is not None:
+            self.received += 1
+            deliver(sample.payload.to_bytes(), arrival_ns)
+            sample = recv()
+
     def _make_inbox(self, start_ns: int | None) -> None:
         from network.inbox import Inbox
         cfg = self.cfg
@@ -234,7 +246,12 @@ class Peer:
         if self.clock_kind == "lockstep":
             self._make_inbox(None)
         import zenoh
-        self.state_sub = self.session.declare_subscriber(keys.svo_state(self.run_id), self._on_state,
+        # Lockstep: a callback straight into Inbox.deliver (Inbox.wait blocks on it).
+        # Realtime: a Rust-side FIFO drained by the loop thread at each tick, so no other
+        # Python thread takes the GIL during the run (a callback thread preempted while it
+        # holds the GIL would stall the 1 kHz loop for a whole scheduler slice).
+        handler = self._on_state if self.clock_kind == "lockstep" else zenoh.handlers.FifoChannel(1 << 16)
+        self.state_sub = self.session.declare_subscriber(keys.svo_state(self.run_id), handler,
                                                          allowed_origin=zenoh.Locality.REMOTE)
         self.pub = state_publisher(self.session, keys.svo_state(self.run_id, self.index))
         self.status_pub = control_publisher(self.session, keys.status(self.run_id, self.index))
@@ -296,15 +313,18 @@ class Peer:
 
     def run_realtime(self) -> None:
         self._make_inbox(self.start_ns)
-        tune_for_realtime()
+        self.sched_policy = tune_for_realtime()
         clock = self._clock = RealtimeClock(self.start_ns, self.period_ns, self.n_steps)
         status_every = max(1, int(round(float(self.cfg["rate_hz"]) / 10)))
         t0 = clock.wait(0)
         self.rec.t_ns[0] = t0
         self._publish(0, t0)
         rec = self.rec
+        start, period = clock.start_ns, clock.period_ns
         for k in range(1, self.n_steps + 1):
             t = clock.wait(k)
+            # 1 µs before the deadline: Inbox compares with start_ns + k·T in float (256 ns grain at 1.7e18)
+            self._drain(min(t, start + k * period - 1000))
             self._update(k, t, None)
             rec.work_ns[k] = now_ns() - t
             if k % status_every == 0:
@@ -314,6 +334,7 @@ class Peer:
                 self.status(late_us_max=float(lat.max()) / 1000.0)
             elif self.stop_requested:
                 break
+        self._drain(now_ns())       # count what came after the last update too
         self.lateness_ns = clock.lateness_ns[1:rec.steps_done + 1]
 
     def run_lockstep(self) -> None:
@@ -343,6 +364,7 @@ class Peer:
                  "deadline_misses": self._clock.misses if self._clock else 0,
                  **_percentiles_us(self.lateness_ns),
                  "messages_sent": self.sent, "messages_received": self.received,
+                 "sched": getattr(self, "sched_policy", "other"),
                  "wall_s": wall_s, "interrupted": self.rec.steps_done < self.n_steps,
                  "orphaned": self.orchestrator_gone, "error": self.error}
         try:
