@@ -334,7 +334,8 @@ class Peer:
                 self.status(late_us_max=float(lat.max()) / 1000.0)
             elif self.stop_requested:
                 break
-        self._drain(now_ns())       # count what came after the last update too
+        time.sleep(0.1)             # the neighbours' last states are on their way: count them too
+        self._drain(now_ns())
         self.lateness_ns = clock.lateness_ns[1:rec.steps_done + 1]
 
     def run_lockstep(self) -> None:
