@@ -8,16 +8,28 @@ silently ignored.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Percent = Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)]
+
+def _not_bool(value):
+    # YAML reads yes/no/true/false as booleans, and pydantic would take True as 1: a number
+    # key set to "yes" is a mistake, not 1.
+    if isinstance(value, bool):
+        raise ValueError(f"must be a number, got {value!r}")
+    return value
+
+
+_NoBool = BeforeValidator(_not_bool)
+Positive = Annotated[float, _NoBool, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, _NoBool, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, _NoBool, Field(allow_inf_nan=False)]
+Percent = Annotated[float, _NoBool, Field(ge=0, le=100, allow_inf_nan=False)]
+Index = Annotated[int, _NoBool, Field(ge=0)]
 
 
 class ConfigError(ValueError):
@@ -74,7 +86,7 @@ class UserPattern(_Strict):
     -0.15, 0.15, -0.15 m). N = 2 gives +F, -F.
     """
 
-    count: Annotated[int, Field(ge=2, le=256)]
+    count: Annotated[int, _NoBool, Field(ge=2, le=256)]
     force_n: Finite = 5.0
     x0_m: Finite = 0.15
 
@@ -110,8 +122,8 @@ class LinkConditions(_Strict):
 
 
 class LinkOverride(LinkConditions):
-    src: Annotated[int, Field(ge=0)]     # sender index
-    dst: Annotated[int, Field(ge=0)]     # receiver index
+    src: Index                       # sender index
+    dst: Index                       # receiver index
 
 
 class ScheduleEntry(LinkConditions):
@@ -122,8 +134,8 @@ class ScheduleEntry(LinkConditions):
 
     start_s: NonNegative
     end_s: NonNegative | None = None
-    src: Annotated[int, Field(ge=0)] | None = None
-    dst: Annotated[int, Field(ge=0)] | None = None
+    src: Index | None = None
+    dst: Index | None = None
 
     @model_validator(mode="after")
     def _ordered(self):
@@ -143,7 +155,7 @@ class NetworkConfig(_Strict):
     loss_correlation: Percent = 0.0
     gemodel: GilbertElliott | None = None
     duplicate: Percent = 0.0
-    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    seed: Annotated[int, _NoBool, Field(ge=0, lt=2**63)] = 0
     links: list[LinkOverride] = []
     schedule: list[ScheduleEntry] = []
 
@@ -224,6 +236,16 @@ def _path(loc: tuple) -> str:
     return out or "(top level)"
 
 
+def _short(value: Any, limit: int = 60) -> str:
+    """repr of an offending input, cut so the error stays one readable line."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _bound(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
 def _message(err: dict) -> str:
     kind, ctx, got = err["type"], err.get("ctx") or {}, err.get("input")
     if kind == "missing":
@@ -232,19 +254,29 @@ def _message(err: dict) -> str:
         return "unknown key (check the spelling; see configs/README.md)"
     for bound, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
         if bound in ctx and kind.startswith(("greater", "less")):
-            return f"must be {op} {ctx[bound]}, got {got!r}"
+            return f"must be {op} {_bound(ctx[bound])}, got {_short(got)}"
     if kind == "literal_error":
-        return f"must be one of {ctx.get('expected')}, got {got!r}"
+        return f"must be one of {ctx.get('expected')}, got {_short(got)}"
     if kind in ("float_parsing", "float_type", "int_parsing", "int_type", "int_from_float"):
-        return f"must be a number{' (integer)' if kind.startswith('int') else ''}, got {got!r}"
+        return f"must be a number{' (integer)' if kind.startswith('int') else ''}, got {_short(got)}"
     if kind == "finite_number":
-        return f"must be finite, got {got!r}"
-    if kind in ("list_type", "dict_type", "model_type", "model_attributes_type"):
-        return f"wrong type: {err['msg'].lower()}, got {type(got).__name__} {got!r}"
+        return f"must be finite, got {_short(got)}"
+    if kind in ("string_type", "string_unicode"):
+        return f"must be a string, got {_short(got)}"
+    if kind in ("bool_type", "bool_parsing"):
+        return f"must be true or false, got {_short(got)}"
+    if kind in ("dict_type", "model_type", "model_attributes_type"):
+        return f"must be a mapping of keys, got {type(got).__name__} {_short(got)}"
+    if kind == "list_type":
+        return f"must be a list, got {type(got).__name__} {_short(got)}"
+    if kind == "invalid_key":
+        return f"keys must be strings, got {_short(got)}"
+    if kind == "recursion_loop":
+        return "the value refers to itself (a YAML anchor loop)"
     msg = err["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
-    return msg
+    return msg.replace("\n", " ")
 
 
 def _first_error(exc: ValidationError) -> str:
@@ -255,7 +287,11 @@ def _first_error(exc: ValidationError) -> str:
             e["loc"][1:2] == ("list[UserConfig]",) and e["type"] == "list_type" for e in errors) and any(
             e["loc"][1:2] == ("UserPattern",) and e["type"] in ("model_type", "model_attributes_type") for e in errors):
         return "users: must be a list of users or {count: N, ...}"
-    return f"{_path(best['loc'])}: {_message(best)}"
+    own = (best.get("ctx") or {}).get("error")
+    if isinstance(own, ConfigError):   # raised by a model validator: it already names its key path
+        return str(own)
+    loc = best["loc"][:-1] if best["type"] == "invalid_key" else best["loc"]
+    return f"{_path(loc)}: {_message(best)}"
 
 
 def validate(raw: Any) -> Config:
@@ -268,9 +304,15 @@ def validate(raw: Any) -> Config:
         raise ConfigError(_first_error(exc)) from None
     except ConfigError:
         raise
+    except (RecursionError, TypeError, ValueError, OverflowError) as exc:
+        # Whatever a YAML file can hold (self-referencing anchors, odd types) ends as one line.
+        raise ConfigError(f"(top level): cannot read the config: {type(exc).__name__}") from None
 
 
 # ---------------------------------------------------------------- overrides
+
+_PIECE = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_]*)?(?P<idx>(\[-?[0-9]+\])*)$")
+
 
 def parse_override(text: str) -> tuple[list[str | int], Any]:
     """``key.path=value`` → (path parts, YAML-parsed value). ``users[1].force_n=-7`` indexes lists."""
@@ -278,19 +320,16 @@ def parse_override(text: str) -> tuple[list[str | int], Any]:
         raise ConfigError(f"--set {text}: expected key.path=value")
     key, value = text.split("=", 1)
     key = key.strip()
+    if not key:
+        raise ConfigError(f"--set {text}: empty key")
     parts: list[str | int] = []
     for piece in key.split("."):
-        name, *idx = piece.replace("]", "").split("[")
-        if not name and not parts:
-            raise ConfigError(f"--set {text}: empty key")
-        if name:
-            parts.append(name)
-        for i in idx:
-            if not i.lstrip("-").isdigit():
-                raise ConfigError(f"--set {text}: index must be an integer, got {i!r}")
-            parts.append(int(i))
-    if not parts or any(p == "" for p in parts):
-        raise ConfigError(f"--set {text}: empty key")
+        match = _PIECE.match(piece)
+        if not piece or match is None or (not match["name"] and not parts):
+            raise ConfigError(f"--set {text}: malformed key path (expected e.g. svo.mass_kg or users[1].force_n)")
+        if match["name"]:
+            parts.append(match["name"])
+        parts.extend(int(i) for i in re.findall(r"-?[0-9]+", match["idx"]))
     try:
         parsed = yaml.safe_load(value) if value.strip() else None
     except yaml.YAMLError:
@@ -311,7 +350,7 @@ def apply_override(raw: dict, text: str) -> dict:
             node = node[part]
             continue
         if not isinstance(node, dict):
-            raise ConfigError(f"{key}: {part!r} is not inside a mapping")
+            raise ConfigError(f"{key}: cannot set {part!r} inside a {type(node).__name__}, only inside a mapping")
         if node.get(part) is None:
             node[part] = [] if isinstance(nxt, int) else {}
         node = node[part]
@@ -323,7 +362,7 @@ def apply_override(raw: dict, text: str) -> dict:
     elif isinstance(node, dict):
         node[last] = value
     else:
-        raise ConfigError(f"{key}: {last!r} is not inside a mapping")
+        raise ConfigError(f"{key}: cannot set {last!r} inside a {type(node).__name__}, only inside a mapping")
     return raw
 
 
