@@ -1,0 +1,82 @@
+"""Benchmark of `orchestrator run` (not a timed test): real peer processes over Zenoh on 127.0.0.1.
+
+    python benchmarks/bench_run.py [--repeats 3] [--duration 5] [--json]
+
+realtime, 3 peers, Td = 1 ms: deadline-miss rate, lateness p50/p99/max (all peers' ticks
+pooled), messages late by transport, replay/reference errors.
+lockstep, 3 peers: simulated steps per wall second (wall time from the start message to
+the last peer done), against real time (rate_hz steps per second).
+Figures measured while other jobs share the machine are pessimistic.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from orchestrator.commands.run import execute           # noqa: E402
+from orchestrator.config import load, resolved          # noqa: E402
+
+CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
+
+
+def realtime(duration: float) -> dict:
+    cfg = resolved(load(CONFIG, ["clock=realtime", f"duration_s={duration}"]))
+    res = execute(cfg)
+    s = res.summary
+    late = np.concatenate([r.arrays["lateness_ns"][1:] for r in res.results if r is not None]) / 1000.0
+    ticks = late.size
+    return {"clock": "realtime", "peers": 3, "steps": s["steps"], "ticks": ticks,
+            "miss_rate": float(np.mean(late > 1000.0)) if ticks else None,
+            "lateness_us_p50": float(np.percentile(late, 50)), "lateness_us_p99": float(np.percentile(late, 99)),
+            "lateness_us_max": float(late.max()),
+            "late_messages": int(sum(l["late_by_transport"] for l in s["links"])),
+            "messages": int(sum(l["sent"] for l in s["links"])),
+            "replay_max_error_m": s["replay_max_error_m"], "reference_max_error_m": s["reference_max_error_m"],
+            "sched": sorted({r.stats.get("sched") for r in res.results if r is not None}), "error": s["error"]}
+
+
+def lockstep(duration: float) -> dict:
+    cfg = resolved(load(CONFIG, ["clock=lockstep", f"duration_s={duration}"]))
+    res = execute(cfg)
+    s = res.summary
+    peer_wall = max(r.stats["wall_s"] for r in res.results if r is not None)
+    rate = s["steps"] / peer_wall
+    return {"clock": "lockstep", "peers": 3, "steps": s["steps"], "wall_s": peer_wall,
+            "steps_per_s": rate, "x_real_time": rate / float(cfg["rate_hz"]),
+            "reference_max_error_m": s["reference_max_error_m"], "error": s["error"]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    rows = []
+    for _ in range(a.repeats):
+        rows.append(realtime(a.duration))
+        rows.append(lockstep(a.duration))
+    if a.json:
+        json.dump(rows, sys.stdout, indent=2)
+        print()
+        return 0
+    print(f"load average: {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} cores")
+    for r in rows:
+        if r["clock"] == "realtime":
+            print(f"realtime 3 peers {r['steps']} steps: misses {r['miss_rate']:.3%}  lateness p50 {r['lateness_us_p50']:.0f} µs"
+                  f"  p99 {r['lateness_us_p99']:.0f} µs  max {r['lateness_us_max']:.0f} µs  late msgs "
+                  f"{r['late_messages']}/{r['messages']}  replay err {r['replay_max_error_m']}  sched {r['sched']}")
+        else:
+            print(f"lockstep 3 peers {r['steps']} steps: {r['steps_per_s']:.0f} steps/s = {r['x_real_time']:.2f}× real time"
+                  f"  reference err {r['reference_max_error_m']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
