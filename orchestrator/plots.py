@@ -21,8 +21,11 @@ def plot_positions(trace, path: str | Path, title: str = "") -> Path:
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i in range(trace.n_users):
         c = colours[i % len(colours)]
-        ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=1.2, label=f"x_HD{i + 1} (device {i + 1})")
-        ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=1.0, ls="--", label=f"x_O{i + 1} (copy {i + 1})")
+        # Users with equal pushes overlap exactly (users 1 and 3 in the paper); thinner lines
+        # for later users keep the earlier ones visible underneath.
+        lw = max(0.7, 2.4 - 0.5 * i)
+        ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=lw, label=f"x_HD{i + 1} (device {i + 1})")
+        ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=0.8 * lw, ls="--", label=f"x_O{i + 1} (copy {i + 1})")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("position [m]")
     ax.set_title(title)

@@ -1,0 +1,77 @@
+"""The model's commands and writers: simulate --out (summary, traces, figures), stability --json."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.config import load, resolved
+from orchestrator.reference import Trace, simulate
+from orchestrator.traces import csv_header, read_npz, write_traces
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = str(Path(sys.executable).with_name("orchestrator"))
+
+
+def run(*args):
+    return subprocess.run([CLI, *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+def test_write_traces_round_trip(tmp_path):
+    trace = simulate(resolved(load(ROOT / "configs/three_users_avg.yaml", ["duration_s=0.05", "users={count: 4}"])))
+    npz, csv = write_traces(tmp_path, trace)
+    back = Trace(**read_npz(npz))
+    for name, arr in trace.arrays().items():
+        assert np.array_equal(arr, back.arrays()[name]), name
+    header = csv.read_text().splitlines()[0].split(",")
+    assert header == csv_header(4) and header[:3] == ["t_s", "x_device_0", "v_device_0"]
+    table = np.loadtxt(csv, delimiter=",", skiprows=1)
+    assert table.shape == (trace.n_steps + 1, 1 + 6 * 4)
+    assert np.array_equal(table[:, 0], trace.t_s)
+    assert np.array_equal(table[:, 1 + 6 * 2 + 2], trace.x_copy[:, 2])        # x_copy_2, bit-exact (%.17g)
+    assert np.array_equal(table[:, 1 + 6 * 3 + 5], trace.f_coordination[:, 3])
+
+
+def test_simulate_cli_out(tmp_path):
+    out = tmp_path / "run"
+    proc = run("simulate", "configs/three_users_trad.yaml", "--set", "duration_s=1", "--out", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    for key in ("final_x_copy_m", "final_delta_m", "stable_eigen", "stable_simulated", "wall_s", "spectral_radius"):
+        assert key in summary
+    assert summary["stable_eigen"] and summary["stable_simulated"]
+    for name in ("summary.json", "trace.npz", "trace.csv", "positions.png", "delta.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert (out / "positions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / "summary.json").read_text())["config"]["scheme"] == "traditional"
+
+
+def test_simulate_cli_no_plots_and_unstable(tmp_path):
+    out = tmp_path / "run"
+    proc = run("simulate", "configs/three_users_trad.yaml", "--set", "network.delay_ms=2", "--out", str(out),
+               "--no-plots", "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert not summary["stable_eigen"] and not summary["stable_simulated"]
+    assert not (out / "positions.png").exists() and (out / "trace.npz").exists()
+
+
+@pytest.mark.parametrize("vary, side, value", [("svo.mass_kg", "above", 0.0757561),
+                                               ("coordination.stiffness", "below", 34006.49)])
+def test_stability_cli_json(vary, side, value):
+    proc = run("stability", "configs/three_users_avg.yaml", "--vary", vary, "--json")
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    assert r["vary"] == vary and r["method"] == "eigen" and r["stable_side"] == side
+    assert r["boundary"] == pytest.approx(value, rel=1e-5)
+    assert r["stable"] is True and r["n_users"] == 3 and r["delay_steps"] == 1 and r["spectral_radius"] < 1
+
+
+@pytest.mark.parametrize("args", [["--method", "distributed", "--vary", "svo.mass_kg"],
+                                  ["--vary", "network.delay_ms"]])
+def test_stability_later_issue_branches_error_cleanly(args):
+    proc = run("stability", "configs/three_users_avg.yaml", *args)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().endswith("not implemented yet") and "Traceback" not in proc.stderr
