@@ -37,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output folder (default: runs/<time>-<name>)")
     p.add_argument("--clock", choices=["realtime", "lockstep"], help="override the config's clock")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--remote", default="", metavar="I,J",
+                   help="peer indices started by hand elsewhere (not launched; see README)")
     p.set_defaults(module="run")
 
     p = sub.add_parser("simulate", help="the in-process reference simulation alone")
