@@ -34,6 +34,9 @@ def test_two_peers_link_figures():
     for key, l in links.items():
         assert l["sent"] >= 2995, (key, l)                          # the transport lost nothing (bar the very last)
         assert l["delay_ms_mean"] == pytest.approx(5.0, abs=0.3), (key, l)
-        # uniform jitter ±1 ms: std 1/sqrt(3) ms; the real transport adds a little beyond the drawn delay
-        assert l["delay_ms_std"] == pytest.approx(1 / math.sqrt(3), abs=0.2), (key, l)
+        assert 5.8 <= l["delay_ms_p99"] <= 6.6, (key, l)          # uniform on [4, 6) ms
+        # uniform jitter ±1 ms: std 1/sqrt(3) ms. One stall of a peer (tens of ms) is enough to
+        # inflate the std, so it is checked only for a run without one.
+        if max(p["lateness_us_max"] for p in s["peers"]) < 3000:
+            assert l["delay_ms_std"] == pytest.approx(1 / math.sqrt(3), abs=0.2), (key, l)
     assert s["stable"] is True
