@@ -334,8 +334,8 @@ class Peer:
                 self.status(late_us_max=float(lat.max()) / 1000.0)
             elif self.stop_requested:
                 break
-        time.sleep(0.1)             # the neighbours' last states are on their way: count them too
-        self._drain(now_ns())
+        time.sleep(0.1)             # the neighbours' last states are on their way: count them too,
+        self._drain(min(now_ns(), start + (rec.steps_done + 1) * period - 1000))   # as arrived by the next tick
         self.lateness_ns = clock.lateness_ns[1:rec.steps_done + 1]
 
     def run_lockstep(self) -> None:
