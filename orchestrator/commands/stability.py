@@ -9,12 +9,12 @@ from .. import stability
 
 
 def command(args) -> int:
-    if args.vary == "network.delay_ms" or args.method == "distributed":
-        # A later issue fills these in: the delay sweep (integer steps, not bisection) and
-        # the verdict from real peer processes (orchestrator run + stability.diverges).
-        what = "--vary network.delay_ms" if args.vary == "network.delay_ms" else "--method distributed"
-        print(f"orchestrator stability: error: {what} is not implemented yet", file=sys.stderr)
-        return 2
+    if args.vary == "network.delay_ms":   # issue 5: the largest stable delay, by delay steps
+        from .sweep import max_delay_command
+        return max_delay_command(args)
+    if args.method == "distributed":      # issue 5: bisection over lockstep runs of real peers
+        from ..distributed_stability import command as distributed_command
+        return distributed_command(args)
     cfg = load_config(args)
     start = time.perf_counter()
     b = stability.boundary(cfg, args.vary, method=args.method)
