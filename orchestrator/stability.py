@@ -34,12 +34,16 @@ import numpy as np
 from network.shim import delay_steps, link_conditions
 from peer.params import site_params, users_of
 
+from .config import ConfigError
+
 VARIABLES = ("svo.mass_kg", "coordination.stiffness")
 METHODS = ("eigen", "simulate")
 # Which side of the boundary is stable: a lighter SVO copy or a stiffer coordination
 # coupler both raise the loop gain T·K/m until the Nyquist mode leaves the unit circle.
 STABLE_SIDE = {"svo.mass_kg": "above", "coordination.stiffness": "below"}
 _TRANSLATION_TOL = 1e-9
+# A dense eigenvalue solve is O(n³): 2000 states take about a second.
+MAX_STATES = 2000
 
 
 # ---------------------------------------------------------------- the state matrix
@@ -148,6 +152,10 @@ def deflated_eigenvalues(cfg: Mapping[str, Any]) -> np.ndarray:
     since A t = t, H A H is block upper triangular with 1 in the corner, and the rest of
     the spectrum is that of its trailing (n-1, n-1) block. Raises if A t ≠ t (a model bug).
     """
+    n_states = 4 * len(users_of(cfg)) + 2 * len(users_of(cfg)) * (int(link_delay_steps(cfg).max()) - 1)
+    if n_states > MAX_STATES:
+        raise ConfigError(f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
+                          f"analysis (at most {MAX_STATES}); use --method simulate")
     a = state_matrix(cfg)
     t = translation_mode(cfg)
     residual = np.linalg.norm(a @ t - t)
@@ -187,9 +195,10 @@ def diverges(trace, windows: int = 10) -> bool:
     if not np.all(np.isfinite(x)):
         return True
     change = np.max(np.abs(np.diff(x, axis=0)), axis=1)     # (n_steps,)
+    if len(change) < 4:
+        return False   # too short to see growth; finite so far
+    windows = min(windows, len(change) // 2)
     size = len(change) // windows
-    if size < 2:
-        raise ValueError(f"trace too short for the divergence detector: {len(change)} steps")
     envelope = change[: size * windows].reshape(windows, size).max(axis=1)
     scale = max(float(np.max(np.abs(x))), 1e-300)
     noise = 64 * np.finfo(float).eps * scale   # settled: changes are rounding noise

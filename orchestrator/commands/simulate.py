@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import load_config, print_json
+from .common import ConfigError, load_config, print_json
 from ..metrics import delta
 from ..reference import simulate
 from .. import stability
@@ -15,6 +15,10 @@ from .. import stability
 
 def summarise(cfg: dict, trace, wall_s: float) -> dict:
     """The run's summary: final positions [m], Δ final [m], both stability verdicts, wall time [s]."""
+    try:
+        rho = stability.spectral_radius(cfg)
+    except ConfigError:   # too long a delay line for a dense eigenvalue solve: no exact verdict
+        rho = None
     with np.errstate(all="ignore"):
         final_delta = float(delta(trace.x_copy[-1]))
         return {
@@ -27,8 +31,8 @@ def summarise(cfg: dict, trace, wall_s: float) -> dict:
             "final_x_copy_m": trace.x_copy[-1].tolist(),
             "final_x_device_m": trace.x_device[-1].tolist(),
             "final_delta_m": final_delta if np.isfinite(final_delta) else None,
-            "spectral_radius": stability.spectral_radius(cfg),
-            "stable_eigen": stability.is_stable(cfg),
+            "spectral_radius": rho,
+            "stable_eigen": None if rho is None else rho < 1.0,
             "stable_simulated": not stability.diverges(trace),
             "wall_s": wall_s,
         }
@@ -75,7 +79,8 @@ def _print(s: dict) -> None:
     console.print(table)
     d = s["final_delta_m"]
     console.print(f"Δ final = {d:.4g} m" if d is not None else "Δ final = (diverged)")
-    console.print(f"stable: eigen {s['stable_eigen']} (ρ = {s['spectral_radius']:.6f}), "
+    rho = "n/a" if s["spectral_radius"] is None else f"{s['spectral_radius']:.6f}"
+    console.print(f"stable: eigen {s['stable_eigen']} (ρ = {rho}), "
                   f"divergence detector {s['stable_simulated']}")
     console.print(f"wall time {s['wall_s'] * 1000:.1f} ms")
     for f in s.get("files", []):
