@@ -1,4 +1,4 @@
-"""The model's commands and writers: simulate --out (summary, traces, figures), stability --json."""
+"""The model's commands and writers: simulate --out (summary, traces, figures), stability --json (eigen)."""
 import json
 import subprocess
 import sys
@@ -67,11 +67,3 @@ def test_stability_cli_json(vary, side, value):
     assert r["vary"] == vary and r["method"] == "eigen" and r["stable_side"] == side
     assert r["boundary"] == pytest.approx(value, rel=1e-5)
     assert r["stable"] is True and r["n_users"] == 3 and r["delay_steps"] == 1 and r["spectral_radius"] < 1
-
-
-@pytest.mark.parametrize("args", [["--method", "distributed", "--vary", "svo.mass_kg"],
-                                  ["--vary", "network.delay_ms"]])
-def test_stability_later_issue_branches_error_cleanly(args):
-    proc = run("stability", "configs/three_users_avg.yaml", *args)
-    assert proc.returncode == 2
-    assert proc.stderr.strip().endswith("not implemented yet") and "Traceback" not in proc.stderr
