@@ -171,6 +171,8 @@ def parse_n_values(text: str) -> list[int]:
                 values.update(range(a, b + 1))
             else:
                 values.add(int(part))
+        except ConfigError:
+            raise
         except ValueError:
             raise ConfigError(f"--n: expected integers (e.g. 2,3,4,8,16 or 2:8), got {part!r}") from None
     bad = sorted(v for v in values if not 2 <= v <= MAX_USERS)

@@ -263,7 +263,8 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence
     axes[2].set(xlabel="N peers", ylabel="CPU per peer [% of one core]", title="CPU per peer")
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
