@@ -192,6 +192,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
         "load_avg_1min_before": load_before,
         "messages_sent_per_s": sent / run_s,
         "messages_delivered_per_s": received / run_s,
+        "messages_sent_per_wall_s": sent / float(s["wall_s"]) if s.get("wall_s") else None,
         "reference_max_error_m": s.get("reference_max_error_m"),
         "used_step_differences": s.get("used_step_differences"),
         "wall_s": s.get("wall_s"),
@@ -203,6 +204,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
 def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
     """Minimum total mass m_O and copy mass m_O/N against N (log-log), and the traditional/averaged ratio."""
     import matplotlib
+    import matplotlib.ticker
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -218,6 +220,7 @@ def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
     ax.set(xscale="log", yscale="log", xlabel="number of users N", ylabel="minimum stable mass [kg]", title=title)
     ns = sorted({r.n for r in rows})
     ax.set_xticks(ns, [str(n) for n in ns])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ratios = scaling.mass_ratios(rows)
@@ -242,10 +245,12 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence
     ``runs`` may hold several measurement series (key "series"); each is one line.
     """
     import matplotlib
+    import matplotlib.ticker
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), dpi=110)
+    total = axes[2].twinx()
     series = sorted({r.get("series", "") for r in runs})
     for name in series:
         rs = sorted((r for r in runs if r.get("series", "") == name and not r.get("error")), key=lambda r: r["n"])
@@ -255,12 +260,21 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence
         label = name or None
         axes[0].plot(n, [100 * (r["deadline_miss_rate"] or 0) for r in rs], "o-", label=label)
         axes[1].plot(n, [(r["lateness_us_p99_max"] or 0) / 1000 for r in rs], "o-", label=label)
-        axes[2].plot(n, [100 * (r["cpu_per_peer"] or 0) for r in rs], "o-", label=label)
+        line, = axes[2].plot(n, [100 * (r["cpu_per_peer"] or 0) for r in rs], "o-", label=label)
+        total.plot(n, [r["cpu_peers_total"] or 0 for r in rs], "x--", color=line.get_color(), alpha=0.6)
+    cores = next((r.get("cores") for r in runs if r.get("cores")), None)
+    if cores:
+        total.axhline(cores, color="grey", ls="-.", lw=0.8)
+    total.set_ylabel("all peers (dashed) [cores]")
+    total.set_ylim(bottom=0)
     axes[0].axhline(1.0, color="grey", ls=":", label="1 % budget")
-    axes[0].set(xlabel="N peers", ylabel="deadline-miss rate [%]", title="misses", yscale="symlog")
+    axes[0].set_yscale("symlog", linthresh=0.1)
+    axes[0].set_ylim(0, 100)
+    axes[0].set(xlabel="N peers", ylabel="deadline-miss rate [%]", title="misses")
     axes[1].axhline(1.0, color="grey", ls=":", label="one 1 ms step")
     axes[1].set(xlabel="N peers", ylabel="worst peer's lateness p99 [ms]", title="lateness p99", yscale="log")
-    axes[2].set(xlabel="N peers", ylabel="CPU per peer [% of one core]", title="CPU per peer")
+    axes[2].set(xlabel="N peers", ylabel="CPU per peer (solid) [% of one core]", title="CPU (psutil)")
+    axes[2].set_ylim(bottom=0)
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
         if ax.get_legend_handles_labels()[0]:

@@ -1,0 +1,136 @@
+"""Scaling with N real peer processes: the heavy runs of issue 5 (not CI).
+
+    .venv/bin/python benchmarks/bench_scale.py scale        [--n 2,3,4,8,16]          # table + lockstep ±2 % confirms
+    .venv/bin/python benchmarks/bench_scale.py capacity     [--n 2,3,4,6,8,12,16] [--duration 3] --label first
+    .venv/bin/python benchmarks/bench_scale.py distributed                            # N = 3 boundaries, real peers
+    .venv/bin/python benchmarks/bench_scale.py sweep                                  # delay 1 … 20 ms, eigen
+    .venv/bin/python benchmarks/bench_scale.py figures                                # realtime.png from every capacity_*.json
+
+Everything is written to benchmarks/results/ (JSON + PNG). ``scale`` is ``orchestrator scale
+configs/scaling.yaml --distributed`` minus its realtime part (lockstep runs of N real peers at
+the exact minimum mass × (1 ± 2 %), the config's 2 s each; the 16-peer wall times are the
+"16 lockstep peers for 2 s on 2 cores" figure). ``capacity`` is the realtime part alone,
+one run per N, at a stable mass; run it at the start and again at the end of a session
+(``--label``) since the 2-core machine is shared. ``distributed`` bisects the boundary of
+three_users_{avg,trad}.yaml along svo.mass_kg and coordination.stiffness with real peers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from orchestrator import distributed_stability as ds, scaling  # noqa: E402
+from orchestrator.commands import scale as scale_cmd, sweep as sweep_cmd  # noqa: E402
+from orchestrator.config import load, resolved  # noqa: E402
+from orchestrator.launch import install_signal_handlers  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+CONFIG = ROOT / "configs" / "scaling.yaml"
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _write(name: str, data) -> Path:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    p = RESULTS / name
+    p.write_text(json.dumps(data, indent=2) + "\n")
+    _say(f"wrote {p}")
+    return p
+
+
+def bench_scale(args) -> None:
+    cfg = resolved(load(CONFIG, [f"duration_s={args.duration}"]))
+    ns = scaling.parse_n_values(args.n)
+    t0 = time.monotonic()
+    result = scale_cmd.analyse(cfg, ns, ["traditional", "averaged"], distributed=False)
+    rows = scaling.scale_rows(cfg, ns)
+    for row, d in zip(rows, result["rows"]):
+        _say(f"lockstep N={row.n} {row.scheme}: ±2 % of {row.min_mass_kg:.6g} kg, {args.duration:g} s each")
+        d["distributed"] = scale_cmd.confirm_row(cfg, row, args.duration)
+        _say(f"  → {scale_cmd._confirm_text(d['distributed'])}")
+    result["wall_s"] = time.monotonic() - t0
+    result["load_avg_after"] = os.getloadavg()
+    _write("scale.json", result)
+    scale_cmd.write_outputs(RESULTS, {**result, "realtime": None})
+    (RESULTS / "scale.json").write_text(json.dumps(result, indent=2) + "\n")   # write_outputs rewrote it
+
+
+def bench_capacity(args) -> None:
+    cfg = resolved(load(CONFIG))
+    out = []
+    for n in scaling.parse_n_values(args.n):
+        for rep in range(args.repeats):
+            _say(f"realtime N={n} ({args.duration:g} s), load {os.getloadavg()[0]:.1f}")
+            r = scale_cmd.capacity_run(cfg, n, "averaged", args.duration)
+            r.update(series=args.label, repeat=rep, time=time.strftime("%Y-%m-%d %H:%M:%S"))
+            _say(f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} %, p99 {r['lateness_us_p99_max']} µs, "
+                 f"CPU/peer {r['cpu_per_peer']}, sent/s {r['messages_sent_per_s']:.0f}, error {r['error']}")
+            out.append(r)
+    _write(f"capacity_{args.label}.json", out)
+    bench_figures(args)
+
+
+def bench_figures(args) -> None:
+    runs = []
+    for p in sorted(RESULTS.glob("capacity_*.json")):
+        runs += json.loads(p.read_text())
+    if runs:
+        scale_cmd.plot_realtime(runs, RESULTS / "realtime.png", "real peer processes at 1 kHz on this 2-core machine")
+        _say(f"wrote {RESULTS / 'realtime.png'}")
+
+
+def bench_distributed(args) -> None:
+    out = []
+    for name in ("three_users_avg.yaml", "three_users_trad.yaml"):
+        cfg = resolved(load(ROOT / "configs" / name))
+        for vary in args.vary.split(","):
+            _say(f"{name} along {vary}: bisection over lockstep runs of 3 real peers ({args.duration:g} s each)")
+            b = ds.distributed_boundary(cfg, vary, duration_s=args.duration)
+            _say(f"  → {b.value:.6g} vs eigen {b.eigen_value:.6g} ({100 * b.relative_difference:+.3f} %), "
+                 f"{len(b.runs)} runs, {b.wall_s:.1f} s")
+            out.append({"config": name, **b.as_dict()})
+    _write("distributed_n3.json", out)
+
+
+def bench_sweep(args) -> None:
+    cfg = resolved(load(CONFIG))
+    rows = sweep_cmd.sweep_rows(cfg, sweep_cmd.parse_delays("1:20"), "svo.mass_kg")
+    data = {"vary": "svo.mass_kg", "n_users": 3, "rows": [r.__dict__ for r in rows]}
+    _write("sweep.json", data)
+    sweep_cmd._figure(rows, RESULTS / "sweep.png", "minimum stable SVO mass against delay, N = 3 (eigenvalues)")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    s = sub.add_parser("scale")
+    s.add_argument("--n", default="2,3,4,8,16")
+    s.add_argument("--duration", type=float, default=2.0)
+    s = sub.add_parser("capacity")
+    s.add_argument("--n", default="2,3,4,6,8,12,16")
+    s.add_argument("--duration", type=float, default=3.0)
+    s.add_argument("--repeats", type=int, default=1)
+    s.add_argument("--label", default="first")
+    s = sub.add_parser("distributed")
+    s.add_argument("--vary", default="svo.mass_kg,coordination.stiffness")
+    s.add_argument("--duration", type=float, default=1.0)
+    sub.add_parser("sweep")
+    sub.add_parser("figures")
+    args = p.parse_args()
+    install_signal_handlers()
+    {"scale": bench_scale, "capacity": bench_capacity, "distributed": bench_distributed, "sweep": bench_sweep,
+     "figures": bench_figures}[args.what](args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
