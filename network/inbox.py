@@ -13,7 +13,7 @@ Clocks:
   :meth:`missing` is empty, then :meth:`take`. Given every message, ``take(k)`` returns
   exactly ``used_steps(link_schedule(...))[k]`` for every neighbour. Realised delay is
   the drawn one and nothing is late.
-* realtime: update k runs at ``start_ns + k·T``. A message usable at step u that arrives
+* realtime: update k runs at ``start_ns + k·T`` (integer ns, T = round(1e9 / rate_hz)). A message usable at step u that arrives
   after ``start_ns + u·T`` is *late by transport*; it is used at the first update after
   its arrival if it is still the newest. Its *realised* delay is
   ``max(drawn, arrival − send)``: the drawn delay plus whatever the real transport added
@@ -23,7 +23,8 @@ Counters per incoming link (see :meth:`link_stats`): sent (distinct valid messag
 transport brought), lost (by the shim), delivered = sent − lost, duplicated (the shim's
 second copy reached the receiver: seen and discarded), stale (delivered but never used,
 because a newer one was already usable — reordering through jitter), late_by_transport,
-rejected (bad step, or a transport-level repeat of a message already seen).
+rejected (bad step, or a transport-level repeat of a message already seen), gone (the
+sender was declared dead: :meth:`mark_gone`), after_gone (its messages dropped after that).
 Payloads that cannot be attributed to a link (undecodable, foreign run, sender out of
 range or equal to the receiver) go to :meth:`rejected` by reason; link-attributable
 rejections are counted there too. Nothing rejected is ever used, and nothing raises.
@@ -46,7 +47,7 @@ class _Link:
 
     __slots__ = ("src", "usable", "lost", "duplicated", "delay_ms", "expected", "arrived", "pending",
                  "newest", "x", "v", "sent", "n_lost", "n_duplicated", "stale", "late", "rejected",
-                 "realised_ms")
+                 "realised_ms", "gone", "after_gone")
 
     def __init__(self, src: int, sched, n_steps: int, x0: float, v0: float):
         self.src = src
@@ -60,6 +61,13 @@ class _Link:
         self.newest, self.x, self.v = -1, x0, v0
         self.sent = self.n_lost = self.n_duplicated = self.stale = self.late = self.rejected = 0
         self.realised_ms: list[float] = []
+        self.gone = False                              # the sender died: never waited for again
+        self.after_gone = 0                            # its messages that came after that (dropped)
+
+
+def period_ns(rate_hz: float) -> int:
+    """The update period in integer ns: round(1e9 / rate_hz) (peer/main.py and peer/clock.py use the same)."""
+    return int(round(1e9 / float(rate_hz)))
 
 
 class Inbox:
@@ -83,7 +91,9 @@ class Inbox:
         self.run_id, self.receiver, self.n_users = run_id, int(receiver), int(n_users)
         self.rate_hz, self.n_steps = float(rate_hz), int(n_steps)
         self.start_ns = None if start_ns is None else int(start_ns)
-        self.period_ns = 1e9 / self.rate_hz
+        # Integer ns: deadline of step u = start_ns + u * period_ns, exact at epoch scale
+        # (a float has a 256 ns grain at 1.7e18 ns). Same rounding as peer.clock's period.
+        self.period_ns = period_ns(self.rate_hz)
         per_sender = (isinstance(initial, Sequence) and len(initial) == n_users
                       and all(isinstance(p, Sequence) for p in initial))
         self.senders = [s for s in range(n_users) if s != receiver]
@@ -127,6 +137,10 @@ class Inbox:
                 link.rejected += 1
                 self._rejected["step_out_of_range"] += 1
                 return
+            if link.gone:
+                link.after_gone += 1
+                self._rejected["after_gone"] += 1
+                return
             if link.arrived[m]:
                 link.rejected += 1
                 self._rejected["repeated"] += 1
@@ -144,7 +158,7 @@ class Inbox:
                 link.realised_ms.append(drawn)
             else:
                 link.realised_ms.append(max(drawn, (arrival_ns - msg.send_ns) / 1e6))
-                if arrival_ns > self.start_ns + usable * self.period_ns:
+                if int(arrival_ns) > self.start_ns + usable * self.period_ns:
                     link.late += 1
             heapq.heappush(link.pending, (usable, m, msg.x_copy, msg.v_copy, int(arrival_ns)))
             self._cond.notify_all()
@@ -192,7 +206,7 @@ class Inbox:
         out = []
         for link in self._order:
             e = link.expected[kk]
-            if e >= 0 and not link.arrived[e]:
+            if e >= 0 and not link.arrived[e] and not link.gone:
                 out.append(link.src)
         return out
 
@@ -206,6 +220,23 @@ class Inbox:
         with self._cond:
             self._cond.wait_for(lambda: not self._missing(k), timeout=max(0.0, timeout_s))
             return self._missing(k)
+
+    def mark_gone(self, sender: int) -> bool:
+        """The sender died (the orchestrator's ``ctl/gone``, or its liveliness token went):
+        from now on it is never waited for, what already arrived stays usable (its state is
+        held at the newest one), and anything it still sends is dropped (``after_gone``).
+        Returns True if this changed anything."""
+        with self._cond:
+            link = self._links.get(int(sender)) if isinstance(sender, int) else None
+            if link is None or link.gone:
+                return False
+            link.gone = True
+            self._cond.notify_all()
+            return True
+
+    def gone(self) -> list[int]:
+        with self._cond:
+            return [link.src for link in self._order if link.gone]
 
     # ------------------------------------------------------------ statistics
 
@@ -230,6 +261,8 @@ class Inbox:
                     "late_by_transport": link.late,
                     "rejected": link.rejected,
                     "pending": len(link.pending),
+                    "gone": link.gone,
+                    "after_gone": link.after_gone,
                 })
         return out
 

@@ -26,13 +26,19 @@ def alive(run_id: str, peer: int | str = "*") -> str:
 
 
 def control(run_id: str, what: str = "*") -> str:
-    """Orchestrator → peers: ``start`` (common start time), ``stop``."""
+    """Orchestrator → peers: ``start`` (common start time), ``stop``, ``exit``, ``gone`` (a peer died)."""
     return f"{PREFIX}/{run_id}/ctl/{what}"
 
 
 def status(run_id: str, peer: int | str = "*") -> str:
     """Peer → orchestrator: periodic loop health (step, lateness, misses)."""
     return f"{PREFIX}/{run_id}/status/{peer}"
+
+
+def rows(run_id: str, peer: int | str = "*") -> str:
+    """Peer → orchestrator: the recorded rows streamed during the run, ~10 Hz (msgpack chunks), so
+    the trace of a peer that dies is kept up to its last chunk."""
+    return f"{PREFIX}/{run_id}/rows/{peer}"
 
 
 def trace(run_id: str, peer: int | str = "*") -> str:

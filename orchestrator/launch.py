@@ -75,13 +75,14 @@ class PeerGroup:
 
     def __init__(self, run_id: str, n_users: int, connect: Sequence[str], zenoh_cfg: dict | None = None,
                  log_dir: Path | None = None, external: Sequence[int] = (), host: str = "127.0.0.1",
-                 extra_args: Sequence[str] = ()):
+                 extra_args: Sequence[str] = (), per_peer: dict[int, Sequence[str]] | None = None):
         self.run_id = run_id
         ports = free_ports(n_users, host)
         self.peers: list[PeerProcess] = []
         for i in range(n_users):
             argv = peer_command(run_id, i, connect, [loopback_endpoint(ports[i])] if host == "127.0.0.1"
-                                else [f"tcp/{host}:{ports[i]}"], zenoh_cfg, os.getpid(), extra=extra_args)
+                                else [f"tcp/{host}:{ports[i]}"], zenoh_cfg, os.getpid(),
+                                extra=[*extra_args, *(per_peer or {}).get(i, ())])
             log = Path(log_dir) / f"peer-{i}.log" if log_dir else None
             self.peers.append(PeerProcess(i, argv, log, external=i in set(external)))
         self._logs: list[Any] = []
@@ -175,13 +176,38 @@ def _signal_group(pgid: int, sig: int) -> None:
         pass
 
 
+_INTERRUPTS_HELD = 0
+_INTERRUPT_PENDING = False
+
+
+def _interrupt(signum, frame):
+    global _INTERRUPT_PENDING
+    if _INTERRUPTS_HELD:            # inside the clean-up: remember it, do not cut it short
+        _INTERRUPT_PENDING = True
+        return
+    raise KeyboardInterrupt
+
+
 def install_signal_handlers() -> None:
-    """SIGTERM / SIGHUP to the orchestrator behave like Ctrl-C: KeyboardInterrupt, so the
-    run's ``finally`` blocks stop and kill the peers and write what was collected."""
-    def _interrupt(signum, frame):
-        raise KeyboardInterrupt
-    for sig in (signal.SIGTERM, signal.SIGHUP):
+    """SIGINT / SIGTERM / SIGHUP to the orchestrator: KeyboardInterrupt, so the run's
+    ``finally`` blocks stop and kill the peers and write what was collected; during that
+    clean-up (:func:`ignore_interrupts`) further signals are held, not raised."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
             signal.signal(sig, _interrupt)
         except (ValueError, OSError):   # not the main thread
             pass
+
+
+class ignore_interrupts:
+    """Context manager: signals handled by :func:`install_signal_handlers` do not raise inside."""
+
+    def __enter__(self):
+        global _INTERRUPTS_HELD
+        _INTERRUPTS_HELD += 1
+        return self
+
+    def __exit__(self, *exc):
+        global _INTERRUPTS_HELD
+        _INTERRUPTS_HELD -= 1
+        return False

@@ -5,6 +5,14 @@ the reference being :func:`orchestrator.reference.simulate` with the same seeded
 ``replay_max_error_m``: the same against ``simulate(cfg, used_step=<what the peers recorded>)``:
 it isolates the arithmetic from the network (≈0 always); the reference error is 0 in lockstep
 and whenever no message was late in real time.
+
+A run in which a peer died (``failed``: {index: {"exit", "exit_how", "last_step", ...}}):
+the trace runs to the survivors' last step, the dead peer's columns are NaN after its last
+collected row; ``reference_max_error_m`` is null (the seeded reference does not model the
+failure: ``reference_note`` says so) and ``replay_max_error_m`` compares with a replay of
+the recorded used steps (the survivors held the dead peer's last state, which the replay
+reproduces; the dead peer's own rows after its death are filled from the seeded schedule
+and not compared), over the entries that exist. ``stable`` is judged on the survivors.
 """
 from __future__ import annotations
 
@@ -13,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from orchestrator.metrics import delta
-from orchestrator.reference import Trace, simulate
+from orchestrator.reference import Trace, scheduled_used_steps, simulate
 
 PEER_FIELDS = ("steps", "deadline_misses", "lateness_us_p50", "lateness_us_p99", "lateness_us_max",
                "messages_sent", "messages_received")
@@ -41,8 +49,11 @@ def _stable(trace: Trace) -> bool:
 
 
 def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[int, int | None],
-          wall_s: float, run_id: str, interrupted: bool = False, error: str | None = None) -> dict[str, Any]:
+          wall_s: float, run_id: str, interrupted: bool = False, error: str | None = None,
+          failed: dict[int, dict] | None = None) -> dict[str, Any]:
     n = len(cfg["users"])
+    failed = dict(failed or {})
+    alive = [i for i in range(n) if i not in failed]
     summary: dict[str, Any] = {
         "run_id": run_id,
         "config": cfg,
@@ -53,8 +64,34 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
         "wall_s": wall_s,
         "interrupted": bool(interrupted),
         "error": error,
+        "failed_peers": sorted(failed),
     }
-    if steps > 0:
+    if steps > 0 and failed:
+        used = trace.used_step.copy()
+        sched = scheduled_used_steps(cfg, steps)
+        for i in failed:
+            r = results[i] if i < len(results) else None
+            have = 0 if r is None else min(len(r.arrays["x_copy"]), steps + 1)
+            used[have:, i, :] = sched[have:, i, :]
+        replay = simulate(cfg, used_step=used, n_steps=steps)
+        sub = Trace(trace.t_s, trace.x_device[:, alive], trace.v_device[:, alive], trace.x_copy[:, alive],
+                    trace.v_copy[:, alive], trace.f_coupling[:, alive], trace.f_coordination[:, alive],
+                    trace.used_step[:, alive][:, :, alive])
+        summary.update(
+            stable=bool(alive) and stable_trace(sub),
+            delta_final_m=float(delta(trace.x_copy[-1, alive])) if len(alive) > 1 else None,
+            delta_reference_final_m=None,
+            positions_final_m=[None if i in failed else float(trace.x_copy[-1, i]) for i in range(n)],
+            device_positions_final_m=[None if i in failed else float(trace.x_device[-1, i]) for i in range(n)],
+            reference_positions_final_m=None,
+            reference_max_error_m=None,
+            reference_note=f"peers {sorted(failed)} failed: the seeded reference does not model the failure; "
+                           "replay_max_error_m compares with a replay of the recorded used steps "
+                           "(the dead peer's last state held), over the recorded entries",
+            replay_max_error_m=_max_abs(trace.x_copy, replay.x_copy),
+            used_step_differences=None,
+        )
+    elif steps > 0:
         ref = simulate(cfg, n_steps=steps)
         replay = simulate(cfg, used_step=trace.used_step, n_steps=steps)
         late = int(np.sum(trace.used_step != ref.used_step))
@@ -87,6 +124,9 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
         else:
             entry.update({"pid": None, **{k: None for k in PEER_FIELDS}})
         entry["exit"] = exit_codes.get(i)
+        entry["failed"] = i in failed
+        if i in failed:
+            entry.update(failed[i])        # exit (status; -N: killed by signal N), exit_how, last_step, ...
         peers.append(entry)
     summary["peers"] = peers
     summary["links"] = links

@@ -40,6 +40,8 @@ import msgpack
 import numpy as np
 
 from network import keys
+from network.codec import encode_state
+from network.inbox import period_ns as _period_ns
 from network.transport import control_publisher, free_port, loopback_endpoint, open_session, query_one, state_publisher
 from peer.clock import RealtimeClock, now_ns, tune_for_realtime
 from peer.couplers import neighbour_mean
@@ -48,6 +50,9 @@ from peer.params import initial_state, n_steps as config_steps, site_params, use
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_ORPHANED = 0, 1, 2, 3
 ORCHESTRATOR = "orchestrator"
+STREAM_FIELDS = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination",
+                 "used_step", "t_ns", "work_ns")
+ROWS_CHUNK = 2000          # rows per streamed message at most (~180 kB with 3 users)
 
 
 def _set_parent_death_signal(parent_pid: int) -> None:
@@ -128,6 +133,10 @@ class Peer:
         self.lateness_ns = np.zeros(0, dtype=np.int64)
         self._early: list[tuple[bytes, int]] = []
         self._early_lock = threading.Lock()
+        self.gone_peers: set[int] = set()       # peers declared dead (ctl/gone or their token went)
+        self.ctl_rejected = 0                   # control messages that were not valid
+        self._rows_sent = 0                     # rows 0 … _rows_sent-1 streamed on rows/<i>
+        self.fault = _parse_fault(getattr(args, "fault", None))
 
     # ------------------------------------------------------------ Zenoh callbacks (Zenoh's threads)
 
@@ -164,17 +173,43 @@ class Peer:
             for payload, t in self._early:
                 inbox.deliver(payload, t)
             self._early.clear()
+            for j in self.gone_peers:
+                inbox.mark_gone(j)
             self.inbox = inbox
 
+    def _mark_gone(self, j) -> None:
+        """Peer j died: never wait for it again; its last state received is held (see Inbox.mark_gone)."""
+        if type(j) is not int or j == self.index or not 0 <= j < getattr(self, "n_users", 0):
+            self.ctl_rejected += 1
+            return
+        with self._early_lock:
+            self.gone_peers.add(j)
+            inbox = self.inbox
+        if inbox is not None:
+            inbox.mark_gone(j)
+
     def _on_control(self, sample) -> None:
+        # Strict: anything but a JSON object of the right shape is counted and ignored, so
+        # garbage on ctl/* can neither crash nor start, stop or confuse a peer.
         what = str(sample.key_expr).rsplit("/", 1)[-1]
         try:
             body = json.loads(sample.payload.to_bytes() or b"{}")
-        except ValueError:
-            body = {}
-        if what == "start" and self.start_ns is None:
-            self.start_ns = int(body.get("start_ns") or now_ns())
+        except (ValueError, UnicodeDecodeError):
+            body = None
+        if not isinstance(body, dict):
+            self.ctl_rejected += 1
+            return
+        if what == "start":
+            t = body.get("start_ns")
+            if self.start_ns is not None:
+                return
+            if type(t) is not int or abs(t - now_ns()) > 60_000_000_000:
+                self.ctl_rejected += 1
+                return
+            self.start_ns = t
             self.start_event.set()
+        elif what == "gone":
+            self._mark_gone(body.get("peer"))
         elif what == "stop":
             self.stop_requested = True
             self.start_event.set()
@@ -196,6 +231,8 @@ class Peer:
                 self.orchestrator_gone = True
                 self.stop_requested = True
                 self.start_event.set()
+            elif who.isdigit() and self.phase == "running":
+                self._mark_gone(int(who))      # its session ended mid-run: it is dead
         self.wake.set()
 
     def _on_trace_query(self, query) -> None:
@@ -210,7 +247,8 @@ class Peer:
         if self.args.config:
             from orchestrator.config import load, resolved   # a peer started by hand with a YAML file
             return resolved(load(self.args.config, self.args.overrides))
-        deadline = time.monotonic() + self.args.join_timeout
+        limit = self.args.config_timeout if self.args.config_timeout is not None else self.args.join_timeout
+        deadline = time.monotonic() + limit
         while time.monotonic() < deadline:
             raw = query_one(self.session, keys.config(self.run_id), timeout_s=1.0)
             if raw is not None:
@@ -218,17 +256,30 @@ class Peer:
             if self.stop_requested:
                 break
             time.sleep(0.1)
-        raise RuntimeError(f"no config from the orchestrator at {keys.config(self.run_id)} "
-                           f"within {self.args.join_timeout:g} s (is --connect right?)")
+        raise RuntimeError(f"cannot reach the orchestrator: no config at {keys.config(self.run_id)} "
+                           f"within {limit:g} s via {self.connect} (is --connect right?)")
 
-    def setup(self) -> None:
+    def session_args(self) -> tuple[dict, list[str], list[str]]:
+        """(zenoh section, listen, connect) of this peer's session: listen defaults to one
+        ``tcp/127.0.0.1:<free port>``, multicast scouting stays off unless the section asks."""
         listen = self.args.listen or [loopback_endpoint(free_port())]
         # The session starts before the config is fetched, so the zenoh section (mode,
         # extra connect endpoints, raw options) comes on the command line: --zenoh JSON.
         zenoh_cfg = json.loads(self.args.zenoh) if self.args.zenoh else {}
         if self.args.mode:
             zenoh_cfg["mode"] = self.args.mode
-        self.session = open_session(zenoh_cfg, listen=listen, connect=self.args.connect)
+        connect = list(self.args.connect)
+        if self.fault.get("unreachable"):     # fault injection: a wrong orchestrator endpoint
+            connect, zenoh_cfg = [loopback_endpoint(free_port())], {**zenoh_cfg, "connect": []}
+        return zenoh_cfg, listen, connect
+
+    def setup(self) -> None:
+        zenoh_cfg, listen, self.connect = self.session_args()
+        try:
+            self.session = open_session(zenoh_cfg, listen=listen, connect=self.connect)
+        except Exception as exc:
+            raise RuntimeError(f"cannot open the Zenoh session (listen {listen}, connect {self.connect}): "
+                               f"{exc} (is the port taken?)") from None
         self.alive_sub = self.session.liveliness().declare_subscriber(keys.alive(self.run_id), self._on_alive, history=True)
         self.ctl_sub = self.session.declare_subscriber(keys.control(self.run_id), self._on_control)
         self.cfg = cfg = self._fetch_config()
@@ -242,7 +293,7 @@ class Peer:
         self.init = init = initial_state(cfg, self.index)
         self.state = SiteState(*init)
         self.rec = Recorder(self.n_steps, n, self.index, init)
-        self.period_ns = int(round(1e9 / float(cfg["rate_hz"])))
+        self.period_ns = _period_ns(cfg["rate_hz"])
         if self.clock_kind == "lockstep":
             self._make_inbox(None)
         import zenoh
@@ -255,6 +306,7 @@ class Peer:
                                                          allowed_origin=zenoh.Locality.REMOTE)
         self.pub = state_publisher(self.session, keys.svo_state(self.run_id, self.index))
         self.status_pub = control_publisher(self.session, keys.status(self.run_id, self.index))
+        self.rows_pub = control_publisher(self.session, keys.rows(self.run_id, self.index))
         self.trace_q = self.session.declare_queryable(keys.trace(self.run_id, self.index), self._on_trace_query)
         self.token = self.session.liveliness().declare_token(keys.alive(self.run_id, self.index))
 
@@ -266,8 +318,27 @@ class Peer:
     def status(self, **extra) -> None:
         body = {"index": self.index, "phase": self.phase, "pid": os.getpid(), "step": self.rec.steps_done,
                 "n_steps": self.n_steps, "misses": self._clock.misses if self._clock else 0,
-                "sent": self.sent, "received": self.received, "seen": self._peers_seen(), **extra}
+                "sent": self.sent, "received": self.received, "seen": self._peers_seen(),
+                "gone": sorted(self.gone_peers), **extra}
         self.status_pub.put(json.dumps(body).encode())
+
+    def stream_rows(self) -> None:
+        """Publish the rows recorded since the last call on ``rows/<i>`` (msgpack
+        {"index", "from", "arrays"}), so the orchestrator keeps this peer's trace up to the
+        last chunk even if the process dies. Called from the loop thread at the ~10 Hz status
+        ticks (no extra thread competing for the GIL); rows 0 … steps_done are complete."""
+        try:
+            rec = self.rec
+            end = rec.steps_done + 1
+            start = self._rows_sent
+            while start < end:
+                stop = min(end, start + ROWS_CHUNK)
+                arrays = {name: getattr(rec, name)[start:stop] for name in STREAM_FIELDS}
+                self.rows_pub.put(msgpack.packb({"index": self.index, "from": start, "arrays": pack_arrays(arrays)}))
+                start = stop
+            self._rows_sent = end
+        except Exception:   # noqa: BLE001 — streaming must never cost the run
+            pass
 
     _clock: RealtimeClock | None = None
 
@@ -299,6 +370,8 @@ class Peer:
     def _update(self, k: int, t: int, now: int | None) -> None:
         """Update producing state k: newest usable neighbour states, one step, publish, record."""
         rec = self.rec
+        if k == self.fault.get("raise_at"):
+            raise RuntimeError(f"injected fault at step {k}")
         steps, xs, vs = self.inbox.take(k, now)
         s, f = step(self.params, self.state, neighbour_mean(xs), neighbour_mean(vs), self.integrator)
         self.state = s
@@ -323,8 +396,7 @@ class Peer:
         start, period = clock.start_ns, clock.period_ns
         for k in range(1, self.n_steps + 1):
             t = clock.wait(k)
-            # 1 µs before the deadline: Inbox compares with start_ns + k·T in float (256 ns grain at 1.7e18)
-            self._drain(min(t, start + k * period - 1000))
+            self._drain(min(t, start + k * period))      # integer ns, as the Inbox's deadlines
             self._update(k, t, None)
             rec.work_ns[k] = now_ns() - t
             if k % status_every == 0:
@@ -332,10 +404,11 @@ class Peer:
                     break
                 lat = clock.lateness_ns[max(1, k - status_every + 1):k + 1]
                 self.status(late_us_max=float(lat.max()) / 1000.0)
+                self.stream_rows()
             elif self.stop_requested:
                 break
         time.sleep(0.1)             # the neighbours' last states are on their way: count them too,
-        self._drain(min(now_ns(), start + (rec.steps_done + 1) * period - 1000))   # as arrived by the next tick
+        self._drain(min(now_ns(), start + (rec.steps_done + 1) * period))   # as arrived by the next tick
         self.lateness_ns = clock.lateness_ns[1:rec.steps_done + 1]
 
     def run_lockstep(self) -> None:
@@ -347,6 +420,7 @@ class Peer:
                 if self.stop_requested or self._orphaned():
                     break
                 self.status()
+                self.stream_rows()
             if self.stop_requested or self._orphaned():
                 break
             t = now_ns()
@@ -355,6 +429,7 @@ class Peer:
             if (k & 63) == 0 and time.monotonic() - t_status > 0.1:
                 t_status = time.monotonic()
                 self.status()
+                self.stream_rows()
         self.lateness_ns = np.zeros(0, dtype=np.int64)
 
     # ------------------------------------------------------------ results
@@ -367,7 +442,8 @@ class Peer:
                  "messages_sent": self.sent, "messages_received": self.received,
                  "sched": getattr(self, "sched_policy", "other"),
                  "wall_s": wall_s, "interrupted": self.rec.steps_done < self.n_steps,
-                 "orphaned": self.orchestrator_gone, "error": self.error}
+                 "orphaned": self.orchestrator_gone, "error": self.error,
+                 "gone": sorted(self.gone_peers), "ctl_rejected": self.ctl_rejected}
         try:
             links = self.inbox.link_stats()
         except Exception as exc:   # the stats must never cost the trace
@@ -398,8 +474,18 @@ class Peer:
                 self.run_lockstep()
             else:
                 self.run_realtime()
+        except BaseException as exc:     # an error in the loop, or SIGTERM: say so, keep the rows
+            self.phase = "failed"
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.stream_rows()
+            try:
+                self.status(error=self.error)
+            except Exception:
+                pass
+            raise
         finally:
             gc.enable()
+        self.stream_rows()
         wall_s = time.monotonic() - t_wall
         self.phase = "done" if self.rec.steps_done == self.n_steps else "stopped"
         self.result = self.pack_result(wall_s)
@@ -431,10 +517,6 @@ def _msgpack_default(obj):
     raise TypeError(f"not serialisable: {type(obj).__name__}")
 
 
-def encode_state(*a):   # bound at import time below, from network.codec
-    raise RuntimeError("network.codec is missing")
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="peer", description="One user site of a haptic-coop run (see README).")
     p.add_argument("--run-id", required=True, help="the run's id, as printed by `orchestrator run`")
@@ -449,8 +531,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], help="with --config: key.path=value")
     p.add_argument("--parent-pid", type=int, help="exit when this process (the launcher) dies")
     p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for config and start")
+    p.add_argument("--config-timeout", type=float, default=None,
+                   help="seconds to wait for the orchestrator's config (default: --join-timeout)")
+    p.add_argument("--fault", help=argparse.SUPPRESS)    # tests: raise_at:K, unreachable
     p.add_argument("--linger", type=float, default=120.0, help="seconds to serve the trace after the run")
     return p
+
+
+def _parse_fault(spec: str | None) -> dict:
+    """Fault injection for the tests: ``raise_at:K`` (an exception in the loop at update K),
+    ``unreachable`` (connect to a dead endpoint instead of the orchestrator's); comma-separated."""
+    out: dict = {}
+    for part in (spec or "").split(","):
+        name, _, value = part.strip().partition(":")
+        if name == "raise_at":
+            out[name] = int(value)
+        elif name == "unreachable":
+            out[name] = True
+        elif name:
+            raise ValueError(f"unknown --fault {name!r}")
+    return out
 
 
 def _terminate(signum, frame):
@@ -468,9 +568,6 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     # SIGTERM (launcher's kill, PDEATHSIG) → orderly stop through KeyboardInterrupt-like path.
     signal.signal(signal.SIGTERM, _terminate)
-    global encode_state
-    from network.codec import encode_state as _enc
-    encode_state = _enc
     peer = Peer(args)
     try:
         return peer.run()

@@ -6,14 +6,20 @@ until all report ready (a timeout names the ones that never came); start them to
 show progress until every peer is done; fetch every trace over its queryable; write
 summary.json, trace.npz/.csv, timing.npz and the figures into the output folder.
 
-Ctrl-C (or SIGTERM/SIGHUP) stops the peers, still collects and writes what they recorded,
-marks the summary ``interrupted`` and exits with 130. No peer outlives the orchestrator.
+A peer that dies mid-run (killed, or an error in its loop) is noticed within ~0.1 s (its
+process's exit, its liveliness token, or its ``failed`` status); the others are told on
+``ctl/gone`` and finish; its trace is kept up to the last chunk it streamed on ``rows/<i>``;
+exit status 3. Ctrl-C (or SIGTERM/SIGHUP) stops the peers, still collects and writes what
+they recorded (within ~1.5 s), marks the summary ``interrupted`` and exits with 130. No peer
+outlives the orchestrator. Exit statuses: EXIT_* below and README, "Lifecycle and exit statuses".
 """
 from __future__ import annotations
 
 import json
 import os
 import re
+import secrets
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -25,12 +31,20 @@ import numpy as np
 from network.transport import free_port, loopback_endpoint
 from orchestrator import summary as summary_mod
 from orchestrator.collect import PeerResult, RunLink, assemble
-from orchestrator.launch import PeerGroup, install_signal_handlers
+from orchestrator.launch import PeerGroup, ignore_interrupts, install_signal_handlers
 from orchestrator.reference import Trace
 
 from .common import load_config, print_json
 
-EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+# Exit statuses of `orchestrator run` (README, "Lifecycle and exit statuses").
+EXIT_OK = 0              # every peer finished every step
+EXIT_FAILED = 1          # the run could not be made: a peer never started / joined, a stall, no trace
+EXIT_USAGE = 2           # bad input: config, override, option (nothing started)
+EXIT_PEER_FAILED = 3     # a peer died during the run; the survivors finished, summary marks it failed
+EXIT_INTERRUPTED = 130   # Ctrl-C / SIGTERM / SIGHUP: peers stopped, what was collected is written
+
+DETECT_POLL_S = 0.05     # how often the orchestrator checks its peers during the run
+CONFIG_TIMEOUT_S = 6.0   # a launched peer that cannot reach the orchestrator gives up after this
 
 
 class RunError(RuntimeError):
@@ -50,7 +64,8 @@ class RunResult:
 
 def new_run_id(cfg: dict) -> str:
     name = re.sub(r"[^A-Za-z0-9_-]", "_", str(cfg.get("name", "run")))[:32]
-    return f"{time.strftime('%Y%m%d-%H%M%S')}-{name}-{os.getpid()}"
+    # pid + random suffix: two runs started in one second (even from one process) never share an id
+    return f"{time.strftime('%Y%m%d-%H%M%S')}-{name}-{os.getpid()}-{secrets.token_hex(3)}"
 
 
 def _peer_connect(listen: list[str]) -> list[str]:
@@ -87,23 +102,57 @@ class _Progress:
             self.bar.stop()
 
 
+def _exit_how(rc: int | None, status: dict | None) -> str:
+    if rc is None:
+        how = "liveliness lost (process not ours, or still ending)"
+    elif rc < 0:
+        try:
+            how = f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            how = f"killed by signal {-rc}"
+    else:
+        how = f"exited with status {rc}"
+    err = (status or {}).get("error")
+    return f"{how}: {err}" if err else how
+
+
+def _session_error(exc: Exception, listen: list[str]) -> str:
+    return f"orchestrator: cannot open its Zenoh session listening on {listen}: {exc} (is the port taken?)"
+
+
 def execute(cfg: dict, *, run_id: str | None = None, log_dir: Path | None = None, progress: bool = False,
-            join_timeout_s: float = 30.0, external: Sequence[int] = (), announce=None) -> RunResult:
+            join_timeout_s: float = 30.0, external: Sequence[int] = (), announce=None,
+            peer_args: dict[int, Sequence[str]] | None = None, on_started=None) -> RunResult:
     """Run one distributed experiment from a resolved config; never leaves a peer behind.
 
     ``external``: indices of peers started by hand (not launched here); ``announce(text)``
-    is told how to start them.
+    is told how to start them. ``peer_args``: extra command-line arguments per launched
+    peer (tests: fault injection). ``on_started(group, link)``: called once the peers were
+    told to start (tests and the fault benchmark kill a peer from there).
+
+    A peer that dies during the run does not end it: the others are told (``ctl/gone``),
+    finish, and the summary marks it failed (``failed_peers``, per peer ``failed``,
+    ``exit``, ``exit_how``, ``last_step``), ``error`` says which, ``exit_status`` is 3.
     """
     run_id = run_id or new_run_id(cfg)
     n = len(cfg["users"])
     n_steps = int(round(float(cfg["duration_s"]) * float(cfg["rate_hz"])))
     zc = cfg.get("zenoh") or {}
     listen = list(zc.get("listen") or [loopback_endpoint(free_port())])
-    link = RunLink(run_id, cfg, listen)
-    group = PeerGroup(run_id, n, _peer_connect(listen), zc, log_dir, external=external)
+    try:
+        link = RunLink(run_id, cfg, listen)
+    except Exception as exc:  # noqa: BLE001 — zenoh raises its own ZError
+        err = _session_error(exc, listen)
+        return RunResult({"run_id": run_id, "config": cfg, "clock": cfg.get("clock"), "n_users": n, "steps": 0,
+                          "wall_s": 0.0, "stable": False, "interrupted": False, "error": err, "failed_peers": [],
+                          "exit_status": EXIT_FAILED, "peers": [{"index": i, "exit": None} for i in range(n)],
+                          "links": []}, None, [])
+    per_peer = {i: ["--config-timeout", f"{CONFIG_TIMEOUT_S:g}", *(peer_args or {}).get(i, ())] for i in range(n)}
+    group = PeerGroup(run_id, n, _peer_connect(listen), zc, log_dir, external=external, per_peer=per_peer)
     interrupted, error, started = False, None, False
+    failed: dict[int, dict] = {}
     results: list[PeerResult | None] = []
-    wall_s = 0.0
+    wall_s, t0 = 0.0, time.monotonic()
     bar = _Progress(progress, n_steps, cfg.get("clock", "realtime"))
     try:
         try:
@@ -115,7 +164,8 @@ def execute(cfg: dict, *, run_id: str | None = None, log_dir: Path | None = None
 
             def launched_exit() -> str | None:
                 for i, rc in group.exited().items():
-                    return f"peer {i} exited with status {rc} before the start: {group.log_tail(i) or 'no output'}"
+                    return (f"peer {i} did not start: {_exit_how(rc, link.status.get(i))}; "
+                            f"its log: {group.log_tail(i) or 'no output'}")
                 return None
 
             try:
@@ -135,63 +185,120 @@ def execute(cfg: dict, *, run_id: str | None = None, log_dir: Path | None = None
             t0 = time.monotonic()
             link.start()
             started = True
-            _wait_done(link, group, n, cfg, bar)
+            if on_started is not None:
+                on_started(group, link)
+            _wait_done(link, group, n, cfg, bar, failed)
             wall_s = time.monotonic() - t0
         except KeyboardInterrupt:
             interrupted = True
         except RunError as exc:
             error = str(exc)
         finally:
-            bar.close()
-            if started and not wall_s:
-                wall_s = time.monotonic() - t0
-            if interrupted or error:
-                link.stop()
-            if started:
-                results = link.fetch_all(timeout_s=5.0 if (interrupted or error) else 15.0)
-            link.exit()
-            group.wait(3.0)
+            with ignore_interrupts():        # a second Ctrl-C / SIGTERM must not cut the clean-up short
+                bar.close()
+                if started and not wall_s:
+                    wall_s = time.monotonic() - t0
+                if interrupted or error:
+                    link.stop()
+                if started:
+                    # Interrupted: at most ~1.2 s for the traces (the peers stop within ~0.1 s and
+                    # serve them at once), so every peer is gone within 2 s of the signal.
+                    deadline = time.monotonic() + (1.2 if interrupted else 5.0 if error else 15.0)
+                    results = link.fetch_all(timeout_s=15.0, skip=set(failed), deadline=deadline)
+                    for i in range(n):
+                        if results[i] is None:     # dead, or no answer: its rows as streamed
+                            results[i] = link.streamed_result(i, {"failed": i in failed,
+                                                                  "interrupted": interrupted})
+                link.exit()
+                group.wait(0.5 if interrupted else 3.0)
+                group.kill(grace_s=0.5 if interrupted else 2.0)
     finally:
         group.kill()
         link.close()
+    exit_codes = group.exit_codes()
+    for i, f in failed.items():
+        if f.get("exit") is None and i not in set(external):
+            f["exit"] = exit_codes.get(i)
+            f["exit_how"] = _exit_how(f["exit"], link.status.get(i))
+        if results and results[i] is not None:
+            f["steps_collected"] = len(results[i].arrays["x_copy"]) - 1
+            f["last_step"] = max(f["last_step"], f["steps_collected"])
+        else:
+            f["steps_collected"] = -1
+    if failed and not error and not interrupted:
+        error = "; ".join(f"peer {i} failed at step {f['last_step']} ({f['exit_how']})" for i, f in sorted(failed.items()))
     if started:
-        trace, steps = assemble(cfg, results)
+        trace, steps = assemble(cfg, results, set(failed))
     else:
         trace, steps = None, 0
     missing_traces = [i for i, r in enumerate(results) if r is None]
     if started and missing_traces and not error:
         error = f"no trace from peers {missing_traces}"
-    summary = summary_mod.build(cfg, trace, steps, results if results else [None] * n, group.exit_codes(),
-                                wall_s, run_id, interrupted=interrupted, error=error) if trace is not None else \
+    exit_status = (EXIT_INTERRUPTED if interrupted else EXIT_PEER_FAILED if failed else
+                   EXIT_FAILED if error else EXIT_OK)
+    summary = summary_mod.build(cfg, trace, steps, results if results else [None] * n, exit_codes,
+                                wall_s, run_id, interrupted=interrupted, error=error, failed=failed) if trace is not None else \
         {"run_id": run_id, "config": cfg, "clock": cfg.get("clock"), "n_users": n, "steps": 0, "wall_s": wall_s,
-         "stable": False, "interrupted": interrupted, "error": error,
-         "peers": [{"index": i, "exit": rc} for i, rc in group.exit_codes().items()], "links": []}
+         "stable": False, "interrupted": interrupted, "error": error, "failed_peers": sorted(failed),
+         "peers": [{"index": i, "exit": rc} for i, rc in exit_codes.items()], "links": []}
+    summary["exit_status"] = exit_status
+    summary["pids"] = {str(p.index): p.pid for p in group.peers if p.pid}
+    if link.rejected:
+        summary["orchestrator_rejected"] = dict(link.rejected)
     return RunResult(summary, trace, results)
 
 
-def _wait_done(link: RunLink, group: PeerGroup, n: int, cfg: dict, bar: _Progress) -> None:
-    """Until every peer reports done; RunError if one dies or the run stalls."""
+def _wait_done(link: RunLink, group: PeerGroup, n: int, cfg: dict, bar: _Progress, failed: dict[int, dict]) -> None:
+    """Until every surviving peer reports done. A peer that dies (its process exits, its
+    liveliness token goes, or it reports ``failed``) is recorded in ``failed`` within
+    ~DETECT_POLL_S and announced to the others (``ctl/gone``), who finish without it.
+    RunError if a survivor stops early or the run stalls."""
+    from peer.clock import now_ns
     duration = float(cfg["duration_s"])
     clock = cfg.get("clock", "realtime")
     stall_s = 20.0
     deadline = time.monotonic() + (duration + 15.0 if clock == "realtime" else float("inf"))
     last_total, last_change = -1, time.monotonic()
+    external = {p.index for p in group.peers if p.external}
+
+    def fail(i: int, rc: int | None, statuses: dict) -> None:
+        st = statuses.get(i, {})
+        streamed = link.streamed(i)
+        collected = len(streamed["x_copy"]) - 1 if streamed is not None else -1
+        last = max(int(st.get("step", 0) or 0), collected)
+        failed[i] = {"exit": rc, "exit_how": _exit_how(rc, st), "last_step": last,
+                     "detected_at_ns": now_ns(), "phase": st.get("phase")}
+        link.gone(i, last)
+
     while True:
         with link.changed:
-            link.changed.wait(0.1)
+            link.changed.wait(DETECT_POLL_S)
             statuses = dict(link.status)
+            present = set(link.present)
         bar.update(statuses, n)
         phases = [statuses.get(i, {}).get("phase") for i in range(n)]
-        if all(p in ("done", "stopped") for p in phases):
-            if any(p == "stopped" for p in phases):
-                raise RunError(f"peers {[i for i, p in enumerate(phases) if p == 'stopped']} stopped early")
+        exited = group.exited()
+        for i in range(n):
+            if i in failed or phases[i] == "done":
+                continue
+            if i in exited:
+                fail(i, exited[i], statuses)
+            elif phases[i] == "failed" or i not in present:
+                rc = None
+                if i not in external:      # give its exit status a moment to show
+                    p = group.peers[i].popen
+                    try:
+                        rc = p.wait(0.3) if p is not None else None
+                    except Exception:   # noqa: BLE001 — TimeoutExpired: it lingers; it will be killed
+                        rc = None
+                fail(i, rc, statuses)
+        alive = [i for i in range(n) if i not in failed]
+        if all(phases[i] in ("done", "stopped") for i in alive):
+            stopped = [i for i in alive if phases[i] == "stopped"]
+            if stopped:
+                raise RunError(f"peers {stopped} stopped early")
             return
-        for i, rc in group.exited().items():
-            raise RunError(f"peer {i} exited with status {rc} during the run: {group.log_tail(i) or 'no output'}")
-        gone = [i for i in range(n) if i not in link.present and phases[i] not in ("done",)]
-        if gone:
-            raise RunError(f"peers {gone} went away during the run (liveliness lost)")
-        total = sum(int(statuses.get(i, {}).get("step", 0)) for i in range(n))
+        total = sum(int(statuses.get(i, {}).get("step", 0)) for i in alive)
         now = time.monotonic()
         if total != last_total:
             last_total, last_change = total, now
@@ -332,11 +439,10 @@ def command(args) -> int:
     res = execute(cfg, run_id=run_id, log_dir=out / "logs", progress=not args.json and sys.stderr.isatty(),
                   join_timeout_s=300.0 if external else 30.0,
                   external=external, announce=lambda text: print(text, file=sys.stderr))
-    write_outputs(out, res, plots=not getattr(args, "no_plots", False))
+    with ignore_interrupts():
+        write_outputs(out, res, plots=not getattr(args, "no_plots", False) and not res.summary.get("interrupted"))
     if args.json:
         print_json(res.summary)
     else:
         print_table(res.summary, out)
-    if res.summary.get("interrupted"):
-        return EXIT_INTERRUPTED
-    return EXIT_OK if not res.summary.get("error") else EXIT_FAILED
+    return int(res.summary.get("exit_status", EXIT_OK if not res.summary.get("error") else EXIT_FAILED))
