@@ -466,6 +466,8 @@ class Peer:
             return EXIT_ORPHANED if self._orphaned() else EXIT_ERROR
         self.phase = "running"
         self.status()
+        print(f"peer {self.index}: running ({self.clock_kind}, {self.n_steps} steps)", flush=True)
+        self.stream_rows()          # row 0 (the initial state): even a peer killed at once has a trace
         gc.collect()
         gc.disable()
         t_wall = time.monotonic()

@@ -102,6 +102,12 @@ class _Progress:
             self.bar.stop()
 
 
+def orchestrator_listen(cfg: dict) -> list[str]:
+    """The orchestrator's listen endpoints: the config's ``zenoh.listen`` if given, else one
+    ``tcp/127.0.0.1:<free port>`` (nothing beyond the loopback unless asked for)."""
+    return list((cfg.get("zenoh") or {}).get("listen") or [loopback_endpoint(free_port())])
+
+
 def _exit_how(rc: int | None, status: dict | None) -> str:
     if rc is None:
         how = "liveliness lost (process not ours, or still ending)"
@@ -138,7 +144,7 @@ def execute(cfg: dict, *, run_id: str | None = None, log_dir: Path | None = None
     n = len(cfg["users"])
     n_steps = int(round(float(cfg["duration_s"]) * float(cfg["rate_hz"])))
     zc = cfg.get("zenoh") or {}
-    listen = list(zc.get("listen") or [loopback_endpoint(free_port())])
+    listen = orchestrator_listen(cfg)
     try:
         link = RunLink(run_id, cfg, listen)
     except Exception as exc:  # noqa: BLE001 — zenoh raises its own ZError
