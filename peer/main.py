@@ -193,7 +193,7 @@ class Peer:
         # garbage on ctl/* can neither crash nor start, stop or confuse a peer.
         what = str(sample.key_expr).rsplit("/", 1)[-1]
         try:
-            body = json.loads(sample.payload.to_bytes() or b"{}")
+            body = json.loads(sample.payload.to_bytes())      # the orchestrator always sends an object
         except (ValueError, UnicodeDecodeError):
             body = None
         if not isinstance(body, dict):

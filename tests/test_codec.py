@@ -107,3 +107,22 @@ def test_encode_is_cheap_and_accepts_numpy_scalars():
         encode_state("run-id", 3, k, 0.1, 0.2, 1_700_000_000_000_000_000)
     per_us = (time.perf_counter() - t0) / n * 1e6
     assert per_us < 20, per_us                # ~1 µs; slack for shared cores
+
+
+@settings(max_examples=200)
+@given(st.one_of(st.none(), st.integers(), st.floats(), st.text(max_size=20), st.lists(st.integers(), max_size=3),
+                 st.binary(max_size=300).map(bytearray), st.binary(max_size=300).map(memoryview)))
+def test_any_python_object_raises_only_codec_error(obj):
+    """Issue 6, item 7: not only bytes: whatever a transport (or a bug) hands decode_state."""
+    _check(obj)
+
+
+@given(run_ids, st.integers(0, 2**31 - 1), st.integers(0, 2**62), finite, finite, st.integers(0, 2**64 - 1),
+       st.data())
+def test_truncated_and_extended_messages(run_id, sender, step, x, v, t_ns, data):
+    good = encode_state(run_id, sender, step, x, v, t_ns)
+    cut = data.draw(st.integers(0, len(good) - 1))
+    with pytest.raises(CodecError):
+        decode_state(good[:cut])
+    with pytest.raises(CodecError):
+        decode_state(good + data.draw(st.binary(min_size=1, max_size=8)))

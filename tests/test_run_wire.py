@@ -1,0 +1,169 @@
+"""Issue 6, items 5, 6 and 8 with real peer processes: garbage on the wire is counted and never
+used, two runs at once see nothing of each other, and nothing listens beyond 127.0.0.1."""
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import sys
+import threading
+
+import msgpack
+import numpy as np
+import psutil
+import pytest
+
+from _runhelp import CONFIGS, assert_no_peer_left, config
+from network import keys
+from network.codec import encode_state
+from network.transport import open_session, session_config
+from orchestrator.commands.run import execute, orchestrator_listen
+from orchestrator.reference import simulate
+
+pytestmark = pytest.mark.processes
+
+ROOT = os.path.dirname(CONFIGS)
+
+
+def _garbage(run_id: str, rnd: random.Random) -> list[tuple[str, bytes]]:
+    good = encode_state(run_id, 0, 5, 0.01, 0.0, 123)
+    nan = msgpack.packb([1, run_id, 0, 6, float("nan"), 0.0, 1])
+    out = []
+    for i in (0, 1, 2, 9):
+        k = keys.svo_state(run_id, i)
+        out += [(k, rnd.randbytes(rnd.randrange(0, 300))),
+                (k, good[:rnd.randrange(1, len(good))]),                        # truncated msgpack
+                (k, msgpack.packb([1, run_id, "0", 5, 0.01, 0.0, 1])),          # wrong types
+                (k, msgpack.packb([1, run_id, 0, 5, 1, 0, 1])),
+                (k, msgpack.packb([True, run_id, 0, 5, 0.01, 0.0, 1])),
+                (k, msgpack.packb({"x": 1})), (k, nan), (k, good + b"\x00"),
+                (k, encode_state("some-other-run", i % 3, 7, 0.5, 0.0, 1)),      # another run's
+                (k, encode_state(run_id, 7, 7, 0.5, 0.0, 1)),                    # no such sender
+                (k, b"")]
+    for what in ("start", "stop", "exit", "gone", "nonsense"):
+        k = keys.control(run_id, what)
+        out += [(k, rnd.randbytes(rnd.randrange(1, 64)) + b"\xff"), (k, b"[1, 2]"), (k, b'"x"'), (k, b"")]
+    out += [(keys.control(run_id, "gone"), b'{"peer": "1"}'), (keys.control(run_id, "gone"), b'{"peer": 99}'),
+            (keys.control(run_id, "start"), b'{"start_ns": "soon"}')]
+    for i in (0, 1, 7):
+        out += [(keys.status(run_id, i), rnd.randbytes(20)), (keys.status(run_id, i), b'{"index": "0"}'),
+                (keys.status(run_id, i), b'{"index": 0, "phase": "done"}' if i == 7 else b"[]"),
+                (keys.rows(run_id, i), rnd.randbytes(50)), (keys.rows(run_id, i), msgpack.packb({"index": i}))]
+    return out
+
+
+def test_garbage_on_the_run_keys_is_counted_and_never_used():
+    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=2.0", "network.delay_ms=2",
+                 "network.jitter_ms=1", "network.loss=5", "network.seed=5")
+    stop = threading.Event()
+    sent = [0]
+
+    def rogue(run_id: str, endpoints: list[str]) -> None:
+        rnd = random.Random(1)
+        sess = open_session({}, listen=[], connect=endpoints)
+        try:
+            pubs = {}
+            while not stop.is_set():
+                for key, payload in _garbage(run_id, rnd):
+                    pub = pubs.get(key) or pubs.setdefault(key, sess.declare_publisher(key))
+                    pub.put(payload)
+                    sent[0] += 1
+                stop.wait(0.01)
+        finally:
+            sess.close()
+
+    threads = []
+
+    def on_started(group, link):
+        t = threading.Thread(target=rogue, args=(link.run_id, list(link.listen)), daemon=True)
+        t.start()
+        threads.append(t)
+
+    try:
+        res = execute(cfg, on_started=on_started)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(10)
+    s = res.summary
+    assert s["error"] is None and s["exit_status"] == 0, s["error"]
+    assert sent[0] > 1000
+    assert s["steps"] == 2000 and s["reference_max_error_m"] == 0.0 and s["used_step_differences"] == 0
+    ref = simulate(cfg)
+    assert np.array_equal(res.trace.x_copy, ref.x_copy)
+    # every peer counted garbage of several kinds, and the orchestrator its share
+    for i in range(3):
+        rej = s["rejected"].get(str(i), {})
+        assert sum(rej.values()) > 0, s["rejected"]
+        assert {"foreign_run", "wrong_type"} <= set(rej), rej
+    assert sum(s.get("orchestrator_rejected", {}).values()) > 0
+    assert_no_peer_left(s)
+
+
+def test_two_runs_at_once_see_nothing_of_each_other(tmp_path):
+    runs = [("three_users_avg.yaml", ["network.delay_ms=3", "network.loss=10", "network.seed=2"]),
+            ("three_users_trad.yaml", ["network.delay_ms=1", "network.jitter_ms=3", "network.seed=9"])]
+    procs = []
+    for k, (name, sets) in enumerate(runs):
+        argv = [sys.executable, "-m", "orchestrator.cli", "run", f"{CONFIGS}/{name}", "--clock", "lockstep",
+                "--out", str(tmp_path / f"r{k}"), "--no-plots", "--json", "--set", "duration_s=1.5"]
+        for o in sets:
+            argv += ["--set", o]
+        procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT))
+    outs = [p.communicate(timeout=240) for p in procs]
+    summaries = []
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err.decode()[-2000:]
+        summaries.append(json.loads(out))
+    a, b = summaries
+    assert a["run_id"] != b["run_id"]
+    pa, pb = (set(s["pids"].values()) for s in (a, b))
+    assert not pa & pb
+    for k, ((name, sets), s) in enumerate(zip(runs, summaries)):
+        cfg = config(name, "clock=lockstep", "duration_s=1.5", *sets)
+        x = np.load(tmp_path / f"r{k}" / "trace.npz")["x_copy"]
+        assert np.array_equal(x, simulate(cfg).x_copy)            # what the same run alone gives (= reference)
+        assert not any("foreign_run" in r for r in s["rejected"].values()), s["rejected"]
+        assert_no_peer_left(s)
+
+
+def _listen_endpoints(conf) -> list[str]:
+    return json.loads(conf.get_json("listen/endpoints"))
+
+
+def test_default_session_configs_listen_on_loopback_only():
+    from peer.main import Peer, build_parser
+    peer = Peer(build_parser().parse_args(["--run-id", "r1", "--index", "0", "--connect", "tcp/127.0.0.1:7447"]))
+    zc, listen, connect = peer.session_args()
+    conf = session_config(zc, listen=listen, connect=connect)
+    assert _listen_endpoints(conf) and all(e.startswith("tcp/127.0.0.1:") for e in _listen_endpoints(conf))
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    cfg = config("three_users_avg.yaml")
+    conf = session_config(cfg.get("zenoh"), listen=orchestrator_listen(cfg))
+    assert _listen_endpoints(conf) and all(e.startswith("tcp/127.0.0.1:") for e in _listen_endpoints(conf))
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+
+
+def test_running_peers_listen_only_on_loopback():
+    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=1.0")
+    seen: dict[int, list] = {}
+
+    def on_started(group, link):
+        for p in group.peers:
+            conns = psutil.Process(p.pid).net_connections(kind="inet")
+            seen[p.index] = [(c.type, c.laddr, c.status) for c in conns]
+        seen[-1] = [(c.type, c.laddr, c.status) for c in psutil.Process().net_connections(kind="inet")
+                    if c.status == psutil.CONN_LISTEN]
+
+    res = execute(cfg, on_started=on_started)
+    assert res.summary["error"] is None
+    assert len(seen) == 4
+    import socket
+    for who, conns in seen.items():
+        listening = [c for c in conns if c[2] == psutil.CONN_LISTEN]
+        if who >= 0:
+            assert listening, who
+        for typ, laddr, status in conns:
+            if status == psutil.CONN_LISTEN or typ == socket.SOCK_DGRAM:
+                assert laddr.ip in ("127.0.0.1", "::1"), (who, typ, laddr, status)
