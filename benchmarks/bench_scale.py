@@ -1,7 +1,7 @@
 """Scaling with N real peer processes: the heavy runs of issue 5 (not CI).
 
     .venv/bin/python benchmarks/bench_scale.py scale        [--n 2,3,4,8,16]          # table + lockstep ±2 % confirms
-    .venv/bin/python benchmarks/bench_scale.py capacity     [--n 2,3,4,6,8,12,16] [--duration 3] --label first
+    .venv/bin/python benchmarks/bench_scale.py capacity     [--n 2,3,4,6,8,12,16] [--duration 3] --label first [--append]
     .venv/bin/python benchmarks/bench_scale.py distributed                            # N = 3 boundaries, real peers
     .venv/bin/python benchmarks/bench_scale.py sweep                                  # delay 1 … 20 ms, eigen
     .venv/bin/python benchmarks/bench_scale.py figures                                # realtime.png from every capacity_*.json
@@ -75,7 +75,10 @@ def bench_capacity(args) -> None:
             _say(f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} %, p99 {r['lateness_us_p99_max']} µs, "
                  f"CPU/peer {r['cpu_per_peer']}, sent/s {r['messages_sent_per_s']:.0f}, error {r['error']}")
             out.append(r)
-    _write(f"capacity_{args.label}.json", out)
+    path = RESULTS / f"capacity_{args.label}.json"
+    if args.append and path.exists():
+        out = sorted(json.loads(path.read_text()) + out, key=lambda r: (r["n"], r.get("time", "")))
+    _write(path.name, out)
     bench_figures(args)
 
 
@@ -84,8 +87,23 @@ def bench_figures(args) -> None:
     for p in sorted(RESULTS.glob("capacity_*.json")):
         runs += json.loads(p.read_text())
     if runs:
+        print(capacity_markdown(runs))
         scale_cmd.plot_realtime(runs, RESULTS / "realtime.png", "real peer processes at 1 kHz on this 2-core machine")
         _say(f"wrote {RESULTS / 'realtime.png'}")
+
+
+def capacity_markdown(runs: list[dict]) -> str:
+    """The README's table of capacity runs (one line per run)."""
+    lines = ["| series | N | misses [%] | lateness p99, worst peer [µs] | CPU per peer [% core] | all peers [cores] "
+             "| sent / delivered [msg/s] | load before |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in sorted(runs, key=lambda r: (r.get("series", ""), r["n"], r.get("time", ""))):
+        f = lambda v, spec: "-" if v is None else format(v, spec)   # noqa: E731
+        lines.append(f"| {r.get('series', '')} | {r['n']} | {f(100 * (r['deadline_miss_rate'] or 0), '.2f')} "
+                     f"| {f(r['lateness_us_p99_max'], ',.0f')} | {f(None if r['cpu_per_peer'] is None else 100 * r['cpu_per_peer'], '.1f')} "
+                     f"| {f(r['cpu_peers_total'], '.2f')} | {r['messages_sent_per_s']:,.0f} / {r['messages_delivered_per_s']:,.0f} "
+                     f"| {r['load_avg_1min_before']:.1f} |")
+    return "\n".join(lines)
 
 
 def bench_distributed(args) -> None:
@@ -120,6 +138,7 @@ def main() -> int:
     s.add_argument("--duration", type=float, default=3.0)
     s.add_argument("--repeats", type=int, default=1)
     s.add_argument("--label", default="first")
+    s.add_argument("--append", action="store_true", help="add to capacity_<label>.json instead of replacing it")
     s = sub.add_parser("distributed")
     s.add_argument("--vary", default="svo.mass_kg,coordination.stiffness")
     s.add_argument("--duration", type=float, default=1.0)

@@ -156,10 +156,8 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
 
     c = realtime_config(cfg, n, scheme, duration_s)
     load_before = os.getloadavg()[0]
-    psutil.cpu_percent(None)
     with CpuSampler() as sampler:
         res = execute(c, join_timeout_s=60.0)
-    machine_cpu = psutil.cpu_percent(None) / 100.0 * (psutil.cpu_count() or 1)
     s = res.summary
     peers = s.get("peers") or []
     cpu = []
@@ -187,9 +185,9 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
         "cpu_per_peer": float(np.mean(cpu)) if cpu else None,        # fraction of one core
         "cpu_per_peer_max": float(np.max(cpu)) if cpu else None,
         "cpu_peers_total": float(np.sum(cpu)) if cpu else None,      # cores
-        "machine_cpu_cores": machine_cpu,                            # every process, whole run incl. start-up
         "cores": psutil.cpu_count(),
-        "load_avg_1min_before": load_before,
+        "load_avg_1min_before": load_before,       # the machine is shared: other work's load shows here
+        "load_avg_1min_after": os.getloadavg()[0],
         "messages_sent_per_s": sent / run_s,
         "messages_delivered_per_s": received / run_s,
         "messages_sent_per_wall_s": sent / float(s["wall_s"]) if s.get("wall_s") else None,
