@@ -185,3 +185,16 @@ def test_three_real_peers_bracket_the_boundary(cfg):
     assert above.stable and not below.stable
     assert above.reference_max_error_m <= 1e-12 and below.reference_max_error_m <= 1e-12
     assert above.steps == below.steps == 1000
+
+
+def test_stiffness_cases_cap_and_zero(cfg, monkeypatch):
+    """The two rare cases, forced: no crossing found while stable (cap), and stable only at K_T = 0."""
+    c = scaling.config_for(cfg, 3, "averaged")
+    none = stability.Boundary("coordination.stiffness", "eigen", None, "below", None, 1e-6, 1)
+    monkeypatch.setattr(scaling.stability, "boundary", lambda *a, **k: none)
+    monkeypatch.setattr(scaling.stability, "is_stable", lambda c: True)
+    k, case, _, _ = scaling.stiffness_limit(c)
+    assert (k, case) == (scaling.STIFFNESS_CAP_N_PER_M, "stable_to_cap")
+    monkeypatch.setattr(scaling.stability, "is_stable", lambda c: c["coordination"]["stiffness"] == 0.0)
+    k, case, _, _ = scaling.stiffness_limit(c)
+    assert (k, case) == (0.0, "only_zero")
