@@ -198,3 +198,12 @@ def test_stiffness_cases_cap_and_zero(cfg, monkeypatch):
     monkeypatch.setattr(scaling.stability, "is_stable", lambda c: c["coordination"]["stiffness"] == 0.0)
     k, case, _, _ = scaling.stiffness_limit(c)
     assert (k, case) == (0.0, "only_zero")
+
+
+def test_cpu_fraction_interpolates_over_the_loop_span():
+    from orchestrator.commands.scale import CpuSampler
+    s = CpuSampler(interval_s=0.1)
+    s.samples[0] = [(100.0 + 0.1 * k, 0.5 + (0.03 * k if k >= 10 else 0.0)) for k in range(60)]  # busy 30 % from t=101
+    assert s.cpu_fraction(0, 101.0, 105.0) == pytest.approx(0.3)
+    assert s.cpu_fraction(0, 101.0, 200.0) == pytest.approx(0.3)       # clipped to the samples
+    assert s.cpu_fraction(1, 101.0, 105.0) is None
