@@ -353,10 +353,12 @@ class GridResult:
 
 def grid_search(cfg: Mapping[str, Any], vary: str, step: float, method: str = "eigen",
                 start: float | None = None, max_steps: int = 1_000_000) -> GridResult:
-    """Scan ``vary`` on a grid of ``step`` from ``start`` (default: the config value, which must be stable).
+    """Scan ``vary`` on a grid of ``step`` from ``start`` (default: the config value).
 
     Mass is decreased, stiffness increased, as in the paper's Section III, until the first
-    unstable grid point. Values are rounded to the grid's decimals so 0.142 is 0.142.
+    unstable grid point; the last stable one is the result. If the start is unstable the
+    scan goes the other way to the first stable point. Values are rounded to the grid's
+    decimals so 0.142 is 0.142.
     """
     if vary not in VARIABLES:
         raise ValueError(f"vary must be one of {VARIABLES}, got {vary!r}")
@@ -364,14 +366,24 @@ def grid_search(cfg: Mapping[str, Any], vary: str, step: float, method: str = "e
     decimals = max(0, -int(math.floor(math.log10(step))) + 3)
     direction = -1.0 if STABLE_SIDE[vary] == "above" else 1.0
     value = _value(cfg, vary) if start is None else float(start)
+    count = 1
     if not stable_at(with_value(cfg, vary, value)):
-        raise ValueError(f"{vary}: the grid search must start at a stable value, {value} is unstable")
-    for count in range(1, max_steps + 1):
+        # Start on the unstable side: walk back toward stability; the first stable grid
+        # point is then the answer the paper's downward (upward) scan would have found.
+        for count in range(2, max_steps + 2):
+            nxt = round(value - direction * step, decimals)
+            if nxt <= 0:
+                break
+            if stable_at(with_value(cfg, vary, nxt)):
+                return GridResult(vary, nxt, value, step, count)
+            value = nxt
+        raise ConfigError(f"{vary}: no stable grid point within {max_steps} steps of {step} from the config value")
+    for count in range(2, max_steps + 2):
         nxt = round(value + direction * step, decimals)
         if nxt <= 0 or not stable_at(with_value(cfg, vary, nxt)):
-            return GridResult(vary, value, nxt, step, count + 1)
+            return GridResult(vary, value, nxt, step, count)
         value = nxt
-    raise ValueError(f"{vary}: no unstable grid point within {max_steps} steps of {step}")
+    raise ConfigError(f"{vary}: no unstable grid point within {max_steps} steps of {step}")
 
 
 __all__ = ["Boundary", "GridResult", "METHODS", "STABLE_SIDE", "VARIABLES", "boundary", "deflated_eigenvalues",

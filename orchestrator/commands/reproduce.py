@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .common import print_json
+from .common import ConfigError, print_json
 from ..config import load, resolved
 from ..metrics import delta
 from ..reference import simulate
@@ -46,7 +46,7 @@ def settled_positions(cfg: dict, tolerance_m: float = 1e-8) -> tuple[np.ndarray,
     """
     rho = stability.spectral_radius(cfg)
     if rho >= 1.0:
-        raise ValueError(f"{cfg['name']}: unstable (ρ = {rho}), no steady state")
+        raise ConfigError(f"{cfg['name']}: unstable (ρ = {rho}), no steady state")
     steps = math.log(1e-2 / tolerance_m) / -math.log(rho)
     duration = min(600.0, max(10.0, math.ceil(steps / float(cfg["rate_hz"]))))
     trace = simulate({**cfg, "duration_s": duration})
