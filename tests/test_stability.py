@@ -129,3 +129,19 @@ def test_diverges_on_settled_and_exploding_runs():
 def test_distributed_is_not_implemented_yet():
     with pytest.raises(NotImplementedError):
         st.boundary(cfg_of(), "svo.mass_kg", method="distributed")
+
+
+def test_boundary_and_grid_from_the_unstable_side():
+    cfg = cfg_of("traditional")
+    light = st.with_value(cfg, "svo.mass_kg", 0.05)
+    assert not st.is_stable(light)
+    assert st.boundary(light, "svo.mass_kg").value == pytest.approx(st.boundary(cfg, "svo.mass_kg").value, rel=2e-6)
+    assert st.grid_search(light, "svo.mass_kg", 0.001).value == pytest.approx(0.142)
+    stiff = st.with_value(cfg, "coordination.stiffness", 40000.0)
+    assert st.grid_search(stiff, "coordination.stiffness", 100.0).value == pytest.approx(32000.0)
+
+
+def test_no_crossing_is_reported_not_invented():
+    # N = 16 at m_O = 0.15 with a 10-step delay: unstable whatever K_T.
+    b = st.boundary(cfg_of("averaged", 16, 10), "coordination.stiffness")
+    assert b.value is None and b.bracket is None and "unstable" in b.note
