@@ -1,0 +1,122 @@
+"""Fault-injection benchmark (issue 6): runs of 3 real peer processes, each killing a random peer
+(SIGKILL) at a random step; reports how many runs completed as documented, whether the survivors
+finished every step and stayed stable, and how many processes were left behind (must be 0).
+
+    python benchmarks/bench_faults.py [--runs 20] [--duration 2] [--clock mixed|lockstep|realtime] [--json]
+
+A run "completed" when the orchestrator returned exit status 3 (peer failed) with that peer
+marked failed, its last step and exit recorded, and every survivor at n_steps. Processes left:
+the run's peer pids still alive, plus any process whose command line names the run id.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import sys
+import threading
+import time
+
+import psutil
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from orchestrator.commands.run import EXIT_PEER_FAILED, execute   # noqa: E402
+from orchestrator.config import load, resolved                    # noqa: E402
+
+CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
+
+
+def _left(pids: list[int], run_id: str) -> list[int]:
+    time.sleep(0.2)
+    out = []
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                out.append(pid)
+        except psutil.NoSuchProcess:
+            pass
+    for p in psutil.process_iter(["pid", "cmdline"]):
+        try:
+            if run_id in " ".join(p.info["cmdline"] or ()) and p.pid not in out:
+                out.append(p.pid)
+        except psutil.Error:
+            pass
+    return out
+
+
+def one(k: int, clock: str, duration: float, rnd: random.Random) -> dict:
+    cfg = resolved(load(CONFIG, [f"clock={clock}", f"duration_s={duration}"]))
+    n_steps = int(round(duration * float(cfg["rate_hz"])))
+    victim, at_step = rnd.randrange(3), rnd.randrange(1, int(n_steps * 0.9))
+    killed = {}
+
+    def killer(group, link):
+        def run():
+            while True:
+                st = link.status.get(victim, {})
+                if int(st.get("step", 0) or 0) >= at_step or st.get("phase") in ("done", "stopped"):
+                    break
+                time.sleep(0.002)
+            killed["step_seen"] = int(link.status.get(victim, {}).get("step", 0) or 0)
+            killed["t_ns"] = time.time_ns()
+            os.kill(group.peers[victim].pid, signal.SIGKILL)
+        threading.Thread(target=run, daemon=True).start()
+
+    t = time.monotonic()
+    res = execute(cfg, on_started=killer)
+    wall = time.monotonic() - t
+    s = res.summary
+    pids = [int(p) for p in s.get("pids", {}).values()]
+    left = _left(pids, s["run_id"])
+    dead = s["peers"][victim] if s.get("peers") else {}
+    survivors = [p for p in s.get("peers", []) if p["index"] != victim]
+    completed = (s.get("exit_status") == EXIT_PEER_FAILED and s.get("failed_peers") == [victim]
+                 and dead.get("exit") == -signal.SIGKILL and dead.get("last_step") is not None
+                 and all(p.get("steps") == n_steps for p in survivors))
+    detect_ms = (dead.get("detected_at_ns", 0) - killed.get("t_ns", 0)) / 1e6 if "t_ns" in killed else None
+    return {"run": k, "clock": clock, "victim": victim, "kill_at_step": at_step, "last_step": dead.get("last_step"),
+            "steps_collected": dead.get("steps_collected"), "exit_status": s.get("exit_status"),
+            "completed": bool(completed), "survivors_stable": bool(s.get("stable")), "detect_ms": detect_ms,
+            "replay_max_error_m": s.get("replay_max_error_m"), "processes_left": len(left), "wall_s": wall,
+            "error": s.get("error")}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--clock", default="mixed", choices=["mixed", "lockstep", "realtime"])
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    rnd = random.Random(a.seed)
+    rows = []
+    for k in range(a.runs):
+        clock = a.clock if a.clock != "mixed" else ("lockstep", "realtime")[k % 2]
+        r = one(k, clock, a.duration, rnd)
+        rows.append(r)
+        if not a.json:
+            print(f"run {k:2d} {clock:8s} kill peer {r['victim']} at step {r['kill_at_step']:5d}: last step "
+                  f"{r['last_step']}, collected {r['steps_collected']}, exit {r['exit_status']}, detected in "
+                  f"{r['detect_ms'] if r['detect_ms'] is None else round(r['detect_ms'], 1)} ms, "
+                  f"stable {r['survivors_stable']}, replay err {r['replay_max_error_m']}, left {r['processes_left']}",
+                  flush=True)
+    total = {"runs": len(rows), "completed": sum(r["completed"] for r in rows),
+             "survivors_stable": sum(r["survivors_stable"] for r in rows),
+             "processes_left": sum(r["processes_left"] for r in rows),
+             "detect_ms_max": max((r["detect_ms"] for r in rows if r["detect_ms"] is not None), default=None),
+             "lockstep_replay_exact": sum(r["replay_max_error_m"] == 0.0 for r in rows if r["clock"] == "lockstep"),
+             "load_avg_1min": os.getloadavg()[0]}
+    if a.json:
+        json.dump({"runs": rows, "total": total}, sys.stdout, indent=2)
+        print()
+    else:
+        print(json.dumps(total))
+    return 0 if total["processes_left"] == 0 and total["completed"] == total["runs"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
