@@ -207,3 +207,19 @@ def test_cpu_fraction_interpolates_over_the_loop_span():
     assert s.cpu_fraction(0, 101.0, 105.0) == pytest.approx(0.3)
     assert s.cpu_fraction(0, 101.0, 200.0) == pytest.approx(0.3)       # clipped to the samples
     assert s.cpu_fraction(1, 101.0, 105.0) is None
+
+
+def test_distributed_bracket_failure_is_reported():
+    c = config("three_users_avg.yaml")
+    heavy = stability.with_value(stability.excited(c), "svo.mass_kg", 1.0)
+    always_stable = lambda run_cfg: _in_process({**heavy, "duration_s": run_cfg["duration_s"]})  # noqa: E731
+    b = ds.distributed_boundary(c, "svo.mass_kg", runner=always_stable)
+    assert b.value is None and "no unstable run" in b.note
+    assert len(b.runs) == 1 + ds.MAX_WIDENINGS + 1
+
+
+def test_failed_run_raises_one_line():
+    c = config("three_users_avg.yaml")
+    broken = lambda run_cfg: SimpleNamespace(summary={"error": "peers [2] never joined"}, trace=None)  # noqa: E731
+    with pytest.raises(ds.DistributedError, match="never joined"):
+        ds.verdict(c, "svo.mass_kg", 0.1, runner=broken)
