@@ -17,6 +17,8 @@ from .metrics import delta  # noqa: E402
 
 def plot_positions(trace, path: str | Path, title: str = "") -> Path:
     """Device (solid) and SVO copy (dashed) positions of every user over time [m vs s]; saves a PNG."""
+    from matplotlib.lines import Line2D
+
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i in range(trace.n_users):
@@ -24,14 +26,21 @@ def plot_positions(trace, path: str | Path, title: str = "") -> Path:
         # Users with equal pushes overlap exactly (users 1 and 3 in the paper); thinner lines
         # for later users keep the earlier ones visible underneath.
         lw = max(0.7, 2.4 - 0.5 * i)
-        ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=lw, label=f"x_HD{i + 1} (device {i + 1})")
-        ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=0.8 * lw, ls="--", label=f"x_O{i + 1} (copy {i + 1})")
+        ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=lw)
+        ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=0.8 * lw, ls="--")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("position [m]")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     _finite_limits(ax, np.concatenate([trace.x_device, trace.x_copy], axis=1))
-    ax.legend(fontsize=7, ncol=2 if trace.n_users <= 4 else 4, loc="best")
+    # One entry per user (colour) and one per body (line style), not 2N entries.
+    handles = [Line2D([], [], color="k", lw=1.2, label="device x_HD"),
+               Line2D([], [], color="k", lw=1.0, ls="--", label="SVO copy x_O")]
+    handles += [Line2D([], [], color=colours[i % len(colours)], lw=2, label=f"user {i + 1}")
+                for i in range(min(trace.n_users, 10))]
+    if trace.n_users > 10:
+        handles.append(Line2D([], [], color="none", label=f"… {trace.n_users} users (colours repeat)"))
+    ax.legend(handles=handles, fontsize=7, ncol=2 if len(handles) > 6 else 1, loc="best")
     return _save(fig, path)
 
 
