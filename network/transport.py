@@ -92,14 +92,21 @@ def open_session(zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | No
 
 
 def state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """The per-step SVO state publisher: express, REAL_TIME, reliable, BLOCK."""
+    """The per-step SVO state publisher: express, REAL_TIME, reliable, BLOCK; remote
+    destinations only (the peer's own ``svo/*`` subscriber never sees its own states)."""
     return session.declare_publisher(
         key,
         express=True,
         priority=zenoh.Priority.REAL_TIME,
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
+        allowed_destination=zenoh.Locality.REMOTE,
     )
+
+
+def local_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher heard only by this session's own subscribers (a peer's wake-up poke)."""
+    return session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
 
 def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:

@@ -42,7 +42,8 @@ import numpy as np
 from network import keys
 from network.codec import encode_state
 from network.inbox import period_ns as _period_ns
-from network.transport import control_publisher, free_port, loopback_endpoint, open_session, query_one, state_publisher
+from network.transport import (control_publisher, free_port, local_publisher, loopback_endpoint, open_session,
+                               query_one, state_publisher)
 from peer.clock import RealtimeClock, now_ns, tune_for_realtime
 from peer.couplers import neighbour_mean
 from peer.dynamics import SiteState, step
@@ -52,6 +53,7 @@ EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_ORPHANED = 0, 1, 2, 3
 ORCHESTRATOR = "orchestrator"
 STREAM_FIELDS = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination",
                  "used_step", "t_ns", "work_ns")
+WAKE = b"\x00wake"         # local poke on svo/wake<i>: unblocks the loop thread's recv() (never a state)
 ROWS_CHUNK = 2000          # rows per streamed message at most (~180 kB with 3 users)
 
 
@@ -160,9 +162,20 @@ class Peer:
         deliver = self.inbox.deliver
         sample = recv()
         while sample is not None:
-            self.received += 1
-            deliver(sample.payload.to_bytes(), arrival_ns)
+            payload = sample.payload.to_bytes()
+            if payload != WAKE:
+                self.received += 1
+                deliver(payload, arrival_ns)
             sample = recv()
+
+    def _poke(self) -> None:
+        """Wake the loop thread if it is blocked in the state FIFO's recv() (lockstep)."""
+        pub = getattr(self, "wake_pub", None)
+        if pub is not None:
+            try:
+                pub.put(WAKE)
+            except Exception:   # noqa: BLE001 — the session may be closing
+                pass
 
     def _make_inbox(self, start_ns: int | None) -> None:
         from network.inbox import Inbox
@@ -187,6 +200,7 @@ class Peer:
             inbox = self.inbox
         if inbox is not None:
             inbox.mark_gone(j)
+        self._poke()
 
     def _on_control(self, sample) -> None:
         # Strict: anything but a JSON object of the right shape is counted and ignored, so
@@ -217,6 +231,8 @@ class Peer:
             self.stop_requested = self.exit_requested = True
             self.start_event.set()
         self.wake.set()
+        if self.stop_requested:
+            self._poke()
 
     def _on_alive(self, sample) -> None:
         import zenoh
@@ -234,6 +250,8 @@ class Peer:
             elif who.isdigit() and self.phase == "running":
                 self._mark_gone(int(who))      # its session ended mid-run: it is dead
         self.wake.set()
+        if self.orchestrator_gone:
+            self._poke()
 
     def _on_trace_query(self, query) -> None:
         if self.result is not None:
@@ -297,14 +315,17 @@ class Peer:
         if self.clock_kind == "lockstep":
             self._make_inbox(None)
         import zenoh
-        # Lockstep: a callback straight into Inbox.deliver (Inbox.wait blocks on it).
-        # Realtime: a Rust-side FIFO drained by the loop thread at each tick, so no other
-        # Python thread takes the GIL during the run (a callback thread preempted while it
-        # holds the GIL would stall the 1 kHz loop for a whole scheduler slice).
-        handler = self._on_state if self.clock_kind == "lockstep" else zenoh.handlers.FifoChannel(1 << 16)
-        self.state_sub = self.session.declare_subscriber(keys.svo_state(self.run_id), handler,
-                                                         allowed_origin=zenoh.Locality.REMOTE)
+        # Both clocks: a Rust-side FIFO drained by the loop thread itself, so no other Python
+        # thread takes the GIL during the run (a callback thread preempted while it holds the
+        # GIL would stall the 1 kHz loop for a whole scheduler slice) and lockstep needs no
+        # thread hand-off per message. Realtime drains it at each tick; lockstep drains it and
+        # blocks in recv() while a needed state is missing. The state publisher sends to
+        # remote sessions only, so the subscriber takes any origin: the local wake poke
+        # (svo/wake<i>, from ctl/stop|exit|gone and liveliness callbacks) unblocks recv();
+        # signals (SIGTERM) interrupt it too.
+        self.state_sub = self.session.declare_subscriber(keys.svo_state(self.run_id), zenoh.handlers.FifoChannel(1 << 16))
         self.pub = state_publisher(self.session, keys.svo_state(self.run_id, self.index))
+        self.wake_pub = local_publisher(self.session, keys.svo_state(self.run_id, f"wake{self.index}"))
         self.status_pub = control_publisher(self.session, keys.status(self.run_id, self.index))
         self.rows_pub = control_publisher(self.session, keys.rows(self.run_id, self.index))
         self.trace_q = self.session.declare_queryable(keys.trace(self.run_id, self.index), self._on_trace_query)
@@ -415,12 +436,24 @@ class Peer:
         t_status = time.monotonic()
         self._publish(0, now_ns())
         rec = self.rec
+        handler = self.state_sub.handler
+        try_recv, recv = handler.try_recv, handler.recv
+        deliver, missing = self.inbox.deliver, self.inbox.missing
         for k in range(1, self.n_steps + 1):
-            while self.inbox.wait(k, 0.1):     # senders still missing: keep waiting, but stay responsive
+            sample = try_recv()                 # everything queued, without blocking
+            while sample is not None:
+                payload = sample.payload.to_bytes()
+                if payload != WAKE:
+                    self.received += 1
+                    deliver(payload, 0)
+                sample = try_recv()
+            while missing(k):                   # a needed state is still on its way: block for it
                 if self.stop_requested or self._orphaned():
                     break
-                self.status()
-                self.stream_rows()
+                payload = recv().payload.to_bytes()   # woken by a state, a WAKE poke, or a signal
+                if payload != WAKE:
+                    self.received += 1
+                    deliver(payload, 0)
             if self.stop_requested or self._orphaned():
                 break
             t = now_ns()
