@@ -15,11 +15,12 @@ def load_config(args, **extra_overrides: Any) -> dict:
 
 
 def print_json(data: Any) -> None:
-    json.dump(data, sys.stdout, indent=2, default=_jsonable)
+    json.dump(data, sys.stdout, indent=2, default=jsonable)
     sys.stdout.write("\n")
 
 
-def _jsonable(obj: Any):
+def jsonable(obj: Any):
+    """json.dump ``default=``: numpy scalars and arrays as plain numbers and lists."""
     import numpy as np
     if isinstance(obj, np.generic):
         return obj.item()

@@ -34,7 +34,10 @@ from orchestrator.collect import PeerResult, RunLink, assemble
 from orchestrator.launch import PeerGroup, ignore_interrupts, install_signal_handlers
 from orchestrator.reference import Trace
 
-from .common import load_config, print_json
+from orchestrator.plots import plot_delta, plot_positions
+from orchestrator.traces import write_traces
+
+from .common import jsonable, load_config, print_json
 
 # Exit statuses of `orchestrator run` (README, "Lifecycle and exit statuses").
 EXIT_OK = 0              # every peer finished every step
@@ -320,11 +323,11 @@ def write_outputs(out: Path, res: RunResult, plots: bool = True) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
     p = out / "summary.json"
-    p.write_text(json.dumps(res.summary, indent=2, default=_jsonable) + "\n")
+    p.write_text(json.dumps(res.summary, indent=2, default=jsonable) + "\n")
     written.append(p)
     if res.trace is None:
         return written
-    written += _write_traces(out, res.trace)
+    written += write_traces(out, res.trace)
     timing = {}
     for r in res.results:
         if r is not None:
@@ -337,71 +340,9 @@ def write_outputs(out: Path, res: RunResult, plots: bool = True) -> list[Path]:
     if plots and res.trace.n_steps > 0:
         name = res.summary["config"].get("name", "run")
         title = f"{name} ({res.summary['clock']}, {res.summary['n_users']} peer processes)"
-        written += _plot(out, res.trace, title)
+        written += [plot_positions(res.trace, out / "positions.png", title),
+                    plot_delta(res.trace, out / "delta.png", title)]
     return written
-
-
-def _write_traces(out: Path, trace: Trace) -> list[Path]:
-    try:
-        from orchestrator.traces import write_traces
-        return list(write_traces(out, trace))
-    except ImportError:
-        pass
-    arrays = trace.arrays()
-    np.savez_compressed(out / "trace.npz", **arrays)
-    n = trace.n_users
-    names = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination")
-    cols = ["t_s"] + [f"{name}_{i}" for name in names for i in range(n)]
-    data = np.column_stack([trace.t_s] + [arrays[name][:, i] for name in names for i in range(n)])
-    pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
-    used = np.column_stack([trace.used_step[:, i, j] for i, j in pairs])
-    with open(out / "trace.csv", "w") as f:
-        f.write(",".join(cols + [f"used_{i}_{j}" for i, j in pairs]) + "\n")
-        for row, urow in zip(data, used):
-            f.write(",".join(repr(float(v)) for v in row) + "," + ",".join(str(int(u)) for u in urow) + "\n")
-    return [out / "trace.npz", out / "trace.csv"]
-
-
-def _plot(out: Path, trace: Trace, title: str) -> list[Path]:
-    try:
-        from orchestrator.plots import plot_delta, plot_positions
-    except ImportError:
-        plot_positions = plot_delta = None
-    paths = [out / "positions.png", out / "delta.png"]
-    if plot_positions is not None:
-        plot_positions(trace, paths[0], title)
-        plot_delta(trace, paths[1], title)
-        return paths
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from orchestrator.metrics import delta
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for i in range(trace.n_users):
-        line, = ax.plot(trace.t_s, trace.x_device[:, i], lw=1.2, label=f"device {i + 1}")
-        ax.plot(trace.t_s, trace.x_copy[:, i], lw=1.2, ls="--", color=line.get_color(), label=f"copy {i + 1}")
-    ax.set(xlabel="time [s]", ylabel="position [m]", title=title)
-    ax.grid(alpha=0.3)
-    ax.legend(ncol=2, fontsize=8)
-    fig.tight_layout()
-    fig.savefig(paths[0], dpi=120)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    ax.plot(trace.t_s, delta(trace.x_copy) * 1e3)
-    ax.set(xlabel="time [s]", ylabel="Δ [mm]", title=f"position coherence Δ(t), eq. 16 — {title}")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(paths[1], dpi=120)
-    plt.close(fig)
-    return paths
-
-
-def _jsonable(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(type(obj).__name__)
 
 
 def print_table(s: dict, out: Path | None) -> None:
