@@ -72,7 +72,8 @@ def bench_capacity(args) -> None:
             _say(f"realtime N={n} ({args.duration:g} s), load {os.getloadavg()[0]:.1f}")
             r = scale_cmd.capacity_run(cfg, n, "averaged", args.duration)
             r.update(series=args.label, repeat=rep, time=time.strftime("%Y-%m-%d %H:%M:%S"))
-            _say(f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} %, p99 {r['lateness_us_p99_max']} µs, "
+            _say(f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} % (after 0.5 s: "
+                 f"{100 * (r.get('deadline_miss_rate_steady') or 0):.2f} %), p99 {r['lateness_us_p99_max']} µs, "
                  f"CPU/peer {r['cpu_per_peer']}, sent/s {r['messages_sent_per_s']:.0f}, error {r['error']}")
             out.append(r)
     path = RESULTS / f"capacity_{args.label}.json"
@@ -94,12 +95,14 @@ def bench_figures(args) -> None:
 
 def capacity_markdown(runs: list[dict]) -> str:
     """The README's table of capacity runs (one line per run)."""
-    lines = ["| series | N | misses [%] | lateness p99, worst peer [µs] | CPU per peer [% core] | all peers [cores] "
+    lines = ["| series | N | misses [%] | after 0.5 s [%] | lateness p99, worst peer [µs] | CPU per peer [% core] | all peers [cores] "
              "| sent / delivered [msg/s] | load before |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in sorted(runs, key=lambda r: (r.get("series", ""), r["n"], r.get("time", ""))):
         f = lambda v, spec: "-" if v is None else format(v, spec)   # noqa: E731
+        steady = r.get("deadline_miss_rate_steady")
         lines.append(f"| {r.get('series', '')} | {r['n']} | {f(100 * (r['deadline_miss_rate'] or 0), '.2f')} "
+                     f"| {f(None if steady is None else 100 * steady, '.2f')} "
                      f"| {f(r['lateness_us_p99_max'], ',.0f')} | {f(None if r['cpu_per_peer'] is None else 100 * r['cpu_per_peer'], '.1f')} "
                      f"| {f(r['cpu_peers_total'], '.2f')} | {r['messages_sent_per_s']:,.0f} / {r['messages_delivered_per_s']:,.0f} "
                      f"| {r['load_avg_1min_before']:.1f} |")

@@ -38,6 +38,7 @@ from .common import load_config, print_json
 CONFIRM_OFFSET = 0.02          # lockstep confirmations at min mass × (1 ± this)
 SAFE_MASS_FACTOR = 1.5         # realtime runs: at least this × the minimum mass
 CPU_SAMPLE_S = 0.1
+WARMUP_S = 0.5                 # realtime runs: the steady miss rate leaves out the loop's first 0.5 s
 
 
 # ---------------------------------------------------------------- lockstep confirmation of one row
@@ -161,6 +162,14 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     s = res.summary
     peers = s.get("peers") or []
     cpu = []
+    period_ns = 1e9 / float(c["rate_hz"])
+    warm = int(WARMUP_S * float(c["rate_hz"]))
+    steady_misses = steady_steps = 0
+    for r in res.results:
+        if r is not None and "lateness_ns" in r.arrays and len(r.arrays["lateness_ns"]) > warm + 1:
+            late = r.arrays["lateness_ns"][warm + 1:]
+            steady_misses += int((late > period_ns).sum())
+            steady_steps += int(late.size)
     for r in res.results:
         if r is None or "t_ns" not in r.arrays or len(r.arrays["t_ns"]) < 3:
             continue
@@ -178,6 +187,8 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
         "rate_hz": float(c["rate_hz"]), "error": s.get("error"),
         "deadline_miss_rate": s.get("deadline_miss_rate"),
         "deadline_misses": sum(p.get("deadline_misses") or 0 for p in peers),
+        # the same after the first WARMUP_S of the loop (lateness > one period, from the peers' lateness records)
+        "deadline_miss_rate_steady": steady_misses / steady_steps if steady_steps else None,
         "steps": sum(p.get("steps") or 0 for p in peers),
         "lateness_us_p99_max": max(p99) if p99 else None,
         "lateness_us_p99_median": float(np.median(p99)) if p99 else None,
@@ -256,7 +267,11 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence
             continue
         n = [r["n"] for r in rs]
         label = name or None
-        axes[0].plot(n, [100 * (r["deadline_miss_rate"] or 0) for r in rs], "o-", label=label)
+        line, = axes[0].plot(n, [100 * (r["deadline_miss_rate"] or 0) for r in rs], "o-", label=label)
+        steady = [(r["n"], 100 * r["deadline_miss_rate_steady"]) for r in rs if r.get("deadline_miss_rate_steady") is not None]
+        if steady:
+            axes[0].plot(*zip(*steady), "x--", color=line.get_color(), alpha=0.6,
+                         label=f"{label or 'run'}, after the first {WARMUP_S:g} s")
         axes[1].plot(n, [(r["lateness_us_p99_max"] or 0) / 1000 for r in rs], "o-", label=label)
         line, = axes[2].plot(n, [100 * (r["cpu_per_peer"] or 0) for r in rs], "o-", label=label)
         total.plot(n, [r["cpu_peers_total"] or 0 for r in rs], "x--", color=line.get_color(), alpha=0.6)
