@@ -94,18 +94,29 @@ def bench_figures(args) -> None:
 
 
 def capacity_markdown(runs: list[dict]) -> str:
-    """The README's table of capacity runs (one line per run)."""
-    lines = ["| series | N | misses [%] | after 0.5 s [%] | lateness p99, worst peer [µs] | CPU per peer [% core] | all peers [cores] "
-             "| sent / delivered [msg/s] | load before |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for r in sorted(runs, key=lambda r: (r.get("series", ""), r["n"], r.get("time", ""))):
-        f = lambda v, spec: "-" if v is None else format(v, spec)   # noqa: E731
-        steady = r.get("deadline_miss_rate_steady")
-        lines.append(f"| {r.get('series', '')} | {r['n']} | {f(100 * (r['deadline_miss_rate'] or 0), '.2f')} "
-                     f"| {f(None if steady is None else 100 * steady, '.2f')} "
-                     f"| {f(r['lateness_us_p99_max'], ',.0f')} | {f(None if r['cpu_per_peer'] is None else 100 * r['cpu_per_peer'], '.1f')} "
-                     f"| {f(r['cpu_peers_total'], '.2f')} | {r['messages_sent_per_s']:,.0f} / {r['messages_delivered_per_s']:,.0f} "
-                     f"| {r['load_avg_1min_before']:.1f} |")
+    """The README's table of capacity runs: one line per (series, N), ranges over repeats."""
+    def span(values, scale=1.0, spec=".2f"):
+        v = [x * scale for x in values if x is not None]
+        if not v:
+            return "-"
+        lo, hi = min(v), max(v)
+        return format(lo, spec) if format(lo, spec) == format(hi, spec) else f"{lo:{spec}}–{hi:{spec}}"
+
+    lines = ["| series | N | runs | misses [%] | after 0.5 s [%] | lateness p99, worst peer [µs] | CPU per peer [% core] "
+             "| all peers [cores] | sent / delivered [msg/s] | load before |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    keys = sorted({(r.get("series", ""), r["n"]) for r in runs})
+    for series, n in keys:
+        rs = [r for r in runs if (r.get("series", ""), r["n"]) == (series, n)]
+        ok = [r for r in rs if not r.get("error")]
+        note = f" ({len(rs) - len(ok)} failed: {rs[0]['error'][:30] if not ok else 'timeout'})" if len(ok) < len(rs) else ""
+        ok = ok or rs
+        lines.append(f"| {series} | {n} | {len(rs)}{note} | {span([r['deadline_miss_rate'] for r in ok], 100)} "
+                     f"| {span([r.get('deadline_miss_rate_steady') for r in ok], 100)} "
+                     f"| {span([r['lateness_us_p99_max'] for r in ok], 1, ',.0f')} "
+                     f"| {span([r['cpu_per_peer'] for r in ok], 100, '.1f')} | {span([r['cpu_peers_total'] for r in ok])} "
+                     f"| {ok[0]['messages_sent_per_s']:,.0f} / {span([r['messages_delivered_per_s'] for r in ok], 1, ',.0f')} "
+                     f"| {span([r['load_avg_1min_before'] for r in ok], 1, '.1f')} |")
     return "\n".join(lines)
 
 
