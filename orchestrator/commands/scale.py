@@ -248,10 +248,26 @@ def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
     return path
 
 
+def _median_per_n(runs: Sequence[dict]) -> list[dict]:
+    """Repeated runs of one N folded into one: the median of every numeric field; sorted by N."""
+    import numpy as np
+    out = []
+    for n in sorted({r["n"] for r in runs}):
+        rs = [r for r in runs if r["n"] == n]
+        folded = dict(rs[0])
+        for k, v in rs[0].items():
+            vals = [r.get(k) for r in rs]
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and all(isinstance(x, (int, float)) for x in vals):
+                folded[k] = float(np.median(vals))
+        out.append(folded)
+    return out
+
+
 def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence[str] = ()) -> Path:
     """Realtime health against N: deadline-miss rate [%], lateness p99 [ms], CPU per peer [% of a core].
 
-    ``runs`` may hold several measurement series (key "series"); each is one line.
+    ``runs`` may hold several measurement series (key "series"); each is one line, repeats
+    of one N folded to their median.
     """
     import matplotlib
     import matplotlib.ticker
@@ -262,7 +278,7 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence
     total = axes[2].twinx()
     series = sorted({r.get("series", "") for r in runs})
     for name in series:
-        rs = sorted((r for r in runs if r.get("series", "") == name and not r.get("error")), key=lambda r: r["n"])
+        rs = _median_per_n([r for r in runs if r.get("series", "") == name and not r.get("error")])
         if not rs:
             continue
         n = [r["n"] for r in rs]
