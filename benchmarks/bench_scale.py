@@ -74,7 +74,7 @@ def bench_capacity(args) -> None:
             r.update(series=args.label, repeat=rep, time=time.strftime("%Y-%m-%d %H:%M:%S"))
             _say(f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} % (after 0.5 s: "
                  f"{100 * (r.get('deadline_miss_rate_steady') or 0):.2f} %), p99 {r['lateness_us_p99_max']} µs, "
-                 f"CPU/peer {r['cpu_per_peer']}, sent/s {r['messages_sent_per_s']:.0f}, error {r['error']}")
+                 f"CPU/peer {r['cpu_per_peer']}, steal {r.get('cpu_steal_fraction')}, sent/s {r['messages_sent_per_s']:.0f}, error {r['error']}")
             out.append(r)
     path = RESULTS / f"capacity_{args.label}.json"
     if args.append and path.exists():
@@ -103,8 +103,8 @@ def capacity_markdown(runs: list[dict]) -> str:
         return format(lo, spec) if format(lo, spec) == format(hi, spec) else f"{lo:{spec}}–{hi:{spec}}"
 
     lines = ["| series | N | runs | misses [%] | after 0.5 s [%] | lateness p99, worst peer [µs] | CPU per peer [% core] "
-             "| all peers [cores] | sent / delivered [msg/s] | load before |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| all peers [cores] | sent / delivered [msg/s] | load before | steal [%] |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     keys = sorted({(r.get("series", ""), r["n"]) for r in runs})
     for series, n in keys:
         rs = [r for r in runs if (r.get("series", ""), r["n"]) == (series, n)]
@@ -116,7 +116,8 @@ def capacity_markdown(runs: list[dict]) -> str:
                      f"| {span([r['lateness_us_p99_max'] for r in ok], 1, ',.0f')} "
                      f"| {span([r['cpu_per_peer'] for r in ok], 100, '.1f')} | {span([r['cpu_peers_total'] for r in ok])} "
                      f"| {ok[0]['messages_sent_per_s']:,.0f} / {span([r['messages_delivered_per_s'] for r in ok], 1, ',.0f')} "
-                     f"| {span([r['load_avg_1min_before'] for r in ok], 1, '.1f')} |")
+                     f"| {span([r['load_avg_1min_before'] for r in ok], 1, '.1f')} "
+                     f"| {span([r.get('cpu_steal_fraction') for r in ok], 100, '.0f')} |")
     return "\n".join(lines)
 
 

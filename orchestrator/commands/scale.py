@@ -136,6 +136,20 @@ class CpuSampler:
         return float((np.interp(hi, ts, cpu) - np.interp(lo, ts, cpu)) / (hi - lo))
 
 
+def cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) jiffies of all CPUs from /proc/stat (Linux); None elsewhere.
+
+    Steal is time the hypervisor gave this VM's virtual CPUs to someone else: on a shared
+    host it takes cores away from the peers without showing in the load average.
+    """
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
 def realtime_config(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float) -> dict:
     """The capacity run's config: N users, ``scheme``, realtime, mass ≥ 1.5 × min mass if the config's is unstable."""
     c = scaling.config_for(cfg, n, scheme)
@@ -157,8 +171,13 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
 
     c = realtime_config(cfg, n, scheme, duration_s)
     load_before = os.getloadavg()[0]
+    ticks0 = cpu_ticks()
     with CpuSampler() as sampler:
         res = execute(c, join_timeout_s=60.0)
+    ticks1 = cpu_ticks()
+    steal = None
+    if ticks0 and ticks1 and ticks1[1] > ticks0[1]:
+        steal = (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1])
     s = res.summary
     peers = s.get("peers") or []
     cpu = []
@@ -199,6 +218,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
         "cores": psutil.cpu_count(),
         "load_avg_1min_before": load_before,       # the machine is shared: other work's load shows here
         "load_avg_1min_after": os.getloadavg()[0],
+        "cpu_steal_fraction": steal,               # of all CPU time during the run, taken by the hypervisor
         "messages_sent_per_s": sent / run_s,
         "messages_delivered_per_s": received / run_s,
         "messages_sent_per_wall_s": sent / float(s["wall_s"]) if s.get("wall_s") else None,
