@@ -105,7 +105,10 @@ def capacity_markdown(runs: list[dict]) -> str:
     lines = ["| series | N | runs | misses [%] | after 0.5 s [%] | lateness p99, worst peer [µs] | CPU per peer [% core] "
              "| all peers [cores] | sent / delivered [msg/s] | load before | steal [%] |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    keys = sorted({(r.get("series", ""), r["n"]) for r in runs})
+    began = {}
+    for r in runs:   # series in the order they were measured
+        began[r.get("series", "")] = min(began.get(r.get("series", ""), "~"), r.get("time", ""))
+    keys = sorted({(r.get("series", ""), r["n"]) for r in runs}, key=lambda k: (began[k[0]], k[0], k[1]))
     for series, n in keys:
         rs = [r for r in runs if (r.get("series", ""), r["n"]) == (series, n)]
         ok = [r for r in rs if not r.get("error")]
