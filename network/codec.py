@@ -12,14 +12,14 @@ send_ns   int >= 0, time.time_ns() at the sender when encoded [ns]
 
 About 40 bytes. Decoding is strict, because the receiver must never use a bad message:
 exactly seven fields; ints must be msgpack ints (a bool is not an int, a float is not an
-int); x and v must be msgpack floats (an int is not accepted) and finite (a NaN or inf
-state would poison the receiver's coupler; a diverged sender shows up as rejected
-messages on its links rather than as NaN everywhere); no trailing bytes; at most
+int); x and v must be msgpack floats (an int is not accepted), any IEEE double: inf and
+NaN are what a diverged model computes, and the reference computes them too, so they
+travel like any state (rejecting them would stall a lockstep run on its first overflow
+and hide the divergence in realtime); no trailing bytes; at most
 :data:`MAX_SIZE` bytes. Anything else raises :class:`CodecError`, and only that.
 """
 from __future__ import annotations
 
-import math
 import re
 from typing import NamedTuple
 
@@ -65,8 +65,6 @@ def _int(value, name: str, hi: int = _UINT64_MAX) -> int:
 def _float(value, name: str) -> float:
     if type(value) is not float:
         raise CodecError("wrong_type", f"{name} must be a float, got {type(value).__name__}")
-    if not math.isfinite(value):
-        raise CodecError("non_finite", f"{name} = {value}")
     return value
 
 

@@ -179,7 +179,7 @@ def is_stable(cfg: Mapping[str, Any]) -> bool:
 
 # ---------------------------------------------------------------- the time-domain check
 
-def diverges(trace, windows: int = 10) -> bool:
+def diverges(trace, windows: int = 10, against: str = "middle") -> bool:
     """Divergence detector on a Trace (orchestrator.reference.Trace).
 
     With constant inputs the step-to-step change of the state, e[k] = s[k] - s[k-1], obeys
@@ -190,6 +190,12 @@ def diverges(trace, windows: int = 10) -> bool:
     the Nyquist frequency (e alternates sign) and near the boundary grows slowly, so the
     run must be long: about 1/|ρ-1| steps resolve ρ. A run that has settled to rounding
     noise, or never moved, is stable; a non-finite state diverges.
+
+    ``against="history"`` compares the last window with the largest envelope of every
+    earlier window instead (the initial transient included). Use it for realtime runs:
+    there a late message kicks the state at random times, so the homogeneous law above
+    does not hold and a kick in the last window would outgrow a settled middle window;
+    a real divergence still outgrows the whole history, a decaying kick never does.
     """
     x = np.concatenate([trace.x_copy, trace.x_device], axis=1)
     if not np.all(np.isfinite(x)):
@@ -202,10 +208,13 @@ def diverges(trace, windows: int = 10) -> bool:
     envelope = change[: size * windows].reshape(windows, size).max(axis=1)
     scale = max(float(np.max(np.abs(x))), 1e-300)
     noise = 64 * np.finfo(float).eps * scale   # settled: changes are rounding noise
-    last, middle = envelope[-1], envelope[windows // 2]
+    if against not in ("middle", "history"):
+        raise ValueError(f"against must be 'middle' or 'history', got {against!r}")
+    last = envelope[-1]
+    earlier = envelope[windows // 2] if against == "middle" else envelope[:-1].max()
     if last <= noise:
         return False
-    return bool(last > middle)
+    return bool(last > earlier)
 
 
 def excited(cfg: Mapping[str, Any], size_m: float = 1e-4) -> dict:

@@ -22,6 +22,7 @@ import numpy as np
 
 from orchestrator.metrics import delta
 from orchestrator.reference import Trace, scheduled_used_steps, simulate
+from orchestrator.stability import diverges
 
 PEER_FIELDS = ("steps", "deadline_misses", "lateness_us_p50", "lateness_us_p99", "lateness_us_max",
                "messages_sent", "messages_received")
@@ -30,22 +31,19 @@ PEER_FIELDS = ("steps", "deadline_misses", "lateness_us_p50", "lateness_us_p99",
 def _max_abs(a: np.ndarray, b: np.ndarray) -> float | None:
     if a.size == 0:
         return None
-    d = np.abs(a - b)
+    with np.errstate(invalid="ignore", over="ignore"):     # a diverged run: inf - inf
+        d = np.abs(a - b)
     return float(np.nanmax(d)) if np.isfinite(d).any() else None
 
 
-def stable_trace(trace: Trace, bound_m: float = 1.0) -> bool:
-    """No NaN/inf and every position bounded (the runs here move by centimetres)."""
-    x = np.concatenate([trace.x_copy, trace.x_device], axis=1)
-    return bool(x.size) and bool(np.isfinite(x).all()) and float(np.abs(x).max()) < bound_m
+def run_stable(trace: Trace, clock: str) -> bool:
+    """The run's verdict from its own trace (orchestrator.stability.diverges).
 
-
-def _stable(trace: Trace) -> bool:
-    try:
-        from orchestrator.stability import divergence   # the model helper's detector, if it has one
-        return not bool(divergence(trace.x_copy))
-    except Exception:
-        return stable_trace(trace)
+    Lockstep obeys the model's homogeneous dynamics exactly, so the sharp test applies
+    (last window against the middle one); realtime is kicked by late messages, so its last
+    window is compared with the whole history instead.
+    """
+    return not diverges(trace, against="middle" if clock == "lockstep" else "history")
 
 
 def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[int, int | None],
@@ -78,7 +76,7 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
                     trace.v_copy[:, alive], trace.f_coupling[:, alive], trace.f_coordination[:, alive],
                     trace.used_step[:, alive][:, :, alive])
         summary.update(
-            stable=bool(alive) and stable_trace(sub),
+            stable=bool(alive) and run_stable(sub, summary["clock"]),
             delta_final_m=float(delta(trace.x_copy[-1, alive])) if len(alive) > 1 else None,
             delta_reference_final_m=None,
             positions_final_m=[None if i in failed else float(trace.x_copy[-1, i]) for i in range(n)],
@@ -96,7 +94,7 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
         replay = simulate(cfg, used_step=trace.used_step, n_steps=steps)
         late = int(np.sum(trace.used_step != ref.used_step))
         summary.update(
-            stable=_stable(trace),
+            stable=run_stable(trace, summary["clock"]),
             delta_final_m=float(delta(trace.x_copy[-1])),
             delta_reference_final_m=float(delta(ref.x_copy[-1])),
             positions_final_m=[float(x) for x in trace.x_copy[-1]],

@@ -28,7 +28,7 @@ def _check(data):
         return
     assert isinstance(msg, StateMessage)
     assert type(msg.sender) is int and type(msg.step) is int and type(msg.send_ns) is int
-    assert math.isfinite(msg.x_copy) and math.isfinite(msg.v_copy)
+    assert type(msg.x_copy) is float and type(msg.v_copy) is float
 
 
 @settings(max_examples=300)
@@ -82,8 +82,6 @@ def test_each_rule_is_enforced():
     bad(2, -1, "out_of_range")
     bad(3, False, "wrong_type")
     bad(4, 1, "wrong_type")               # an int is not a float
-    bad(4, float("nan"), "non_finite")
-    bad(5, float("-inf"), "non_finite")
     bad(6, -5, "out_of_range")
     good = encode_state("run", 1, 2, 0.5, -0.5, 123)
     for data, reason in ((good + b"\x00", "trailing_bytes"), (good[:-3], "undecodable"), (b"", "undecodable"),
@@ -126,3 +124,10 @@ def test_truncated_and_extended_messages(run_id, sender, step, x, v, t_ns, data)
         decode_state(good[:cut])
     with pytest.raises(CodecError):
         decode_state(good + data.draw(st.binary(min_size=1, max_size=8)))
+
+
+def test_diverged_states_travel():
+    """inf and NaN are states a diverged model computes (and the reference too): carried, not rejected."""
+    inf = decode_state(encode_state("run", 1, 2, float("inf"), float("-inf"), 3))
+    assert inf.x_copy == float("inf") and inf.v_copy == float("-inf")
+    assert math.isnan(decode_state(encode_state("run", 1, 2, float("nan"), 0.0, 3)).x_copy)

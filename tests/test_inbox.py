@@ -4,6 +4,7 @@ from __future__ import annotations
 import threading
 import time
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -121,7 +122,7 @@ def test_bad_input_is_dropped_and_counted():
     inbox = Inbox("run", 0, 3, {"delay_ms": 1.0}, RATE, 10, initial=(0.5, 0.1))
     bad = [b"", b"\xff\xfe", b"\x93\x01\x02\x03", encode_state("other", 1, 0, 1.0, 0.0, 0),
            encode_state("run", 7, 0, 1.0, 0.0, 0), encode_state("run", 0, 0, 1.0, 0.0, 0),
-           encode_state("run", 1, 11, 1.0, 0.0, 0), encode_state("run", 1, 0, float("nan"), 0.0, 0),
+           encode_state("run", 1, 11, 1.0, 0.0, 0), msgpack.packb([1, "run", 1, 0, 1, 0.0, 0]),   # x as an int
            encode_state("run", True, 0, 1.0, 0.0, 0), None, 12345]
     for payload in bad:
         inbox.deliver(payload, 0)
@@ -130,7 +131,7 @@ def test_bad_input_is_dropped_and_counted():
     inbox.deliver(good, 0)                     # a transport repeat
     rej = inbox.rejected()
     assert rej["foreign_run"] == 1 and rej["sender_out_of_range"] == 1 and rej["own_sender"] == 1
-    assert rej["step_out_of_range"] == 1 and rej["non_finite"] == 1 and rej["repeated"] == 1
+    assert rej["step_out_of_range"] == 1 and rej["wrong_type"] >= 2 and rej["repeated"] == 1
     assert sum(rej.values()) == len(bad) + 1
     stats = inbox.link_stats()
     assert stats[0]["sent"] == 1 and stats[0]["rejected"] == 2

@@ -39,6 +39,19 @@ def test_lockstep_equals_reference(name, overrides):
     assert_no_peer_left(s)
 
 
+@pytest.mark.parametrize("mass_kg, stable", [(0.143, True), (0.139, False), (0.05, False)])
+def test_stability_verdict_of_a_run(mass_kg, stable):
+    """The run's own verdict matches the exact boundary (traditional, 0.1410 kg); a run that
+    overflows to inf/NaN (0.05 kg) still completes and equals the reference."""
+    cfg = config("three_users_trad.yaml", "clock=lockstep", "duration_s=1.5", f"svo.mass_kg={mass_kg}")
+    s = execute(cfg, join_timeout_s=30).summary
+    assert s["error"] is None, s["error"]
+    assert s["steps"] == 1500
+    assert s["stable"] is stable
+    assert s["reference_max_error_m"] == 0.0
+    assert_no_peer_left(s)
+
+
 def test_join_timeout_names_missing_peer():
     cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=0.2")
     t = time.monotonic()

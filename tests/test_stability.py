@@ -126,6 +126,19 @@ def test_diverges_on_settled_and_exploding_runs():
     assert st.diverges(unstable)
 
 
+def test_history_mode_ignores_a_late_kick_but_not_growth():
+    """A realtime run is kicked when a message is late: the kick must not read as divergence."""
+    cfg = cfg_of("averaged", 3, 1, "duration_s=2")
+    from orchestrator.reference import scheduled_used_steps
+    used = scheduled_used_steps(cfg)
+    used[1850, 0, 1] = 100         # once, near the end, peer 0 used a state of peer 1 from the transient
+    kicked = simulate(cfg, used_step=used)
+    assert st.diverges(kicked)                          # the sharp test is for exact (lockstep) runs
+    assert not st.diverges(kicked, against="history")
+    unstable = simulate(cfg_of("traditional", 3, 1, "duration_s=1.5", "svo.mass_kg=0.139"))
+    assert st.diverges(unstable, against="history")
+
+
 def test_distributed_is_not_implemented_yet():
     with pytest.raises(NotImplementedError):
         st.boundary(cfg_of(), "svo.mass_kg", method="distributed")
