@@ -28,12 +28,21 @@ PEER_FIELDS = ("steps", "deadline_misses", "lateness_us_p50", "lateness_us_p99",
                "messages_sent", "messages_received")
 
 
-def _max_abs(a: np.ndarray, b: np.ndarray) -> float | None:
-    if a.size == 0:
+def max_error(a: np.ndarray, b: np.ndarray, recorded: np.ndarray | None = None) -> float | None:
+    """Largest |a - b| [m] over the ``recorded`` entries (default: all); None if there are none.
+
+    Equal values count 0, the non-finite ones of a diverged run included (inf = inf,
+    NaN = NaN: the reference computes them too); any other non-finite difference is inf,
+    never skipped.
+    """
+    recorded = np.ones(a.shape, bool) if recorded is None else recorded
+    if not recorded.any():
         return None
-    with np.errstate(invalid="ignore", over="ignore"):     # a diverged run: inf - inf
+    with np.errstate(invalid="ignore", over="ignore"):
         d = np.abs(a - b)
-    return float(np.nanmax(d)) if np.isfinite(d).any() else None
+    d[(a == b) | (np.isnan(a) & np.isnan(b))] = 0.0
+    d[np.isnan(d)] = np.inf
+    return float(d[recorded].max())
 
 
 def run_stable(trace: Trace, clock: str) -> bool:
@@ -67,10 +76,12 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
     if steps > 0 and failed:
         used = trace.used_step.copy()
         sched = scheduled_used_steps(cfg, steps)
+        recorded = np.ones(trace.x_copy.shape, bool)    # the dead peers' rows after their last chunk are missing
         for i in failed:
             r = results[i] if i < len(results) else None
             have = 0 if r is None else min(len(r.arrays["x_copy"]), steps + 1)
             used[have:, i, :] = sched[have:, i, :]
+            recorded[have:, i] = False
         replay = simulate(cfg, used_step=used, n_steps=steps)
         sub = Trace(trace.t_s, trace.x_device[:, alive], trace.v_device[:, alive], trace.x_copy[:, alive],
                     trace.v_copy[:, alive], trace.f_coupling[:, alive], trace.f_coordination[:, alive],
@@ -86,7 +97,7 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
             reference_note=f"peers {sorted(failed)} failed: the seeded reference does not model the failure; "
                            "replay_max_error_m compares with a replay of the recorded used steps "
                            "(the dead peer's last state held), over the recorded entries",
-            replay_max_error_m=_max_abs(trace.x_copy, replay.x_copy),
+            replay_max_error_m=max_error(trace.x_copy, replay.x_copy, recorded),
             used_step_differences=None,
         )
     elif steps > 0:
@@ -100,8 +111,8 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
             positions_final_m=[float(x) for x in trace.x_copy[-1]],
             device_positions_final_m=[float(x) for x in trace.x_device[-1]],
             reference_positions_final_m=[float(x) for x in ref.x_copy[-1]],
-            reference_max_error_m=_max_abs(trace.x_copy, ref.x_copy),
-            replay_max_error_m=_max_abs(trace.x_copy, replay.x_copy),
+            reference_max_error_m=max_error(trace.x_copy, ref.x_copy),
+            replay_max_error_m=max_error(trace.x_copy, replay.x_copy),
             used_step_differences=late,   # entries where a peer used another state than the seeded shim says
         )
     else:

@@ -54,7 +54,12 @@ ORCHESTRATOR = "orchestrator"
 STREAM_FIELDS = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination",
                  "used_step", "t_ns", "work_ns")
 WAKE = b"\x00wake"         # local poke on svo/wake<i>: unblocks the loop thread's recv() (never a state)
-ROWS_CHUNK = 2000          # rows per streamed message at most (~180 kB with 3 users)
+# Recorded rows are streamed every ROWS_EVERY steps, ROWS_CHUNK rows per message at most
+# (~1 kB with 3 users). Small and often, because measured here a put of ~9 kB or more from
+# the loop thread stalled every peer's loop for 5-12 ms (20-50 missed deadlines per
+# peer per run at 100-step chunks), while 10-row chunks cost nothing measurable.
+ROWS_EVERY = 10
+ROWS_CHUNK = 64
 
 
 def _set_parent_death_signal(parent_pid: int) -> None:
@@ -346,8 +351,8 @@ class Peer:
     def stream_rows(self) -> None:
         """Publish the rows recorded since the last call on ``rows/<i>`` (msgpack
         {"index", "from", "arrays"}), so the orchestrator keeps this peer's trace up to the
-        last chunk even if the process dies. Called from the loop thread at the ~10 Hz status
-        ticks (no extra thread competing for the GIL); rows 0 … steps_done are complete."""
+        last chunk even if the process dies. Called from the loop thread every ROWS_EVERY
+        steps (no extra thread competing for the GIL); rows 0 … steps_done are complete."""
         try:
             rec = self.rec
             end = rec.steps_done + 1
@@ -425,9 +430,10 @@ class Peer:
                     break
                 lat = clock.lateness_ns[max(1, k - status_every + 1):k + 1]
                 self.status(late_us_max=float(lat.max()) / 1000.0)
-                self.stream_rows()
             elif self.stop_requested:
                 break
+            if k % ROWS_EVERY == 0:
+                self.stream_rows()
         time.sleep(0.1)             # the neighbours' last states are on their way: count them too,
         self._drain(min(now_ns(), start + (rec.steps_done + 1) * period))   # as arrived by the next tick
         self.lateness_ns = clock.lateness_ns[1:rec.steps_done + 1]
@@ -459,10 +465,11 @@ class Peer:
             t = now_ns()
             self._update(k, t, None)
             rec.work_ns[k] = now_ns() - t
+            if k % ROWS_EVERY == 0:
+                self.stream_rows()
             if (k & 63) == 0 and time.monotonic() - t_status > 0.1:
                 t_status = time.monotonic()
                 self.status()
-                self.stream_rows()
         self.lateness_ns = np.zeros(0, dtype=np.int64)
 
     # ------------------------------------------------------------ results

@@ -28,7 +28,8 @@ ROOT = os.path.dirname(CONFIGS)
 
 def _garbage(run_id: str, rnd: random.Random) -> list[tuple[str, bytes]]:
     good = encode_state(run_id, 0, 5, 0.01, 0.0, 123)
-    nan = msgpack.packb([1, run_id, 0, 6, float("nan"), 0.0, 1])
+    # A NaN state past the run's last step: well-formed, but no step it could be used at.
+    nan = msgpack.packb([1, run_id, 0, 10**9, float("nan"), 0.0, 1])
     out = []
     for i in (0, 1, 2, 9):
         k = keys.svo_state(run_id, i)
