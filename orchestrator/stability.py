@@ -136,11 +136,11 @@ def state_matrix(cfg: Mapping[str, Any]) -> np.ndarray:
 
 def translation_mode(cfg: Mapping[str, Any]) -> np.ndarray:
     """Unit vector (n,) of uniform translation: every position (delay line included) equal, velocities 0."""
-    n = len(users_of(cfg))
-    size, xd, _, xo, _, lagged = _layout(n, int(link_delay_steps(cfg).max()))
+    max_delay = int(link_delay_steps(cfg).max())
+    size, xd, _, xo, _, lagged = _layout(len(users_of(cfg)), max_delay)
     t = np.zeros(size)
     t[xd] = t[xo] = 1.0
-    for lag in range(1, int(link_delay_steps(cfg).max())):
+    for lag in range(1, max_delay):
         t[lagged(lag)[0]] = 1.0
     return t / np.linalg.norm(t)
 
@@ -152,7 +152,7 @@ def deflated_eigenvalues(cfg: Mapping[str, Any]) -> np.ndarray:
     since A t = t, H A H is block upper triangular with 1 in the corner, and the rest of
     the spectrum is that of its trailing (n-1, n-1) block. Raises if A t ≠ t (a model bug).
     """
-    n_states = 4 * len(users_of(cfg)) + 2 * len(users_of(cfg)) * (int(link_delay_steps(cfg).max()) - 1)
+    n_states = _layout(len(users_of(cfg)), int(link_delay_steps(cfg).max()))[0]
     if n_states > MAX_STATES:
         raise ConfigError(f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
                           f"analysis (at most {MAX_STATES}); use --method simulate")
@@ -292,8 +292,8 @@ def _verdict(method: str, duration_s: float | None) -> Callable[[Mapping[str, An
         return is_stable
     if method == "simulate":
         return lambda c: simulate_stable(c, duration_s or 10.0)
-    # method="distributed" (real peer processes over Zenoh) belongs to a later issue: it
-    # would return a verdict from `orchestrator run`'s traces through diverges().
+    # method="distributed" starts real peer processes, which this pure module must not:
+    # orchestrator.distributed_stability searches with it, from the eigen boundary.
     raise NotImplementedError(f"method {method!r} is not implemented yet (one of {METHODS})")
 
 
