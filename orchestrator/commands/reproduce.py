@@ -58,19 +58,18 @@ def reproduce(overrides: list[str] | tuple[str, ...] = ()) -> dict:
     out: dict = {"table1": {}, "table2": {}, "table3": {}, "details": {}}
     for scheme, path in SCHEMES.items():
         base = resolved(load(path, list(overrides)))
+        # Both searches start from the paper's point (m_O = 0.15 kg, K_T = 2000 N/m).
+        start = stability.with_value(stability.with_value(base, "coordination.stiffness", TABLE1_STIFFNESS),
+                                     "svo.mass_kg", TABLE2_MASS)
         # Table I: lightest stable SVO at K_T = 2000 N/m.
-        t1 = stability.with_value(stability.with_value(base, "coordination.stiffness", TABLE1_STIFFNESS),
-                                  "svo.mass_kg", TABLE2_MASS)
-        grid1 = stability.grid_search(t1, "svo.mass_kg", MASS_STEP_KG)
-        exact1 = stability.boundary(t1, "svo.mass_kg")
-        cfg1 = stability.with_value(t1, "svo.mass_kg", grid1.value)
+        grid1 = stability.grid_search(start, "svo.mass_kg", MASS_STEP_KG)
+        exact1 = stability.boundary(start, "svo.mass_kg")
+        cfg1 = stability.with_value(start, "svo.mass_kg", grid1.value)
         x1, dur1, change1 = settled_positions(cfg1)
         # Table II: stiffest stable coordination at m_O = 0.15 kg.
-        t2 = stability.with_value(stability.with_value(base, "svo.mass_kg", TABLE2_MASS),
-                                  "coordination.stiffness", TABLE1_STIFFNESS)
-        grid2 = stability.grid_search(t2, "coordination.stiffness", STIFFNESS_STEP_N_PER_M)
-        exact2 = stability.boundary(t2, "coordination.stiffness")
-        cfg2 = stability.with_value(t2, "coordination.stiffness", grid2.value)
+        grid2 = stability.grid_search(start, "coordination.stiffness", STIFFNESS_STEP_N_PER_M)
+        exact2 = stability.boundary(start, "coordination.stiffness")
+        cfg2 = stability.with_value(start, "coordination.stiffness", grid2.value)
         x2, dur2, change2 = settled_positions(cfg2)
         n = len(base["users"])
         out["table1"][scheme] = {"min_mass_kg": grid1.value, "exact_min_mass_kg": exact1.value,
@@ -108,25 +107,21 @@ def _diff(ours: float, paper: float) -> tuple[str, str]:
 
 def rows(result: dict) -> dict[str, list[tuple[str, str, str, str, str]]]:
     """The human tables: {title: [(quantity, paper, ours, difference, relative)]}."""
-    tables: dict[str, list] = {}
-    r1 = []
-    for s in SCHEMES:
-        ours, paper = result["table1"][s], PAPER["table1"][s]
-        r1.append((f"{LABEL[s]} m_O min [kg] (grid)", f"{paper['min_mass_kg']:g}", f"{ours['min_mass_kg']:g}",
-                   *_diff(ours["min_mass_kg"], paper["min_mass_kg"])))
-        r1.append((f"{LABEL[s]} m_O min [kg] (exact)", "", f"{ours['exact_min_mass_kg']:.7g}", "", ""))
-        for i, (a, b) in enumerate(zip(ours["positions_m"], paper["positions_m"])):
-            r1.append((f"{LABEL[s]} x_O{i + 1} [m]", f"{b:g}", f"{a:.5f}", *_diff(a, b)))
-    tables["Table I: minimum SVO mass, K_T = 2000 N/m"] = r1
-    r2 = []
-    for s in SCHEMES:
-        ours, paper = result["table2"][s], PAPER["table2"][s]
-        r2.append((f"{LABEL[s]} K_T max [N/m] (grid)", f"{paper['max_stiffness_n_per_m']:g}",
-                   f"{ours['max_stiffness_n_per_m']:g}", *_diff(ours["max_stiffness_n_per_m"], paper["max_stiffness_n_per_m"])))
-        r2.append((f"{LABEL[s]} K_T max [N/m] (exact)", "", f"{ours['exact_max_stiffness_n_per_m']:.7g}", "", ""))
-        for i, (a, b) in enumerate(zip(ours["positions_m"], paper["positions_m"])):
-            r2.append((f"{LABEL[s]} x_O{i + 1} [m]", f"{b:g}", f"{a:.5f}", *_diff(a, b)))
-    tables["Table II: maximum coordination stiffness, m_O = 0.15 kg"] = r2
+    def boundary_rows(table: str, key: str, quantity: str) -> list:
+        out = []
+        for s in SCHEMES:
+            ours, paper = result[table][s], PAPER[table][s]
+            out.append((f"{LABEL[s]} {quantity} (grid)", f"{paper[key]:g}", f"{ours[key]:g}", *_diff(ours[key], paper[key])))
+            out.append((f"{LABEL[s]} {quantity} (exact)", "", f"{ours['exact_' + key]:.7g}", "", ""))
+            for i, (a, b) in enumerate(zip(ours["positions_m"], paper["positions_m"])):
+                out.append((f"{LABEL[s]} x_O{i + 1} [m]", f"{b:g}", f"{a:.5f}", *_diff(a, b)))
+        return out
+
+    tables: dict[str, list] = {
+        "Table I: minimum SVO mass, K_T = 2000 N/m": boundary_rows("table1", "min_mass_kg", "m_O min [kg]"),
+        "Table II: maximum coordination stiffness, m_O = 0.15 kg":
+            boundary_rows("table2", "max_stiffness_n_per_m", "K_T max [N/m]"),
+    }
     r3 = []
     for s in SCHEMES:
         ours, paper = result["table3"][s], PAPER["table3"][s]
