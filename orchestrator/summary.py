@@ -23,6 +23,7 @@ import numpy as np
 from orchestrator.metrics import delta
 from orchestrator.reference import Trace, scheduled_used_steps, simulate
 from orchestrator.stability import diverges
+from peer.params import n_steps as config_steps
 
 PEER_FIELDS = ("steps", "deadline_misses", "lateness_us_p50", "lateness_us_p99", "lateness_us_max",
                "messages_sent", "messages_received")
@@ -67,7 +68,7 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
         "clock": cfg.get("clock", "realtime"),
         "n_users": n,
         "steps": steps,
-        "n_steps_planned": int(round(float(cfg["duration_s"]) * float(cfg["rate_hz"]))),
+        "n_steps_planned": config_steps(cfg),
         "wall_s": wall_s,
         "interrupted": bool(interrupted),
         "error": error,
@@ -102,8 +103,9 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
         )
     elif steps > 0:
         ref = simulate(cfg, n_steps=steps)
-        replay = simulate(cfg, used_step=trace.used_step, n_steps=steps)
         late = int(np.sum(trace.used_step != ref.used_step))
+        # The simulator is deterministic: a replay of the seeded used steps is the reference itself.
+        replay = ref if late == 0 else simulate(cfg, used_step=trace.used_step, n_steps=steps)
         summary.update(
             stable=run_stable(trace, summary["clock"]),
             delta_final_m=float(delta(trace.x_copy[-1])),

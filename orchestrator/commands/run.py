@@ -29,6 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from network.transport import free_port, loopback_endpoint
+from peer.params import n_steps as config_steps
 from orchestrator import summary as summary_mod
 from orchestrator.collect import PeerResult, RunLink, assemble
 from orchestrator.launch import PeerGroup, ignore_interrupts, install_signal_handlers
@@ -145,7 +146,7 @@ def execute(cfg: dict, *, run_id: str | None = None, log_dir: Path | None = None
     """
     run_id = run_id or new_run_id(cfg)
     n = len(cfg["users"])
-    n_steps = int(round(float(cfg["duration_s"]) * float(cfg["rate_hz"])))
+    n_steps = config_steps(cfg)
     zc = cfg.get("zenoh") or {}
     listen = orchestrator_listen(cfg)
     try:
