@@ -38,10 +38,11 @@ from typing import Any
 
 import msgpack
 import numpy as np
+import zenoh
 
 from network import keys
 from network.codec import encode_state
-from network.inbox import period_ns as _period_ns
+from network.inbox import Inbox, period_ns as _period_ns
 from network.transport import (control_publisher, free_port, local_publisher, loopback_endpoint, open_session,
                                query_one, state_publisher)
 from peer.clock import RealtimeClock, now_ns, tune_for_realtime
@@ -76,8 +77,6 @@ def _set_parent_death_signal(parent_pid: int) -> None:
 class Recorder:
     """Preallocated per-step columns of one site: rows 0 … n_steps (row 0 = initial state)."""
 
-    FLOATS = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination")
-
     def __init__(self, n_steps: int, n_users: int, index: int, init: tuple[float, float, float, float]):
         rows = n_steps + 1
         self.index = index
@@ -92,10 +91,9 @@ class Recorder:
         self.steps_done = 0
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """Rows 0 … steps_done of every column of :data:`STREAM_FIELDS`."""
         n = self.steps_done + 1
-        out = {name: getattr(self, name)[:n] for name in self.FLOATS}
-        out.update(used_step=self.used_step[:n], t_ns=self.t_ns[:n], work_ns=self.work_ns[:n])
-        return out
+        return {name: getattr(self, name)[:n] for name in STREAM_FIELDS}
 
 
 def pack_arrays(arrays: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -125,7 +123,6 @@ class Peer:
         self.phase = "joining"
         self.stop_requested = False
         self.exit_requested = False
-        self.orchestrator_seen = False
         self.orchestrator_gone = False
         self.start_ns: int | None = None
         self.start_event = threading.Event()
@@ -138,40 +135,33 @@ class Peer:
         self.cfg: dict | None = None
         self.inbox = None
         self.lateness_ns = np.zeros(0, dtype=np.int64)
-        self._early: list[tuple[bytes, int]] = []
-        self._early_lock = threading.Lock()
+        self._gone_lock = threading.Lock()        # gone_peers vs the inbox's creation (callback threads)
         self.gone_peers: set[int] = set()       # peers declared dead (ctl/gone or their token went)
         self.ctl_rejected = 0                   # control messages that were not valid
         self._rows_sent = 0                     # rows 0 … _rows_sent-1 streamed on rows/<i>
         self.fault = _parse_fault(getattr(args, "fault", None))
+        self._raise_at = self.fault.get("raise_at")   # looked up once, not at every step
 
     # ------------------------------------------------------------ Zenoh callbacks (Zenoh's threads)
 
-    def _on_state(self, sample) -> None:
-        t = now_ns()
-        self.received += 1
-        inbox = self.inbox
-        if inbox is None:            # before ctl/start reached us (realtime): keep it for the inbox
-            with self._early_lock:
-                if self.inbox is None:
-                    self._early.append((sample.payload.to_bytes(), t))
-                    return
-                inbox = self.inbox
-        inbox.deliver(sample.payload.to_bytes(), t)
+    # ------------------------------------------------------------ the state FIFO (loop thread)
+
+    def _accept(self, sample, arrival_ns: int) -> None:
+        """One sample of the state FIFO to the inbox, unless it is the local WAKE poke."""
+        payload = sample.payload.to_bytes()
+        if payload != WAKE:
+            self.received += 1
+            self._deliver(payload, arrival_ns)
 
     def _drain(self, arrival_ns: int) -> None:
-        """Realtime: hand every sample queued since the last tick to the inbox. They were all
-        there for this update, so they count as arrived by ``arrival_ns`` (its deadline, or
-        the time of the drain if that is earlier)."""
-        recv = self.state_sub.handler.try_recv
-        deliver = self.inbox.deliver
-        sample = recv()
+        """Hand every sample queued in the state FIFO to the inbox, without blocking. Realtime:
+        they were all there for this update, so they count as arrived by ``arrival_ns`` (its
+        deadline); lockstep: 0 (arrival times are not used)."""
+        try_recv = self._try_recv
+        sample = try_recv()
         while sample is not None:
-            payload = sample.payload.to_bytes()
-            if payload != WAKE:
-                self.received += 1
-                deliver(payload, arrival_ns)
-            sample = recv()
+            self._accept(sample, arrival_ns)
+            sample = try_recv()
 
     def _poke(self) -> None:
         """Wake the loop thread if it is blocked in the state FIFO's recv() (lockstep)."""
@@ -183,24 +173,21 @@ class Peer:
                 pass
 
     def _make_inbox(self, start_ns: int | None) -> None:
-        from network.inbox import Inbox
         cfg = self.cfg
         inbox = Inbox(self.run_id, self.index, self.n_users, cfg["network"], float(cfg["rate_hz"]), self.n_steps,
                       start_ns=start_ns, initial=(self.init[2], self.init[3]))
-        with self._early_lock:
-            for payload, t in self._early:
-                inbox.deliver(payload, t)
-            self._early.clear()
+        with self._gone_lock:
             for j in self.gone_peers:
                 inbox.mark_gone(j)
             self.inbox = inbox
+        self._deliver = inbox.deliver
 
     def _mark_gone(self, j) -> None:
         """Peer j died: never wait for it again; its last state received is held (see Inbox.mark_gone)."""
         if type(j) is not int or j == self.index or not 0 <= j < getattr(self, "n_users", 0):
             self.ctl_rejected += 1
             return
-        with self._early_lock:
+        with self._gone_lock:
             self.gone_peers.add(j)
             inbox = self.inbox
         if inbox is not None:
@@ -240,12 +227,9 @@ class Peer:
             self._poke()
 
     def _on_alive(self, sample) -> None:
-        import zenoh
         who = str(sample.key_expr).rsplit("/", 1)[-1]
         if sample.kind == zenoh.SampleKind.PUT:
             self.present.add(who)
-            if who == ORCHESTRATOR:
-                self.orchestrator_seen = True
         else:
             self.present.discard(who)
             if who == ORCHESTRATOR:
@@ -319,7 +303,6 @@ class Peer:
         self.period_ns = _period_ns(cfg["rate_hz"])
         if self.clock_kind == "lockstep":
             self._make_inbox(None)
-        import zenoh
         # Both clocks: a Rust-side FIFO drained by the loop thread itself, so no other Python
         # thread takes the GIL during the run (a callback thread preempted while it holds the
         # GIL would stall the 1 kHz loop for a whole scheduler slice) and lockstep needs no
@@ -329,6 +312,7 @@ class Peer:
         # (svo/wake<i>, from ctl/stop|exit|gone and liveliness callbacks) unblocks recv();
         # signals (SIGTERM) interrupt it too.
         self.state_sub = self.session.declare_subscriber(keys.svo_state(self.run_id), zenoh.handlers.FifoChannel(1 << 16))
+        self._try_recv, self._recv = self.state_sub.handler.try_recv, self.state_sub.handler.recv
         self.pub = state_publisher(self.session, keys.svo_state(self.run_id, self.index))
         self.wake_pub = local_publisher(self.session, keys.svo_state(self.run_id, f"wake{self.index}"))
         self.status_pub = control_publisher(self.session, keys.status(self.run_id, self.index))
@@ -393,12 +377,12 @@ class Peer:
         self.pub.put(encode_state(self.run_id, self.index, k, self.state.x_copy, self.state.v_copy, t))
         self.sent += 1
 
-    def _update(self, k: int, t: int, now: int | None) -> None:
+    def _update(self, k: int, t: int) -> None:
         """Update producing state k: newest usable neighbour states, one step, publish, record."""
         rec = self.rec
-        if k == self.fault.get("raise_at"):
+        if k == self._raise_at:
             raise RuntimeError(f"injected fault at step {k}")
-        steps, xs, vs = self.inbox.take(k, now)
+        steps, xs, vs = self.inbox.take(k)
         s, f = step(self.params, self.state, neighbour_mean(xs), neighbour_mean(vs), self.integrator)
         self.state = s
         self._publish(k, t)
@@ -415,15 +399,15 @@ class Peer:
         self.sched_policy = tune_for_realtime()
         clock = self._clock = RealtimeClock(self.start_ns, self.period_ns, self.n_steps)
         status_every = max(1, int(round(float(self.cfg["rate_hz"]) / 10)))
-        t0 = clock.wait(0)
-        self.rec.t_ns[0] = t0
-        self._publish(0, t0)
         rec = self.rec
+        t0 = clock.wait(0)
+        rec.t_ns[0] = t0
+        self._publish(0, t0)
         start, period = clock.start_ns, clock.period_ns
         for k in range(1, self.n_steps + 1):
-            t = clock.wait(k)
-            self._drain(min(t, start + k * period))      # integer ns, as the Inbox's deadlines
-            self._update(k, t, None)
+            t = clock.wait(k)                            # never before the deadline
+            self._drain(start + k * period)              # integer ns, as the Inbox's deadlines
+            self._update(k, t)
             rec.work_ns[k] = now_ns() - t
             if k % status_every == 0:
                 if self.stop_requested or self._orphaned():
@@ -442,28 +426,17 @@ class Peer:
         t_status = time.monotonic()
         self._publish(0, now_ns())
         rec = self.rec
-        handler = self.state_sub.handler
-        try_recv, recv = handler.try_recv, handler.recv
-        deliver, missing = self.inbox.deliver, self.inbox.missing
+        recv, missing = self._recv, self.inbox.missing
         for k in range(1, self.n_steps + 1):
-            sample = try_recv()                 # everything queued, without blocking
-            while sample is not None:
-                payload = sample.payload.to_bytes()
-                if payload != WAKE:
-                    self.received += 1
-                    deliver(payload, 0)
-                sample = try_recv()
+            self._drain(0)                      # everything queued, without blocking
             while missing(k):                   # a needed state is still on its way: block for it
                 if self.stop_requested or self._orphaned():
                     break
-                payload = recv().payload.to_bytes()   # woken by a state, a WAKE poke, or a signal
-                if payload != WAKE:
-                    self.received += 1
-                    deliver(payload, 0)
+                self._accept(recv(), 0)         # woken by a state, a WAKE poke, or a signal
             if self.stop_requested or self._orphaned():
                 break
             t = now_ns()
-            self._update(k, t, None)
+            self._update(k, t)
             rec.work_ns[k] = now_ns() - t
             if k % ROWS_EVERY == 0:
                 self.stream_rows()
