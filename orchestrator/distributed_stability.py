@@ -24,7 +24,6 @@ Every run must also equal the in-process reference (lockstep is deterministic):
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Mapping
@@ -190,62 +189,5 @@ def distributed_boundary(cfg: Mapping[str, Any], vary: str, duration_s: float = 
                                time.monotonic() - t0)
 
 
-# ---------------------------------------------------------------- `orchestrator stability --method distributed`
-
-def command(args) -> int:
-    """The ``--method distributed`` branch of ``orchestrator stability``: prints a table or JSON; exit 0/1."""
-    from .commands.common import load_config, print_json
-    from .launch import install_signal_handlers
-
-    cfg = load_config(args)
-    install_signal_handlers()
-    duration = max(float(cfg["duration_s"]), DEFAULT_DURATION_S)
-    quiet = bool(args.json)
-
-    def show(r: RunVerdict) -> None:
-        if not quiet:
-            print(f"  run {args.vary}={r.value:.6g}: {'stable' if r.stable else 'unstable'}  "
-                  f"({r.steps} steps, {r.wall_s:.1f} s, reference error {r.reference_max_error_m})", file=sys.stderr)
-
-    try:
-        b = distributed_boundary(cfg, args.vary, duration_s=duration, on_run=show)
-    except DistributedError as exc:
-        print(f"orchestrator stability: error: {exc}", file=sys.stderr)
-        return 1
-    section, key = args.vary.split(".")
-    result = {"method": "distributed", "boundary": b.value, "n_users": len(cfg["users"]), "scheme": cfg["scheme"],
-              "config_value": float(cfg[section][key]), **b.as_dict()}
-    result["runs"] = [asdict(r) for r in b.runs]
-    if args.json:
-        print_json(result)
-    else:
-        _print(result)
-    return 0 if b.value is not None else 1
-
-
-def _print(r: dict) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    unit = "kg" if r["vary"] == "svo.mass_kg" else "N/m"
-    t = Table(title=f"stability along {r['vary']} — {r['n_users']} real peer processes, lockstep, {r['scheme']}")
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    t.add_row("boundary (distributed)", "none found" if r["value"] is None else f"{r['value']:.6g} {unit}")
-    t.add_row("boundary (eigen)", f"{r['eigen_value']:.6g} {unit}")
-    if r["relative_difference"] is not None:
-        t.add_row("difference", f"{100 * r['relative_difference']:+.3f} %")
-        t.add_row("bracket (stable, unstable)", f"{r['bracket'][0]:.6g}, {r['bracket'][1]:.6g}")
-    t.add_row("stable side", r["stable_side"])
-    t.add_row("runs × duration", f"{len(r['runs'])} × {r['duration_s']:g} s")
-    worst = max((x["reference_max_error_m"] or 0.0 for x in r["runs"]), default=0.0)
-    t.add_row("max reference error", f"{worst:g} m")
-    t.add_row("wall time", f"{r['wall_s']:.1f} s")
-    console = Console()
-    console.print(t)
-    if r["note"]:
-        console.print(r["note"])
-
-
-__all__ = ["DistributedBoundary", "DistributedError", "RunVerdict", "command", "distributed_boundary", "run_config",
+__all__ = ["DistributedBoundary", "DistributedError", "RunVerdict", "distributed_boundary", "run_config",
            "safe_steps", "verdict"]

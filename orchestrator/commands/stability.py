@@ -1,8 +1,9 @@
-"""`orchestrator stability CONFIG --vary KEY [--method eigen|simulate]`: the stability boundary of any config."""
+"""`orchestrator stability CONFIG --vary KEY [--method eigen|simulate|distributed]`: the stability boundary of any config."""
 from __future__ import annotations
 
 import sys
 import time
+from dataclasses import asdict
 
 from .common import load_config, print_json
 from .. import stability
@@ -13,7 +14,6 @@ def command(args) -> int:
         from .sweep import max_delay_command
         return max_delay_command(args)
     if args.method == "distributed":      # issue 5: bisection over lockstep runs of real peers
-        from ..distributed_stability import command as distributed_command
         return distributed_command(args)
     cfg = load_config(args)
     start = time.perf_counter()
@@ -63,5 +63,60 @@ def _print(r: dict) -> None:
     table.add_row("verdicts, wall time", f"{r['evaluations']}, {r['wall_s'] * 1000:.0f} ms")
     console = Console()
     console.print(table)
+    if r["note"]:
+        console.print(r["note"])
+
+
+def distributed_command(args) -> int:
+    """The ``--method distributed`` branch of ``orchestrator stability``: prints a table or JSON; exit 0/1."""
+    from ..distributed_stability import DEFAULT_DURATION_S, DistributedError, RunVerdict, distributed_boundary
+    from ..launch import install_signal_handlers
+
+    cfg = load_config(args)
+    install_signal_handlers()
+    duration = max(float(cfg["duration_s"]), DEFAULT_DURATION_S)
+    quiet = bool(args.json)
+
+    def show(r: RunVerdict) -> None:
+        if not quiet:
+            print(f"  run {args.vary}={r.value:.6g}: {'stable' if r.stable else 'unstable'}  "
+                  f"({r.steps} steps, {r.wall_s:.1f} s, reference error {r.reference_max_error_m})", file=sys.stderr)
+
+    try:
+        b = distributed_boundary(cfg, args.vary, duration_s=duration, on_run=show)
+    except DistributedError as exc:
+        print(f"orchestrator stability: error: {exc}", file=sys.stderr)
+        return 1
+    section, key = args.vary.split(".")
+    result = {"method": "distributed", "boundary": b.value, "n_users": len(cfg["users"]), "scheme": cfg["scheme"],
+              "config_value": float(cfg[section][key]), **b.as_dict()}
+    result["runs"] = [asdict(r) for r in b.runs]
+    if args.json:
+        print_json(result)
+    else:
+        _print_distributed(result)
+    return 0 if b.value is not None else 1
+
+
+def _print_distributed(r: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    unit = "kg" if r["vary"] == "svo.mass_kg" else "N/m"
+    t = Table(title=f"stability along {r['vary']} — {r['n_users']} real peer processes, lockstep, {r['scheme']}")
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_row("boundary (distributed)", "none found" if r["value"] is None else f"{r['value']:.6g} {unit}")
+    t.add_row("boundary (eigen)", f"{r['eigen_value']:.6g} {unit}")
+    if r["relative_difference"] is not None:
+        t.add_row("difference", f"{100 * r['relative_difference']:+.3f} %")
+        t.add_row("bracket (stable, unstable)", f"{r['bracket'][0]:.6g}, {r['bracket'][1]:.6g}")
+    t.add_row("stable side", r["stable_side"])
+    t.add_row("runs × duration", f"{len(r['runs'])} × {r['duration_s']:g} s")
+    worst = max((x["reference_max_error_m"] or 0.0 for x in r["runs"]), default=0.0)
+    t.add_row("max reference error", f"{worst:g} m")
+    t.add_row("wall time", f"{r['wall_s']:.1f} s")
+    console = Console()
+    console.print(t)
     if r["note"]:
         console.print(r["note"])
