@@ -25,6 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from orchestrator.commands.run import EXIT_PEER_FAILED, execute   # noqa: E402
 from orchestrator.config import load, resolved                    # noqa: E402
+from peer.params import n_steps as config_steps                   # noqa: E402
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
 
@@ -49,7 +50,7 @@ def _left(pids: list[int], run_id: str) -> list[int]:
 
 def one(k: int, clock: str, duration: float, rnd: random.Random) -> dict:
     cfg = resolved(load(CONFIG, [f"clock={clock}", f"duration_s={duration}"]))
-    n_steps = int(round(duration * float(cfg["rate_hz"])))
+    n_steps = config_steps(cfg)
     victim, at_step = rnd.randrange(3), rnd.randrange(1, int(n_steps * 0.9))
     killed = {}
 
