@@ -69,11 +69,9 @@ class RealtimeClock:
         self.lateness_ns = np.zeros(n_steps + 1, dtype=np.int64)
         self.misses = 0
 
-    def deadline(self, k: int) -> int:
-        return self.start_ns + k * self.period_ns
-
     def wait(self, k: int) -> int:
-        """Block until update k is due; returns the time work starts (now_ns), records lateness."""
+        """Block until update k is due; returns the time work starts (now_ns, never before the
+        deadline ``start_ns + k·period_ns``), records lateness."""
         deadline = self.start_ns + k * self.period_ns
         remaining = deadline - now_ns()
         if remaining > self.spin_ns:

@@ -142,8 +142,6 @@ class Peer:
         self.fault = _parse_fault(getattr(args, "fault", None))
         self._raise_at = self.fault.get("raise_at")   # looked up once, not at every step
 
-    # ------------------------------------------------------------ Zenoh callbacks (Zenoh's threads)
-
     # ------------------------------------------------------------ the state FIFO (loop thread)
 
     def _accept(self, sample, arrival_ns: int) -> None:
@@ -193,6 +191,8 @@ class Peer:
         if inbox is not None:
             inbox.mark_gone(j)
         self._poke()
+
+    # ------------------------------------------------------------ Zenoh callbacks (Zenoh's threads)
 
     def _on_control(self, sample) -> None:
         # Strict: anything but a JSON object of the right shape is counted and ignored, so
