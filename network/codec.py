@@ -20,15 +20,15 @@ and hide the divergence in realtime); no trailing bytes; at most
 """
 from __future__ import annotations
 
-import re
 from typing import NamedTuple
 
 import msgpack
 
+from .keys import RUN_ID
+
 VERSION = 1
 MAX_SIZE = 256          # bytes; a valid message is ~40-110 bytes
 _UINT64_MAX = 2**64 - 1
-_RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 class CodecError(ValueError):
@@ -86,7 +86,7 @@ def decode_state(data: bytes) -> StateMessage:
     version, run_id, sender, step, x, v, send_ns = obj
     if type(version) is not int or version != VERSION:
         raise CodecError("wrong_version", repr(version)[:40])
-    if type(run_id) is not str or not _RUN_ID.fullmatch(run_id):
+    if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
         raise CodecError("bad_run_id", repr(run_id)[:80])
     return StateMessage(run_id, _int(sender, "sender", 2**31 - 1), _int(step, "step", 2**62),
                         _float(x, "x_copy"), _float(v, "v_copy"), _int(send_ns, "send_ns"))

@@ -5,12 +5,12 @@ from __future__ import annotations
 import re
 
 PREFIX = "haptic"
-_RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")   # use with fullmatch ("$" would let a trailing newline in)
 
 
 def check_run_id(run_id: str) -> str:
     """Run ids become key-expression chunks: letters, digits, '_' and '-' only."""
-    if not _RUN_ID.match(run_id):
+    if not RUN_ID.fullmatch(run_id):
         raise ValueError(f"run id must be 1-64 of [A-Za-z0-9_-], got {run_id!r}")
     return run_id
 

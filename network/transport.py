@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import socket
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
 import zenoh
 
@@ -34,9 +34,7 @@ def init_log() -> None:
 
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port free right now on ``host`` (the kernel's choice)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+    return free_ports(1, host)[0]
 
 
 def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
@@ -117,11 +115,6 @@ def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
-
-
-def subscribe(session: zenoh.Session, key: str, on_payload: Callable[[bytes], None]):
-    """A subscriber calling ``on_payload(bytes)`` from Zenoh's thread for every sample."""
-    return session.declare_subscriber(key, lambda sample: on_payload(sample.payload.to_bytes()))
 
 
 def query_one(session: zenoh.Session, selector: str, timeout_s: float) -> bytes | None:
