@@ -20,9 +20,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from .netem import crandom, percent_to_u32
+from .netem import UINT32_MAX, crandom, percent_to_u32
 
 _TWO32 = 1 << 32
+
+
+def below(u: np.ndarray, thr: np.ndarray) -> np.ndarray:
+    """u32 draws ``u`` under u32 thresholds ``thr`` (probability thr/2^32), elementwise bool.
+
+    100 % (UINT32_MAX) would still miss u = 2^32−1, so it is made certain explicitly, like
+    netem's "~0 => all"; 0 % never hits.
+    """
+    return (u < thr) | (thr >= UINT32_MAX)
 
 
 def random_loss(rnd: np.ndarray, loss_percent, correlation_percent, last0: int) -> np.ndarray:
@@ -66,8 +75,4 @@ def gilbert_elliott_loss(rnd_transition: np.ndarray, rnd_loss: np.ndarray, p_per
     n = u.shape[0]
     loss_bad = np.broadcast_to(percent_to_u32(one_minus_h_percent), (n,))
     loss_good = np.broadcast_to(percent_to_u32(one_minus_k_percent), (n,))
-    # u < threshold has probability threshold/2^32; 100 % (UINT32_MAX) still misses u = 2^32−1,
-    # so 100 % is made certain explicitly, like netem's "~0 => all".
-    thr = np.where(bad, loss_bad, loss_good)
-    lost = (u < thr) | (thr >= 0xFFFFFFFF)
-    return lost, bad
+    return below(u, np.where(bad, loss_bad, loss_good)), bad

@@ -41,7 +41,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .loss import gilbert_elliott_loss, random_loss
+from .loss import below, gilbert_elliott_loss, random_loss
 from .netem import crandom, distribution_code, percent_to_u32, tabledist
 
 CONDITION_KEYS = ("delay_ms", "jitter_ms", "jitter_distribution", "jitter_correlation",
@@ -213,8 +213,7 @@ def link_schedule(network: Mapping[str, Any], src: int, dst: int, n_messages: in
     lost = lost1
     if dup_thr.any():
         dup = (dup_thr > 0) & (dup_thr >= draws(seed, src, dst, _DUPLICATE, n))
-        u2 = draws(seed, src, dst, _DUP_LOSS, n)
-        lost2 = (loss_thr > 0) & ((u2 < loss_thr) | (loss_thr >= 0xFFFFFFFF))
+        lost2 = below(draws(seed, src, dst, _DUP_LOSS, n), loss_thr)
         copy2 = dup & ~lost1 & ~lost2             # the clone passes the shim again
         delay2 = delay
         if p["jitter_ms"].any():
