@@ -9,8 +9,9 @@ message with usable_step <= k.
 
 Clocks:
 
-* lockstep (``start_ns=None``): steps are virtual; the peer calls :meth:`wait` until
-  :meth:`missing` is empty, then :meth:`take`. Given every message, ``take(k)`` returns
+* lockstep (``start_ns=None``): steps are virtual; the peer delivers until
+  :meth:`missing` is empty (:meth:`wait` blocks for a deliverer on another thread), then
+  :meth:`take`. Given every message, ``take(k)`` returns
   exactly ``used_steps(link_schedule(...))[k]`` for every neighbour. Realised delay is
   the drawn one and nothing is late.
 * realtime: update k runs at ``start_ns + k·T`` (integer ns, T = round(1e9 / rate_hz)). A message usable at step u that arrives
@@ -34,7 +35,7 @@ from __future__ import annotations
 import heapq
 import threading
 from collections import Counter
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -79,13 +80,12 @@ class Inbox:
     rate_hz:      1/T
     n_steps:      updates in the run; messages carry steps 0 … n_steps
     start_ns:     time.time_ns() of step 0 in realtime; None for lockstep
-    initial:      (x_O0, v_O0) used for a neighbour not heard from yet (step -1), or a
-                  sequence of such pairs indexed by sender
+    initial:      (x_O0, v_O0) [m, m/s] used for a neighbour not heard from yet (step -1)
     """
 
     def __init__(self, run_id: str, receiver: int, n_users: int, network_cfg: Mapping[str, Any],
                  rate_hz: float, n_steps: int, start_ns: int | None = None,
-                 initial: tuple[float, float] | Sequence[tuple[float, float]] = (0.0, 0.0)):
+                 initial: tuple[float, float] = (0.0, 0.0)):
         if not 0 <= receiver < n_users:
             raise ValueError(f"receiver must be in 0 … {n_users - 1}, got {receiver}")
         self.run_id, self.receiver, self.n_users = run_id, int(receiver), int(n_users)
@@ -94,14 +94,12 @@ class Inbox:
         # Integer ns: deadline of step u = start_ns + u * period_ns, exact at epoch scale
         # (a float has a 256 ns grain at 1.7e18 ns). Same rounding as peer.clock's period.
         self.period_ns = period_ns(self.rate_hz)
-        per_sender = (isinstance(initial, Sequence) and len(initial) == n_users
-                      and all(isinstance(p, Sequence) for p in initial))
+        x0, v0 = float(initial[0]), float(initial[1])
         self.senders = [s for s in range(n_users) if s != receiver]
         self._links: dict[int, _Link] = {}
         for s in self.senders:
-            x0, v0 = initial[s] if per_sender else initial
             sched = link_schedule(network_cfg, s, receiver, self.n_steps + 1, self.rate_hz)
-            self._links[s] = _Link(s, sched, self.n_steps, float(x0), float(v0))
+            self._links[s] = _Link(s, sched, self.n_steps, x0, v0)
         self._order = [self._links[s] for s in self.senders]
         self._rejected: Counter[str] = Counter()
         self._cond = threading.Condition(threading.Lock())
@@ -120,19 +118,15 @@ class Inbox:
             with self._cond:
                 self._rejected["undecodable"] += 1
             return
-        reason = None
-        if msg.run_id != self.run_id:
-            reason = "foreign_run"
-        elif msg.sender >= self.n_users:
-            reason = "sender_out_of_range"
-        elif msg.sender == self.receiver:
-            reason = "own_sender"
-        link = self._links.get(msg.sender) if reason is None else None
+        link = self._links.get(msg.sender)      # None: out of range, or the receiver itself
+        if msg.run_id != self.run_id or link is None:
+            reason = ("foreign_run" if msg.run_id != self.run_id else
+                      "own_sender" if msg.sender == self.receiver else "sender_out_of_range")
+            with self._cond:
+                self._rejected[reason] += 1
+            return
         m = msg.step
         with self._cond:
-            if link is None:
-                self._rejected[reason or "unknown_sender"] += 1
-                return
             if m >= len(link.usable):
                 link.rejected += 1
                 self._rejected["step_out_of_range"] += 1
@@ -233,10 +227,6 @@ class Inbox:
             link.gone = True
             self._cond.notify_all()
             return True
-
-    def gone(self) -> list[int]:
-        with self._cond:
-            return [link.src for link in self._order if link.gone]
 
     # ------------------------------------------------------------ statistics
 
