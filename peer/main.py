@@ -9,7 +9,7 @@ by hand / across hosts")::
 Protocol (keys from network.keys, all under ``haptic/<run>/``):
 
 1. open the session, fetch the resolved config from the orchestrator's queryable
-   ``config`` (unless ``--config FILE``), subscribe to ``svo/*`` and ``ctl/*``, declare the
+   ``config`` (unless ``--config FILE``, a resolved config as JSON), subscribe to ``svo/*`` and ``ctl/*``, declare the
    ``trace/<i>`` queryable, then the liveliness token ``alive/<i>``.
 2. publish ``status/<i>`` (JSON) ~10 Hz: phase ``joining`` until the tokens of every other
    peer are seen, then ``ready``; ``running`` with step, misses, lateness; ``done``.
@@ -252,8 +252,11 @@ class Peer:
 
     def _fetch_config(self) -> dict:
         if self.args.config:
-            from orchestrator.config import load, resolved   # a peer started by hand with a YAML file
-            return resolved(load(self.args.config, self.args.overrides))
+            # A resolved config, as JSON: validation is the orchestrator's job, and a peer
+            # never imports the orchestrator. A run's summary.json carries one under "config".
+            with open(self.args.config, encoding="utf-8") as f:
+                doc = json.load(f)
+            return doc["config"] if isinstance(doc, dict) and isinstance(doc.get("config"), dict) else doc
         limit = self.args.config_timeout if self.args.config_timeout is not None else self.args.join_timeout
         deadline = time.monotonic() + limit
         while time.monotonic() < deadline:
@@ -542,8 +545,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Zenoh endpoint to listen on (default: tcp/127.0.0.1:<free port>); repeatable")
     p.add_argument("--mode", choices=["peer", "client"], help="Zenoh mode (default: the --zenoh section's, else peer)")
     p.add_argument("--zenoh", metavar="JSON", help="the config's zenoh section as JSON (mode, connect, multicast_scouting, options)")
-    p.add_argument("--config", help="read the config from this YAML file instead of asking the orchestrator")
-    p.add_argument("--set", dest="overrides", action="append", default=[], help="with --config: key.path=value")
+    p.add_argument("--config", help="read the resolved config (JSON, e.g. a run's summary.json) instead of "
+                                    "asking the orchestrator")
     p.add_argument("--parent-pid", type=int, help="exit when this process (the launcher) dies")
     p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for config and start")
     p.add_argument("--config-timeout", type=float, default=None,
