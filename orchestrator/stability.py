@@ -294,7 +294,9 @@ def _verdict(method: str, duration_s: float | None) -> Callable[[Mapping[str, An
         return lambda c: simulate_stable(c, duration_s or 10.0)
     # method="distributed" starts real peer processes, which this pure module must not:
     # orchestrator.distributed_stability searches with it, from the eigen boundary.
-    raise NotImplementedError(f"method {method!r} is not implemented yet (one of {METHODS})")
+    if method == "distributed":
+        raise NotImplementedError("method 'distributed' runs real peers: use orchestrator.distributed_stability")
+    raise ValueError(f"method must be one of {METHODS}, got {method!r}")
 
 
 def boundary(cfg: Mapping[str, Any], vary: str, method: str = "eigen", resolution: float | None = None,

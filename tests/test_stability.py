@@ -139,8 +139,8 @@ def test_history_mode_ignores_a_late_kick_but_not_growth():
     assert st.diverges(unstable, against="history")
 
 
-def test_distributed_is_not_implemented_yet():
-    with pytest.raises(NotImplementedError):
+def test_the_pure_module_leaves_distributed_runs_to_their_own():
+    with pytest.raises(NotImplementedError, match="distributed_stability"):
         st.boundary(cfg_of(), "svo.mass_kg", method="distributed")
 
 
