@@ -23,9 +23,9 @@ import psutil
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from orchestrator.commands.run import EXIT_PEER_FAILED, execute   # noqa: E402
+from orchestrator.cli.run import EXIT_PEER_FAILED, execute   # noqa: E402
 from orchestrator.config import load, resolved                    # noqa: E402
-from peer.params import n_steps as config_steps                   # noqa: E402
+from peer.model.params import n_steps as config_steps                   # noqa: E402
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
 

@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from network.codec import decode_state, encode_state  # noqa: E402
+from network.wire.codec import decode_state, encode_state  # noqa: E402
 
 RUN = "bench"
 WARMUP = 200

@@ -15,9 +15,9 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from orchestrator import stability
+from orchestrator.analysis import stability
 from orchestrator.config import load, resolved
-from orchestrator.reference import simulate
+from orchestrator.analysis.reference import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -26,10 +26,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from orchestrator import distributed_stability as ds, scaling  # noqa: E402
-from orchestrator.commands import scale as scale_cmd, sweep as sweep_cmd  # noqa: E402
+from orchestrator.engine import distributed_stability as ds  # noqa: E402
+from orchestrator.analysis import scaling  # noqa: E402
+from orchestrator.cli import scale as scale_cmd  # noqa: E402
+from orchestrator.cli import sweep as sweep_cmd  # noqa: E402
 from orchestrator.config import load, resolved  # noqa: E402
-from orchestrator.launch import install_signal_handlers  # noqa: E402
+from orchestrator.engine.launch import install_signal_handlers  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 CONFIG = ROOT / "configs" / "scaling.yaml"

@@ -1,1 +1,1 @@
-"""Network: Zenoh sessions and keys, the msgpack codec, and the netem-like shim."""
+"""Network: the shim (pure), the wire (keys, codec, control protocol) and the Zenoh transport."""

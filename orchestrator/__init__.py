@@ -1,1 +1,1 @@
-"""Orchestrator: configs, launching peers, collecting traces, the reference simulator, metrics, stability, the CLI."""
+"""Orchestrator: configs, analysis (pure), the run engine, reports, and the command line."""

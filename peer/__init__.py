@@ -1,6 +1,5 @@
-"""One user site: the pure dynamics model (params, couplers, dynamics) and the peer process (main).
+"""One user site: the pure model (peer.model) and the peer process around it (peer.process).
 
-The model modules (params, couplers, dynamics) do no I/O and read no clock; the same
-functions step one site inside a peer process and all N sites at once inside the
-orchestrator's reference simulator, so the two agree to the last bit.
+peer.model does no I/O and reads no clock; the process adds the clock (realtime or
+lockstep) and the transport. Imports point one way: peer -> network, never orchestrator.
 """

@@ -6,7 +6,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FORBIDDEN = {"peer": {"orchestrator"}, "network": {"orchestrator", "peer"}}
-MODEL = ("peer/params.py", "peer/couplers.py", "peer/dynamics.py")
+MODEL = ("peer/model/params.py", "peer/model/couplers.py", "peer/model/dynamics.py")
 
 
 def _imports(path: Path) -> set[str]:
@@ -22,7 +22,7 @@ def _imports(path: Path) -> set[str]:
 
 @pytest.mark.parametrize("package", sorted(FORBIDDEN))
 def test_no_import_points_back(package):
-    for path in sorted((ROOT / package).glob("*.py")):
+    for path in sorted((ROOT / package).rglob("*.py")):
         bad = _imports(path) & FORBIDDEN[package]
         assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
 

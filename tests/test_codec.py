@@ -8,7 +8,7 @@ import msgpack
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from network.codec import VERSION, CodecError, StateMessage, decode_state, encode_state
+from network.wire.codec import VERSION, CodecError, StateMessage, decode_state, encode_state
 
 run_ids = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)
 finite = st.floats(allow_nan=False, allow_infinity=False)

@@ -8,9 +8,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from network.codec import encode_state
-from network.inbox import Inbox
-from network.shim import link_schedule, used_steps
+from network.wire.codec import encode_state
+from network.shim.inbox import Inbox
+from network.shim.schedule import link_schedule, used_steps
 
 RATE = 1000.0
 N_STEPS = 3000

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from _runhelp import assert_no_peer_left, config
-from orchestrator.commands.run import execute
+from orchestrator.cli.run import execute
 
 pytestmark = pytest.mark.processes
 

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from orchestrator.config import load, resolved
-from orchestrator.reference import scheduled_used_steps, simulate
-from peer.couplers import neighbour_mean
-from peer.dynamics import SiteState, step
-from peer.params import initial_state, site_params
+from orchestrator.analysis.reference import scheduled_used_steps, simulate
+from peer.model.couplers import neighbour_mean
+from peer.model.dynamics import SiteState, step
+from peer.model.params import initial_state, site_params
 
 
 def peer_by_peer(cfg, used_step):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from orchestrator.config import load, resolved
-from orchestrator.reference import Trace, simulate
-from orchestrator.traces import csv_header, read_npz, write_traces
+from orchestrator.analysis.reference import Trace, simulate
+from orchestrator.report.traces import csv_header, read_npz, write_traces
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = str(Path(sys.executable).with_name("orchestrator"))

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from orchestrator.config import load, resolved
-from orchestrator.metrics import delta
-from orchestrator.reference import simulate
+from orchestrator.analysis.metrics import delta
+from orchestrator.analysis.reference import simulate
 
 
 @pytest.mark.parametrize("path, gap", [
@@ -44,8 +44,8 @@ def closed_form(scheme, forces, x0, k_t, k_vc):
 @pytest.mark.parametrize("n", [2, 3, 4, 5, 6])
 @pytest.mark.parametrize("scheme", ["traditional", "averaged"])
 def test_closed_form_steady_state_any_n(n, scheme):
-    from orchestrator import stability
-    from orchestrator.commands.reproduce import settled_positions
+    from orchestrator.analysis import stability
+    from orchestrator.cli.reproduce import settled_positions
 
     path = f"configs/three_users_{'trad' if scheme == 'traditional' else 'avg'}.yaml"
     cfg = resolved(load(path, [f"users={{count: {n}}}"]))

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from network.loss import gilbert_elliott_loss, gilbert_elliott_states
-from network.netem import NETEM_DIST_SCALE, crandom, dist_table, table_moments, tabledist
-from network.shim import draws, link_schedule
+from network.shim.loss import gilbert_elliott_loss, gilbert_elliott_states
+from network.shim.netem import NETEM_DIST_SCALE, crandom, dist_table, table_moments, tabledist
+from network.shim.schedule import draws, link_schedule
 
 N = 200_000
 RATE = 1000.0

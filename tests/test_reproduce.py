@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.commands.reproduce import PAPER, json_shape, reproduce
-from orchestrator.metrics import delta
+from orchestrator.cli.reproduce import PAPER, json_shape, reproduce
+from orchestrator.analysis.metrics import delta
 
 PAPER_JSON = Path(__file__).resolve().parents[2] / "shared" / "paper_tables.json"
 

@@ -24,7 +24,7 @@ import psutil
 import pytest
 
 from _runhelp import CONFIGS, assert_no_peer_left, config
-from orchestrator.commands.run import EXIT_INTERRUPTED, EXIT_PEER_FAILED, execute
+from orchestrator.cli.run import EXIT_INTERRUPTED, EXIT_PEER_FAILED, execute
 
 pytestmark = pytest.mark.processes
 
@@ -32,7 +32,7 @@ ROOT = os.path.dirname(CONFIGS)
 
 
 def _orchestrator(out, *extra, config_name="three_users_avg.yaml"):
-    return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", f"{CONFIGS}/{config_name}",
+    return subprocess.Popen([sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/{config_name}",
                              "--out", str(out), "--no-plots", "--json", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
 
@@ -45,7 +45,7 @@ def _peer_procs(orch: subprocess.Popen) -> dict[int, psutil.Process]:
                 argv = c.cmdline()
             except psutil.Error:
                 continue
-            if "peer.main" in argv:
+            if "--run-id" in argv and "--index" in argv:
                 out[int(argv[argv.index("--index") + 1])] = c
     except psutil.NoSuchProcess:
         pass
@@ -137,7 +137,7 @@ def test_exception_in_a_peer_loop(tmp_path):
     assert [q["steps"] for q in s["peers"][:2]] == [1000, 1000]
     assert s["replay_max_error_m"] == 0.0 and s["stable"] is True
     # up to the failure, the run is the reference's
-    from orchestrator.reference import simulate
+    from orchestrator.analysis.reference import simulate
     ref = simulate(cfg)
     assert np.array_equal(res.trace.x_copy[:400, 2], ref.x_copy[:400, 2])
     assert_no_peer_left(s)
@@ -177,7 +177,7 @@ def test_orchestrator_port_taken_is_one_clear_line(tmp_path):
     held = _held_port()
     try:
         port = held.getsockname()[1]
-        p = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", f"{CONFIGS}/three_users_avg.yaml",
+        p = subprocess.run([sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml",
                             "--out", str(tmp_path), "--no-plots", "--set", f'zenoh.listen=["tcp/127.0.0.1:{port}"]'],
                            capture_output=True, timeout=60, cwd=ROOT)
     finally:
@@ -221,7 +221,7 @@ def test_signal_to_orchestrator_stops_every_peer_within_2s(tmp_path, sig):
 def test_run_bad_input_exits_2_one_line_nothing_started(tmp_path, override):
     out = tmp_path / "run"
     t = time.monotonic()
-    p = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", f"{CONFIGS}/three_users_avg.yaml",
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml",
                         "--out", str(out), "--set", override], capture_output=True, timeout=60, cwd=ROOT)
     err = p.stderr.decode()
     assert p.returncode == 2, (override, err)
@@ -234,7 +234,7 @@ def test_run_bad_input_exits_2_one_line_nothing_started(tmp_path, override):
 def test_run_bad_config_file_exits_2(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("users: [1, 2\n  svo: {")
-    p = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(bad), "--out", str(tmp_path / "o")],
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "run", str(bad), "--out", str(tmp_path / "o")],
                        capture_output=True, timeout=60, cwd=ROOT)
     assert p.returncode == 2 and len(p.stderr.decode().strip().splitlines()) == 1, p.stderr.decode()
     assert not (tmp_path / "o" / "logs").exists()

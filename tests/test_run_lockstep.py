@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from _runhelp import CONFIGS, assert_no_peer_left, config
-from orchestrator.commands.run import execute
-from orchestrator.reference import simulate
+from orchestrator.cli.run import execute
+from orchestrator.analysis.reference import simulate
 
 pytestmark = pytest.mark.processes
 
@@ -63,7 +63,7 @@ def test_join_timeout_names_missing_peer():
 
 def test_ctrl_c_writes_partial_run_and_leaves_no_peer(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", f"{CONFIGS}/three_users_avg.yaml",
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml",
                              "--out", str(out), "--no-plots", "--set", "duration_s=30"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 30

@@ -6,7 +6,7 @@ import json
 import pytest
 
 from _runhelp import assert_no_peer_left, config
-from orchestrator.commands.run import execute, write_outputs
+from orchestrator.cli.run import execute, write_outputs
 
 pytestmark = pytest.mark.processes
 
@@ -38,7 +38,7 @@ def test_three_peers_realtime(tmp_path):
 
 
 def test_cli_run_json(tmp_path, capsys):
-    from orchestrator.cli import main
+    from orchestrator.cli.main import main
     rc = main(["run", f"{__import__('_runhelp').CONFIGS}/three_users_trad.yaml", "--clock", "lockstep",
                "--out", str(tmp_path), "--json", "--no-plots", "--set", "duration_s=0.5"])
     out = json.loads(capsys.readouterr().out)
@@ -49,6 +49,6 @@ def test_cli_run_json(tmp_path, capsys):
 
 
 def test_bad_config_exits_2(tmp_path, capsys):
-    from orchestrator.cli import main
+    from orchestrator.cli.main import main
     assert main(["run", str(tmp_path / "missing.yaml")]) == 2
     assert "no such config file" in capsys.readouterr().err

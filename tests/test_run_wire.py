@@ -15,11 +15,11 @@ import psutil
 import pytest
 
 from _runhelp import CONFIGS, assert_no_peer_left, config
-from network import keys
-from network.codec import encode_state
+from network.wire import keys
+from network.wire.codec import encode_state
 from network.transport import open_session, session_config
-from orchestrator.commands.run import execute, orchestrator_listen
-from orchestrator.reference import simulate
+from orchestrator.cli.run import execute, orchestrator_listen
+from orchestrator.analysis.reference import simulate
 
 pytestmark = pytest.mark.processes
 
@@ -107,7 +107,7 @@ def test_two_runs_at_once_see_nothing_of_each_other(tmp_path):
             ("three_users_trad.yaml", ["network.delay_ms=1", "network.jitter_ms=3", "network.seed=9"])]
     procs = []
     for k, (name, sets) in enumerate(runs):
-        argv = [sys.executable, "-m", "orchestrator.cli", "run", f"{CONFIGS}/{name}", "--clock", "lockstep",
+        argv = [sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/{name}", "--clock", "lockstep",
                 "--out", str(tmp_path / f"r{k}"), "--no-plots", "--json", "--set", "duration_s=1.5"]
         for o in sets:
             argv += ["--set", o]
@@ -134,7 +134,7 @@ def _listen_endpoints(conf) -> list[str]:
 
 
 def test_default_session_configs_listen_on_loopback_only():
-    from peer.main import Peer, build_parser
+    from peer.process.main import Peer, build_parser
     peer = Peer(build_parser().parse_args(["--run-id", "r1", "--index", "0", "--connect", "tcp/127.0.0.1:7447"]))
     zc, listen, connect = peer.session_args()
     conf = session_config(zc, listen=listen, connect=connect)

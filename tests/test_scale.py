@@ -12,12 +12,13 @@ from types import SimpleNamespace
 import pytest
 
 from _runhelp import CONFIGS, config
-from orchestrator import distributed_stability as ds
-from orchestrator import scaling, stability
-from orchestrator.cli import main
-from orchestrator.commands import sweep
+from orchestrator.engine import distributed_stability as ds
+from orchestrator.analysis import scaling
+from orchestrator.analysis import stability
+from orchestrator.cli.main import main
+from orchestrator.cli import sweep
 from orchestrator.config import ConfigError
-from orchestrator.reference import simulate
+from orchestrator.analysis.reference import simulate
 
 SCALING = f"{CONFIGS}/scaling.yaml"
 
@@ -201,7 +202,7 @@ def test_stiffness_cases_cap_and_zero(cfg, monkeypatch):
 
 
 def test_cpu_fraction_interpolates_over_the_loop_span():
-    from orchestrator.commands.scale import CpuSampler
+    from orchestrator.cli.scale import CpuSampler
     s = CpuSampler(interval_s=0.1)
     s.samples[0] = [(100.0 + 0.1 * k, 0.5 + (0.03 * k if k >= 10 else 0.0)) for k in range(60)]  # busy 30 % from t=101
     assert s.cpu_fraction(0, 101.0, 105.0) == pytest.approx(0.3)

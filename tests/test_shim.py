@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from network.shim import NEVER, delay_steps, link_conditions, link_schedule, used_steps
+from network.shim.schedule import NEVER, delay_steps, link_conditions, link_schedule, used_steps
 from orchestrator.config import resolved, validate
 
 RATE = 1000.0
@@ -108,7 +108,7 @@ def test_gemodel_in_config_and_schedule():
 
 
 def test_reference_uses_the_shim():
-    from orchestrator.reference import scheduled_used_steps
+    from orchestrator.analysis.reference import scheduled_used_steps
     cfg = resolved(validate({"users": {"count": 3}, "duration_s": 0.5,
                              "network": {"delay_ms": 3.0, "jitter_ms": 2.0, "loss": 10.0, "seed": 7}}))
     table = scheduled_used_steps(cfg)

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from orchestrator import stability as st
+from orchestrator.analysis import stability as st
 from orchestrator.config import load, resolved
-from orchestrator.reference import simulate
-from peer.params import n_steps
+from orchestrator.analysis.reference import simulate
+from peer.model.params import n_steps
 
 # Unstable runs overflow on purpose.
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
@@ -129,7 +129,7 @@ def test_diverges_on_settled_and_exploding_runs():
 def test_history_mode_ignores_a_late_kick_but_not_growth():
     """A realtime run is kicked when a message is late: the kick must not read as divergence."""
     cfg = cfg_of("averaged", 3, 1, "duration_s=2")
-    from orchestrator.reference import scheduled_used_steps
+    from orchestrator.analysis.reference import scheduled_used_steps
     used = scheduled_used_steps(cfg)
     used[1850, 0, 1] = 100         # once, near the end, peer 0 used a state of peer 1 from the transient
     kicked = simulate(cfg, used_step=used)

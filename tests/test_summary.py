@@ -1,7 +1,7 @@
 """summary.max_error: a diverged run compares equal to a diverged reference, and a NaN is never skipped."""
 import numpy as np
 
-from orchestrator.summary import max_error
+from orchestrator.report.summary import max_error
 
 
 def test_equal_non_finite_values_count_zero():

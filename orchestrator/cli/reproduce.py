@@ -12,11 +12,11 @@ import math
 
 import numpy as np
 
-from .common import ConfigError, print_json
-from ..config import load, resolved
-from ..metrics import delta
-from ..reference import simulate
-from .. import stability
+from orchestrator.cli.common import ConfigError, print_json
+from orchestrator.config import load, resolved
+from orchestrator.analysis.metrics import delta
+from orchestrator.analysis.reference import simulate
+from orchestrator.analysis import stability
 
 SCHEMES = {"traditional": "configs/three_users_trad.yaml", "averaged": "configs/three_users_avg.yaml"}
 LABEL = {"traditional": "S_13", "averaged": "S_23"}

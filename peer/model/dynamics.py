@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from .couplers import coordination_force, virtual_coupler_force
-from .params import SiteParams
+from peer.model.couplers import coordination_force, virtual_coupler_force
+from peer.model.params import SiteParams
 
 INTEGRATORS = ("forward_euler", "semi_implicit_euler")
 

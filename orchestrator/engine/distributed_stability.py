@@ -2,7 +2,7 @@
 
 ``orchestrator stability CONFIG --vary svo.mass_kg|coordination.stiffness --method distributed``.
 
-Every verdict is one real run (orchestrator.commands.run.execute: N peer processes over
+Every verdict is one real run (orchestrator.cli.run.execute: N peer processes over
 Zenoh, lockstep clock) of the :func:`orchestrator.stability.excited` config (distinct,
 asymmetric device starts of ~1e-4 m, so no mode hides behind the users' symmetry), and
 the verdict is :func:`orchestrator.stability.diverges` applied to the run's collected
@@ -28,8 +28,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Mapping
 
-from . import stability
-from .config import ConfigError
+from orchestrator.analysis import stability
+from orchestrator.config import ConfigError
 
 BRACKET = 0.05                # initial half-width of the bracket around the eigen boundary (relative)
 RESOLUTION = 0.005            # stop when (stable, unstable) is narrower than this (relative)
@@ -66,7 +66,7 @@ Runner = Callable[[dict], Any]   # resolved config -> RunResult (summary dict, t
 
 
 def _default_runner(cfg: dict):
-    from .commands.run import execute
+    from orchestrator.cli.run import execute
     return execute(cfg, join_timeout_s=60.0)
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import ConfigError, load_config, print_json
-from ..metrics import delta
-from ..reference import simulate
-from .. import stability
+from orchestrator.cli.common import ConfigError, load_config, print_json
+from orchestrator.analysis.metrics import delta
+from orchestrator.analysis.reference import simulate
+from orchestrator.analysis import stability
 
 
 def summarise(cfg: dict, trace, wall_s: float) -> dict:
@@ -47,10 +47,10 @@ def command(args) -> int:
     summary = summarise(cfg, trace, wall)
     if args.out:
         out = Path(args.out)
-        from ..traces import write_traces
+        from orchestrator.report.traces import write_traces
         files = write_traces(out, trace)
         if not args.no_plots:
-            from ..plots import plot_delta, plot_positions
+            from orchestrator.report.plots import plot_delta, plot_positions
             label = f"{cfg['name']}: {cfg['scheme']}, N={trace.n_users}, m_O={cfg['svo']['mass_kg']} kg, " \
                     f"K_T={cfg['coordination']['stiffness']:g} N/m"
             files += [plot_positions(trace, out / "positions.png", label), plot_delta(trace, out / "delta.png", label)]

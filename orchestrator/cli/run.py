@@ -29,16 +29,16 @@ from typing import Any, Sequence
 import numpy as np
 
 from network.transport import free_port, loopback_endpoint
-from peer.params import n_steps as config_steps
-from orchestrator import summary as summary_mod
-from orchestrator.collect import PeerResult, RunLink, assemble
-from orchestrator.launch import PeerGroup, ignore_interrupts, install_signal_handlers
-from orchestrator.reference import Trace
+from peer.model.params import n_steps as config_steps
+from orchestrator.report import summary as summary_mod
+from orchestrator.engine.collect import PeerResult, RunLink, assemble
+from orchestrator.engine.launch import PeerGroup, ignore_interrupts, install_signal_handlers
+from orchestrator.analysis.reference import Trace
 
-from orchestrator.plots import plot_delta, plot_positions
-from orchestrator.traces import write_traces
+from orchestrator.report.plots import plot_delta, plot_positions
+from orchestrator.report.traces import write_traces
 
-from .common import jsonable, load_config, print_json
+from orchestrator.cli.common import jsonable, load_config, print_json
 
 # Exit statuses of `orchestrator run` (README, "Lifecycle and exit statuses").
 EXIT_OK = 0              # every peer finished every step
@@ -263,7 +263,7 @@ def _wait_done(link: RunLink, group: PeerGroup, n: int, cfg: dict, bar: _Progres
     liveliness token goes, or it reports ``failed``) is recorded in ``failed`` within
     ~DETECT_POLL_S and announced to the others (``ctl/gone``), who finish without it.
     RunError if a survivor stops early or the run stalls."""
-    from peer.clock import now_ns
+    from peer.process.clock import now_ns
     duration = float(cfg["duration_s"])
     clock = cfg.get("clock", "realtime")
     stall_s = 20.0
@@ -380,7 +380,7 @@ def command(args) -> int:
     run_id = new_run_id(cfg)
     out = Path(args.out) if args.out else Path("runs") / run_id
     if out.exists() and not out.is_dir():
-        from ..config import ConfigError
+        from orchestrator.config import ConfigError
         raise ConfigError(f"--out {out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     external = [int(x) for x in str(getattr(args, "remote", "") or "").split(",") if x.strip()]

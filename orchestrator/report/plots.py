@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
-from .metrics import delta  # noqa: E402
+from orchestrator.analysis.metrics import delta  # noqa: E402
 
 
 def plot_positions(trace, path: str | Path, title: str = "") -> Path:

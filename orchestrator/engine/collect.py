@@ -1,4 +1,4 @@
-"""The orchestrator's side of the Zenoh protocol (see peer/main.py): serve the config, watch
+"""The orchestrator's side of the Zenoh protocol (see peer/process/main.py): serve the config, watch
 the peers join, start and stop them, and fetch every peer's trace over a queryable (so it
 works when peers run on other hosts), then assemble the N peers' columns into one Trace.
 """
@@ -14,10 +14,10 @@ import msgpack
 import numpy as np
 import zenoh
 
-from network import keys
+from network.wire import keys
 from network.transport import control_publisher, open_session
-from orchestrator.reference import Trace
-from peer.main import ORCHESTRATOR, STREAM_FIELDS, unpack_arrays
+from orchestrator.analysis.reference import Trace
+from peer.process.main import ORCHESTRATOR, STREAM_FIELDS, unpack_arrays
 
 PHASES = ("joining", "ready", "running", "done", "stopped", "failed")
 
@@ -91,7 +91,7 @@ class RunLink:
             self.changed.notify_all()
 
     def _on_rows(self, sample) -> None:
-        """A chunk of a peer's recorded rows (peer.main.Peer.stream_rows); invalid ones are counted, never kept."""
+        """A chunk of a peer's recorded rows (peer.process.main.Peer.stream_rows); invalid ones are counted, never kept."""
         try:
             body = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
             i, start = body["index"], body["from"]
@@ -163,7 +163,7 @@ class RunLink:
 
     def start(self, lead_s: float = 0.3) -> int:
         """Tell every peer to start at now + lead_s (epoch ns, monotonic-derived); returns it."""
-        from peer.clock import now_ns
+        from peer.process.clock import now_ns
         start_ns = now_ns() + int(lead_s * 1e9)
         self.ctl["start"].put(json.dumps({"start_ns": start_ns}).encode())
         return start_ns

@@ -31,10 +31,10 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from network.shim import delay_steps, link_conditions
-from peer.params import site_params, users_of
+from network.shim.schedule import delay_steps, link_conditions
+from peer.model.params import site_params, users_of
 
-from .config import ConfigError
+from orchestrator.config import ConfigError
 
 VARIABLES = ("svo.mass_kg", "coordination.stiffness")
 METHODS = ("eigen", "simulate")
@@ -237,7 +237,7 @@ def simulate_stable(cfg: Mapping[str, Any], duration_s: float = 10.0) -> bool:
 
     Resolves |ρ - 1| down to a few times 1/(duration_s · rate_hz).
     """
-    from .reference import simulate  # late: the reference imports nothing from here
+    from orchestrator.analysis.reference import simulate  # late: the reference imports nothing from here
 
     run = excited(cfg)
     run["duration_s"] = float(duration_s)

@@ -21,11 +21,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-from peer.params import SCHEMES
+from peer.model.params import SCHEMES
 
-from .. import scaling, stability
-from ..config import ConfigError, resolved, validate
-from .common import load_config, print_json
+from orchestrator.analysis import scaling
+from orchestrator.analysis import stability
+from orchestrator.config import ConfigError, resolved, validate
+from orchestrator.cli.common import load_config, print_json
 
 MAX_DELAY_MS = 1000.0
 MAX_DELAY_SCAN_STEPS = 500

@@ -9,7 +9,7 @@ import argparse
 import importlib
 import sys
 
-from .config import ConfigError
+from orchestrator.config import ConfigError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        module = importlib.import_module(f"orchestrator.commands.{args.module}")
+        module = importlib.import_module(f"orchestrator.cli.{args.module}")
         return int(module.command(args) or 0)
     except ConfigError as exc:
         print(f"orchestrator {args.command}: error: {exc}", file=sys.stderr)

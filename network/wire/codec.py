@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import msgpack
 
-from .keys import RUN_ID
+from network.wire.keys import RUN_ID
 
 VERSION = 1
 MAX_SIZE = 256          # bytes; a valid message is ~40-110 bytes

@@ -5,7 +5,7 @@ import json
 import sys
 from typing import Any
 
-from ..config import ConfigError, load, resolved
+from orchestrator.config import ConfigError, load, resolved
 
 
 def load_config(args, **extra_overrides: Any) -> dict:

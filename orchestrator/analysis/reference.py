@@ -13,10 +13,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from network.shim import link_schedule, used_steps
-from peer.couplers import neighbour_mean
-from peer.dynamics import SiteState, step
-from peer.params import initial_state, n_steps as config_steps, site_params, stacked_params, users_of
+from network.shim.schedule import link_schedule, used_steps
+from peer.model.couplers import neighbour_mean
+from peer.model.dynamics import SiteState, step
+from peer.model.params import initial_state, n_steps as config_steps, site_params, stacked_params, users_of
 
 
 @dataclass

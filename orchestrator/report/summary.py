@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.metrics import delta
-from orchestrator.reference import Trace, scheduled_used_steps, simulate
-from orchestrator.stability import diverges
-from peer.params import n_steps as config_steps
+from orchestrator.analysis.metrics import delta
+from orchestrator.analysis.reference import Trace, scheduled_used_steps, simulate
+from orchestrator.analysis.stability import diverges
+from peer.model.params import n_steps as config_steps
 
 PEER_FIELDS = ("steps", "deadline_misses", "lateness_us_p50", "lateness_us_p99", "lateness_us_max",
                "messages_sent", "messages_received")

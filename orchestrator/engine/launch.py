@@ -45,8 +45,8 @@ class PeerProcess:
 def peer_command(run_id: str, index: int, connect: Sequence[str], listen: Sequence[str] | None = None,
                  zenoh_cfg: dict[str, Any] | None = None, parent_pid: int | None = None,
                  python: str | None = None, extra: Sequence[str] = ()) -> list[str]:
-    """argv of one peer (``python -m peer.main ...``; ``peer ...`` by hand is the same)."""
-    argv = [python or sys.executable, "-m", "peer.main", "--run-id", run_id, "--index", str(index)]
+    """argv of one peer (``python -m peer ...``; ``peer ...`` by hand is the same)."""
+    argv = [python or sys.executable, "-m", "peer", "--run-id", run_id, "--index", str(index)]
     for ep in connect:
         argv += ["--connect", ep]
     for ep in listen or ():

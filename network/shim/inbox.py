@@ -39,8 +39,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .codec import CodecError, decode_state
-from .shim import link_schedule, used_steps
+from network.wire.codec import CodecError, decode_state
+from network.shim.schedule import link_schedule, used_steps
 
 
 class _Link:
@@ -67,7 +67,7 @@ class _Link:
 
 
 def period_ns(rate_hz: float) -> int:
-    """The update period in integer ns: round(1e9 / rate_hz) (peer/main.py and peer/clock.py use the same)."""
+    """The update period in integer ns: round(1e9 / rate_hz) (peer/process/main.py and peer/process/clock.py use the same)."""
     return int(round(1e9 / float(rate_hz)))
 
 

@@ -5,13 +5,13 @@ import sys
 import time
 from dataclasses import asdict
 
-from .common import load_config, print_json
-from .. import stability
+from orchestrator.cli.common import load_config, print_json
+from orchestrator.analysis import stability
 
 
 def command(args) -> int:
     if args.vary == "network.delay_ms":   # issue 5: the largest stable delay, by delay steps
-        from .sweep import max_delay_command
+        from orchestrator.cli.sweep import max_delay_command
         return max_delay_command(args)
     if args.method == "distributed":      # issue 5: bisection over lockstep runs of real peers
         return distributed_command(args)
@@ -69,8 +69,8 @@ def _print(r: dict) -> None:
 
 def distributed_command(args) -> int:
     """The ``--method distributed`` branch of ``orchestrator stability``: prints a table or JSON; exit 0/1."""
-    from ..distributed_stability import DEFAULT_DURATION_S, DistributedError, RunVerdict, distributed_boundary
-    from ..launch import install_signal_handlers
+    from orchestrator.engine.distributed_stability import DEFAULT_DURATION_S, DistributedError, RunVerdict, distributed_boundary
+    from orchestrator.engine.launch import install_signal_handlers
 
     cfg = load_config(args)
     install_signal_handlers()

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .netem import UINT32_MAX, crandom, percent_to_u32
+from network.shim.netem import UINT32_MAX, crandom, percent_to_u32
 
 _TWO32 = 1 << 32
 

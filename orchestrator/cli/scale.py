@@ -30,10 +30,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from .. import scaling, stability
-from ..config import ConfigError
-from ..distributed_stability import DistributedError, verdict
-from .common import load_config, print_json
+from orchestrator.analysis import scaling
+from orchestrator.analysis import stability
+from orchestrator.config import ConfigError
+from orchestrator.engine.distributed_stability import DistributedError, verdict
+from orchestrator.cli.common import load_config, print_json
 
 CONFIRM_OFFSET = 0.02          # lockstep confirmations at min mass × (1 ± this)
 SAFE_MASS_FACTOR = 1.5         # realtime runs: at least this × the minimum mass
@@ -95,7 +96,7 @@ class CpuSampler:
             argv = proc.cmdline()
         except (self._psutil.NoSuchProcess, self._psutil.AccessDenied, self._psutil.ZombieProcess):
             return None
-        if "peer.main" not in argv or "--index" not in argv:
+        if "--run-id" not in argv or "--index" not in argv:
             return None
         try:
             return int(argv[argv.index("--index") + 1])
@@ -167,7 +168,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     """One realtime run of N real peers; the machine's health at 1/rate_hz. Fractions, µs, messages/s."""
     import numpy as np
     import psutil
-    from .run import execute
+    from orchestrator.cli.run import execute
 
     c = realtime_config(cfg, n, scheme, duration_s)
     load_before = os.getloadavg()[0]
@@ -460,7 +461,7 @@ def command(args) -> int:
     if out is not None and out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a folder")
     if args.distributed:
-        from ..launch import install_signal_handlers
+        from orchestrator.engine.launch import install_signal_handlers
         install_signal_handlers()
     import sys
     say = None if args.json else (lambda text: print(text, file=sys.stderr, flush=True))

@@ -41,8 +41,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .loss import below, gilbert_elliott_loss, random_loss
-from .netem import crandom, distribution_code, percent_to_u32, tabledist
+from network.shim.loss import below, gilbert_elliott_loss, random_loss
+from network.shim.netem import crandom, distribution_code, percent_to_u32, tabledist
 
 CONDITION_KEYS = ("delay_ms", "jitter_ms", "jitter_distribution", "jitter_correlation",
                   "loss", "loss_correlation", "gemodel", "duplicate")

@@ -29,10 +29,10 @@ import copy
 from dataclasses import asdict, dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
-from peer.params import SCHEMES, coordination_gain
+from peer.model.params import SCHEMES, coordination_gain
 
-from . import stability
-from .config import ConfigError, UserPattern, resolved, validate
+from orchestrator.analysis import stability
+from orchestrator.config import ConfigError, UserPattern, resolved, validate
 
 # The ceiling of stability.boundary's scan along coordination.stiffness [N/m].
 STIFFNESS_CAP_N_PER_M = 1e12

@@ -40,15 +40,15 @@ import msgpack
 import numpy as np
 import zenoh
 
-from network import keys
-from network.codec import encode_state
-from network.inbox import Inbox, period_ns as _period_ns
+from network.wire import keys
+from network.wire.codec import encode_state
+from network.shim.inbox import Inbox, period_ns as _period_ns
 from network.transport import (control_publisher, free_port, local_publisher, loopback_endpoint, open_session,
                                query_one, state_publisher)
-from peer.clock import RealtimeClock, now_ns, tune_for_realtime
-from peer.couplers import neighbour_mean
-from peer.dynamics import SiteState, step
-from peer.params import initial_state, n_steps as config_steps, site_params, users_of
+from peer.process.clock import RealtimeClock, now_ns, tune_for_realtime
+from peer.model.couplers import neighbour_mean
+from peer.model.dynamics import SiteState, step
+from peer.model.params import initial_state, n_steps as config_steps, site_params, users_of
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_ORPHANED = 0, 1, 2, 3
 ORCHESTRATOR = "orchestrator"

@@ -1,0 +1,1 @@
+"""What travels between processes: key expressions, the state-message codec, the control protocol."""

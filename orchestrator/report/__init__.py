@@ -1,0 +1,1 @@
+"""Outputs: summary.json, traces on disk, figures and tables."""
