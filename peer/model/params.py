@@ -12,6 +12,8 @@ from typing import Any, Mapping
 import numpy as np
 
 SCHEMES = ("traditional", "averaged")
+# How a site's updates are paced: the process's business, listed here with the config's other enumerations.
+CLOCKS = ("realtime", "lockstep")
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,126 @@
+"""Loading a config: YAML in, ``--set`` overrides applied, validated, resolved to one plain dict.
+
+Errors are raised as :class:`ConfigError` with one line naming the key path, e.g.
+``svo.mass_kg: must be > 0, got -1``.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from orchestrator.config.errors import ConfigError, first_error
+from orchestrator.config.schema import Config
+
+
+def validate(raw: Any) -> Config:
+    """Validate a mapping (as loaded from YAML, overrides applied). Raises ConfigError."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"(top level): a config must be a mapping of keys, got {type(raw).__name__}")
+    try:
+        return Config.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(first_error(exc)) from None
+    except ConfigError:
+        raise
+    except (RecursionError, TypeError, ValueError, OverflowError) as exc:
+        # Whatever a YAML file can hold (self-referencing anchors, odd types) ends as one line.
+        raise ConfigError(f"(top level): cannot read the config: {type(exc).__name__}") from None
+
+
+
+# ---------------------------------------------------------------- overrides
+
+_PIECE = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_]*)?(?P<idx>(\[-?[0-9]+\])*)$")
+
+
+def parse_override(text: str) -> tuple[list[str | int], Any]:
+    """``key.path=value`` → (path parts, YAML-parsed value). ``users[1].force_n=-7`` indexes lists."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text}: expected key.path=value")
+    key, value = text.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ConfigError(f"--set {text}: empty key")
+    parts: list[str | int] = []
+    for piece in key.split("."):
+        match = _PIECE.match(piece)
+        if not piece or match is None or (not match["name"] and not parts):
+            raise ConfigError(f"--set {text}: malformed key path (expected e.g. svo.mass_kg or users[1].force_n)")
+        if match["name"]:
+            parts.append(match["name"])
+        parts.extend(int(i) for i in re.findall(r"-?[0-9]+", match["idx"]))
+    try:
+        parsed = yaml.safe_load(value) if value.strip() else None
+    except yaml.YAMLError:
+        parsed = value
+    return parts, parsed
+
+
+def apply_override(raw: dict, text: str) -> dict:
+    """Apply one ``--set key.path=value`` to a raw config mapping (in place; returns it)."""
+    parts, value = parse_override(text)
+    key = text.split("=", 1)[0].strip()
+    node: Any = raw
+    for depth, part in enumerate(parts[:-1]):
+        nxt = parts[depth + 1]
+        if isinstance(part, int):
+            if not isinstance(node, list) or not -len(node) <= part < len(node):
+                raise ConfigError(f"{key}: no such list index {part}")
+            node = node[part]
+            continue
+        if not isinstance(node, dict):
+            raise ConfigError(f"{key}: cannot set {part!r} inside a {type(node).__name__}, only inside a mapping")
+        if node.get(part) is None:
+            node[part] = [] if isinstance(nxt, int) else {}
+        node = node[part]
+    last = parts[-1]
+    if isinstance(last, int):
+        if not isinstance(node, list) or not -len(node) <= last < len(node):
+            raise ConfigError(f"{key}: no such list index {last}")
+        node[last] = value
+    elif isinstance(node, dict):
+        node[last] = value
+    else:
+        raise ConfigError(f"{key}: cannot set {last!r} inside a {type(node).__name__}, only inside a mapping")
+    return raw
+
+
+# ---------------------------------------------------------------- loading
+
+def load_raw(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"{path}: no such config file")
+    if p.is_dir():
+        raise ConfigError(f"{path}: is a directory, not a config file")
+    try:
+        raw = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text (UTF-8) file") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        problem = getattr(exc, "problem", None) or "invalid syntax"
+        raise ConfigError(f"{path}: not valid YAML{where}: {problem}") from None
+    if raw is None:
+        raise ConfigError(f"{path}: empty config file")
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: a config must be a mapping of keys, got {type(raw).__name__}")
+    return raw
+
+
+def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Load a YAML config, apply ``--set`` overrides in order, validate. Raises ConfigError."""
+    raw = load_raw(path)
+    for text in overrides:
+        apply_override(raw, text)
+    return validate(raw)
+
+
+def resolved(cfg: Config) -> dict:
+    """The resolved config as plain JSON-able data: users expanded, every default filled in."""
+    return cfg.model_dump(mode="json")

@@ -1,0 +1,129 @@
+"""The experiment config schema: every section as a pydantic model, the paper's symbol beside each field.
+
+Every key is documented in configs/README.md. Unknown keys are errors: a typo must never
+be silently ignored.
+"""
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from orchestrator.config.errors import ConfigError
+from orchestrator.config.fields import Finite, NonNegative, Positive, _NoBool, _Strict
+from orchestrator.config.network import NetworkConfig
+from peer.model.dynamics import INTEGRATORS
+from peer.model.params import CLOCKS, SCHEMES
+
+
+class SvoConfig(_Strict):
+    mass_kg: Positive = 0.15        # m_O, total mass of the shared virtual object, split equally over N copies
+    damping: NonNegative = 5.0      # b_O [N·s/m], inherited by every copy
+    x0_m: Finite = 0.0              # initial position of every copy
+
+
+class CoordinationConfig(_Strict):
+    stiffness: NonNegative = 2000.0  # K_T [N/m]
+    damping: NonNegative = 30.0      # B_T [N·s/m]
+
+
+class DeviceConfig(_Strict):
+    mass_kg: Positive = 0.5          # m_HD
+    damping: NonNegative = 5.0       # b_HD [N·s/m]
+
+
+class CouplingConfig(_Strict):
+    stiffness: NonNegative = 2000.0  # K_VC [N/m]
+    damping: NonNegative = 3.0       # B_VC [N·s/m]
+
+
+class DeviceOverride(_Strict):
+    mass_kg: Positive | None = None
+    damping: NonNegative | None = None
+
+
+class CouplingOverride(_Strict):
+    stiffness: NonNegative | None = None
+    damping: NonNegative | None = None
+
+
+class UserConfig(_Strict):
+    force_n: Finite                  # F_h [N], constant push of this user
+    x0_m: Finite = 0.0               # initial device position x_HD(0) [m]
+    device: DeviceOverride | None = None
+    coupling: CouplingOverride | None = None
+
+
+class UserPattern(_Strict):
+    """``users: {count: N, force_n: F, x0_m: X}``: the paper's pattern generalised to N.
+
+    Users at even indices push +F and start at -X; users at odd indices share the opposite
+    push equally, so the forces sum to zero (N = 3 gives the paper's 5, -10, 5 N and
+    -0.15, 0.15, -0.15 m). N = 2 gives +F, -F.
+    """
+
+    count: Annotated[int, _NoBool, Field(ge=2, le=256)]
+    force_n: Finite = 5.0
+    x0_m: Finite = 0.15
+
+    def expand(self) -> list[UserConfig]:
+        n_push = (self.count + 1) // 2
+        n_pull = self.count // 2
+        pull = -self.force_n * n_push / n_pull
+        return [UserConfig(force_n=self.force_n if i % 2 == 0 else pull,
+                           x0_m=-self.x0_m if i % 2 == 0 else self.x0_m)
+                for i in range(self.count)]
+
+
+
+class ZenohConfig(_Strict):
+    """Passed to every peer's Zenoh session. By default each peer listens on 127.0.0.1 only,
+    on a free port chosen at launch, with multicast scouting off."""
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] | None = None      # endpoints, e.g. ["tcp/0.0.0.0:7447"]; None: tcp/127.0.0.1:<free port>
+    connect: list[str] = []              # extra endpoints to connect to (routers, peers on other hosts)
+    multicast_scouting: bool = False
+    options: dict[str, Any] = {}         # raw Zenoh config keys (dotted path → JSON value), passed through
+
+
+
+class Config(_Strict):
+    name: str = "experiment"
+    scheme: Literal[SCHEMES] = "averaged"  # type: ignore[valid-type]   # S_2N (proposed) or S_1N
+    clock: Literal[CLOCKS] = "realtime"  # type: ignore[valid-type]
+    integrator: Literal[INTEGRATORS] = "forward_euler"  # type: ignore[valid-type]
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0
+    rate_hz: Annotated[float, Field(gt=0, le=100_000, allow_inf_nan=False)] = 1000.0   # 1/T
+    svo: SvoConfig = SvoConfig()
+    coordination: CoordinationConfig = CoordinationConfig()
+    device: DeviceConfig = DeviceConfig()
+    coupling: CouplingConfig = CouplingConfig()
+    network: NetworkConfig = NetworkConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    users: list[UserConfig] | UserPattern
+
+    @field_validator("users", mode="after")
+    @classmethod
+    def _expand_users(cls, users):
+        if isinstance(users, UserPattern):
+            return users.expand()
+        if len(users) < 2:
+            raise ValueError(f"need at least 2 users, got {len(users)}")
+        return users
+
+    @model_validator(mode="after")
+    def _links_in_range(self):
+        n = len(self.users)
+        for where, entries in (("network.links", self.network.links), ("network.schedule", self.network.schedule)):
+            for i, e in enumerate(entries):
+                for end in ("src", "dst"):
+                    v = getattr(e, end)
+                    if v is not None and v >= n:
+                        raise ConfigError(f"{where}[{i}].{end}: must be < {n} (number of users), got {v}")
+                if e.src is not None and e.src == e.dst:
+                    raise ConfigError(f"{where}[{i}]: src and dst must differ, got {e.src}")
+        if self.duration_s * self.rate_hz < 1:
+            raise ConfigError(f"duration_s: must give at least one step at rate_hz={self.rate_hz}, got {self.duration_s}")
+        return self
+
