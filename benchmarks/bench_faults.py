@@ -8,6 +8,7 @@ A run "completed" when the orchestrator returned exit status 3 (peer failed) wit
 marked failed, its last step and exit recorded, and every survivor at n_steps. Processes left:
 the run's peer pids still alive, plus any process whose command line names the run id.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,9 +24,9 @@ import psutil
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from orchestrator.cli.run import EXIT_PEER_FAILED, execute   # noqa: E402
-from orchestrator.config import load, resolved                    # noqa: E402
-from peer.model.params import n_steps as config_steps                   # noqa: E402
+from orchestrator.cli.run import EXIT_PEER_FAILED, execute  # noqa: E402
+from orchestrator.config import load, resolved  # noqa: E402
+from peer.model.params import n_steps as config_steps  # noqa: E402
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
 
@@ -64,6 +65,7 @@ def one(k: int, clock: str, duration: float, rnd: random.Random) -> dict:
             killed["step_seen"] = int(link.status.get(victim, {}).get("step", 0) or 0)
             killed["t_ns"] = time.time_ns()
             os.kill(group.peers[victim].pid, signal.SIGKILL)
+
         threading.Thread(target=run, daemon=True).start()
 
     t = time.monotonic()
@@ -74,15 +76,30 @@ def one(k: int, clock: str, duration: float, rnd: random.Random) -> dict:
     left = _left(pids, s["run_id"])
     dead = s["peers"][victim] if s.get("peers") else {}
     survivors = [p for p in s.get("peers", []) if p["index"] != victim]
-    completed = (s.get("exit_status") == EXIT_PEER_FAILED and s.get("failed_peers") == [victim]
-                 and dead.get("exit") == -signal.SIGKILL and dead.get("last_step") is not None
-                 and all(p.get("steps") == n_steps for p in survivors))
+    completed = (
+        s.get("exit_status") == EXIT_PEER_FAILED
+        and s.get("failed_peers") == [victim]
+        and dead.get("exit") == -signal.SIGKILL
+        and dead.get("last_step") is not None
+        and all(p.get("steps") == n_steps for p in survivors)
+    )
     detect_ms = (dead.get("detected_at_ns", 0) - killed.get("t_ns", 0)) / 1e6 if "t_ns" in killed else None
-    return {"run": k, "clock": clock, "victim": victim, "kill_at_step": at_step, "last_step": dead.get("last_step"),
-            "steps_collected": dead.get("steps_collected"), "exit_status": s.get("exit_status"),
-            "completed": bool(completed), "survivors_stable": bool(s.get("stable")), "detect_ms": detect_ms,
-            "replay_max_error_m": s.get("replay_max_error_m"), "processes_left": len(left), "wall_s": wall,
-            "error": s.get("error")}
+    return {
+        "run": k,
+        "clock": clock,
+        "victim": victim,
+        "kill_at_step": at_step,
+        "last_step": dead.get("last_step"),
+        "steps_collected": dead.get("steps_collected"),
+        "exit_status": s.get("exit_status"),
+        "completed": bool(completed),
+        "survivors_stable": bool(s.get("stable")),
+        "detect_ms": detect_ms,
+        "replay_max_error_m": s.get("replay_max_error_m"),
+        "processes_left": len(left),
+        "wall_s": wall,
+        "error": s.get("error"),
+    }
 
 
 def main() -> int:
@@ -100,17 +117,22 @@ def main() -> int:
         r = one(k, clock, a.duration, rnd)
         rows.append(r)
         if not a.json:
-            print(f"run {k:2d} {clock:8s} kill peer {r['victim']} at step {r['kill_at_step']:5d}: last step "
-                  f"{r['last_step']}, collected {r['steps_collected']}, exit {r['exit_status']}, detected in "
-                  f"{r['detect_ms'] if r['detect_ms'] is None else round(r['detect_ms'], 1)} ms, "
-                  f"stable {r['survivors_stable']}, replay err {r['replay_max_error_m']}, left {r['processes_left']}",
-                  flush=True)
-    total = {"runs": len(rows), "completed": sum(r["completed"] for r in rows),
-             "survivors_stable": sum(r["survivors_stable"] for r in rows),
-             "processes_left": sum(r["processes_left"] for r in rows),
-             "detect_ms_max": max((r["detect_ms"] for r in rows if r["detect_ms"] is not None), default=None),
-             "lockstep_replay_exact": sum(r["replay_max_error_m"] == 0.0 for r in rows if r["clock"] == "lockstep"),
-             "load_avg_1min": os.getloadavg()[0]}
+            print(
+                f"run {k:2d} {clock:8s} kill peer {r['victim']} at step {r['kill_at_step']:5d}: last step "
+                f"{r['last_step']}, collected {r['steps_collected']}, exit {r['exit_status']}, detected in "
+                f"{r['detect_ms'] if r['detect_ms'] is None else round(r['detect_ms'], 1)} ms, "
+                f"stable {r['survivors_stable']}, replay err {r['replay_max_error_m']}, left {r['processes_left']}",
+                flush=True,
+            )
+    total = {
+        "runs": len(rows),
+        "completed": sum(r["completed"] for r in rows),
+        "survivors_stable": sum(r["survivors_stable"] for r in rows),
+        "processes_left": sum(r["processes_left"] for r in rows),
+        "detect_ms_max": max((r["detect_ms"] for r in rows if r["detect_ms"] is not None), default=None),
+        "lockstep_replay_exact": sum(r["replay_max_error_m"] == 0.0 for r in rows if r["clock"] == "lockstep"),
+        "load_avg_1min": os.getloadavg()[0],
+    }
     if a.json:
         json.dump({"runs": rows, "total": total}, sys.stdout, indent=2)
         print()

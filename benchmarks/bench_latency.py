@@ -15,6 +15,7 @@ express=True, priority REAL_TIME, congestion control BLOCK, reliability RELIABLE
 callback subscriber. UDP: a blocking socket on 127.0.0.1 each side, the floor for any
 transport made of Python processes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,6 +44,7 @@ def free_port() -> int:
 
 
 # ---------------------------------------------------------------- UDP
+
 
 def _udp_echo(port: int, peer_port: int, n: int, out) -> None:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -87,8 +89,10 @@ def bench_udp(samples: int, interval_s: float) -> np.ndarray:
 
 # ---------------------------------------------------------------- Zenoh
 
+
 def _zenoh_session(listen_port: int, connect_port: int, lowlatency: bool = False):
     import zenoh
+
     conf = {
         "mode": "peer",
         "listen": {"endpoints": [f"tcp/127.0.0.1:{listen_port}"]},
@@ -103,9 +107,14 @@ def _zenoh_session(listen_port: int, connect_port: int, lowlatency: bool = False
 
 def _publisher(session, key: str):
     import zenoh
-    return session.declare_publisher(key, express=True, priority=zenoh.Priority.REAL_TIME,
-                                     congestion_control=zenoh.CongestionControl.BLOCK,
-                                     reliability=zenoh.Reliability.RELIABLE)
+
+    return session.declare_publisher(
+        key,
+        express=True,
+        priority=zenoh.Priority.REAL_TIME,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
 
 
 def _zenoh_echo(port: int, peer_port: int, n: int, out, lowlatency: bool) -> None:
@@ -176,23 +185,28 @@ def bench_zenoh(samples: int, interval_s: float, lowlatency: bool = False) -> np
 
 # ---------------------------------------------------------------- report
 
+
 def summary(lat_us: np.ndarray) -> dict:
-    return {"n": int(lat_us.size), "p50_us": float(np.percentile(lat_us, 50)),
-            "p99_us": float(np.percentile(lat_us, 99)), "max_us": float(lat_us.max()),
-            "mean_us": float(lat_us.mean())}
+    return {
+        "n": int(lat_us.size),
+        "p50_us": float(np.percentile(lat_us, 50)),
+        "p99_us": float(np.percentile(lat_us, 99)),
+        "max_us": float(lat_us.max()),
+        "mean_us": float(lat_us.mean()),
+    }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=5000, help="exchanges per transport (each gives 2 one-way samples)")
     ap.add_argument("--interval-ms", type=float, default=1.0, help="time between exchanges; 0 = back to back")
-    ap.add_argument("--lowlatency", action="store_true",
-                    help="also measure Zenoh with transport.unicast.lowlatency (QoS off)")
+    ap.add_argument(
+        "--lowlatency", action="store_true", help="also measure Zenoh with transport.unicast.lowlatency (QoS off)"
+    )
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args(argv)
     interval = args.interval_ms / 1000.0
-    results = {"udp": summary(bench_udp(args.samples, interval)),
-               "zenoh": summary(bench_zenoh(args.samples, interval))}
+    results = {"udp": summary(bench_udp(args.samples, interval)), "zenoh": summary(bench_zenoh(args.samples, interval))}
     if args.lowlatency:
         results["zenoh-lowlat"] = summary(bench_zenoh(args.samples, interval, lowlatency=True))
     ratio = {k: results["zenoh"][k] / results["udp"][k] for k in ("p50_us", "p99_us")}
@@ -202,8 +216,9 @@ def main(argv=None) -> int:
         print(f"{name:<14}{r['n']:>8}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}{r['mean_us']:>10.1f}")
     print(f"zenoh/udp: p50 ×{ratio['p50_us']:.2f}, p99 ×{ratio['p99_us']:.2f}")
     if args.json:
-        args.json.write_text(json.dumps({"args": vars(args) | {"json": str(args.json)}, **results,
-                                         "ratio": ratio}, indent=2))
+        args.json.write_text(
+            json.dumps({"args": vars(args) | {"json": str(args.json)}, **results, "ratio": ratio}, indent=2)
+        )
     return 0
 
 

@@ -5,6 +5,7 @@
 Prints the median wall and CPU time of several repeats (the machine may be shared: the
 median resists the odd slow run, and CPU time counts only this process).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -16,8 +17,8 @@ from rich.console import Console
 from rich.table import Table
 
 from orchestrator.analysis import stability
-from orchestrator.config import load, resolved
 from orchestrator.analysis.reference import simulate
+from orchestrator.config import load, resolved
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,8 +46,10 @@ def cases() -> list[tuple[str, callable]]:
         ("reference simulation, 3 users × 10 s (10 000 steps)", lambda: simulate(three)),
         ("reference simulation, 16 users × 10 s", lambda: simulate(sixteen)),
         ("eigen boundary, svo.mass_kg (S_13, N=3, to 1e-6)", lambda: stability.boundary(trad, "svo.mass_kg")),
-        ("eigen boundary, coordination.stiffness (S_13, N=3)",
-         lambda: stability.boundary(trad, "coordination.stiffness")),
+        (
+            "eigen boundary, coordination.stiffness (S_13, N=3)",
+            lambda: stability.boundary(trad, "coordination.stiffness"),
+        ),
         ("one spectral radius, N=3, delay 1 step", lambda: stability.spectral_radius(trad)),
     ]
 
@@ -60,7 +63,7 @@ def main() -> None:
     table.add_column("wall [ms]", justify="right")
     table.add_column("CPU [ms]", justify="right")
     for name, fn in cases():
-        fn()   # warm up (imports, caches)
+        fn()  # warm up (imports, caches)
         wall, cpu = median_s(fn, args.repeats)
         table.add_row(name, f"{wall * 1000:.1f}", f"{cpu * 1000:.1f}")
     Console().print(table)

@@ -8,6 +8,7 @@ lockstep, 3 peers: simulated steps per wall second (wall time from the start mes
 the last peer done), against real time (rate_hz steps per second).
 Figures measured while other jobs share the machine are pessimistic.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,8 +20,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from orchestrator.cli.run import execute           # noqa: E402
-from orchestrator.config import load, resolved          # noqa: E402
+from orchestrator.cli.run import execute  # noqa: E402
+from orchestrator.config import load, resolved  # noqa: E402
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
 
@@ -31,14 +32,22 @@ def realtime(duration: float) -> dict:
     s = res.summary
     late = np.concatenate([r.arrays["lateness_ns"][1:] for r in res.results if r is not None]) / 1000.0
     ticks = late.size
-    return {"clock": "realtime", "peers": 3, "steps": s["steps"], "ticks": ticks,
-            "miss_rate": float(np.mean(late > 1000.0)) if ticks else None,
-            "lateness_us_p50": float(np.percentile(late, 50)), "lateness_us_p99": float(np.percentile(late, 99)),
-            "lateness_us_max": float(late.max()),
-            "late_messages": int(sum(l["late_by_transport"] for l in s["links"])),
-            "messages": int(sum(l["sent"] for l in s["links"])),
-            "replay_max_error_m": s["replay_max_error_m"], "reference_max_error_m": s["reference_max_error_m"],
-            "sched": sorted({r.stats.get("sched") for r in res.results if r is not None}), "error": s["error"]}
+    return {
+        "clock": "realtime",
+        "peers": 3,
+        "steps": s["steps"],
+        "ticks": ticks,
+        "miss_rate": float(np.mean(late > 1000.0)) if ticks else None,
+        "lateness_us_p50": float(np.percentile(late, 50)),
+        "lateness_us_p99": float(np.percentile(late, 99)),
+        "lateness_us_max": float(late.max()),
+        "late_messages": int(sum(link["late_by_transport"] for link in s["links"])),
+        "messages": int(sum(link["sent"] for link in s["links"])),
+        "replay_max_error_m": s["replay_max_error_m"],
+        "reference_max_error_m": s["reference_max_error_m"],
+        "sched": sorted({r.stats.get("sched") for r in res.results if r is not None}),
+        "error": s["error"],
+    }
 
 
 def lockstep(duration: float) -> dict:
@@ -47,9 +56,16 @@ def lockstep(duration: float) -> dict:
     s = res.summary
     peer_wall = max(r.stats["wall_s"] for r in res.results if r is not None)
     rate = s["steps"] / peer_wall
-    return {"clock": "lockstep", "peers": 3, "steps": s["steps"], "wall_s": peer_wall,
-            "steps_per_s": rate, "x_real_time": rate / float(cfg["rate_hz"]),
-            "reference_max_error_m": s["reference_max_error_m"], "error": s["error"]}
+    return {
+        "clock": "lockstep",
+        "peers": 3,
+        "steps": s["steps"],
+        "wall_s": peer_wall,
+        "steps_per_s": rate,
+        "x_real_time": rate / float(cfg["rate_hz"]),
+        "reference_max_error_m": s["reference_max_error_m"],
+        "error": s["error"],
+    }
 
 
 def main() -> int:
@@ -69,12 +85,18 @@ def main() -> int:
     print(f"load average: {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} cores")
     for r in rows:
         if r["clock"] == "realtime":
-            print(f"realtime 3 peers {r['steps']} steps: misses {r['miss_rate']:.3%}  lateness p50 {r['lateness_us_p50']:.0f} µs"
-                  f"  p99 {r['lateness_us_p99']:.0f} µs  max {r['lateness_us_max']:.0f} µs  late msgs "
-                  f"{r['late_messages']}/{r['messages']}  replay err {r['replay_max_error_m']}  sched {r['sched']}")
+            print(
+                f"realtime 3 peers {r['steps']} steps: misses {r['miss_rate']:.3%}  "
+                f"lateness p50 {r['lateness_us_p50']:.0f} µs"
+                f"  p99 {r['lateness_us_p99']:.0f} µs  max {r['lateness_us_max']:.0f} µs  late msgs "
+                f"{r['late_messages']}/{r['messages']}  replay err {r['replay_max_error_m']}  sched {r['sched']}"
+            )
         else:
-            print(f"lockstep 3 peers {r['steps']} steps: {r['steps_per_s']:.0f} steps/s = {r['x_real_time']:.2f}× real time"
-                  f"  reference err {r['reference_max_error_m']}")
+            print(
+                f"lockstep 3 peers {r['steps']} steps: {r['steps_per_s']:.0f} steps/s = "
+                f"{r['x_real_time']:.2f}× real time"
+                f"  reference err {r['reference_max_error_m']}"
+            )
     return 0
 
 

@@ -1,10 +1,10 @@
 """Scaling with N real peer processes: the heavy runs of issue 5 (not CI).
 
     .venv/bin/python benchmarks/bench_scale.py scale        [--n 2,3,4,8,16]          # table + lockstep ±2 % confirms
-    .venv/bin/python benchmarks/bench_scale.py capacity     [--n 2,3,4,6,8,12,16] [--duration 3] --label first [--append]
+    .venv/bin/python benchmarks/bench_scale.py capacity [--n 2,3,4,6,8,12,16] [--duration 3] --label first [--append]
     .venv/bin/python benchmarks/bench_scale.py distributed                            # N = 3 boundaries, real peers
     .venv/bin/python benchmarks/bench_scale.py sweep                                  # delay 1 … 20 ms, eigen
-    .venv/bin/python benchmarks/bench_scale.py figures                                # realtime.png from every capacity_*.json
+    .venv/bin/python benchmarks/bench_scale.py figures   # realtime.png from every capacity_*.json
 
 Everything is written to benchmarks/results/ (JSON + PNG). ``scale`` is ``orchestrator scale
 configs/scaling.yaml --distributed`` minus its realtime part (lockstep runs of N real peers at
@@ -14,6 +14,7 @@ one run per N, at a stable mass; run it at the start and again at the end of a s
 (``--label``) since the 2-core machine is shared. ``distributed`` bisects the boundary of
 three_users_{avg,trad}.yaml along svo.mass_kg and coordination.stiffness with real peers.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,11 +27,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.engine import distributed_stability as ds  # noqa: E402
 from orchestrator.analysis import scaling  # noqa: E402
 from orchestrator.cli import scale as scale_cmd  # noqa: E402
 from orchestrator.cli import sweep as sweep_cmd  # noqa: E402
 from orchestrator.config import load, resolved  # noqa: E402
+from orchestrator.engine import distributed_stability as ds  # noqa: E402
 from orchestrator.engine.launch import install_signal_handlers  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
@@ -55,7 +56,7 @@ def bench_scale(args) -> None:
     t0 = time.monotonic()
     result = scale_cmd.analyse(cfg, ns, ["traditional", "averaged"], distributed=False)
     rows = scaling.scale_rows(cfg, ns)
-    for row, d in zip(rows, result["rows"]):
+    for row, d in zip(rows, result["rows"], strict=False):
         _say(f"lockstep N={row.n} {row.scheme}: ±2 % of {row.min_mass_kg:.6g} kg, {args.duration:g} s each")
         d["distributed"] = scale_cmd.confirm_row(cfg, row, args.duration)
         _say(f"  → {scale_cmd._confirm_text(d['distributed'])}")
@@ -63,7 +64,7 @@ def bench_scale(args) -> None:
     result["load_avg_after"] = os.getloadavg()
     _write("scale.json", result)
     scale_cmd.write_outputs(RESULTS, {**result, "realtime": None})
-    (RESULTS / "scale.json").write_text(json.dumps(result, indent=2) + "\n")   # write_outputs rewrote it
+    (RESULTS / "scale.json").write_text(json.dumps(result, indent=2) + "\n")  # write_outputs rewrote it
 
 
 def bench_capacity(args) -> None:
@@ -74,9 +75,12 @@ def bench_capacity(args) -> None:
             _say(f"realtime N={n} ({args.duration:g} s), load {os.getloadavg()[0]:.1f}")
             r = scale_cmd.capacity_run(cfg, n, "averaged", args.duration)
             r.update(series=args.label, repeat=rep, time=time.strftime("%Y-%m-%d %H:%M:%S"))
-            _say(f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} % (after 0.5 s: "
-                 f"{100 * (r.get('deadline_miss_rate_steady') or 0):.2f} %), p99 {r['lateness_us_p99_max']} µs, "
-                 f"CPU/peer {r['cpu_per_peer']}, steal {r.get('cpu_steal_fraction')}, sent/s {r['messages_sent_per_s']:.0f}, error {r['error']}")
+            _say(
+                f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} % (after 0.5 s: "
+                f"{100 * (r.get('deadline_miss_rate_steady') or 0):.2f} %), p99 {r['lateness_us_p99_max']} µs, "
+                f"CPU/peer {r['cpu_per_peer']}, steal {r.get('cpu_steal_fraction')}, "
+                f"sent/s {r['messages_sent_per_s']:.0f}, error {r['error']}"
+            )
             out.append(r)
     path = RESULTS / f"capacity_{args.label}.json"
     if args.append and path.exists():
@@ -97,6 +101,7 @@ def bench_figures(args) -> None:
 
 def capacity_markdown(runs: list[dict]) -> str:
     """The README's table of capacity runs: one line per (series, N), ranges over repeats."""
+
     def span(values, scale=1.0, spec=".2f"):
         v = [x * scale for x in values if x is not None]
         if not v:
@@ -104,25 +109,33 @@ def capacity_markdown(runs: list[dict]) -> str:
         lo, hi = min(v), max(v)
         return format(lo, spec) if format(lo, spec) == format(hi, spec) else f"{lo:{spec}}–{hi:{spec}}"
 
-    lines = ["| series | N | runs | misses [%] | after 0.5 s [%] | lateness p99, worst peer [µs] | CPU per peer [% core] "
-             "| all peers [cores] | sent / delivered [msg/s] | load before | steal [%] |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = [
+        "| series | N | runs | misses [%] | after 0.5 s [%] | lateness p99, worst peer [µs] | CPU per peer [% core] "
+        "| all peers [cores] | sent / delivered [msg/s] | load before | steal [%] |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
     began = {}
-    for r in runs:   # series in the order they were measured
+    for r in runs:  # series in the order they were measured
         began[r.get("series", "")] = min(began.get(r.get("series", ""), "~"), r.get("time", ""))
     keys = sorted({(r.get("series", ""), r["n"]) for r in runs}, key=lambda k: (began[k[0]], k[0], k[1]))
     for series, n in keys:
         rs = [r for r in runs if (r.get("series", ""), r["n"]) == (series, n)]
         ok = [r for r in rs if not r.get("error")]
-        note = f" ({len(rs) - len(ok)} failed: {rs[0]['error'][:30] if not ok else 'timeout'})" if len(ok) < len(rs) else ""
+        note = (
+            f" ({len(rs) - len(ok)} failed: {rs[0]['error'][:30] if not ok else 'timeout'})"
+            if len(ok) < len(rs)
+            else ""
+        )
         ok = ok or rs
-        lines.append(f"| {series} | {n} | {len(rs)}{note} | {span([r['deadline_miss_rate'] for r in ok], 100)} "
-                     f"| {span([r.get('deadline_miss_rate_steady') for r in ok], 100)} "
-                     f"| {span([r['lateness_us_p99_max'] for r in ok], 1, ',.0f')} "
-                     f"| {span([r['cpu_per_peer'] for r in ok], 100, '.1f')} | {span([r['cpu_peers_total'] for r in ok])} "
-                     f"| {ok[0]['messages_sent_per_s']:,.0f} / {span([r['messages_delivered_per_s'] for r in ok], 1, ',.0f')} "
-                     f"| {span([r['load_avg_1min_before'] for r in ok], 1, '.1f')} "
-                     f"| {span([r.get('cpu_steal_fraction') for r in ok], 100, '.0f')} |")
+        lines.append(
+            f"| {series} | {n} | {len(rs)}{note} | {span([r['deadline_miss_rate'] for r in ok], 100)} "
+            f"| {span([r.get('deadline_miss_rate_steady') for r in ok], 100)} "
+            f"| {span([r['lateness_us_p99_max'] for r in ok], 1, ',.0f')} "
+            f"| {span([r['cpu_per_peer'] for r in ok], 100, '.1f')} | {span([r['cpu_peers_total'] for r in ok])} "
+            f"| {ok[0]['messages_sent_per_s']:,.0f} / {span([r['messages_delivered_per_s'] for r in ok], 1, ',.0f')} "
+            f"| {span([r['load_avg_1min_before'] for r in ok], 1, '.1f')} "
+            f"| {span([r.get('cpu_steal_fraction') for r in ok], 100, '.0f')} |"
+        )
     return "\n".join(lines)
 
 
@@ -133,8 +146,10 @@ def bench_distributed(args) -> None:
         for vary in args.vary.split(","):
             _say(f"{name} along {vary}: bisection over lockstep runs of 3 real peers ({args.duration:g} s each)")
             b = ds.distributed_boundary(cfg, vary, duration_s=args.duration)
-            _say(f"  → {b.value:.6g} vs eigen {b.eigen_value:.6g} ({100 * b.relative_difference:+.3f} %), "
-                 f"{len(b.runs)} runs, {b.wall_s:.1f} s")
+            _say(
+                f"  → {b.value:.6g} vs eigen {b.eigen_value:.6g} ({100 * b.relative_difference:+.3f} %), "
+                f"{len(b.runs)} runs, {b.wall_s:.1f} s"
+            )
             out.append({"config": name, **b.as_dict()})
     _write("distributed_n3.json", out)
 
@@ -166,8 +181,13 @@ def main() -> int:
     sub.add_parser("figures")
     args = p.parse_args()
     install_signal_handlers()
-    {"scale": bench_scale, "capacity": bench_capacity, "distributed": bench_distributed, "sweep": bench_sweep,
-     "figures": bench_figures}[args.what](args)
+    {
+        "scale": bench_scale,
+        "capacity": bench_capacity,
+        "distributed": bench_distributed,
+        "sweep": bench_sweep,
+        "figures": bench_figures,
+    }[args.what](args)
     return 0
 
 

@@ -13,6 +13,7 @@ few lines like zenoh-python's examples/z_pub.py:
   control BLOCK (lockstep must never lose a message in the transport: the only losses are
   the shim's seeded ones).
 """
+
 from __future__ import annotations
 
 import json
@@ -60,8 +61,9 @@ def _option_key(key: str) -> str:
     return key if "/" in key else key.replace(".", "/")
 
 
-def session_config(zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | None = None,
-                   connect: Iterable[str] = ()) -> zenoh.Config:
+def session_config(
+    zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | None = None, connect: Iterable[str] = ()
+) -> zenoh.Config:
     """The zenoh.Config of one process.
 
     ``zenoh_cfg``: the resolved config's ``zenoh`` section (mode, listen, connect,
@@ -83,8 +85,9 @@ def session_config(zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | 
     return conf
 
 
-def open_session(zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | None = None,
-                 connect: Iterable[str] = ()) -> zenoh.Session:
+def open_session(
+    zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | None = None, connect: Iterable[str] = ()
+) -> zenoh.Session:
     init_log()
     return zenoh.open(session_config(zenoh_cfg, listen, connect))
 

@@ -1,4 +1,5 @@
 """Shared helpers of the process tests (real peer processes over Zenoh on 127.0.0.1)."""
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
 """Imports point one way: orchestrator -> peer, network; peer -> network; never back."""
+
 import ast
 from pathlib import Path
 

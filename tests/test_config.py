@@ -1,4 +1,5 @@
 """Config loading and validation: one-line errors naming the key path, through the API and the real CLI."""
+
 import copy
 import subprocess
 import sys
@@ -6,7 +7,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from orchestrator.config import ConfigError, apply_override, load, parse_override, resolved, validate
 
@@ -23,6 +25,7 @@ def mutated(edit):
 
 # ---------------------------------------------------------------- the API
 
+
 def test_paper_configs_load_and_resolve():
     for name in ("three_users_avg", "three_users_trad"):
         cfg = resolved(load(ROOT / f"configs/{name}.yaml"))
@@ -38,20 +41,23 @@ def test_user_pattern_expands_for_any_n():
         assert users[0]["force_n"] == 5.0 and users[0]["x0_m"] == -0.15
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda r: r["svo"].__setitem__("mass_kg", -1), "svo.mass_kg: must be > 0, got -1"),
-    (lambda r: r["svo"].__setitem__("mass_kg", 0), "svo.mass_kg: must be > 0, got 0"),
-    (lambda r: r["svo"].__setitem__("mass_kg", True), "svo.mass_kg: must be a number, got True"),
-    (lambda r: r.__setitem__("sheme", "averaged"), "sheme: unknown key"),
-    (lambda r: r.pop("users"), "users: missing required key"),
-    (lambda r: r.__setitem__("users", [{"force_n": 1}]), "users: need at least 2 users, got 1"),
-    (lambda r: r["network"].__setitem__("loss", 101), "network.loss: must be <= 100, got 101"),
-    (lambda r: r["network"].__setitem__("links", [{"src": 5, "dst": 0}]), "network.links[0].src: must be < 3"),
-    (lambda r: r.__setitem__("duration_s", 1e-6), "duration_s: must give at least one step"),
-    (lambda r: r["users"][1].__setitem__("device", {"mass_kg": 0}), "users[1].device.mass_kg: must be > 0"),
-    (lambda r: r.__setitem__("svo", [1]), "svo: must be a mapping of keys, got list [1]"),
-    (lambda r: r.__setitem__(5, 5), "(top level): keys must be strings"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda r: r["svo"].__setitem__("mass_kg", -1), "svo.mass_kg: must be > 0, got -1"),
+        (lambda r: r["svo"].__setitem__("mass_kg", 0), "svo.mass_kg: must be > 0, got 0"),
+        (lambda r: r["svo"].__setitem__("mass_kg", True), "svo.mass_kg: must be a number, got True"),
+        (lambda r: r.__setitem__("sheme", "averaged"), "sheme: unknown key"),
+        (lambda r: r.pop("users"), "users: missing required key"),
+        (lambda r: r.__setitem__("users", [{"force_n": 1}]), "users: need at least 2 users, got 1"),
+        (lambda r: r["network"].__setitem__("loss", 101), "network.loss: must be <= 100, got 101"),
+        (lambda r: r["network"].__setitem__("links", [{"src": 5, "dst": 0}]), "network.links[0].src: must be < 3"),
+        (lambda r: r.__setitem__("duration_s", 1e-6), "duration_s: must give at least one step"),
+        (lambda r: r["users"][1].__setitem__("device", {"mass_kg": 0}), "users[1].device.mass_kg: must be > 0"),
+        (lambda r: r.__setitem__("svo", [1]), "svo: must be a mapping of keys, got list [1]"),
+        (lambda r: r.__setitem__(5, 5), "(top level): keys must be strings"),
+    ],
+)
 def test_error_messages_name_the_key_path(edit, message):
     with pytest.raises(ConfigError) as err:
         validate(mutated(edit))
@@ -78,9 +84,30 @@ def test_overrides():
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=8),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-    max_leaves=20)
-KEYS = ["name", "scheme", "duration_s", "rate_hz", "svo", "coordination", "device", "coupling", "network",
-        "zenoh", "users", "integrator", "clock", "mass_kg", "count", "force_n", "links", "src", "dst", "delay_ms"]
+    max_leaves=20,
+)
+KEYS = [
+    "name",
+    "scheme",
+    "duration_s",
+    "rate_hz",
+    "svo",
+    "coordination",
+    "device",
+    "coupling",
+    "network",
+    "zenoh",
+    "users",
+    "integrator",
+    "clock",
+    "mass_kg",
+    "count",
+    "force_n",
+    "links",
+    "src",
+    "dst",
+    "delay_ms",
+]
 config_like = st.dictionaries(st.sampled_from(KEYS) | st.text(max_size=6), json_values, max_size=8)
 
 
@@ -94,8 +121,11 @@ def test_validate_raises_only_config_error(raw):
 
 
 @settings(max_examples=150, deadline=None)
-@given(key=st.sampled_from(["svo", "coordination", "network", "device", "coupling"]), sub=st.sampled_from(KEYS),
-       value=json_values)
+@given(
+    key=st.sampled_from(["svo", "coordination", "network", "device", "coupling"]),
+    sub=st.sampled_from(KEYS),
+    value=json_values,
+)
 def test_mutated_valid_config_raises_only_config_error(key, sub, value):
     raw = copy.deepcopy(BASE)
     raw[key][sub] = value
@@ -124,6 +154,7 @@ def test_self_referencing_yaml(tmp_path):
 
 
 # ---------------------------------------------------------------- the real CLI: exit 2, one line, no traceback
+
 
 def _write(tmp_path, text, name="bad.yaml"):
     p = tmp_path / name
@@ -158,11 +189,19 @@ CLI_CASES = {
     "loss over 100": lambda t: ["configs/three_users_avg.yaml", "--set", "network.loss=150"],
     "negative delay": lambda t: ["configs/three_users_avg.yaml", "--set", "network.delay_ms=-1"],
     "bad jitter distribution": lambda t: ["configs/three_users_avg.yaml", "--set", "network.jitter_distribution=gauss"],
-    "loss and gemodel": lambda t: ["configs/three_users_avg.yaml", "--set", "network.loss=1",
-                                   "--set", "network.gemodel={p: 1}"],
+    "loss and gemodel": lambda t: [
+        "configs/three_users_avg.yaml",
+        "--set",
+        "network.loss=1",
+        "--set",
+        "network.gemodel={p: 1}",
+    ],
     "link to missing user": lambda t: ["configs/three_users_avg.yaml", "--set", "network.links=[{src: 0, dst: 7}]"],
-    "schedule ends first": lambda t: ["configs/three_users_avg.yaml", "--set",
-                                      "network.schedule=[{start_s: 2, end_s: 1}]"],
+    "schedule ends first": lambda t: [
+        "configs/three_users_avg.yaml",
+        "--set",
+        "network.schedule=[{start_s: 2, end_s: 1}]",
+    ],
     "zero duration": lambda t: ["configs/three_users_avg.yaml", "--set", "duration_s=0"],
     "bad integrator": lambda t: ["configs/three_users_avg.yaml", "--set", "integrator=rk4"],
     "not YAML": lambda t: [_write(t, "svo: [unclosed\n  mass: {")],

@@ -1,4 +1,5 @@
 """network.inbox: the receiver reproduces the reference's used_steps, counts what it drops."""
+
 from __future__ import annotations
 
 import threading
@@ -8,21 +9,36 @@ import msgpack
 import numpy as np
 import pytest
 
-from network.wire.codec import encode_state
 from network.shim.inbox import Inbox
 from network.shim.schedule import link_schedule, used_steps
+from network.wire.codec import encode_state
 
 RATE = 1000.0
 N_STEPS = 3000
 
 ROUGH = {
-    "delay_ms": 4.0, "jitter_ms": 3.0, "jitter_distribution": "normal", "jitter_correlation": 10.0,
-    "loss": 5.0, "loss_correlation": 20.0, "duplicate": 5.0, "seed": 11,
-    "links": [{"src": 2, "dst": 0, "gemodel": {"p": 2.0, "r": 30.0, "one_minus_h": 90.0, "one_minus_k": 1.0},
-               "jitter_distribution": "paretonormal", "jitter_ms": 6.0}],
-    "schedule": [{"start_s": 1.0, "delay_ms": 9.0},
-                 {"start_s": 2.0, "end_s": 2.5, "loss": 100.0},
-                 {"start_s": 0.5, "end_s": 0.7, "src": 1, "jitter_distribution": "pareto", "jitter_ms": 8.0}],
+    "delay_ms": 4.0,
+    "jitter_ms": 3.0,
+    "jitter_distribution": "normal",
+    "jitter_correlation": 10.0,
+    "loss": 5.0,
+    "loss_correlation": 20.0,
+    "duplicate": 5.0,
+    "seed": 11,
+    "links": [
+        {
+            "src": 2,
+            "dst": 0,
+            "gemodel": {"p": 2.0, "r": 30.0, "one_minus_h": 90.0, "one_minus_k": 1.0},
+            "jitter_distribution": "paretonormal",
+            "jitter_ms": 6.0,
+        }
+    ],
+    "schedule": [
+        {"start_s": 1.0, "delay_ms": 9.0},
+        {"start_s": 2.0, "end_s": 2.5, "loss": 100.0},
+        {"start_s": 0.5, "end_s": 0.7, "src": 1, "jitter_distribution": "pareto", "jitter_ms": 8.0},
+    ],
 }
 
 
@@ -42,8 +58,7 @@ def _feed_in_order(inbox, n_users, receiver, n_steps):
 def test_lockstep_take_equals_used_steps(network):
     n_users, receiver = 4, 0
     inbox = Inbox("run", receiver, n_users, network, RATE, N_STEPS, initial=(0.25, 0.0))
-    expected = {s: used_steps(link_schedule(network, s, receiver, N_STEPS + 1, RATE), N_STEPS)
-                for s in (1, 2, 3)}
+    expected = {s: used_steps(link_schedule(network, s, receiver, N_STEPS + 1, RATE), N_STEPS) for s in (1, 2, 3)}
     # Interleave: deliver messages of step m, then take(m + 1), as a lockstep peer would,
     # after checking missing() — the shape of the real loop.
     for m in range(N_STEPS + 1):
@@ -55,7 +70,7 @@ def test_lockstep_take_equals_used_steps(network):
         assert inbox.missing(k) == []
         steps, xs, vs = inbox.take(k)
         assert steps == [int(expected[s][k]) for s in (1, 2, 3)], k
-        for s, step, x, v in zip((1, 2, 3), steps, xs, vs):
+        for s, step, x, v in zip((1, 2, 3), steps, xs, vs, strict=False):
             assert (x, v) == ((0.25, 0.0) if step < 0 else (_x(s, step), -_x(s, step)))
     stats = inbox.link_stats()
     assert [d["src"] for d in stats] == [1, 2, 3]
@@ -87,7 +102,7 @@ def test_take_all_at_once_after_bulk_delivery():
 def test_missing_and_wait():
     net = {"delay_ms": 2.0}
     inbox = Inbox("run", 0, 3, net, RATE, 100)
-    assert inbox.missing(1) == []            # nothing usable before step 2 with 2 ms
+    assert inbox.missing(1) == []  # nothing usable before step 2 with 2 ms
     assert inbox.missing(2) == [1, 2]
     inbox.deliver(encode_state("run", 1, 0, 1.0, 0.0, 0), 0)
     assert inbox.missing(2) == [2]
@@ -120,15 +135,24 @@ def test_lost_messages_are_never_waited_for():
 
 def test_bad_input_is_dropped_and_counted():
     inbox = Inbox("run", 0, 3, {"delay_ms": 1.0}, RATE, 10, initial=(0.5, 0.1))
-    bad = [b"", b"\xff\xfe", b"\x93\x01\x02\x03", encode_state("other", 1, 0, 1.0, 0.0, 0),
-           encode_state("run", 7, 0, 1.0, 0.0, 0), encode_state("run", 0, 0, 1.0, 0.0, 0),
-           encode_state("run", 1, 11, 1.0, 0.0, 0), msgpack.packb([1, "run", 1, 0, 1, 0.0, 0]),   # x as an int
-           encode_state("run", True, 0, 1.0, 0.0, 0), None, 12345]
+    bad = [
+        b"",
+        b"\xff\xfe",
+        b"\x93\x01\x02\x03",
+        encode_state("other", 1, 0, 1.0, 0.0, 0),
+        encode_state("run", 7, 0, 1.0, 0.0, 0),
+        encode_state("run", 0, 0, 1.0, 0.0, 0),
+        encode_state("run", 1, 11, 1.0, 0.0, 0),
+        msgpack.packb([1, "run", 1, 0, 1, 0.0, 0]),  # x as an int
+        encode_state("run", True, 0, 1.0, 0.0, 0),
+        None,
+        12345,
+    ]
     for payload in bad:
         inbox.deliver(payload, 0)
     good = encode_state("run", 1, 0, 1.0, 0.0, 0)
     inbox.deliver(good, 0)
-    inbox.deliver(good, 0)                     # a transport repeat
+    inbox.deliver(good, 0)  # a transport repeat
     rej = inbox.rejected()
     assert rej["foreign_run"] == 1 and rej["sender_out_of_range"] == 1 and rej["own_sender"] == 1
     assert rej["step_out_of_range"] == 1 and rej["wrong_type"] >= 2 and rej["repeated"] == 1
@@ -147,8 +171,8 @@ def test_realtime_late_and_realised_delay():
     # realised 4 ms.
     inbox.deliver(encode_state("run", 1, 0, 0.0, 0.0, start), start + T)
     inbox.deliver(encode_state("run", 1, 1, 1.0, 0.0, start + T), start + 5 * T)
-    assert inbox.take(3, now_ns=start + 3 * T)[0] == [0]   # message 1 not arrived by then
-    assert inbox.take(5, now_ns=start + 5 * T)[0] == [1]   # used at the first update after arrival
+    assert inbox.take(3, now_ns=start + 3 * T)[0] == [0]  # message 1 not arrived by then
+    assert inbox.take(5, now_ns=start + 5 * T)[0] == [1]  # used at the first update after arrival
     d = inbox.link_stats()[0]
     assert d["late_by_transport"] == 1
     assert d["delay_ms_mean"] == pytest.approx(3.0)
@@ -162,7 +186,7 @@ def test_stale_counting_on_reordering():
     for m in range(11):
         inbox.deliver(encode_state("run", 1, m, float(m), 0.0, 0), 0)
     assert [inbox.take(k)[0][0] for k in range(1, 8)] == [-1, 1, 2, 3, 4, 5, 6]
-    assert inbox.link_stats()[0]["stale"] == 1      # message 0, usable at 5, long superseded
+    assert inbox.link_stats()[0]["stale"] == 1  # message 0, usable at 5, long superseded
 
 
 def test_take_is_cheap_for_16_users():
@@ -177,7 +201,7 @@ def test_take_is_cheap_for_16_users():
         inbox.take(m + 1)
         total += time.perf_counter_ns() - t0
     per_take_us = total / 2000 / 1e3
-    assert per_take_us < 60, per_take_us   # ~10-20 µs on a quiet core; slack for shared CI cores
+    assert per_take_us < 60, per_take_us  # ~10-20 µs on a quiet core; slack for shared CI cores
 
 
 def test_concurrent_deliver_and_take():
@@ -202,8 +226,11 @@ def test_concurrent_deliver_and_take():
     while k <= n_steps:
         if not inbox.wait(k, 5.0):
             steps = inbox.take(k)[0]
-            exp = [int(used_steps(link_schedule(ROUGH, s, 0, n_steps + 1, RATE), n_steps)[k]) for s in (1, 2)] \
-                if k % 250 == 0 else None
+            exp = (
+                [int(used_steps(link_schedule(ROUGH, s, 0, n_steps + 1, RATE), n_steps)[k]) for s in (1, 2)]
+                if k % 250 == 0
+                else None
+            )
             if exp is not None:
                 assert steps == exp
             k += 1

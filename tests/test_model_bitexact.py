@@ -1,9 +1,10 @@
 """The reference simulator against one peer's arithmetic: Python floats, site by site, bit for bit."""
+
 import numpy as np
 import pytest
 
-from orchestrator.config import load, resolved
 from orchestrator.analysis.reference import scheduled_used_steps, simulate
+from orchestrator.config import load, resolved
 from peer.model.couplers import neighbour_mean
 from peer.model.dynamics import SiteState, step
 from peer.model.params import initial_state, site_params
@@ -20,8 +21,8 @@ def peer_by_peer(cfg, used_step):
         for i in range(n):
             others = [j for j in range(n) if j != i]
             used = [max(int(used_step[k, i, j]), 0) for j in others]
-            x_ref = neighbour_mean([states[u][j].x_copy for u, j in zip(used, others)])
-            v_ref = neighbour_mean([states[u][j].v_copy for u, j in zip(used, others)])
+            x_ref = neighbour_mean([states[u][j].x_copy for u, j in zip(used, others, strict=False)])
+            v_ref = neighbour_mean([states[u][j].v_copy for u, j in zip(used, others, strict=False)])
             s, _ = step(params[i], states[k - 1][i], x_ref, v_ref, cfg["integrator"])
             new.append(s)
         states.append(new)
@@ -32,9 +33,12 @@ def peer_by_peer(cfg, used_step):
 @pytest.mark.parametrize("scheme", ["traditional", "averaged"])
 @pytest.mark.parametrize("backend", ["floats", "arrays"])
 def test_reference_equals_peer_floats(n, scheme, backend):
-    cfg = resolved(load("configs/three_users_avg.yaml",
-                        [f"users={{count: {n}}}", f"scheme={scheme}", "network.delay_ms=3", "duration_s=0.3",
-                         "svo.mass_kg=0.4"]))
+    cfg = resolved(
+        load(
+            "configs/three_users_avg.yaml",
+            [f"users={{count: {n}}}", f"scheme={scheme}", "network.delay_ms=3", "duration_s=0.3", "svo.mass_kg=0.4"],
+        )
+    )
     used = scheduled_used_steps(cfg)
     trace = simulate(cfg, used, backend=backend)
     expected = peer_by_peer(cfg, used)
@@ -60,7 +64,9 @@ def test_irregular_used_steps_bit_exact():
 
 def test_two_users_schemes_identical():
     # N = 2: one neighbour, gain N-1 = 1: the schemes are the same law, bit for bit.
-    runs = [simulate(resolved(load(f"configs/three_users_{s}.yaml", ["users={count: 2}", "duration_s=1"])))
-            for s in ("trad", "avg")]
+    runs = [
+        simulate(resolved(load(f"configs/three_users_{s}.yaml", ["users={count: 2}", "duration_s=1"])))
+        for s in ("trad", "avg")
+    ]
     for name, a in runs[0].arrays().items():
         assert np.array_equal(a, runs[1].arrays()[name]), name

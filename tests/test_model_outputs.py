@@ -1,4 +1,5 @@
 """The model's commands and writers: simulate --out (summary, traces, figures), stability --json (eigen)."""
+
 import json
 import subprocess
 import sys
@@ -7,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.config import load, resolved
 from orchestrator.analysis.reference import Trace, simulate
+from orchestrator.config import load, resolved
 from orchestrator.report.traces import csv_header, read_npz, write_traces
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +31,7 @@ def test_write_traces_round_trip(tmp_path):
     table = np.loadtxt(csv, delimiter=",", skiprows=1)
     assert table.shape == (trace.n_steps + 1, 1 + 6 * 4)
     assert np.array_equal(table[:, 0], trace.t_s)
-    assert np.array_equal(table[:, 1 + 6 * 2 + 2], trace.x_copy[:, 2])        # x_copy_2, bit-exact (%.17g)
+    assert np.array_equal(table[:, 1 + 6 * 2 + 2], trace.x_copy[:, 2])  # x_copy_2, bit-exact (%.17g)
     assert np.array_equal(table[:, 1 + 6 * 3 + 5], trace.f_coordination[:, 3])
 
 
@@ -50,16 +51,25 @@ def test_simulate_cli_out(tmp_path):
 
 def test_simulate_cli_no_plots_and_unstable(tmp_path):
     out = tmp_path / "run"
-    proc = run("simulate", "configs/three_users_trad.yaml", "--set", "network.delay_ms=2", "--out", str(out),
-               "--no-plots", "--json")
+    proc = run(
+        "simulate",
+        "configs/three_users_trad.yaml",
+        "--set",
+        "network.delay_ms=2",
+        "--out",
+        str(out),
+        "--no-plots",
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert not summary["stable_eigen"] and not summary["stable_simulated"]
     assert not (out / "positions.png").exists() and (out / "trace.npz").exists()
 
 
-@pytest.mark.parametrize("vary, side, value", [("svo.mass_kg", "above", 0.0757561),
-                                               ("coordination.stiffness", "below", 34006.49)])
+@pytest.mark.parametrize(
+    "vary, side, value", [("svo.mass_kg", "above", 0.0757561), ("coordination.stiffness", "below", 34006.49)]
+)
 def test_stability_cli_json(vary, side, value):
     proc = run("stability", "configs/three_users_avg.yaml", "--vary", vary, "--json")
     assert proc.returncode == 0, proc.stderr

@@ -1,18 +1,22 @@
 """The model against closed-form truth: the force balance at rest and the conserved Σ b·x."""
+
 import numpy as np
 import pytest
 
-from orchestrator.config import load, resolved
 from orchestrator.analysis.metrics import delta
 from orchestrator.analysis.reference import simulate
+from orchestrator.config import load, resolved
 
 
-@pytest.mark.parametrize("path, gap", [
-    # At rest F_T,i = F_h,i. Traditional: K_T (2x1 - x2 - x3) = F1 → x1 - x2 = F1/K_T.
-    ("configs/three_users_trad.yaml", 5.0 / 2000.0),
-    # Averaged: K_T (x1 - (x2 + x3)/2) = F1 → x1 - x2 = 2 F1/K_T.
-    ("configs/three_users_avg.yaml", 2 * 5.0 / 2000.0),
-])
+@pytest.mark.parametrize(
+    "path, gap",
+    [
+        # At rest F_T,i = F_h,i. Traditional: K_T (2x1 - x2 - x3) = F1 → x1 - x2 = F1/K_T.
+        ("configs/three_users_trad.yaml", 5.0 / 2000.0),
+        # Averaged: K_T (x1 - (x2 + x3)/2) = F1 → x1 - x2 = 2 F1/K_T.
+        ("configs/three_users_avg.yaml", 2 * 5.0 / 2000.0),
+    ],
+)
 def test_steady_state_gap_and_mean(path, gap):
     cfg = resolved(load(path, ["duration_s=5"]))
     x = simulate(cfg).x_copy[-1]
@@ -25,6 +29,7 @@ def test_steady_state_gap_and_mean(path, gap):
 
 
 # ---------------------------------------------------------------- any N, both schemes
+
 
 def closed_form(scheme, forces, x0, k_t, k_vc):
     """Steady copy and device positions [m] from the force balance at rest, F_T,i = F_VC,i = F_h,i.
@@ -53,8 +58,13 @@ def test_closed_form_steady_state_any_n(n, scheme):
     cfg = stability.with_value(cfg, "svo.mass_kg", 2 * stability.boundary(cfg, "svo.mass_kg").value)
     forces = [u["force_n"] for u in cfg["users"]]
     assert sum(forces) == pytest.approx(0.0, abs=1e-12)
-    expected_copy, expected_device = closed_form(scheme, forces, [u["x0_m"] for u in cfg["users"]],
-                                                 cfg["coordination"]["stiffness"], cfg["coupling"]["stiffness"])
+    expected_copy, expected_device = closed_form(
+        scheme,
+        forces,
+        [u["x0_m"] for u in cfg["users"]],
+        cfg["coordination"]["stiffness"],
+        cfg["coupling"]["stiffness"],
+    )
     x_copy, duration, _ = settled_positions(cfg, tolerance_m=1e-12)
     trace = simulate({**cfg, "duration_s": duration})
     assert np.allclose(trace.x_copy[-1], expected_copy, rtol=0, atol=1e-10)

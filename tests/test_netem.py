@@ -1,4 +1,5 @@
 """network.netem / network.loss: netem's distributions, correlation and loss models, over ≥ 100 000 draws."""
+
 from __future__ import annotations
 
 import math
@@ -24,7 +25,7 @@ def test_tables_are_netem_shaped():
     for name in ("normal", "pareto", "paretonormal"):
         t = dist_table(name)
         assert t.shape == (4096,) and t.min() >= -32768 and t.max() <= 32767
-        assert np.all(np.diff(t) >= 0)                     # generated as inverse CDFs
+        assert np.all(np.diff(t) >= 0)  # generated as inverse CDFs
     mean, std = table_moments("normal")
     assert abs(mean) < 0.005 and std == pytest.approx(1.0, rel=0.01)
     # pareto.c: u = 1 gives (1 - 1.5)·4/3·8192; the tail is capped at 32767 (4σ)
@@ -44,10 +45,10 @@ def test_delay_moments_match_netem(dist):
     t_mean, t_std = table_moments(dist)
     assert s.delay_ms.mean() == pytest.approx(mu + sigma * t_mean, rel=0.01)
     assert s.delay_ms.std() == pytest.approx(sigma * t_std, rel=0.03)
-    if dist == "uniform":        # the kernel's default: delay ± jitter, flat
+    if dist == "uniform":  # the kernel's default: delay ± jitter, flat
         assert s.delay_ms.min() >= mu - sigma and s.delay_ms.max() < mu + sigma
         assert s.delay_ms.std() == pytest.approx(sigma / math.sqrt(3), rel=0.02)
-    if dist == "normal":         # jitter is the standard deviation
+    if dist == "normal":  # jitter is the standard deviation
         assert s.delay_ms.std() == pytest.approx(sigma, rel=0.02)
         assert np.mean(np.abs(s.delay_ms - mu) < sigma) == pytest.approx(0.6827, abs=0.01)
 
@@ -130,7 +131,7 @@ def test_gilbert_elliott_time_varying_parameters():
 def test_crandom_is_the_kernel_recursion():
     rnd = draws(3, 0, 1, 0, 1000)
     assert np.array_equal(crandom(rnd, 0.0, 12345), rnd)
-    assert (crandom(rnd, 100.0, 777) == 777).all()          # ρ = 100 %: stuck at the seed state
+    assert (crandom(rnd, 100.0, 777) == 777).all()  # ρ = 100 %: stuck at the seed state
     c = crandom(rnd, 25.0, 5)
     rho = round(0.25 * 0xFFFFFFFF) + 1
     last = 5

@@ -1,4 +1,5 @@
 """The paper's Tables I-III, reproduced (orchestrator reproduce), against the paper's numbers."""
+
 import json
 import subprocess
 import sys
@@ -7,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.cli.reproduce import PAPER, json_shape, reproduce
 from orchestrator.analysis.metrics import delta
+from orchestrator.cli.reproduce import PAPER, json_shape, reproduce
 
 PAPER_JSON = Path(__file__).resolve().parents[2] / "shared" / "paper_tables.json"
 
@@ -35,11 +36,14 @@ def test_table2_within_two_percent(result, scheme):
     assert np.max(np.abs(np.array(row["positions_m"]) - paper["positions_m"])) < 2e-4
 
 
-@pytest.mark.parametrize("scheme, key, paper", [
-    ("traditional", "delta_fixed_stiffness_m", 1.2e-3),
-    ("averaged", "delta_fixed_stiffness_m", 2.3e-3),
-    ("averaged", "delta_fixed_mass_m", 0.14e-3),
-])
+@pytest.mark.parametrize(
+    "scheme, key, paper",
+    [
+        ("traditional", "delta_fixed_stiffness_m", 1.2e-3),
+        ("averaged", "delta_fixed_stiffness_m", 2.3e-3),
+        ("averaged", "delta_fixed_mass_m", 0.14e-3),
+    ],
+)
 def test_table3_within_five_percent(result, scheme, key, paper):
     assert result["table3"][scheme][key] == pytest.approx(paper, rel=0.05)
 
@@ -52,7 +56,7 @@ def test_table3_traditional_fixed_mass_explained(result):
     assert ours == pytest.approx(0.075e-3, rel=0.03)
     # Closed form: at rest the gap x_O1 - x_O2 = F_h1 / K_T, Δ = gap·√2/3.
     k_t = result["table2"]["traditional"]["max_stiffness_n_per_m"]
-    assert ours == pytest.approx(5.0 / k_t * np.sqrt(2) / 3, rel=1e-4)   # residual Nyquist mode ~3e-9 m
+    assert ours == pytest.approx(5.0 / k_t * np.sqrt(2) / 3, rel=1e-4)  # residual Nyquist mode ~3e-9 m
 
 
 def test_steady_states_settled(result):
@@ -71,7 +75,10 @@ def test_paper_numbers_match_shared_json():
         assert PAPER["table1"][s] == {"min_mass_kg": t1["min_mass_kg"], "positions_m": t1["positions_m"]}
         assert PAPER["table2"][s]["max_stiffness_n_per_m"] == t2["max_stiffness_n_per_m"]
         assert PAPER["table2"][s]["positions_m"] == t2["positions_m"]
-        assert PAPER["table3"][s] == {"delta_fixed_stiffness_m": t3["fixed_stiffness"], "delta_fixed_mass_m": t3["fixed_mass"]}
+        assert PAPER["table3"][s] == {
+            "delta_fixed_stiffness_m": t3["fixed_stiffness"],
+            "delta_fixed_mass_m": t3["fixed_mass"],
+        }
 
 
 def test_json_shape(result):

@@ -8,6 +8,7 @@ nothing is left running.
 * SIGTERM to the orchestrator: every peer gone within 2 s, partial results written, 130;
 * malformed configs through `orchestrator run`: exit 2, one line, nothing started.
 """
+
 from __future__ import annotations
 
 import json
@@ -22,8 +23,8 @@ import time
 import numpy as np
 import psutil
 import pytest
-
 from _runhelp import CONFIGS, assert_no_peer_left, config
+
 from orchestrator.cli.run import EXIT_INTERRUPTED, EXIT_PEER_FAILED, execute
 
 pytestmark = pytest.mark.processes
@@ -32,9 +33,23 @@ ROOT = os.path.dirname(CONFIGS)
 
 
 def _orchestrator(out, *extra, config_name="three_users_avg.yaml"):
-    return subprocess.Popen([sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/{config_name}",
-                             "--out", str(out), "--no-plots", "--json", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "run",
+            f"{CONFIGS}/{config_name}",
+            "--out",
+            str(out),
+            "--no-plots",
+            "--json",
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=ROOT,
+    )
 
 
 def _peer_procs(orch: subprocess.Popen) -> dict[int, psutil.Process]:
@@ -90,11 +105,11 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     rnd = random.Random()
     victim = rnd.randrange(3)
     out = tmp_path / "run"
-    steps = 5000 if clock == "lockstep" else 3000      # lockstep: > 3 s even on a loaded machine
+    steps = 5000 if clock == "lockstep" else 3000  # lockstep: > 3 s even on a loaded machine
     orch = _orchestrator(out, "--clock", clock, "--set", f"duration_s={steps / 1000}")
     procs = _wait_running(orch, out)
     pids = [p.pid for p in procs.values()]
-    time.sleep(rnd.uniform(0.1, 1.8))                  # somewhere in the run
+    time.sleep(rnd.uniform(0.1, 1.8))  # somewhere in the run
     t_kill = time.time_ns()
     os.kill(procs[victim].pid, signal.SIGKILL)
     _, err = orch.communicate(timeout=90)
@@ -105,7 +120,7 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     dead = s["peers"][victim]
     assert dead["failed"] is True and dead["exit"] == -signal.SIGKILL and "SIGKILL" in dead["exit_how"]
     assert 0 <= dead["steps_collected"] <= dead["last_step"] < steps
-    assert (dead["detected_at_ns"] - t_kill) / 1e9 < 0.5             # noticed within 0.5 s
+    assert (dead["detected_at_ns"] - t_kill) / 1e9 < 0.5  # noticed within 0.5 s
     assert f"peer {victim} failed at step" in s["error"]
     for p in s["peers"]:
         if p["index"] != victim:
@@ -118,8 +133,8 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     tr = np.load(out / "trace.npz")
     x = tr["x_copy"]
     assert x.shape == (steps + 1, 3)
-    assert np.isfinite(x[:dead["steps_collected"] + 1, victim]).all()
-    assert np.isnan(x[dead["steps_collected"] + 1:, victim]).all()
+    assert np.isfinite(x[: dead["steps_collected"] + 1, victim]).all()
+    assert np.isnan(x[dead["steps_collected"] + 1 :, victim]).all()
     assert np.isfinite(np.delete(x, victim, axis=1)).all()
     # nothing left: the recorded pids and every process of the peers' groups
     assert _gone(pids + [int(v) for v in s["pids"].values()]) == []
@@ -133,11 +148,12 @@ def test_exception_in_a_peer_loop(tmp_path):
     assert s["exit_status"] == 3 and s["failed_peers"] == [2], s["error"]
     p = s["peers"][2]
     assert p["exit"] == 1 and "injected fault at step 400" in p["exit_how"]
-    assert p["last_step"] == 399 and p["steps_collected"] == 399      # every row it made was collected
+    assert p["last_step"] == 399 and p["steps_collected"] == 399  # every row it made was collected
     assert [q["steps"] for q in s["peers"][:2]] == [1000, 1000]
     assert s["replay_max_error_m"] == 0.0 and s["stable"] is True
     # up to the failure, the run is the reference's
     from orchestrator.analysis.reference import simulate
+
     ref = simulate(cfg)
     assert np.array_equal(res.trace.x_copy[:400, 2], ref.x_copy[:400, 2])
     assert_no_peer_left(s)
@@ -150,11 +166,14 @@ def _held_port():
     return s
 
 
-@pytest.mark.parametrize("fault,expect", [
-    (["--no-such-option"], "peer 1 did not start: exited with status 2"),
-    ("port", "is the port taken"),
-    (["--fault", "unreachable"], "cannot reach the orchestrator"),
-])
+@pytest.mark.parametrize(
+    "fault,expect",
+    [
+        (["--no-such-option"], "peer 1 did not start: exited with status 2"),
+        ("port", "is the port taken"),
+        (["--fault", "unreachable"], "cannot reach the orchestrator"),
+    ],
+)
 def test_peer_never_starts(tmp_path, fault, expect):
     held = _held_port() if fault == "port" else None
     try:
@@ -177,9 +196,23 @@ def test_orchestrator_port_taken_is_one_clear_line(tmp_path):
     held = _held_port()
     try:
         port = held.getsockname()[1]
-        p = subprocess.run([sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml",
-                            "--out", str(tmp_path), "--no-plots", "--set", f'zenoh.listen=["tcp/127.0.0.1:{port}"]'],
-                           capture_output=True, timeout=60, cwd=ROOT)
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "orchestrator",
+                "run",
+                f"{CONFIGS}/three_users_avg.yaml",
+                "--out",
+                str(tmp_path),
+                "--no-plots",
+                "--set",
+                f'zenoh.listen=["tcp/127.0.0.1:{port}"]',
+            ],
+            capture_output=True,
+            timeout=60,
+            cwd=ROOT,
+        )
     finally:
         held.close()
     assert p.returncode == 1
@@ -209,32 +242,53 @@ def test_signal_to_orchestrator_stops_every_peer_within_2s(tmp_path, sig):
     assert_no_peer_left(s)
 
 
-@pytest.mark.parametrize("override", [
-    "duration_s=-1",
-    "users=[]",
-    "svo.mass_kg=abc",
-    "network.loss=150",
-    "no_such_key=1",
-    "clock=sometimes",
-    "network.delay_ms=[1,2",
-])
+@pytest.mark.parametrize(
+    "override",
+    [
+        "duration_s=-1",
+        "users=[]",
+        "svo.mass_kg=abc",
+        "network.loss=150",
+        "no_such_key=1",
+        "clock=sometimes",
+        "network.delay_ms=[1,2",
+    ],
+)
 def test_run_bad_input_exits_2_one_line_nothing_started(tmp_path, override):
     out = tmp_path / "run"
     t = time.monotonic()
-    p = subprocess.run([sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml",
-                        "--out", str(out), "--set", override], capture_output=True, timeout=60, cwd=ROOT)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "run",
+            f"{CONFIGS}/three_users_avg.yaml",
+            "--out",
+            str(out),
+            "--set",
+            override,
+        ],
+        capture_output=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     err = p.stderr.decode()
     assert p.returncode == 2, (override, err)
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     assert err.startswith("orchestrator run: error:"), err
-    assert not (out / "logs").exists()           # no peer was launched
+    assert not (out / "logs").exists()  # no peer was launched
     assert time.monotonic() - t < 30
 
 
 def test_run_bad_config_file_exits_2(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("users: [1, 2\n  svo: {")
-    p = subprocess.run([sys.executable, "-m", "orchestrator", "run", str(bad), "--out", str(tmp_path / "o")],
-                       capture_output=True, timeout=60, cwd=ROOT)
+    p = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "run", str(bad), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert p.returncode == 2 and len(p.stderr.decode().strip().splitlines()) == 1, p.stderr.decode()
     assert not (tmp_path / "o" / "logs").exists()

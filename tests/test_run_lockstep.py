@@ -1,28 +1,40 @@
 """Lockstep: virtual time over real Zenoh; with any delay, jitter and loss it equals the reference bit for bit."""
+
 from __future__ import annotations
 
-import os
+import json
 import signal
 import subprocess
 import sys
 import time
-import json
 
 import numpy as np
 import pytest
-
 from _runhelp import CONFIGS, assert_no_peer_left, config
-from orchestrator.cli.run import execute
+
 from orchestrator.analysis.reference import simulate
+from orchestrator.cli.run import execute
 
 pytestmark = pytest.mark.processes
 
 
-@pytest.mark.parametrize("name,overrides", [
-    ("three_users_avg.yaml", ["network.delay_ms=3", "network.jitter_ms=2", "network.loss=20", "network.seed=7"]),
-    ("three_users_trad.yaml", ["network.delay_ms=1", "network.jitter_ms=4", "network.jitter_distribution=normal",
-                               "network.loss=5", "network.duplicate=5", "network.seed=3"]),
-])
+@pytest.mark.parametrize(
+    "name,overrides",
+    [
+        ("three_users_avg.yaml", ["network.delay_ms=3", "network.jitter_ms=2", "network.loss=20", "network.seed=7"]),
+        (
+            "three_users_trad.yaml",
+            [
+                "network.delay_ms=1",
+                "network.jitter_ms=4",
+                "network.jitter_distribution=normal",
+                "network.loss=5",
+                "network.duplicate=5",
+                "network.seed=3",
+            ],
+        ),
+    ],
+)
 def test_lockstep_equals_reference(name, overrides):
     cfg = config(name, "clock=lockstep", "duration_s=1.0", *overrides)
     res = execute(cfg, join_timeout_s=30)
@@ -35,7 +47,7 @@ def test_lockstep_equals_reference(name, overrides):
     ref = simulate(cfg)
     assert np.array_equal(res.trace.x_copy, ref.x_copy)
     assert np.array_equal(res.trace.used_step, ref.used_step)
-    assert sum(l["lost"] for l in s["links"]) > 0       # the shim did drop messages
+    assert sum(link["lost"] for link in s["links"]) > 0  # the shim did drop messages
     assert_no_peer_left(s)
 
 
@@ -55,7 +67,7 @@ def test_stability_verdict_of_a_run(mass_kg, stable):
 def test_join_timeout_names_missing_peer():
     cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=0.2")
     t = time.monotonic()
-    res = execute(cfg, join_timeout_s=3, external=[2])     # peer 2 "on another host" never comes
+    res = execute(cfg, join_timeout_s=3, external=[2])  # peer 2 "on another host" never comes
     assert time.monotonic() - t < 20
     assert res.summary["error"] and "[2] never joined" in res.summary["error"]
     assert_no_peer_left(res.summary)
@@ -63,14 +75,27 @@ def test_join_timeout_names_missing_peer():
 
 def test_ctrl_c_writes_partial_run_and_leaves_no_peer(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml",
-                             "--out", str(out), "--no-plots", "--set", "duration_s=30"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "run",
+            f"{CONFIGS}/three_users_avg.yaml",
+            "--out",
+            str(out),
+            "--no-plots",
+            "--set",
+            "duration_s=30",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.monotonic() + 30
     logs = out / "logs"
     while time.monotonic() < deadline and not (logs.exists() and len(list(logs.glob("*.log"))) == 3):
         time.sleep(0.1)
-    time.sleep(4.0)                     # joined and running by now
+    time.sleep(4.0)  # joined and running by now
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err.decode()

@@ -1,11 +1,12 @@
 """CI smoke test: 3 real peer processes over Zenoh on 127.0.0.1, realtime 1 kHz, 2 s."""
+
 from __future__ import annotations
 
 import json
 
 import pytest
-
 from _runhelp import assert_no_peer_left, config
+
 from orchestrator.cli.run import execute, write_outputs
 
 pytestmark = pytest.mark.processes
@@ -20,13 +21,13 @@ def test_three_peers_realtime(tmp_path):
     assert s["stable"] is True
     assert s["delta_final_m"] == pytest.approx(s["delta_reference_final_m"], rel=0.05)
     assert s["replay_max_error_m"] <= 1e-9
-    if s["used_step_differences"] == 0:       # no message was late: the seeded reference exactly
+    if s["used_step_differences"] == 0:  # no message was late: the seeded reference exactly
         assert s["reference_max_error_m"] <= 1e-9
     assert [p["exit"] for p in s["peers"]] == [0, 0, 0]
     for p in s["peers"]:
         assert p["steps"] == 2000 and p["messages_sent"] == 2001
         assert p["lateness_us_p50"] is not None
-    assert len(s["links"]) == 6 and all(l["sent"] > 1900 for l in s["links"])
+    assert len(s["links"]) == 6 and all(link["sent"] > 1900 for link in s["links"])
     assert_no_peer_left(s)
 
     written = write_outputs(tmp_path / "out", res)
@@ -39,8 +40,21 @@ def test_three_peers_realtime(tmp_path):
 
 def test_cli_run_json(tmp_path, capsys):
     from orchestrator.cli.main import main
-    rc = main(["run", f"{__import__('_runhelp').CONFIGS}/three_users_trad.yaml", "--clock", "lockstep",
-               "--out", str(tmp_path), "--json", "--no-plots", "--set", "duration_s=0.5"])
+
+    rc = main(
+        [
+            "run",
+            f"{__import__('_runhelp').CONFIGS}/three_users_trad.yaml",
+            "--clock",
+            "lockstep",
+            "--out",
+            str(tmp_path),
+            "--json",
+            "--no-plots",
+            "--set",
+            "duration_s=0.5",
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
     assert out["clock"] == "lockstep" and out["steps"] == 500
@@ -50,5 +64,6 @@ def test_cli_run_json(tmp_path, capsys):
 
 def test_bad_config_exits_2(tmp_path, capsys):
     from orchestrator.cli.main import main
+
     assert main(["run", str(tmp_path / "missing.yaml")]) == 2
     assert "no such config file" in capsys.readouterr().err

@@ -1,5 +1,6 @@
 """Issue 6, items 5, 6 and 8 with real peer processes: garbage on the wire is counted and never
 used, two runs at once see nothing of each other, and nothing listens beyond 127.0.0.1."""
+
 from __future__ import annotations
 
 import json
@@ -13,13 +14,13 @@ import msgpack
 import numpy as np
 import psutil
 import pytest
-
 from _runhelp import CONFIGS, assert_no_peer_left, config
+
+from network.transport import open_session, session_config
 from network.wire import keys
 from network.wire.codec import encode_state
-from network.transport import open_session, session_config
-from orchestrator.cli.run import execute, orchestrator_listen
 from orchestrator.analysis.reference import simulate
+from orchestrator.cli.run import execute, orchestrator_listen
 
 pytestmark = pytest.mark.processes
 
@@ -33,30 +34,48 @@ def _garbage(run_id: str, rnd: random.Random) -> list[tuple[str, bytes]]:
     out = []
     for i in (0, 1, 2, 9):
         k = keys.svo_state(run_id, i)
-        out += [(k, rnd.randbytes(rnd.randrange(0, 300))),
-                (k, good[:rnd.randrange(1, len(good))]),                        # truncated msgpack
-                (k, msgpack.packb([1, run_id, "0", 5, 0.01, 0.0, 1])),          # wrong types
-                (k, msgpack.packb([1, run_id, 0, 5, 1, 0, 1])),
-                (k, msgpack.packb([True, run_id, 0, 5, 0.01, 0.0, 1])),
-                (k, msgpack.packb({"x": 1})), (k, nan), (k, good + b"\x00"),
-                (k, encode_state("some-other-run", i % 3, 7, 0.5, 0.0, 1)),      # another run's
-                (k, encode_state(run_id, 7, 7, 0.5, 0.0, 1)),                    # no such sender
-                (k, b"")]
+        out += [
+            (k, rnd.randbytes(rnd.randrange(0, 300))),
+            (k, good[: rnd.randrange(1, len(good))]),  # truncated msgpack
+            (k, msgpack.packb([1, run_id, "0", 5, 0.01, 0.0, 1])),  # wrong types
+            (k, msgpack.packb([1, run_id, 0, 5, 1, 0, 1])),
+            (k, msgpack.packb([True, run_id, 0, 5, 0.01, 0.0, 1])),
+            (k, msgpack.packb({"x": 1})),
+            (k, nan),
+            (k, good + b"\x00"),
+            (k, encode_state("some-other-run", i % 3, 7, 0.5, 0.0, 1)),  # another run's
+            (k, encode_state(run_id, 7, 7, 0.5, 0.0, 1)),  # no such sender
+            (k, b""),
+        ]
     for what in ("start", "stop", "exit", "gone", "nonsense"):
         k = keys.control(run_id, what)
         out += [(k, rnd.randbytes(rnd.randrange(1, 64)) + b"\xff"), (k, b"[1, 2]"), (k, b'"x"'), (k, b"")]
-    out += [(keys.control(run_id, "gone"), b'{"peer": "1"}'), (keys.control(run_id, "gone"), b'{"peer": 99}'),
-            (keys.control(run_id, "start"), b'{"start_ns": "soon"}')]
+    out += [
+        (keys.control(run_id, "gone"), b'{"peer": "1"}'),
+        (keys.control(run_id, "gone"), b'{"peer": 99}'),
+        (keys.control(run_id, "start"), b'{"start_ns": "soon"}'),
+    ]
     for i in (0, 1, 7):
-        out += [(keys.status(run_id, i), rnd.randbytes(20)), (keys.status(run_id, i), b'{"index": "0"}'),
-                (keys.status(run_id, i), b'{"index": 0, "phase": "done"}' if i == 7 else b"[]"),
-                (keys.rows(run_id, i), rnd.randbytes(50)), (keys.rows(run_id, i), msgpack.packb({"index": i}))]
+        out += [
+            (keys.status(run_id, i), rnd.randbytes(20)),
+            (keys.status(run_id, i), b'{"index": "0"}'),
+            (keys.status(run_id, i), b'{"index": 0, "phase": "done"}' if i == 7 else b"[]"),
+            (keys.rows(run_id, i), rnd.randbytes(50)),
+            (keys.rows(run_id, i), msgpack.packb({"index": i})),
+        ]
     return out
 
 
 def test_garbage_on_the_run_keys_is_counted_and_never_used():
-    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=2.0", "network.delay_ms=2",
-                 "network.jitter_ms=1", "network.loss=5", "network.seed=5")
+    cfg = config(
+        "three_users_avg.yaml",
+        "clock=lockstep",
+        "duration_s=2.0",
+        "network.delay_ms=2",
+        "network.jitter_ms=1",
+        "network.loss=5",
+        "network.seed=5",
+    )
     stop = threading.Event()
     sent = [0]
 
@@ -103,28 +122,43 @@ def test_garbage_on_the_run_keys_is_counted_and_never_used():
 
 
 def test_two_runs_at_once_see_nothing_of_each_other(tmp_path):
-    runs = [("three_users_avg.yaml", ["network.delay_ms=3", "network.loss=10", "network.seed=2"]),
-            ("three_users_trad.yaml", ["network.delay_ms=1", "network.jitter_ms=3", "network.seed=9"])]
+    runs = [
+        ("three_users_avg.yaml", ["network.delay_ms=3", "network.loss=10", "network.seed=2"]),
+        ("three_users_trad.yaml", ["network.delay_ms=1", "network.jitter_ms=3", "network.seed=9"]),
+    ]
     procs = []
     for k, (name, sets) in enumerate(runs):
-        argv = [sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/{name}", "--clock", "lockstep",
-                "--out", str(tmp_path / f"r{k}"), "--no-plots", "--json", "--set", "duration_s=1.5"]
+        argv = [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "run",
+            f"{CONFIGS}/{name}",
+            "--clock",
+            "lockstep",
+            "--out",
+            str(tmp_path / f"r{k}"),
+            "--no-plots",
+            "--json",
+            "--set",
+            "duration_s=1.5",
+        ]
         for o in sets:
             argv += ["--set", o]
         procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT))
     outs = [p.communicate(timeout=240) for p in procs]
     summaries = []
-    for p, (out, err) in zip(procs, outs):
+    for p, (out, err) in zip(procs, outs, strict=False):
         assert p.returncode == 0, err.decode()[-2000:]
         summaries.append(json.loads(out))
     a, b = summaries
     assert a["run_id"] != b["run_id"]
     pa, pb = (set(s["pids"].values()) for s in (a, b))
     assert not pa & pb
-    for k, ((name, sets), s) in enumerate(zip(runs, summaries)):
+    for k, ((name, sets), s) in enumerate(zip(runs, summaries, strict=False)):
         cfg = config(name, "clock=lockstep", "duration_s=1.5", *sets)
         x = np.load(tmp_path / f"r{k}" / "trace.npz")["x_copy"]
-        assert np.array_equal(x, simulate(cfg).x_copy)            # what the same run alone gives (= reference)
+        assert np.array_equal(x, simulate(cfg).x_copy)  # what the same run alone gives (= reference)
         assert not any("foreign_run" in r for r in s["rejected"].values()), s["rejected"]
         assert_no_peer_left(s)
 
@@ -135,6 +169,7 @@ def _listen_endpoints(conf) -> list[str]:
 
 def test_default_session_configs_listen_on_loopback_only():
     from peer.process.main import Peer, build_parser
+
     peer = Peer(build_parser().parse_args(["--run-id", "r1", "--index", "0", "--connect", "tcp/127.0.0.1:7447"]))
     zc, listen, connect = peer.session_args()
     conf = session_config(zc, listen=listen, connect=connect)
@@ -154,13 +189,17 @@ def test_running_peers_listen_only_on_loopback():
         for p in group.peers:
             conns = psutil.Process(p.pid).net_connections(kind="inet")
             seen[p.index] = [(c.type, c.laddr, c.status) for c in conns]
-        seen[-1] = [(c.type, c.laddr, c.status) for c in psutil.Process().net_connections(kind="inet")
-                    if c.status == psutil.CONN_LISTEN]
+        seen[-1] = [
+            (c.type, c.laddr, c.status)
+            for c in psutil.Process().net_connections(kind="inet")
+            if c.status == psutil.CONN_LISTEN
+        ]
 
     res = execute(cfg, on_started=on_started)
     assert res.summary["error"] is None
     assert len(seen) == 4
     import socket
+
     for who, conns in seen.items():
         listening = [c for c in conns if c[2] == psutil.CONN_LISTEN]
         if who >= 0:

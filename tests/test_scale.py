@@ -4,21 +4,21 @@ Fast checks of the eigen rows against independent truth (the time-domain referen
 simulator, the scheme's gain structure, N = 2 where the schemes coincide), the one-line
 errors, and one small process test: 3 real peers in lockstep bracket the boundary.
 """
+
 from __future__ import annotations
 
 import json
 from types import SimpleNamespace
 
 import pytest
-
 from _runhelp import CONFIGS, config
-from orchestrator.engine import distributed_stability as ds
-from orchestrator.analysis import scaling
-from orchestrator.analysis import stability
-from orchestrator.cli.main import main
-from orchestrator.cli import sweep
-from orchestrator.config import ConfigError
+
+from orchestrator.analysis import scaling, stability
 from orchestrator.analysis.reference import simulate
+from orchestrator.cli import sweep
+from orchestrator.cli.main import main
+from orchestrator.config import ConfigError
+from orchestrator.engine import distributed_stability as ds
 
 SCALING = f"{CONFIGS}/scaling.yaml"
 
@@ -59,11 +59,11 @@ def test_copy_mass_against_n(rows):
     ns = [2, 3, 4, 6, 8]
     avg = [rows[(n, "averaged")].min_copy_mass_kg for n in ns]
     trad = [rows[(n, "traditional")].min_copy_mass_kg for n in ns]
-    assert all(b <= a * 1.0001 for a, b in zip(avg, avg[1:]))          # non-increasing
+    assert all(b <= a * 1.0001 for a, b in zip(avg, avg[1:], strict=False))  # non-increasing
     assert max(avg) / min(avg) < 2.0
-    assert all(b > a for a, b in zip(trad, trad[1:]))
+    assert all(b > a for a, b in zip(trad, trad[1:], strict=False))
     assert trad[-1] / trad[0] > 3.0
-    assert all(t >= a for t, a in zip(trad, avg))
+    assert all(t >= a for t, a in zip(trad, avg, strict=False))
 
 
 def test_traditional_equals_averaged_with_scaled_gains(cfg, rows):
@@ -92,7 +92,7 @@ def test_rows_equal_stability_boundary(cfg, rows):
 
 
 def test_no_stable_stiffness_case(cfg, rows):
-    r = rows[(4, "traditional")]         # m_O = 0.15 kg < 0.246 kg: unstable at every K_T
+    r = rows[(4, "traditional")]  # m_O = 0.15 kg < 0.246 kg: unstable at every K_T
     assert r.max_stiffness_n_per_m is None and r.stiffness_case == "none_stable" and not r.stable
     c = scaling.config_for(cfg, 4, "traditional")
     assert not stability.is_stable(stability.with_value(c, "coordination.stiffness", 0.0))
@@ -102,8 +102,16 @@ def test_no_stable_stiffness_case(cfg, rows):
     assert not stability.is_stable(stability.with_value(heavy, "coordination.stiffness", k * 1.001))
 
 
-@pytest.mark.parametrize("text,message", [("1,3", "every N must be 2"), ("2,x", "expected integers"), ("", "expected"),
-                                          ("5:2", "empty"), ("300", "every N must be 2")])
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("1,3", "every N must be 2"),
+        ("2,x", "expected integers"),
+        ("", "expected"),
+        ("5:2", "empty"),
+        ("300", "every N must be 2"),
+    ],
+)
 def test_bad_n_values(text, message):
     with pytest.raises(ConfigError, match=message):
         scaling.parse_n_values(text)
@@ -119,8 +127,12 @@ def test_n_values_and_schemes():
 def test_scale_cli_json(capsys):
     assert main(["scale", SCALING, "--n", "2,3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert [(r["n"], r["scheme"]) for r in out["rows"]] == [(2, "traditional"), (2, "averaged"),
-                                                             (3, "traditional"), (3, "averaged")]
+    assert [(r["n"], r["scheme"]) for r in out["rows"]] == [
+        (2, "traditional"),
+        (2, "averaged"),
+        (3, "traditional"),
+        (3, "averaged"),
+    ]
     for r in out["rows"]:
         assert {"n", "scheme", "min_mass_kg", "min_copy_mass_kg", "max_stiffness_n_per_m", "stiffness_case"} <= set(r)
     assert out["mass_ratio_traditional_over_averaged"]["2"] == 1.0
@@ -138,7 +150,7 @@ def test_sweep_rows(cfg):
     assert first["traditional"] == scaling.scale_row(cfg, 3, "traditional").min_mass_kg
     assert first["averaged"] == scaling.scale_row(cfg, 3, "averaged").min_mass_kg
     assert [r.delay_steps for r in rows] == [1, 1, 2, 2, 5, 5]
-    for d in (2, 5):   # more delay: a heavier object is needed, with both schemes; traditional always the heavier
+    for d in (2, 5):  # more delay: a heavier object is needed, with both schemes; traditional always the heavier
         at = {r.scheme: r.boundary for r in rows if r.delay_ms == d}
         assert at["averaged"] > first["averaged"] and at["traditional"] > at["averaged"]
     with pytest.raises(ConfigError, match="--delays"):
@@ -149,14 +161,15 @@ def test_sweep_rows(cfg):
 def test_stability_max_delay(capsys):
     assert main(["stability", f"{CONFIGS}/three_users_trad.yaml", "--vary", "network.delay_ms", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["boundary_steps"] == 1 and out["first_unstable_steps"] == 2   # Table: 0.15 kg needs ≤ 1 ms traditional
+    assert out["boundary_steps"] == 1 and out["first_unstable_steps"] == 2  # Table: 0.15 kg needs ≤ 1 ms traditional
 
 
 def _in_process(c):
     """A stand-in for commands.run.execute: the reference simulator (what a lockstep run equals bit for bit)."""
     tr = simulate(c)
-    return SimpleNamespace(summary={"error": None, "steps": tr.n_steps, "reference_max_error_m": 0.0, "wall_s": 0.0},
-                           trace=tr)
+    return SimpleNamespace(
+        summary={"error": None, "steps": tr.n_steps, "reference_max_error_m": 0.0, "wall_s": 0.0}, trace=tr
+    )
 
 
 @pytest.mark.parametrize("name", ["three_users_avg.yaml", "three_users_trad.yaml"])
@@ -171,7 +184,7 @@ def test_distributed_bisection_logic(name, vary):
 
 
 def test_overflow_guard_shortens_only_unstable_runs(cfg):
-    c = scaling.config_for(cfg, 16, "averaged")           # ρ ≈ 3.2 at 0.15 kg
+    c = scaling.config_for(cfg, 16, "averaged")  # ρ ≈ 3.2 at 0.15 kg
     assert ds.safe_steps(c, 2000) < 2000
     assert ds.safe_steps(stability.with_value(c, "svo.mass_kg", 1.0), 2000) == 2000
 
@@ -203,10 +216,11 @@ def test_stiffness_cases_cap_and_zero(cfg, monkeypatch):
 
 def test_cpu_fraction_interpolates_over_the_loop_span():
     from orchestrator.cli.scale import CpuSampler
+
     s = CpuSampler(interval_s=0.1)
     s.samples[0] = [(100.0 + 0.1 * k, 0.5 + (0.03 * k if k >= 10 else 0.0)) for k in range(60)]  # busy 30 % from t=101
     assert s.cpu_fraction(0, 101.0, 105.0) == pytest.approx(0.3)
-    assert s.cpu_fraction(0, 101.0, 200.0) == pytest.approx(0.3)       # clipped to the samples
+    assert s.cpu_fraction(0, 101.0, 200.0) == pytest.approx(0.3)  # clipped to the samples
     assert s.cpu_fraction(1, 101.0, 105.0) is None
 
 

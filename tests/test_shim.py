@@ -1,4 +1,5 @@
 """network.shim: condition resolution, schedules, duplicates, determinism, the reference's view."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,19 +29,25 @@ def test_constant_delay_is_the_old_behaviour():
 
 
 def test_link_conditions_resolution():
-    net = _cfg({"delay_ms": 2.0, "loss": 1.0,
-                "links": [{"src": 0, "dst": 1, "delay_ms": 7.0},
-                          {"src": 0, "dst": 1, "gemodel": {"p": 5.0}}],
-                "schedule": [{"start_s": 1.0, "delay_ms": 9.0},
-                             {"start_s": 2.0, "end_s": 2.5, "loss": 100.0},
-                             {"start_s": 2.2, "end_s": 2.3, "dst": 2, "loss": 0.0}]})
+    net = _cfg(
+        {
+            "delay_ms": 2.0,
+            "loss": 1.0,
+            "links": [{"src": 0, "dst": 1, "delay_ms": 7.0}, {"src": 0, "dst": 1, "gemodel": {"p": 5.0}}],
+            "schedule": [
+                {"start_s": 1.0, "delay_ms": 9.0},
+                {"start_s": 2.0, "end_s": 2.5, "loss": 100.0},
+                {"start_s": 2.2, "end_s": 2.3, "dst": 2, "loss": 0.0},
+            ],
+        }
+    )
     segs = link_conditions(net, 0, 1)
     assert [(a, b) for a, b, _ in segs] == [(0.0, 1.0), (1.0, 2.0), (2.0, 2.5), (2.5, float("inf"))]
     c0 = segs[0][2]
     assert c0["delay_ms"] == 7.0 and c0["loss"] == 0.0
     assert c0["gemodel"] == {"p": 5.0, "r": 100.0, "one_minus_h": 100.0, "one_minus_k": 0.0}
     assert segs[1][2]["delay_ms"] == 9.0 and segs[1][2]["gemodel"] is not None
-    assert segs[2][2]["loss"] == 100.0 and segs[2][2]["gemodel"] is None   # loss replaces gemodel
+    assert segs[2][2]["loss"] == 100.0 and segs[2][2]["gemodel"] is None  # loss replaces gemodel
     assert segs[3][2] == segs[1][2]
     # link 1→2: untouched by links, reaches the dst-restricted entry; later entries win
     segs = link_conditions(net, 1, 2)
@@ -51,16 +58,20 @@ def test_link_conditions_resolution():
 
 
 def test_schedule_delay_step_and_outage():
-    net = _cfg({"delay_ms": 1.0, "schedule": [{"start_s": 1.0, "delay_ms": 20.0},
-                                              {"start_s": 2.0, "end_s": 2.5, "loss": 100.0}]})
+    net = _cfg(
+        {
+            "delay_ms": 1.0,
+            "schedule": [{"start_s": 1.0, "delay_ms": 20.0}, {"start_s": 2.0, "end_s": 2.5, "loss": 100.0}],
+        }
+    )
     s = link_schedule(net, 0, 1, 3001, RATE)
     steps = s.usable_step - np.arange(3001)
     assert (steps[:1000] == 1).all() and (steps[1000:2000] == 20).all()
     assert s.lost[2000:2500].all() and not s.lost[:2000].any() and not s.lost[2500:].any()
     assert (s.usable_step[s.lost] == NEVER).all()
     used = used_steps(s, 3000)
-    assert used[1000] == 999 and used[1019] == 999 and used[1020] == 1000   # the step holds the last old one
-    assert used[2519] == 1999 and used[2520] == 2500                       # the outage
+    assert used[1000] == 999 and used[1019] == 999 and used[1020] == 1000  # the step holds the last old one
+    assert used[2519] == 1999 and used[2520] == 2500  # the outage
 
 
 def test_duplicates():
@@ -79,8 +90,16 @@ def test_duplicates():
 
 
 def test_determinism_and_independence():
-    net = {"delay_ms": 5.0, "jitter_ms": 3.0, "jitter_distribution": "paretonormal", "jitter_correlation": 25.0,
-           "loss": 10.0, "loss_correlation": 25.0, "duplicate": 5.0, "seed": 42}
+    net = {
+        "delay_ms": 5.0,
+        "jitter_ms": 3.0,
+        "jitter_distribution": "paretonormal",
+        "jitter_correlation": 25.0,
+        "loss": 10.0,
+        "loss_correlation": 25.0,
+        "duplicate": 5.0,
+        "seed": 42,
+    }
     a = link_schedule(net, 0, 1, 5000, RATE)
     b = link_schedule(dict(net), 0, 1, 5000, RATE)
     for f in ("delay_ms", "lost", "duplicated", "usable_step"):
@@ -99,8 +118,13 @@ def test_determinism_and_independence():
 
 
 def test_gemodel_in_config_and_schedule():
-    net = _cfg({"gemodel": {"p": 2.0, "r": 40.0}, "seed": 1,
-                "schedule": [{"start_s": 1.0, "end_s": 2.0, "gemodel": {"p": 0.0}}]})
+    net = _cfg(
+        {
+            "gemodel": {"p": 2.0, "r": 40.0},
+            "seed": 1,
+            "schedule": [{"start_s": 1.0, "end_s": 2.0, "gemodel": {"p": 0.0}}],
+        }
+    )
     s = link_schedule(net, 2, 0, 3000, RATE)
     assert s.lost[:1000].any() and s.lost[2000:].any()
     # p = 0 from t = 1 s: at most the BAD sojourn in progress finishes, then nothing is lost
@@ -109,8 +133,16 @@ def test_gemodel_in_config_and_schedule():
 
 def test_reference_uses_the_shim():
     from orchestrator.analysis.reference import scheduled_used_steps
-    cfg = resolved(validate({"users": {"count": 3}, "duration_s": 0.5,
-                             "network": {"delay_ms": 3.0, "jitter_ms": 2.0, "loss": 10.0, "seed": 7}}))
+
+    cfg = resolved(
+        validate(
+            {
+                "users": {"count": 3},
+                "duration_s": 0.5,
+                "network": {"delay_ms": 3.0, "jitter_ms": 2.0, "loss": 10.0, "seed": 7},
+            }
+        )
+    )
     table = scheduled_used_steps(cfg)
     assert table.shape == (501, 3, 3)
     s = link_schedule(cfg["network"], 2, 1, 501, cfg["rate_hz"])

@@ -1,10 +1,11 @@
 """The exact eigenvalue analysis against the simulator and against the paper's Table I."""
+
 import numpy as np
 import pytest
 
 from orchestrator.analysis import stability as st
-from orchestrator.config import load, resolved
 from orchestrator.analysis.reference import simulate
+from orchestrator.config import load, resolved
 from peer.model.params import n_steps
 
 # Unstable runs overflow on purpose.
@@ -25,12 +26,15 @@ def full_state(trace, k, max_delay):
     return np.concatenate(parts)
 
 
-@pytest.mark.parametrize("scheme, n, d, extra", [
-    ("averaged", 3, 1, ()),
-    ("traditional", 4, 3, ("integrator=semi_implicit_euler",)),
-    ("averaged", 3, 6, ("users[1].device={mass_kg: 0.9, damping: 2}", "users[2].coupling={stiffness: 900}")),
-    ("traditional", 2, 2, ("network.links=[{src: 0, dst: 1, delay_ms: 4}]",)),
-])
+@pytest.mark.parametrize(
+    "scheme, n, d, extra",
+    [
+        ("averaged", 3, 1, ()),
+        ("traditional", 4, 3, ("integrator=semi_implicit_euler",)),
+        ("averaged", 3, 6, ("users[1].device={mass_kg: 0.9, damping: 2}", "users[2].coupling={stiffness: 900}")),
+        ("traditional", 2, 2, ("network.links=[{src: 0, dst: 1, delay_ms: 4}]",)),
+    ],
+)
 def test_state_matrix_is_the_simulator(scheme, n, d, extra):
     # With constant inputs the change of state e[k] = s[k] - s[k-1] obeys e[k+1] = A e[k];
     # the simulator is independent code (peer.dynamics), so this checks every entry of A.
@@ -58,7 +62,7 @@ def test_eigenvalue_one_is_uniform_translation(scheme, n, d):
     t = st.translation_mode(cfg)
     assert np.allclose(v, t / t[0], atol=1e-9)
     # Positions equal, velocities zero:
-    assert np.allclose(v[n:2 * n], 0) and np.allclose(v[3 * n:4 * n], 0)
+    assert np.allclose(v[n : 2 * n], 0) and np.allclose(v[3 * n : 4 * n], 0)
     # and the deflated spectrum is the rest of it.
     # The rest of the spectrum survives deflation (the delay line's eigenvalues at 0 are
     # defective, so only the ones away from 0 are well conditioned enough to compare).
@@ -68,12 +72,15 @@ def test_eigenvalue_one_is_uniform_translation(scheme, n, d):
     assert st.spectral_radius(cfg) == pytest.approx(np.max(np.abs(rest)), abs=1e-12)
 
 
-@pytest.mark.parametrize("scheme, vary, exact", [
-    ("traditional", "svo.mass_kg", 0.1410060),
-    ("averaged", "svo.mass_kg", 0.0757560),
-    ("traditional", "coordination.stiffness", 32002.06),
-    ("averaged", "coordination.stiffness", 34006.50),
-])
+@pytest.mark.parametrize(
+    "scheme, vary, exact",
+    [
+        ("traditional", "svo.mass_kg", 0.1410060),
+        ("averaged", "svo.mass_kg", 0.0757560),
+        ("traditional", "coordination.stiffness", 32002.06),
+        ("averaged", "coordination.stiffness", 34006.50),
+    ],
+)
 def test_paper_setup_boundaries(scheme, vary, exact):
     b = st.boundary(cfg_of(scheme), vary)
     assert b.value == pytest.approx(exact, rel=2e-6)
@@ -91,8 +98,11 @@ def test_grid_search_reproduces_table_one():
 
 # Eigen against simulation over N and delay, one scheme per combination to keep CI short:
 # the simulated verdict must flip within 1 % of the exact boundary.
-AGREEMENT = [("traditional" if (i + j) % 2 else "averaged", n, d)
-             for i, n in enumerate((2, 3, 5, 8)) for j, d in enumerate((1, 4, 10))]
+AGREEMENT = [
+    ("traditional" if (i + j) % 2 else "averaged", n, d)
+    for i, n in enumerate((2, 3, 5, 8))
+    for j, d in enumerate((1, 4, 10))
+]
 
 
 @pytest.mark.parametrize("scheme, n, d", AGREEMENT)
@@ -122,7 +132,7 @@ def test_semi_implicit_agrees_too():
 def test_diverges_on_settled_and_exploding_runs():
     stable = simulate(cfg_of("averaged", 3, 1, "duration_s=10"))
     assert not st.diverges(stable)
-    unstable = simulate(cfg_of("traditional", 3, 2, "duration_s=2"))   # ρ ≈ 1.24
+    unstable = simulate(cfg_of("traditional", 3, 2, "duration_s=2"))  # ρ ≈ 1.24
     assert st.diverges(unstable)
 
 
@@ -130,10 +140,11 @@ def test_history_mode_ignores_a_late_kick_but_not_growth():
     """A realtime run is kicked when a message is late: the kick must not read as divergence."""
     cfg = cfg_of("averaged", 3, 1, "duration_s=2")
     from orchestrator.analysis.reference import scheduled_used_steps
+
     used = scheduled_used_steps(cfg)
-    used[1850, 0, 1] = 100         # once, near the end, peer 0 used a state of peer 1 from the transient
+    used[1850, 0, 1] = 100  # once, near the end, peer 0 used a state of peer 1 from the transient
     kicked = simulate(cfg, used_step=used)
-    assert st.diverges(kicked)                          # the sharp test is for exact (lockstep) runs
+    assert st.diverges(kicked)  # the sharp test is for exact (lockstep) runs
     assert not st.diverges(kicked, against="history")
     unstable = simulate(cfg_of("traditional", 3, 1, "duration_s=1.5", "svo.mass_kg=0.139"))
     assert st.diverges(unstable, against="history")

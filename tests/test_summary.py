@@ -1,4 +1,5 @@
 """summary.max_error: a diverged run compares equal to a diverged reference, and a NaN is never skipped."""
+
 import numpy as np
 
 from orchestrator.report.summary import max_error
@@ -15,7 +16,7 @@ def test_a_nan_against_a_number_is_an_infinite_error():
 
 
 def test_only_recorded_entries_count():
-    run = np.array([[0.0, 1.0], [0.0, np.nan]])        # the second peer's last row never arrived
+    run = np.array([[0.0, 1.0], [0.0, np.nan]])  # the second peer's last row never arrived
     ref = np.array([[0.0, 1.25], [0.0, 2.0]])
     recorded = np.array([[True, True], [True, False]])
     assert max_error(run, ref, recorded) == 0.25

@@ -14,7 +14,8 @@ Clocks:
   :meth:`take`. Given every message, ``take(k)`` returns
   exactly ``used_steps(link_schedule(...))[k]`` for every neighbour. Realised delay is
   the drawn one and nothing is late.
-* realtime: update k runs at ``start_ns + k·T`` (integer ns, T = round(1e9 / rate_hz)). A message usable at step u that arrives
+* realtime: update k runs at ``start_ns + k·T`` (integer ns, T = round(1e9 / rate_hz)).
+  A message usable at step u that arrives
   after ``start_ns + u·T`` is *late by transport*; it is used at the first update after
   its arrival if it is still the newest. Its *realised* delay is
   ``max(drawn, arrival − send)``: the drawn delay plus whatever the real transport added
@@ -30,6 +31,7 @@ Payloads that cannot be attributed to a link (undecodable, foreign run, sender o
 range or equal to the receiver) go to :meth:`rejected` by reason; link-attributable
 rejections are counted there too. Nothing rejected is ever used, and nothing raises.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -39,35 +41,54 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from network.wire.codec import CodecError, decode_state
 from network.shim.schedule import link_schedule, used_steps
+from network.wire.codec import CodecError, decode_state
 
 
 class _Link:
     """Per-sender state. Mutated only under the inbox lock."""
 
-    __slots__ = ("src", "usable", "lost", "duplicated", "delay_ms", "expected", "arrived", "pending",
-                 "newest", "x", "v", "sent", "n_lost", "n_duplicated", "stale", "late", "rejected",
-                 "realised_ms", "gone", "after_gone")
+    __slots__ = (
+        "src",
+        "usable",
+        "lost",
+        "duplicated",
+        "delay_ms",
+        "expected",
+        "arrived",
+        "pending",
+        "newest",
+        "x",
+        "v",
+        "sent",
+        "n_lost",
+        "n_duplicated",
+        "stale",
+        "late",
+        "rejected",
+        "realised_ms",
+        "gone",
+        "after_gone",
+    )
 
     def __init__(self, src: int, sched, n_steps: int, x0: float, v0: float):
         self.src = src
-        self.usable = sched.usable_step.tolist()       # plain ints: cheap indexing in deliver()
+        self.usable = sched.usable_step.tolist()  # plain ints: cheap indexing in deliver()
         self.lost = sched.lost.tolist()
         self.duplicated = sched.duplicated.tolist()
         self.delay_ms = sched.delay_ms.tolist()
         self.expected = used_steps(sched, n_steps).tolist()
         self.arrived = bytearray(len(self.usable))
-        self.pending: list[tuple] = []                 # heap of (usable, m, x, v, arrival_ns)
+        self.pending: list[tuple] = []  # heap of (usable, m, x, v, arrival_ns)
         self.newest, self.x, self.v = -1, x0, v0
         self.sent = self.n_lost = self.n_duplicated = self.stale = self.late = self.rejected = 0
         self.realised_ms: list[float] = []
-        self.gone = False                              # the sender died: never waited for again
-        self.after_gone = 0                            # its messages that came after that (dropped)
+        self.gone = False  # the sender died: never waited for again
+        self.after_gone = 0  # its messages that came after that (dropped)
 
 
 def period_ns(rate_hz: float) -> int:
-    """The update period in integer ns: round(1e9 / rate_hz) (peer/process/main.py and peer/process/clock.py use the same)."""
+    """The update period in integer ns: round(1e9 / rate_hz); the peer's clock uses the same."""
     return int(round(1e9 / float(rate_hz)))
 
 
@@ -83,9 +104,17 @@ class Inbox:
     initial:      (x_O0, v_O0) [m, m/s] used for a neighbour not heard from yet (step -1)
     """
 
-    def __init__(self, run_id: str, receiver: int, n_users: int, network_cfg: Mapping[str, Any],
-                 rate_hz: float, n_steps: int, start_ns: int | None = None,
-                 initial: tuple[float, float] = (0.0, 0.0)):
+    def __init__(
+        self,
+        run_id: str,
+        receiver: int,
+        n_users: int,
+        network_cfg: Mapping[str, Any],
+        rate_hz: float,
+        n_steps: int,
+        start_ns: int | None = None,
+        initial: tuple[float, float] = (0.0, 0.0),
+    ):
         if not 0 <= receiver < n_users:
             raise ValueError(f"receiver must be in 0 … {n_users - 1}, got {receiver}")
         self.run_id, self.receiver, self.n_users = run_id, int(receiver), int(n_users)
@@ -118,10 +147,15 @@ class Inbox:
             with self._cond:
                 self._rejected["undecodable"] += 1
             return
-        link = self._links.get(msg.sender)      # None: out of range, or the receiver itself
+        link = self._links.get(msg.sender)  # None: out of range, or the receiver itself
         if msg.run_id != self.run_id or link is None:
-            reason = ("foreign_run" if msg.run_id != self.run_id else
-                      "own_sender" if msg.sender == self.receiver else "sender_out_of_range")
+            reason = (
+                "foreign_run"
+                if msg.run_id != self.run_id
+                else "own_sender"
+                if msg.sender == self.receiver
+                else "sender_out_of_range"
+            )
             with self._cond:
                 self._rejected[reason] += 1
             return
@@ -182,10 +216,10 @@ class Inbox:
                             continue
                         if item[1] > newest:
                             if fresh:
-                                link.stale += 1   # superseded within this update, never used
+                                link.stale += 1  # superseded within this update, never used
                             newest, link.x, link.v, fresh = item[1], item[2], item[3], True
                         else:
-                            link.stale += 1       # older than what is already in use
+                            link.stale += 1  # older than what is already in use
                     link.newest = newest
                     if early:
                         for item in early:
@@ -237,27 +271,29 @@ class Inbox:
             for link in self._order:
                 d = np.asarray(link.realised_ms, dtype=float)
                 have = d.size > 0
-                out.append({
-                    "src": link.src, "dst": self.receiver,
-                    "sent": link.sent,
-                    "delivered": link.sent - link.n_lost,
-                    "lost": link.n_lost,
-                    "duplicated": link.n_duplicated,
-                    "stale": link.stale,
-                    "loss_rate": link.n_lost / link.sent if link.sent else 0.0,
-                    "delay_ms_mean": float(d.mean()) if have else None,
-                    "delay_ms_std": float(d.std()) if have else None,
-                    "delay_ms_p99": float(np.percentile(d, 99)) if have else None,
-                    "late_by_transport": link.late,
-                    "rejected": link.rejected,
-                    "pending": len(link.pending),
-                    "gone": link.gone,
-                    "after_gone": link.after_gone,
-                })
+                out.append(
+                    {
+                        "src": link.src,
+                        "dst": self.receiver,
+                        "sent": link.sent,
+                        "delivered": link.sent - link.n_lost,
+                        "lost": link.n_lost,
+                        "duplicated": link.n_duplicated,
+                        "stale": link.stale,
+                        "loss_rate": link.n_lost / link.sent if link.sent else 0.0,
+                        "delay_ms_mean": float(d.mean()) if have else None,
+                        "delay_ms_std": float(d.std()) if have else None,
+                        "delay_ms_p99": float(np.percentile(d, 99)) if have else None,
+                        "late_by_transport": link.late,
+                        "rejected": link.rejected,
+                        "pending": len(link.pending),
+                        "gone": link.gone,
+                        "after_gone": link.after_gone,
+                    }
+                )
         return out
 
     def rejected(self) -> dict[str, int]:
         """Receiver-wide rejected payloads by reason (codec reasons, foreign_run, own_sender, …)."""
         with self._cond:
             return dict(self._rejected)
-

@@ -16,6 +16,7 @@ or *holds* it, so the state is the last set value (a running maximum of indices)
 p + r > 1 both can hold at once, which means "flip"; the parity of the flips since the
 last set is added. Stationary BAD probability p/(p+r); mean BAD sojourn 1/r messages.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -67,8 +68,9 @@ def gilbert_elliott_states(rnd_transition: np.ndarray, p_percent, r_percent) -> 
     return state
 
 
-def gilbert_elliott_loss(rnd_transition: np.ndarray, rnd_loss: np.ndarray, p_percent, r_percent,
-                         one_minus_h_percent, one_minus_k_percent) -> tuple[np.ndarray, np.ndarray]:
+def gilbert_elliott_loss(
+    rnd_transition: np.ndarray, rnd_loss: np.ndarray, p_percent, r_percent, one_minus_h_percent, one_minus_k_percent
+) -> tuple[np.ndarray, np.ndarray]:
     """netem ``gemodel``: (lost, bad) per message, both (n,) bool."""
     bad = gilbert_elliott_states(rnd_transition, p_percent, r_percent)
     u = np.asarray(rnd_loss, dtype=np.int64)

@@ -19,6 +19,7 @@ iproute2 table generators (``netem/normal.c``, ``pareto.c``, ``paretonormal.c``)
   normal: the inverse normal CDF; pareto: shape a = 3, shifted to mean 0 and scaled by 4/3
   (clipped at 32767, i.e. 4σ); paretonormal: (normal + 3·pareto)/4, entry by entry.
 """
+
 from __future__ import annotations
 
 from functools import lru_cache
@@ -30,7 +31,7 @@ NETEM_DIST_SCALE = 8192
 UINT32_MAX = 0xFFFFFFFF
 DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
 
-_TABLESIZE = 16384      # the generators' resolution; every 4th entry is emitted → 4096
+_TABLESIZE = 16384  # the generators' resolution; every 4th entry is emitted → 4096
 _PARETO_A = 3.0
 
 

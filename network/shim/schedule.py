@@ -34,6 +34,7 @@ Semantics, as netem's (see :mod:`network.netem`, :mod:`network.loss`):
   message is lost, whatever the duplicate draw, so an outage (``loss: 100``) is one.
 * usable step: ``m + max(1, round(delay/T))`` (:func:`delay_steps`); NEVER if lost.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,11 +45,25 @@ import numpy as np
 from network.shim.loss import below, gilbert_elliott_loss, random_loss
 from network.shim.netem import crandom, distribution_code, percent_to_u32, tabledist
 
-CONDITION_KEYS = ("delay_ms", "jitter_ms", "jitter_distribution", "jitter_correlation",
-                  "loss", "loss_correlation", "gemodel", "duplicate")
+CONDITION_KEYS = (
+    "delay_ms",
+    "jitter_ms",
+    "jitter_distribution",
+    "jitter_correlation",
+    "loss",
+    "loss_correlation",
+    "gemodel",
+    "duplicate",
+)
 DEFAULT_CONDITIONS: dict[str, Any] = {
-    "delay_ms": 1.0, "jitter_ms": 0.0, "jitter_distribution": "uniform", "jitter_correlation": 0.0,
-    "loss": 0.0, "loss_correlation": 0.0, "gemodel": None, "duplicate": 0.0,
+    "delay_ms": 1.0,
+    "jitter_ms": 0.0,
+    "jitter_distribution": "uniform",
+    "jitter_correlation": 0.0,
+    "loss": 0.0,
+    "loss_correlation": 0.0,
+    "gemodel": None,
+    "duplicate": 0.0,
 }
 GEMODEL_DEFAULTS = {"r": 100.0, "one_minus_h": 100.0, "one_minus_k": 0.0}
 
@@ -89,6 +104,7 @@ NEVER = np.iinfo(np.int64).max
 
 # ---------------------------------------------------------------- conditions
 
+
 def _gemodel(ge: Mapping[str, Any] | None) -> dict | None:
     if ge is None:
         return None
@@ -128,11 +144,16 @@ def link_conditions(network: Mapping[str, Any], src: int, dst: int) -> list[tupl
         if link.get("src") == src and link.get("dst") == dst:
             base = _apply(base, link)
     entries = [e for e in (network.get("schedule") or ()) if _matches(e, src, dst)]
-    cuts = sorted({0.0, *(float(e["start_s"]) for e in entries),
-                   *(float(e["end_s"]) for e in entries if e.get("end_s") is not None)})
+    cuts = sorted(
+        {
+            0.0,
+            *(float(e["start_s"]) for e in entries),
+            *(float(e["end_s"]) for e in entries if e.get("end_s") is not None),
+        }
+    )
     cuts.append(float("inf"))
     out: list[tuple[float, float, dict]] = []
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in zip(cuts[:-1], cuts[1:], strict=False):
         cond = base
         for e in entries:
             end = float("inf") if e.get("end_s") is None else float(e["end_s"])
@@ -154,8 +175,21 @@ def _first_step(t_s: float, rate_hz: float) -> int:
 
 def _per_message(segments, n: int, rate_hz: float) -> dict[str, np.ndarray]:
     """Condition arrays, shape (n,) each, message m taking the segment containing m·T."""
-    p = {k: np.zeros(n) for k in ("delay_ms", "jitter_ms", "jitter_correlation", "loss",
-                                  "loss_correlation", "duplicate", "ge_p", "ge_r", "ge_1h", "ge_1k")}
+    p = {
+        k: np.zeros(n)
+        for k in (
+            "delay_ms",
+            "jitter_ms",
+            "jitter_correlation",
+            "loss",
+            "loss_correlation",
+            "duplicate",
+            "ge_p",
+            "ge_r",
+            "ge_1h",
+            "ge_1k",
+        )
+    }
     p["dist"] = np.zeros(n, dtype=np.int8)
     p["ge"] = np.zeros(n, dtype=bool)
     for a, b, c in segments:
@@ -176,6 +210,7 @@ def _per_message(segments, n: int, rate_hz: float) -> dict[str, np.ndarray]:
 
 # ---------------------------------------------------------------- draws
 
+
 def draws(seed: int, src: int, dst: int, purpose: int, n: int) -> np.ndarray:
     """Draws 0 … n-1 (u32 values in int64) of one purpose's stream on link src→dst; (n,)."""
     key = np.random.SeedSequence([int(seed), int(src), int(dst), int(purpose)]).generate_state(2, np.uint64)
@@ -188,7 +223,7 @@ def link_schedule(network: Mapping[str, Any], src: int, dst: int, n_messages: in
     n = int(n_messages)
     p = _per_message(link_conditions(network, src, dst), n, rate_hz)
     seed = int(network.get("seed", 0) or 0)
-    init = draws(seed, src, dst, _INIT, 2)   # the kernel seeds each correlation state at random
+    init = draws(seed, src, dst, _INIT, 2)  # the kernel seeds each correlation state at random
 
     delay = p["delay_ms"].copy()
     if p["jitter_ms"].any():
@@ -197,14 +232,19 @@ def link_schedule(network: Mapping[str, Any], src: int, dst: int, n_messages: in
 
     ge = p["ge"]
     lost1 = np.zeros(n, dtype=bool)
-    loss_thr = np.zeros(n, dtype=np.int64)   # a second copy's loss probability, u32 units
+    loss_thr = np.zeros(n, dtype=np.int64)  # a second copy's loss probability, u32 units
     if (p["loss"] > 0).any():
         lost1 = random_loss(draws(seed, src, dst, _LOSS, n), p["loss"], p["loss_correlation"], int(init[1]))
         loss_thr = percent_to_u32(p["loss"])
     if ge.any():
-        ge_lost, bad = gilbert_elliott_loss(draws(seed, src, dst, _GE_TRANSITION, n),
-                                            draws(seed, src, dst, _GE_LOSS, n),
-                                            p["ge_p"], p["ge_r"], p["ge_1h"], p["ge_1k"])
+        ge_lost, bad = gilbert_elliott_loss(
+            draws(seed, src, dst, _GE_TRANSITION, n),
+            draws(seed, src, dst, _GE_LOSS, n),
+            p["ge_p"],
+            p["ge_r"],
+            p["ge_1h"],
+            p["ge_1k"],
+        )
         lost1 = np.where(ge, ge_lost, lost1)
         loss_thr = np.where(ge, percent_to_u32(np.where(bad, p["ge_1h"], p["ge_1k"])), loss_thr)
 
@@ -214,11 +254,12 @@ def link_schedule(network: Mapping[str, Any], src: int, dst: int, n_messages: in
     if dup_thr.any():
         dup = (dup_thr > 0) & (dup_thr >= draws(seed, src, dst, _DUPLICATE, n))
         lost2 = below(draws(seed, src, dst, _DUP_LOSS, n), loss_thr)
-        copy2 = dup & ~lost1 & ~lost2             # the clone passes the shim again
+        copy2 = dup & ~lost1 & ~lost2  # the clone passes the shim again
         delay2 = delay
         if p["jitter_ms"].any():
-            delay2 = np.maximum(0.0, tabledist(p["delay_ms"], p["jitter_ms"],
-                                               draws(seed, src, dst, _DUP_DELAY, n), p["dist"]))
+            delay2 = np.maximum(
+                0.0, tabledist(p["delay_ms"], p["jitter_ms"], draws(seed, src, dst, _DUP_DELAY, n), p["dist"])
+            )
         delay = np.where(copy2 & (delay2 < delay), delay2, delay)
         duplicated = copy2
 

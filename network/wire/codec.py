@@ -18,6 +18,7 @@ travel like any state (rejecting them would stall a lockstep run on its first ov
 and hide the divergence in realtime); no trailing bytes; at most
 :data:`MAX_SIZE` bytes. Anything else raises :class:`CodecError`, and only that.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -27,7 +28,7 @@ import msgpack
 from network.wire.keys import RUN_ID
 
 VERSION = 1
-MAX_SIZE = 256          # bytes; a valid message is ~40-110 bytes
+MAX_SIZE = 256  # bytes; a valid message is ~40-110 bytes
 _UINT64_MAX = 2**64 - 1
 
 
@@ -43,19 +44,21 @@ class StateMessage(NamedTuple):
     run_id: str
     sender: int
     step: int
-    x_copy: float     # [m]
-    v_copy: float     # [m/s]
-    send_ns: int      # time.time_ns() at the sender
+    x_copy: float  # [m]
+    v_copy: float  # [m/s]
+    send_ns: int  # time.time_ns() at the sender
 
 
 def encode_state(run_id: str, sender: int, step: int, x_copy: float, v_copy: float, send_ns: int) -> bytes:
-    """The payload of one state message (≈1 µs; packb, not a shared Packer, so any thread may call it). Arguments are not validated (the hot path);
+    """The payload of one state message (≈1 µs; packb, not a shared Packer, so any thread may call it).
+
+    Arguments are not validated (the hot path);
     ``float()`` makes numpy scalars and ints travel as msgpack floats."""
     return msgpack.packb((VERSION, run_id, sender, step, float(x_copy), float(v_copy), send_ns))
 
 
 def _int(value, name: str, hi: int = _UINT64_MAX) -> int:
-    if type(value) is not int:   # excludes bool (a subclass of int)
+    if type(value) is not int:  # excludes bool (a subclass of int)
         raise CodecError("wrong_type", f"{name} must be an int, got {type(value).__name__}")
     if not 0 <= value <= hi:
         raise CodecError("out_of_range", f"{name} = {value}")
@@ -88,5 +91,11 @@ def decode_state(data: bytes) -> StateMessage:
         raise CodecError("wrong_version", repr(version)[:40])
     if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
         raise CodecError("bad_run_id", repr(run_id)[:80])
-    return StateMessage(run_id, _int(sender, "sender", 2**31 - 1), _int(step, "step", 2**62),
-                        _float(x, "x_copy"), _float(v, "v_copy"), _int(send_ns, "send_ns"))
+    return StateMessage(
+        run_id,
+        _int(sender, "sender", 2**31 - 1),
+        _int(step, "step", 2**62),
+        _float(x, "x_copy"),
+        _float(v, "v_copy"),
+        _int(send_ns, "send_ns"),
+    )

@@ -1,11 +1,12 @@
 """Zenoh key expressions of a run. Everything a run says lives under ``haptic/<run_id>/``,
 so two runs on one machine (or one Zenoh network) never hear each other."""
+
 from __future__ import annotations
 
 import re
 
 PREFIX = "haptic"
-RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")   # use with fullmatch ("$" would let a trailing newline in)
+RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")  # use with fullmatch ("$" would let a trailing newline in)
 
 
 def check_run_id(run_id: str) -> str:

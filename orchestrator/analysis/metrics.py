@@ -1,4 +1,5 @@
 """Run metrics: position coherence Δ (eq. 16). The divergence detector is orchestrator.stability.diverges."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -6,6 +6,7 @@ it to the last bit. Which neighbour state each site uses at each update comes fr
 ``used_step`` table: from the seeded shim (what the network should have done) or from the
 peers' own records (a replay of what they did).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
@@ -16,7 +17,8 @@ import numpy as np
 from network.shim.schedule import link_schedule, used_steps
 from peer.model.couplers import neighbour_mean
 from peer.model.dynamics import SiteState, step
-from peer.model.params import initial_state, n_steps as config_steps, site_params, stacked_params, users_of
+from peer.model.params import initial_state, site_params, stacked_params, users_of
+from peer.model.params import n_steps as config_steps
 
 
 @dataclass
@@ -66,8 +68,9 @@ def scheduled_used_steps(cfg: Mapping[str, Any], n_steps: int | None = None) -> 
     return table
 
 
-def simulate(cfg: Mapping[str, Any], used_step: np.ndarray | None = None, n_steps: int | None = None,
-             *, backend: str = "auto") -> Trace:
+def simulate(
+    cfg: Mapping[str, Any], used_step: np.ndarray | None = None, n_steps: int | None = None, *, backend: str = "auto"
+) -> Trace:
     """Run all N sites of a resolved config for ``n_steps`` updates (default duration_s · rate_hz).
 
     ``used_step``: (n_steps+1, N, N) table as in :class:`Trace`; default: the seeded shim's.
@@ -93,7 +96,7 @@ def simulate(cfg: Mapping[str, Any], used_step: np.ndarray | None = None, n_step
     # the order a peer adds its neighbours in.
     others = np.array([[j for j in range(n) if j != i] for i in range(n)])
     # The known initial copy state stands in for a neighbour not heard from yet (-1); it is row 0.
-    gather = np.maximum(used_step[:, np.arange(n)[:, None], others], 0)      # (rows, N, N-1)
+    gather = np.maximum(used_step[:, np.arange(n)[:, None], others], 0)  # (rows, N, N-1)
     # Fast path: at almost every update every site uses one and the same step m of every neighbour
     # (a constant delay): then the neighbour values are a slice of one stored row.
     first = gather[:, :1, :1]
@@ -120,7 +123,7 @@ def _run_floats(cfg, n, n_steps, init, gather, same_step, others, integrator):
     vo_rows = [[s.v_copy for s in state]]
     same = same_step.tolist()
     others_list = others.tolist()
-    sites = list(zip(range(n), params))
+    sites = list(zip(range(n), params, strict=False))
     extend = out.extend
     for k in range(1, n_steps + 1):
         m = same[k]
@@ -128,17 +131,23 @@ def _run_floats(cfg, n, n_steps, init, gather, same_step, others, integrator):
         if m >= 0:
             rx, rv = xo_rows[m], vo_rows[m]
             for i, p in sites:
-                s, f = step(p, state[i], neighbour_mean(rx[:i] + rx[i + 1:]), neighbour_mean(rv[:i] + rv[i + 1:]),
-                            integrator)
+                s, f = step(
+                    p, state[i], neighbour_mean(rx[:i] + rx[i + 1 :]), neighbour_mean(rv[:i] + rv[i + 1 :]), integrator
+                )
                 new_states.append(s)
                 extend(s)
                 extend(f)
         else:
             g = gather[k].tolist()
             for i, p in sites:
-                pairs = list(zip(g[i], others_list[i]))
-                s, f = step(p, state[i], neighbour_mean([xo_rows[u][j] for u, j in pairs]),
-                            neighbour_mean([vo_rows[u][j] for u, j in pairs]), integrator)
+                pairs = list(zip(g[i], others_list[i], strict=False))
+                s, f = step(
+                    p,
+                    state[i],
+                    neighbour_mean([xo_rows[u][j] for u, j in pairs]),
+                    neighbour_mean([vo_rows[u][j] for u, j in pairs]),
+                    integrator,
+                )
                 new_states.append(s)
                 extend(s)
                 extend(f)
@@ -155,7 +164,7 @@ def _run_arrays(cfg, n, n_steps, init, gather, same_step, others, integrator):
     rows = n_steps + 1
     xd, vd, xo, vo, fvc, ft = (np.zeros((rows, n)) for _ in range(6))
     xd[0], vd[0], xo[0], vo[0] = np.array(init).T
-    others_t = np.ascontiguousarray(others.T)                 # (N-1, N): [c, i] = c-th other of site i
+    others_t = np.ascontiguousarray(others.T)  # (N-1, N): [c, i] = c-th other of site i
     gather_t = np.ascontiguousarray(gather.transpose(0, 2, 1))  # (rows, N-1, N)
     state = SiteState(xd[0].copy(), vd[0].copy(), xo[0].copy(), vo[0].copy())
     for k in range(1, rows):

@@ -23,16 +23,16 @@ two exact (eigenvalue) boundaries are computed with :func:`orchestrator.stabilit
 Nothing here starts a process or mutates its input; ``cfg`` is a resolved config dict
 (orchestrator.config.resolved).
 """
+
 from __future__ import annotations
 
 import copy
 from dataclasses import asdict, dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
-from peer.model.params import SCHEMES, coordination_gain
-
 from orchestrator.analysis import stability
 from orchestrator.config import ConfigError, UserPattern, resolved, validate
+from peer.model.params import SCHEMES, coordination_gain
 
 # The ceiling of stability.boundary's scan along coordination.stiffness [N/m].
 STIFFNESS_CAP_N_PER_M = 1e12
@@ -41,14 +41,20 @@ MAX_USERS = 256
 
 # ---------------------------------------------------------------- configs for any N
 
+
 def pattern_of(cfg: Mapping[str, Any]) -> tuple[float, float]:
     """(force_n [N], x0_m [m]) of the paper's pattern read off a config's first user (+F at -X)."""
     first = cfg["users"][0]
     return float(first["force_n"]), -float(first["x0_m"])
 
 
-def config_for(cfg: Mapping[str, Any], n_users: int, scheme: str | None = None,
-               force_n: float | None = None, x0_m: float | None = None) -> dict:
+def config_for(
+    cfg: Mapping[str, Any],
+    n_users: int,
+    scheme: str | None = None,
+    force_n: float | None = None,
+    x0_m: float | None = None,
+) -> dict:
     """A resolved copy of ``cfg`` with N = ``n_users`` users in the paper's pattern, and ``scheme``.
 
     The pattern's push ``force_n`` [N] and start ``x0_m`` [m] default to the config's first
@@ -59,14 +65,16 @@ def config_for(cfg: Mapping[str, Any], n_users: int, scheme: str | None = None,
         raise ConfigError(f"--schemes: must be among {list(SCHEMES)}, got {scheme!r}")
     f0, x0 = pattern_of(cfg)
     raw = copy.deepcopy(dict(cfg))
-    raw["users"] = UserPattern(count=n_users, force_n=f0 if force_n is None else force_n,
-                               x0_m=x0 if x0_m is None else x0_m).model_dump()
+    raw["users"] = UserPattern(
+        count=n_users, force_n=f0 if force_n is None else force_n, x0_m=x0 if x0_m is None else x0_m
+    ).model_dump()
     if scheme is not None:
         raw["scheme"] = scheme
     return resolved(validate(raw))
 
 
 # ---------------------------------------------------------------- one row per (N, scheme)
+
 
 @dataclass(frozen=True)
 class ScaleRow:
@@ -114,12 +122,23 @@ def stiffness_limit(cfg: Mapping[str, Any]) -> tuple[float | None, str, tuple[fl
     if b.value is not None:
         return b.value, "bounded", b.bracket, b.note
     if stability.is_stable(cfg):
-        return STIFFNESS_CAP_N_PER_M, "stable_to_cap", None, \
-            f"stable at every K_T from the config's up to the cap {STIFFNESS_CAP_N_PER_M:g} N/m"
+        return (
+            STIFFNESS_CAP_N_PER_M,
+            "stable_to_cap",
+            None,
+            f"stable at every K_T from the config's up to the cap {STIFFNESS_CAP_N_PER_M:g} N/m",
+        )
     if stability.is_stable(stability.with_value(cfg, "coordination.stiffness", 0.0)):
         return 0.0, "only_zero", None, "stable at K_T = 0 only"
-    return None, "none_stable", None, ("unstable at every K_T, K_T = 0 included: the coordination damping "
-                                       "on the copy destabilises the loop by itself")
+    return (
+        None,
+        "none_stable",
+        None,
+        (
+            "unstable at every K_T, K_T = 0 included: the coordination damping "
+            "on the copy destabilises the loop by itself"
+        ),
+    )
 
 
 def scale_row(cfg: Mapping[str, Any], n_users: int, scheme: str) -> ScaleRow:
@@ -128,12 +147,21 @@ def scale_row(cfg: Mapping[str, Any], n_users: int, scheme: str) -> ScaleRow:
     mass = stability.boundary(c, "svo.mass_kg")
     k_max, case, k_bracket, k_note = stiffness_limit(c)
     return ScaleRow(
-        n=n_users, scheme=scheme, coordination_gain=coordination_gain(scheme, n_users),
-        min_mass_kg=mass.value, min_copy_mass_kg=None if mass.value is None else mass.value / n_users,
-        mass_bracket=mass.bracket, mass_note=mass.note,
-        max_stiffness_n_per_m=k_max, stiffness_case=case, stiffness_bracket=k_bracket, stiffness_note=k_note,
-        config_mass_kg=float(c["svo"]["mass_kg"]), config_stiffness_n_per_m=float(c["coordination"]["stiffness"]),
-        spectral_radius=stability.spectral_radius(c), stable=stability.is_stable(c),
+        n=n_users,
+        scheme=scheme,
+        coordination_gain=coordination_gain(scheme, n_users),
+        min_mass_kg=mass.value,
+        min_copy_mass_kg=None if mass.value is None else mass.value / n_users,
+        mass_bracket=mass.bracket,
+        mass_note=mass.note,
+        max_stiffness_n_per_m=k_max,
+        stiffness_case=case,
+        stiffness_bracket=k_bracket,
+        stiffness_note=k_note,
+        config_mass_kg=float(c["svo"]["mass_kg"]),
+        config_stiffness_n_per_m=float(c["coordination"]["stiffness"]),
+        spectral_radius=stability.spectral_radius(c),
+        stable=stability.is_stable(c),
         delay_steps=int(stability.link_delay_steps(c).max()),
     )
 
@@ -156,8 +184,11 @@ def mass_ratios(rows: Sequence[ScaleRow]) -> dict[int, float | None]:
 
 # ---------------------------------------------------------------- command-line values
 
+
 def parse_n_values(text: str) -> list[int]:
-    """``"2,3,4,8,16"`` or ``"2:8"`` (inclusive range) or a mix → sorted unique N, each 2 … 256. ConfigError otherwise."""
+    """``"2,3,4,8,16"`` or ``"2:8"`` (inclusive range) or a mix → sorted unique N, each 2 … 256.
+
+    ConfigError otherwise."""
     values: set[int] = set()
     parts = [p.strip() for p in str(text).split(",")]
     if not any(parts):
@@ -192,5 +223,15 @@ def parse_schemes(text: str) -> list[str]:
     return out
 
 
-__all__ = ["STIFFNESS_CAP_N_PER_M", "ScaleRow", "config_for", "mass_ratios", "parse_n_values", "parse_schemes",
-           "pattern_of", "scale_row", "scale_rows", "stiffness_limit"]
+__all__ = [
+    "STIFFNESS_CAP_N_PER_M",
+    "ScaleRow",
+    "config_for",
+    "mass_ratios",
+    "parse_n_values",
+    "parse_schemes",
+    "pattern_of",
+    "scale_row",
+    "scale_rows",
+    "stiffness_limit",
+]

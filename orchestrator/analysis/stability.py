@@ -22,19 +22,19 @@ Public API:
 ``cfg`` is always a resolved config dict (orchestrator.config.resolved); nothing here
 mutates it.
 """
+
 from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from network.shim.schedule import delay_steps, link_conditions
-from peer.model.params import site_params, users_of
-
 from orchestrator.config import ConfigError
+from peer.model.params import site_params, users_of
 
 VARIABLES = ("svo.mass_kg", "coordination.stiffness")
 METHODS = ("eigen", "simulate")
@@ -47,6 +47,7 @@ MAX_STATES = 2000
 
 
 # ---------------------------------------------------------------- the state matrix
+
 
 def link_delay_steps(cfg: Mapping[str, Any]) -> np.ndarray:
     """(N, N) int array, [i, j] = delay of link j→i in steps; diagonal 0.
@@ -97,8 +98,8 @@ def state_matrix(cfg: Mapping[str, Any]) -> np.ndarray:
     integrator = cfg.get("integrator", "forward_euler")
 
     # Each force / acceleration is a linear form of the state: one row vector per site.
-    f_vc = np.zeros((n, size))   # F_VC [N]
-    f_t = np.zeros((n, size))    # F_T  [N]
+    f_vc = np.zeros((n, size))  # F_VC [N]
+    f_t = np.zeros((n, size))  # F_T  [N]
     for i, p in enumerate(sites):
         f_vc[i, xd[i]] += p.coupling_stiffness
         f_vc[i, xo[i]] -= p.coupling_stiffness
@@ -154,8 +155,10 @@ def deflated_eigenvalues(cfg: Mapping[str, Any]) -> np.ndarray:
     """
     n_states = _layout(len(users_of(cfg)), int(link_delay_steps(cfg).max()))[0]
     if n_states > MAX_STATES:
-        raise ConfigError(f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
-                          f"analysis (at most {MAX_STATES}); use --method simulate")
+        raise ConfigError(
+            f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
+            f"analysis (at most {MAX_STATES}); use --method simulate"
+        )
     a = state_matrix(cfg)
     t = translation_mode(cfg)
     residual = np.linalg.norm(a @ t - t)
@@ -179,6 +182,7 @@ def is_stable(cfg: Mapping[str, Any]) -> bool:
 
 # ---------------------------------------------------------------- the time-domain check
 
+
 def diverges(trace, windows: int = 10, against: str = "middle") -> bool:
     """Divergence detector on a Trace (orchestrator.reference.Trace).
 
@@ -200,14 +204,14 @@ def diverges(trace, windows: int = 10, against: str = "middle") -> bool:
     x = np.concatenate([trace.x_copy, trace.x_device], axis=1)
     if not np.all(np.isfinite(x)):
         return True
-    change = np.max(np.abs(np.diff(x, axis=0)), axis=1)     # (n_steps,)
+    change = np.max(np.abs(np.diff(x, axis=0)), axis=1)  # (n_steps,)
     if len(change) < 4:
-        return False   # too short to see growth; finite so far
+        return False  # too short to see growth; finite so far
     windows = min(windows, len(change) // 2)
     size = len(change) // windows
     envelope = change[: size * windows].reshape(windows, size).max(axis=1)
     scale = max(float(np.max(np.abs(x))), 1e-300)
-    noise = 64 * np.finfo(float).eps * scale   # settled: changes are rounding noise
+    noise = 64 * np.finfo(float).eps * scale  # settled: changes are rounding noise
     if against not in ("middle", "history"):
         raise ValueError(f"against must be 'middle' or 'history', got {against!r}")
     last = envelope[-1]
@@ -227,8 +231,9 @@ def excited(cfg: Mapping[str, Any], size_m: float = 1e-4) -> dict:
     """
     out = copy.deepcopy(dict(cfg))
     golden = (1 + math.sqrt(5)) / 2
-    out["users"] = [{**u, "x0_m": float(u["x0_m"]) + size_m * ((i + 1) * golden % 1.0 - 0.5)}
-                    for i, u in enumerate(users_of(cfg))]
+    out["users"] = [
+        {**u, "x0_m": float(u["x0_m"]) + size_m * ((i + 1) * golden % 1.0 - 0.5)} for i, u in enumerate(users_of(cfg))
+    ]
     return out
 
 
@@ -246,6 +251,7 @@ def simulate_stable(cfg: Mapping[str, Any], duration_s: float = 10.0) -> bool:
 
 
 # ---------------------------------------------------------------- boundaries
+
 
 def with_value(cfg: Mapping[str, Any], vary: str, value: float) -> dict:
     """A copy of ``cfg`` with the dotted key ``vary`` set to ``value``."""
@@ -299,8 +305,13 @@ def _verdict(method: str, duration_s: float | None) -> Callable[[Mapping[str, An
     raise ValueError(f"method must be one of {METHODS}, got {method!r}")
 
 
-def boundary(cfg: Mapping[str, Any], vary: str, method: str = "eigen", resolution: float | None = None,
-             duration_s: float | None = None) -> Boundary:
+def boundary(
+    cfg: Mapping[str, Any],
+    vary: str,
+    method: str = "eigen",
+    resolution: float | None = None,
+    duration_s: float | None = None,
+) -> Boundary:
     """The stability boundary along ``vary`` ("svo.mass_kg" or "coordination.stiffness").
 
     Stability need not be monotone in the parameter, so the crossing is first bracketed
@@ -362,8 +373,14 @@ class GridResult:
     evaluations: int
 
 
-def grid_search(cfg: Mapping[str, Any], vary: str, step: float, method: str = "eigen",
-                start: float | None = None, max_steps: int = 1_000_000) -> GridResult:
+def grid_search(
+    cfg: Mapping[str, Any],
+    vary: str,
+    step: float,
+    method: str = "eigen",
+    start: float | None = None,
+    max_steps: int = 1_000_000,
+) -> GridResult:
     """Scan ``vary`` on a grid of ``step`` from ``start`` (default: the config value).
 
     Mass is decreased, stiffness increased, as in the paper's Section III, until the first
@@ -397,6 +414,22 @@ def grid_search(cfg: Mapping[str, Any], vary: str, step: float, method: str = "e
     raise ConfigError(f"{vary}: no unstable grid point within {max_steps} steps of {step}")
 
 
-__all__ = ["Boundary", "GridResult", "METHODS", "STABLE_SIDE", "VARIABLES", "boundary", "deflated_eigenvalues",
-           "diverges", "excited", "grid_search", "is_stable", "link_delay_steps", "simulate_stable", "spectral_radius",
-           "state_matrix", "translation_mode", "with_value"]
+__all__ = [
+    "Boundary",
+    "GridResult",
+    "METHODS",
+    "STABLE_SIDE",
+    "VARIABLES",
+    "boundary",
+    "deflated_eigenvalues",
+    "diverges",
+    "excited",
+    "grid_search",
+    "is_stable",
+    "link_delay_steps",
+    "simulate_stable",
+    "spectral_radius",
+    "state_matrix",
+    "translation_mode",
+    "with_value",
+]

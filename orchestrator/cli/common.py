@@ -1,4 +1,5 @@
 """Helpers every subcommand shares: loading the config with overrides, JSON output."""
+
 from __future__ import annotations
 
 import json
@@ -22,6 +23,7 @@ def print_json(data: Any) -> None:
 def jsonable(obj: Any):
     """json.dump ``default=``: numpy scalars and arrays as plain numbers and lists."""
     import numpy as np
+
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, np.ndarray):

@@ -3,6 +3,7 @@
 Each subcommand lives in its own module as ``command(args) -> int``; this file only parses.
 Bad input (a config key, a value, a path) ends with one line on stderr and exit status 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,13 +24,21 @@ class _Parser(argparse.ArgumentParser):
 def _common(p: argparse.ArgumentParser, config: bool = True) -> None:
     if config:
         p.add_argument("config", help="YAML experiment config (see configs/README.md)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
-                   help="override a config key, e.g. --set svo.mass_kg=0.1 (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a config key, e.g. --set svo.mass_kg=0.1 (repeatable)",
+    )
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="orchestrator", description="Networked haptic cooperation: N peers, one shared virtual object.")
+    parser = _Parser(
+        prog="orchestrator", description="Networked haptic cooperation: N peers, one shared virtual object."
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("run", help="launch N peer processes over Zenoh, collect traces, compare with the model")
@@ -37,8 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output folder (default: runs/<time>-<name>)")
     p.add_argument("--clock", choices=["realtime", "lockstep"], help="override the config's clock")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    p.add_argument("--remote", default="", metavar="I,J",
-                   help="peer indices started by hand elsewhere (not launched; see README)")
+    p.add_argument(
+        "--remote", default="", metavar="I,J", help="peer indices started by hand elsewhere (not launched; see README)"
+    )
     p.set_defaults(module="run")
 
     p = sub.add_parser("simulate", help="the in-process reference simulation alone")

@@ -19,6 +19,7 @@ Outputs (``--out``): scale.json, scale.csv, scale_mass.png (minimum mass and cop
 against N, and the traditional/averaged ratio) and, with --distributed, realtime.png
 (miss rate, lateness p99, CPU per peer against N).
 """
+
 from __future__ import annotations
 
 import csv
@@ -30,22 +31,23 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from orchestrator.analysis import scaling
-from orchestrator.analysis import stability
+from orchestrator.analysis import scaling, stability
+from orchestrator.cli.common import load_config, print_json
 from orchestrator.config import ConfigError
 from orchestrator.engine.distributed_stability import DistributedError, verdict
-from orchestrator.cli.common import load_config, print_json
 
-CONFIRM_OFFSET = 0.02          # lockstep confirmations at min mass × (1 ± this)
-SAFE_MASS_FACTOR = 1.5         # realtime runs: at least this × the minimum mass
+CONFIRM_OFFSET = 0.02  # lockstep confirmations at min mass × (1 ± this)
+SAFE_MASS_FACTOR = 1.5  # realtime runs: at least this × the minimum mass
 CPU_SAMPLE_S = 0.1
-WARMUP_S = 0.5                 # realtime runs: the steady miss rate leaves out the loop's first 0.5 s
+WARMUP_S = 0.5  # realtime runs: the steady miss rate leaves out the loop's first 0.5 s
 
 
 # ---------------------------------------------------------------- lockstep confirmation of one row
 
-def confirm_row(cfg: Mapping[str, Any], row: scaling.ScaleRow, duration_s: float, offset: float = CONFIRM_OFFSET,
-                runner=None) -> dict[str, Any]:
+
+def confirm_row(
+    cfg: Mapping[str, Any], row: scaling.ScaleRow, duration_s: float, offset: float = CONFIRM_OFFSET, runner=None
+) -> dict[str, Any]:
     """Lockstep runs of ``row.n`` real peers at the row's min mass × (1 ± ``offset``).
 
     Returns {"above": RunVerdict dict, "below": ..., "confirmed": above stable and below
@@ -59,13 +61,18 @@ def confirm_row(cfg: Mapping[str, Any], row: scaling.ScaleRow, duration_s: float
         below = verdict(c, "svo.mass_kg", row.min_mass_kg * (1 - offset), duration_s, runner)
     except DistributedError as exc:
         return {"error": str(exc)}
-    return {"offset": offset, "above": asdict(above), "below": asdict(below),
-            "confirmed": above.stable and not below.stable,
-            "max_reference_error_m": max(above.reference_max_error_m or 0.0, below.reference_max_error_m or 0.0),
-            "wall_s": above.wall_s + below.wall_s}
+    return {
+        "offset": offset,
+        "above": asdict(above),
+        "below": asdict(below),
+        "confirmed": above.stable and not below.stable,
+        "max_reference_error_m": max(above.reference_max_error_m or 0.0, below.reference_max_error_m or 0.0),
+        "wall_s": above.wall_s + below.wall_s,
+    }
 
 
 # ---------------------------------------------------------------- realtime capacity
+
 
 class CpuSampler:
     """Samples the cumulative CPU time (user + system) [s] of this process's peer children every ``interval_s``.
@@ -76,6 +83,7 @@ class CpuSampler:
 
     def __init__(self, interval_s: float = CPU_SAMPLE_S):
         import psutil
+
         self._psutil = psutil
         self.interval_s = interval_s
         self.samples: dict[int, list[tuple[float, float]]] = {}
@@ -127,6 +135,7 @@ class CpuSampler:
     def cpu_fraction(self, index: int, t0: float, t1: float) -> float | None:
         """CPU of peer ``index`` over [t0, t1] (Unix s) as a fraction of one core; None without samples around it."""
         import numpy as np
+
         s = self.samples.get(index) or []
         if len(s) < 2 or t1 <= t0:
             return None
@@ -168,6 +177,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     """One realtime run of N real peers; the machine's health at 1/rate_hz. Fractions, µs, messages/s."""
     import numpy as np
     import psutil
+
     from orchestrator.cli.run import execute
 
     c = realtime_config(cfg, n, scheme, duration_s)
@@ -187,7 +197,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     steady_misses = steady_steps = 0
     for r in res.results:
         if r is not None and "lateness_ns" in r.arrays and len(r.arrays["lateness_ns"]) > warm + 1:
-            late = r.arrays["lateness_ns"][warm + 1:]
+            late = r.arrays["lateness_ns"][warm + 1 :]
             steady_misses += int((late > period_ns).sum())
             steady_steps += int(late.size)
     for r in res.results:
@@ -203,8 +213,12 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     p99 = [p["lateness_us_p99"] for p in peers if p.get("lateness_us_p99") is not None]
     pmax = [p["lateness_us_max"] for p in peers if p.get("lateness_us_max") is not None]
     return {
-        "n": n, "scheme": scheme, "mass_kg": float(c["svo"]["mass_kg"]), "duration_s": run_s,
-        "rate_hz": float(c["rate_hz"]), "error": s.get("error"),
+        "n": n,
+        "scheme": scheme,
+        "mass_kg": float(c["svo"]["mass_kg"]),
+        "duration_s": run_s,
+        "rate_hz": float(c["rate_hz"]),
+        "error": s.get("error"),
         "deadline_miss_rate": s.get("deadline_miss_rate"),
         "deadline_misses": sum(p.get("deadline_misses") or 0 for p in peers),
         # the same after the first WARMUP_S of the loop (lateness > one period, from the peers' lateness records)
@@ -213,13 +227,13 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
         "lateness_us_p99_max": max(p99) if p99 else None,
         "lateness_us_p99_median": float(np.median(p99)) if p99 else None,
         "lateness_us_max": max(pmax) if pmax else None,
-        "cpu_per_peer": float(np.mean(cpu)) if cpu else None,        # fraction of one core
+        "cpu_per_peer": float(np.mean(cpu)) if cpu else None,  # fraction of one core
         "cpu_per_peer_max": float(np.max(cpu)) if cpu else None,
-        "cpu_peers_total": float(np.sum(cpu)) if cpu else None,      # cores
+        "cpu_peers_total": float(np.sum(cpu)) if cpu else None,  # cores
         "cores": psutil.cpu_count(),
-        "load_avg_1min_before": load_before,       # the machine is shared: other work's load shows here
+        "load_avg_1min_before": load_before,  # the machine is shared: other work's load shows here
         "load_avg_1min_after": os.getloadavg()[0],
-        "cpu_steal_fraction": steal,               # of all CPU time during the run, taken by the hypervisor
+        "cpu_steal_fraction": steal,  # of all CPU time during the run, taken by the hypervisor
         "messages_sent_per_s": sent / run_s,
         "messages_delivered_per_s": received / run_s,
         "messages_sent_per_wall_s": sent / float(s["wall_s"]) if s.get("wall_s") else None,
@@ -231,10 +245,12 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
 
 # ---------------------------------------------------------------- figures
 
+
 def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
     """Minimum total mass m_O and copy mass m_O/N against N (log-log), and the traditional/averaged ratio."""
     import matplotlib
     import matplotlib.ticker
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -243,7 +259,7 @@ def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
         pts = [(r.n, r.min_mass_kg, r.min_copy_mass_kg) for r in rows if r.scheme == scheme and r.min_mass_kg]
         if not pts:
             continue
-        n, m, mc = zip(*pts)
+        n, m, mc = zip(*pts, strict=False)
         label = "S_1N traditional" if scheme == "traditional" else "S_2N averaged"
         ax.plot(n, m, "o-", color=colour, label=f"{label}: m_O")
         ax.plot(n, mc, "s--", color=colour, label=f"{label}: copy m_O/N")
@@ -256,7 +272,7 @@ def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
     ratios = scaling.mass_ratios(rows)
     pts = [(n, v) for n, v in ratios.items() if v]
     if pts:
-        ax_r.plot(*zip(*pts), "o-", color="k")
+        ax_r.plot(*zip(*pts, strict=False), "o-", color="k")
         ax_r.plot(ns, [n - 1 for n in ns], ":", color="grey", label="N − 1 (the gain ratio)")
         ax_r.legend(fontsize=8)
     ax_r.set(xlabel="number of users N", ylabel="min mass traditional / averaged", title="ratio")
@@ -272,13 +288,18 @@ def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
 def _median_per_n(runs: Sequence[dict]) -> list[dict]:
     """Repeated runs of one N folded into one: the median of every numeric field; sorted by N."""
     import numpy as np
+
     out = []
     for n in sorted({r["n"] for r in runs}):
         rs = [r for r in runs if r["n"] == n]
         folded = dict(rs[0])
         for k, v in rs[0].items():
             vals = [r.get(k) for r in rs]
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and all(isinstance(x, (int, float)) for x in vals):
+            if (
+                isinstance(v, (int, float))
+                and not isinstance(v, bool)
+                and all(isinstance(x, (int, float)) for x in vals)
+            ):
                 folded[k] = float(np.median(vals))
         out.append(folded)
     return out
@@ -292,6 +313,7 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence
     """
     import matplotlib
     import matplotlib.ticker
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -304,13 +326,20 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence
             continue
         n = [r["n"] for r in rs]
         label = name or None
-        line, = axes[0].plot(n, [100 * (r["deadline_miss_rate"] or 0) for r in rs], "o-", label=label)
-        steady = [(r["n"], 100 * r["deadline_miss_rate_steady"]) for r in rs if r.get("deadline_miss_rate_steady") is not None]
+        (line,) = axes[0].plot(n, [100 * (r["deadline_miss_rate"] or 0) for r in rs], "o-", label=label)
+        steady = [
+            (r["n"], 100 * r["deadline_miss_rate_steady"]) for r in rs if r.get("deadline_miss_rate_steady") is not None
+        ]
         if steady:
-            axes[0].plot(*zip(*steady), "x--", color=line.get_color(), alpha=0.6,
-                         label=f"{label or 'run'}, after the first {WARMUP_S:g} s")
+            axes[0].plot(
+                *zip(*steady, strict=False),
+                "x--",
+                color=line.get_color(),
+                alpha=0.6,
+                label=f"{label or 'run'}, after the first {WARMUP_S:g} s",
+            )
         axes[1].plot(n, [(r["lateness_us_p99_max"] or 0) / 1000 for r in rs], "o-", label=label)
-        line, = axes[2].plot(n, [100 * (r["cpu_per_peer"] or 0) for r in rs], "o-", label=label)
+        (line,) = axes[2].plot(n, [100 * (r["cpu_per_peer"] or 0) for r in rs], "o-", label=label)
         total.plot(n, [r["cpu_peers_total"] or 0 for r in rs], "x--", color=line.get_color(), alpha=0.6)
     cores = next((r.get("cores") for r in runs if r.get("cores")), None)
     if cores:
@@ -339,22 +368,30 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str, labels: Sequence
 
 # ---------------------------------------------------------------- the command
 
-def analyse(cfg: Mapping[str, Any], ns: Sequence[int], schemes: Sequence[str], distributed: bool = False,
-            progress=None) -> dict[str, Any]:
-    """Everything ``scale`` reports, as JSON-able data: rows, ratios, and (distributed) confirmations and realtime runs."""
+
+def analyse(
+    cfg: Mapping[str, Any], ns: Sequence[int], schemes: Sequence[str], distributed: bool = False, progress=None
+) -> dict[str, Any]:
+    """Everything ``scale`` reports, as JSON-able data: rows, ratios, (distributed) confirmations, realtime runs."""
     say = progress or (lambda text: None)
     t0 = time.monotonic()
     rows = scaling.scale_rows(cfg, ns, schemes)
-    out: dict[str, Any] = {"config": cfg.get("name"), "n_values": list(ns), "schemes": list(schemes),
-                           "rows": [r.as_dict() for r in rows],
-                           "mass_ratio_traditional_over_averaged": {str(k): v for k, v in scaling.mass_ratios(rows).items()},
-                           "eigen_wall_s": time.monotonic() - t0}
+    out: dict[str, Any] = {
+        "config": cfg.get("name"),
+        "n_values": list(ns),
+        "schemes": list(schemes),
+        "rows": [r.as_dict() for r in rows],
+        "mass_ratio_traditional_over_averaged": {str(k): v for k, v in scaling.mass_ratios(rows).items()},
+        "eigen_wall_s": time.monotonic() - t0,
+    }
     if not distributed:
         return out
     duration = float(cfg["duration_s"])
-    for row, d in zip(rows, out["rows"]):
-        say(f"lockstep N={row.n} {row.scheme}: min mass {row.min_mass_kg:.6g} kg × (1 ± {CONFIRM_OFFSET:g}), "
-            f"{duration:g} s each")
+    for row, d in zip(rows, out["rows"], strict=False):
+        say(
+            f"lockstep N={row.n} {row.scheme}: min mass {row.min_mass_kg:.6g} kg × (1 ± {CONFIRM_OFFSET:g}), "
+            f"{duration:g} s each"
+        )
         d["distributed"] = confirm_row(cfg, row, duration)
         say(f"  → {_confirm_text(d['distributed'])}")
     out["realtime"] = []
@@ -362,8 +399,10 @@ def analyse(cfg: Mapping[str, Any], ns: Sequence[int], schemes: Sequence[str], d
         say(f"realtime N={n}: {duration:g} s at {cfg['rate_hz']:g} Hz")
         out["realtime"].append(capacity_run(cfg, n, schemes[0], duration))
         r = out["realtime"][-1]
-        say(f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} %, p99 {r['lateness_us_p99_max']} µs, "
-            f"CPU/peer {r['cpu_per_peer']}")
+        say(
+            f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} %, p99 {r['lateness_us_p99_max']} µs, "
+            f"CPU/peer {r['cpu_per_peer']}"
+        )
     out["wall_s"] = time.monotonic() - t0
     return out
 
@@ -372,10 +411,12 @@ def _confirm_text(d: dict) -> str:
     if d.get("error"):
         return f"error: {d['error']}"
     a, b = d["above"], d["below"]
-    return (f"{'confirmed' if d['confirmed'] else 'NOT confirmed'}: +{100 * d['offset']:g} % "
-            f"{'stable' if a['stable'] else 'unstable'} ({a['wall_s']:.1f} s), -{100 * d['offset']:g} % "
-            f"{'stable' if b['stable'] else 'unstable'} ({b['wall_s']:.1f} s), "
-            f"reference error ≤ {d['max_reference_error_m']:g} m")
+    return (
+        f"{'confirmed' if d['confirmed'] else 'NOT confirmed'}: +{100 * d['offset']:g} % "
+        f"{'stable' if a['stable'] else 'unstable'} ({a['wall_s']:.1f} s), -{100 * d['offset']:g} % "
+        f"{'stable' if b['stable'] else 'unstable'} ({b['wall_s']:.1f} s), "
+        f"reference error ≤ {d['max_reference_error_m']:g} m"
+    )
 
 
 def _fmt(v, spec: str) -> str:
@@ -389,8 +430,10 @@ def print_tables(result: dict) -> None:
     console = Console()
     rows = result["rows"]
     r0 = rows[0]
-    t = Table(title=f"{result['config']}: boundaries against N (eigenvalues; K_T {r0['config_stiffness_n_per_m']:g} N/m, "
-                    f"m_O {r0['config_mass_kg']:g} kg, {r0['delay_steps']} step delay)")
+    t = Table(
+        title=f"{result['config']}: boundaries against N (eigenvalues; K_T {r0['config_stiffness_n_per_m']:g} N/m, "
+        f"m_O {r0['config_mass_kg']:g} kg, {r0['delay_steps']} step delay)"
+    )
     cols = ["N", "scheme", "g", "min m_O [kg]", "min m_O/N [kg]", "max K_T [N/m]", "ρ at config"]
     distributed = any("distributed" in r for r in rows)
     if distributed:
@@ -400,37 +443,74 @@ def print_tables(result: dict) -> None:
     for r in rows:
         k = r["max_stiffness_n_per_m"]
         case = r["stiffness_case"]
-        k_text = ("none¹" if case == "none_stable" else f"≥ {k:g} (cap)"
-                  if case == "stable_to_cap" else "0 only" if case == "only_zero" else _fmt(k, ".6g"))
-        cells = [str(r["n"]), r["scheme"], f"{r['coordination_gain']:g}", _fmt(r["min_mass_kg"], ".6g"),
-                 _fmt(r["min_copy_mass_kg"], ".6g"), k_text, f"{r['spectral_radius']:.5f}"]
+        k_text = (
+            "none¹"
+            if case == "none_stable"
+            else f"≥ {k:g} (cap)"
+            if case == "stable_to_cap"
+            else "0 only"
+            if case == "only_zero"
+            else _fmt(k, ".6g")
+        )
+        cells = [
+            str(r["n"]),
+            r["scheme"],
+            f"{r['coordination_gain']:g}",
+            _fmt(r["min_mass_kg"], ".6g"),
+            _fmt(r["min_copy_mass_kg"], ".6g"),
+            k_text,
+            f"{r['spectral_radius']:.5f}",
+        ]
         if distributed:
             d = r.get("distributed") or {}
             if d.get("error"):
                 cells += ["error", "-"]
             else:
-                cells += [("✓ " if d["confirmed"] else "✗ ") + f"{'S' if d['above']['stable'] else 'U'}/"
-                          f"{'S' if d['below']['stable'] else 'U'}", f"{d['wall_s']:.1f}"]
+                cells += [
+                    ("✓ " if d["confirmed"] else "✗ ") + f"{'S' if d['above']['stable'] else 'U'}/"
+                    f"{'S' if d['below']['stable'] else 'U'}",
+                    f"{d['wall_s']:.1f}",
+                ]
         t.add_row(*cells)
     console.print(t)
     if any(r["stiffness_case"] == "none_stable" for r in rows):
-        console.print("¹ the config's mass is unstable at every K_T, K_T = 0 included (the coordination damping "
-                      "g·B_T on the light copy alone destabilises it)")
+        console.print(
+            "¹ the config's mass is unstable at every K_T, K_T = 0 included (the coordination damping "
+            "g·B_T on the light copy alone destabilises it)"
+        )
     ratios = result["mass_ratio_traditional_over_averaged"]
     if any(ratios.values()):
-        console.print("min mass traditional / averaged: " + ", ".join(
-            f"N={n}: {_fmt(v, '.3f')}" for n, v in ratios.items()))
+        console.print(
+            "min mass traditional / averaged: " + ", ".join(f"N={n}: {_fmt(v, '.3f')}" for n, v in ratios.items())
+        )
     if result.get("realtime"):
         t = Table(title="realtime capacity (one run per N)")
-        for c in ("N", "misses [%]", "late p99 [µs]", "late max [µs]", "CPU/peer [%]", "peers CPU [cores]",
-                  "msgs sent/s", "delivered/s", "load before", "error"):
+        for c in (
+            "N",
+            "misses [%]",
+            "late p99 [µs]",
+            "late max [µs]",
+            "CPU/peer [%]",
+            "peers CPU [cores]",
+            "msgs sent/s",
+            "delivered/s",
+            "load before",
+            "error",
+        ):
             t.add_column(c, justify="right")
         for r in result["realtime"]:
-            t.add_row(str(r["n"]), _fmt(None if r["deadline_miss_rate"] is None else 100 * r["deadline_miss_rate"], ".2f"),
-                      _fmt(r["lateness_us_p99_max"], ".0f"), _fmt(r["lateness_us_max"], ".0f"),
-                      _fmt(None if r["cpu_per_peer"] is None else 100 * r["cpu_per_peer"], ".1f"),
-                      _fmt(r["cpu_peers_total"], ".2f"), f"{r['messages_sent_per_s']:.0f}",
-                      f"{r['messages_delivered_per_s']:.0f}", f"{r['load_avg_1min_before']:.1f}", r["error"] or "")
+            t.add_row(
+                str(r["n"]),
+                _fmt(None if r["deadline_miss_rate"] is None else 100 * r["deadline_miss_rate"], ".2f"),
+                _fmt(r["lateness_us_p99_max"], ".0f"),
+                _fmt(r["lateness_us_max"], ".0f"),
+                _fmt(None if r["cpu_per_peer"] is None else 100 * r["cpu_per_peer"], ".1f"),
+                _fmt(r["cpu_peers_total"], ".2f"),
+                f"{r['messages_sent_per_s']:.0f}",
+                f"{r['messages_delivered_per_s']:.0f}",
+                f"{r['load_avg_1min_before']:.1f}",
+                r["error"] or "",
+            )
         console.print(t)
 
 
@@ -444,12 +524,17 @@ def write_outputs(out: Path, result: dict) -> list[Path]:
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
         w.writerows(result["rows"])
-    rows = [scaling.ScaleRow(**{k: (tuple(v) if k.endswith("bracket") and v else v) for k, v in r.items()
-                                if k != "distributed"}) for r in result["rows"]]
+    rows = [
+        scaling.ScaleRow(
+            **{k: (tuple(v) if k.endswith("bracket") and v else v) for k, v in r.items() if k != "distributed"}
+        )
+        for r in result["rows"]
+    ]
     paths.append(plot_mass(rows, out / "scale_mass.png", f"{result['config']}: minimum stable SVO mass"))
     if result.get("realtime"):
-        paths.append(plot_realtime(result["realtime"], out / "realtime.png",
-                                   f"{result['config']}: real peer processes at 1 kHz"))
+        paths.append(
+            plot_realtime(result["realtime"], out / "realtime.png", f"{result['config']}: real peer processes at 1 kHz")
+        )
     return paths
 
 
@@ -462,8 +547,10 @@ def command(args) -> int:
         raise ConfigError(f"--out {out}: exists and is not a folder")
     if args.distributed:
         from orchestrator.engine.launch import install_signal_handlers
+
         install_signal_handlers()
     import sys
+
     say = None if args.json else (lambda text: print(text, file=sys.stderr, flush=True))
     result = analyse(cfg, ns, schemes, distributed=args.distributed, progress=say)
     if out is not None:
@@ -474,6 +561,8 @@ def command(args) -> int:
         print_tables(result)
         if out is not None:
             print(f"written to {out}/")
-    failed = any((r.get("distributed") or {}).get("error") or (r.get("distributed") and not r["distributed"]["confirmed"])
-                 for r in result["rows"])
+    failed = any(
+        (r.get("distributed") or {}).get("error") or (r.get("distributed") and not r["distributed"]["confirmed"])
+        for r in result["rows"]
+    )
     return 1 if failed else 0

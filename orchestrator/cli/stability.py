@@ -1,19 +1,21 @@
-"""`orchestrator stability CONFIG --vary KEY [--method eigen|simulate|distributed]`: the stability boundary of any config."""
+"""`orchestrator stability CONFIG --vary KEY [--method eigen|simulate|distributed]`: a config's stability boundary."""
+
 from __future__ import annotations
 
 import sys
 import time
 from dataclasses import asdict
 
-from orchestrator.cli.common import load_config, print_json
 from orchestrator.analysis import stability
+from orchestrator.cli.common import load_config, print_json
 
 
 def command(args) -> int:
-    if args.vary == "network.delay_ms":   # issue 5: the largest stable delay, by delay steps
+    if args.vary == "network.delay_ms":  # issue 5: the largest stable delay, by delay steps
         from orchestrator.cli.sweep import max_delay_command
+
         return max_delay_command(args)
-    if args.method == "distributed":      # issue 5: bisection over lockstep runs of real peers
+    if args.method == "distributed":  # issue 5: bisection over lockstep runs of real peers
         return distributed_command(args)
     cfg = load_config(args)
     start = time.perf_counter()
@@ -59,7 +61,8 @@ def _print(r: dict) -> None:
     table.add_row("config value", f"{r['config_value']:g} {unit}")
     table.add_row("ρ at config (translation excl.)", f"{r['spectral_radius']:.6f}")
     table.add_row("stable at config", str(r["stable"]))
-    table.add_row("N, scheme", f"{r['n_users']}, {r['scheme']}"); table.add_row("integrator, delay", f"{r['integrator']}, {r['delay_steps']} step(s)")
+    table.add_row("N, scheme", f"{r['n_users']}, {r['scheme']}")
+    table.add_row("integrator, delay", f"{r['integrator']}, {r['delay_steps']} step(s)")
     table.add_row("verdicts, wall time", f"{r['evaluations']}, {r['wall_s'] * 1000:.0f} ms")
     console = Console()
     console.print(table)
@@ -69,7 +72,12 @@ def _print(r: dict) -> None:
 
 def distributed_command(args) -> int:
     """The ``--method distributed`` branch of ``orchestrator stability``: prints a table or JSON; exit 0/1."""
-    from orchestrator.engine.distributed_stability import DEFAULT_DURATION_S, DistributedError, RunVerdict, distributed_boundary
+    from orchestrator.engine.distributed_stability import (
+        DEFAULT_DURATION_S,
+        DistributedError,
+        RunVerdict,
+        distributed_boundary,
+    )
     from orchestrator.engine.launch import install_signal_handlers
 
     cfg = load_config(args)
@@ -79,8 +87,11 @@ def distributed_command(args) -> int:
 
     def show(r: RunVerdict) -> None:
         if not quiet:
-            print(f"  run {args.vary}={r.value:.6g}: {'stable' if r.stable else 'unstable'}  "
-                  f"({r.steps} steps, {r.wall_s:.1f} s, reference error {r.reference_max_error_m})", file=sys.stderr)
+            print(
+                f"  run {args.vary}={r.value:.6g}: {'stable' if r.stable else 'unstable'}  "
+                f"({r.steps} steps, {r.wall_s:.1f} s, reference error {r.reference_max_error_m})",
+                file=sys.stderr,
+            )
 
     try:
         b = distributed_boundary(cfg, args.vary, duration_s=duration, on_run=show)
@@ -88,8 +99,14 @@ def distributed_command(args) -> int:
         print(f"orchestrator stability: error: {exc}", file=sys.stderr)
         return 1
     section, key = args.vary.split(".")
-    result = {"method": "distributed", "boundary": b.value, "n_users": len(cfg["users"]), "scheme": cfg["scheme"],
-              "config_value": float(cfg[section][key]), **b.as_dict()}
+    result = {
+        "method": "distributed",
+        "boundary": b.value,
+        "n_users": len(cfg["users"]),
+        "scheme": cfg["scheme"],
+        "config_value": float(cfg[section][key]),
+        **b.as_dict(),
+    }
     result["runs"] = [asdict(r) for r in b.runs]
     if args.json:
         print_json(result)

@@ -11,6 +11,7 @@ Also here: ``orchestrator stability CONFIG --vary network.delay_ms`` (:func:`max
 the largest stable delay of the config, by scanning whole delay steps 1, 2, … (stability
 in the delay need not be monotone; the first unstable step ends the scan).
 """
+
 from __future__ import annotations
 
 import copy
@@ -21,12 +22,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-from peer.model.params import SCHEMES
-
-from orchestrator.analysis import scaling
-from orchestrator.analysis import stability
-from orchestrator.config import ConfigError, resolved, validate
+from orchestrator.analysis import scaling, stability
 from orchestrator.cli.common import load_config, print_json
+from orchestrator.config import ConfigError, resolved, validate
+from peer.model.params import SCHEMES
 
 MAX_DELAY_MS = 1000.0
 MAX_DELAY_SCAN_STEPS = 500
@@ -50,7 +49,9 @@ def parse_delays(text: str) -> list[float]:
     except ConfigError:
         raise
     except ValueError:
-        raise ConfigError(f"--delays: expected 'a:b', 'a:b:step' or comma-separated milliseconds, got {text!r}") from None
+        raise ConfigError(
+            f"--delays: expected 'a:b', 'a:b:step' or comma-separated milliseconds, got {text!r}"
+        ) from None
     if not values:
         raise ConfigError(f"--delays: no delay given, got {text!r}")
     bad = [v for v in values if not 0 <= v <= MAX_DELAY_MS]
@@ -82,8 +83,9 @@ class SweepRow:
     note: str
 
 
-def sweep_rows(cfg: Mapping[str, Any], delays_ms: Iterable[float], vary: str = "svo.mass_kg",
-               schemes: Sequence[str] = SCHEMES) -> list[SweepRow]:
+def sweep_rows(
+    cfg: Mapping[str, Any], delays_ms: Iterable[float], vary: str = "svo.mass_kg", schemes: Sequence[str] = SCHEMES
+) -> list[SweepRow]:
     """The exact boundary along ``vary`` for every delay [ms] × scheme, delay outer."""
     if vary not in stability.VARIABLES:
         raise ConfigError(f"--vary: must be one of {list(stability.VARIABLES)}, got {vary!r}")
@@ -97,7 +99,9 @@ def sweep_rows(cfg: Mapping[str, Any], delays_ms: Iterable[float], vary: str = "
             else:
                 b = stability.boundary(c, vary)
                 value, note = b.value, b.note
-                case = "bounded" if value is not None else ("stable_to_floor" if stability.is_stable(c) else "none_stable")
+                case = (
+                    "bounded" if value is not None else ("stable_to_floor" if stability.is_stable(c) else "none_stable")
+                )
             rows.append(SweepRow(float(d), steps, scheme, len(c["users"]), vary, value, case, note))
     return rows
 
@@ -115,8 +119,10 @@ def max_stable_delay_steps(cfg: Mapping[str, Any], max_steps: int = MAX_DELAY_SC
 
 # ---------------------------------------------------------------- output
 
+
 def _figure(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -125,7 +131,13 @@ def _figure(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
     for scheme, style in (("traditional", "o-"), ("averaged", "s-")):
         pts = [(r.delay_ms, r.boundary) for r in rows if r.scheme == scheme and r.boundary is not None]
         if pts:
-            ax.plot(*zip(*pts), style, ms=4, lw=1.3, label=f"{scheme} ({'S_1N' if scheme == 'traditional' else 'S_2N'})")
+            ax.plot(
+                *zip(*pts, strict=False),
+                style,
+                ms=4,
+                lw=1.3,
+                label=f"{scheme} ({'S_1N' if scheme == 'traditional' else 'S_2N'})",
+            )
     ax.set_xlabel("one-way delay T_d [ms]")
     ax.set_ylabel("minimum stable SVO mass m_O [kg]" if vary == "svo.mass_kg" else "maximum stable K_T [N/m]")
     ax.set_yscale("log")
@@ -163,10 +175,17 @@ def command(args) -> int:
     start = time.perf_counter()
     rows = sweep_rows(cfg, delays, args.vary)
     wall = time.perf_counter() - start
-    title = (f"{args.vary} boundary against delay — {len(cfg['users'])} users, "
-             f"K_T {cfg['coordination']['stiffness']:g} N/m, m_O {cfg['svo']['mass_kg']:g} kg (eigenvalues)")
-    result = {"vary": args.vary, "n_users": len(cfg["users"]), "rate_hz": cfg["rate_hz"],
-              "rows": [asdict(r) for r in rows], "wall_s": wall}
+    title = (
+        f"{args.vary} boundary against delay — {len(cfg['users'])} users, "
+        f"K_T {cfg['coordination']['stiffness']:g} N/m, m_O {cfg['svo']['mass_kg']:g} kg (eigenvalues)"
+    )
+    result = {
+        "vary": args.vary,
+        "n_users": len(cfg["users"]),
+        "rate_hz": cfg["rate_hz"],
+        "rows": [asdict(r) for r in rows],
+        "wall_s": wall,
+    }
     if args.out:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
@@ -190,27 +209,46 @@ def command(args) -> int:
 def max_delay_command(args) -> int:
     """``orchestrator stability CONFIG --vary network.delay_ms``: the largest stable delay, whole steps."""
     if args.method != "eigen":
-        raise ConfigError(f"--vary network.delay_ms: only --method eigen is supported, got {args.method!r} "
-                          f"(for the curve against delay see `orchestrator sweep`)")
+        raise ConfigError(
+            f"--vary network.delay_ms: only --method eigen is supported, got {args.method!r} "
+            f"(for the curve against delay see `orchestrator sweep`)"
+        )
     cfg = load_config(args)
     start = time.perf_counter()
     last, scanned = max_stable_delay_steps(cfg)
     rate = float(cfg["rate_hz"])
-    result = {"vary": "network.delay_ms", "method": "eigen",
-              "boundary": None if last is None else last * 1000.0 / rate, "boundary_steps": last,
-              "first_unstable_steps": scanned if last is None or last < scanned else None, "stable_side": "below",
-              "config_value": float(cfg["network"]["delay_ms"]), "stable": stability.is_stable(cfg),
-              "n_users": len(cfg["users"]), "scheme": cfg["scheme"], "wall_s": time.perf_counter() - start,
-              "note": ("unstable already at 1 step" if last is None else
-                       f"stable at every delay up to the scan's end ({scanned} steps)" if last == scanned else "")}
+    result = {
+        "vary": "network.delay_ms",
+        "method": "eigen",
+        "boundary": None if last is None else last * 1000.0 / rate,
+        "boundary_steps": last,
+        "first_unstable_steps": scanned if last is None or last < scanned else None,
+        "stable_side": "below",
+        "config_value": float(cfg["network"]["delay_ms"]),
+        "stable": stability.is_stable(cfg),
+        "n_users": len(cfg["users"]),
+        "scheme": cfg["scheme"],
+        "wall_s": time.perf_counter() - start,
+        "note": (
+            "unstable already at 1 step"
+            if last is None
+            else f"stable at every delay up to the scan's end ({scanned} steps)"
+            if last == scanned
+            else ""
+        ),
+    }
     if args.json:
         print_json(result)
     else:
         from rich.console import Console
+
         c = Console()
         b = result["boundary"]
-        c.print(f"largest stable delay ({cfg['scheme']}, {len(cfg['users'])} users): "
-                + ("none" if b is None else f"{b:g} ms ({last} steps)") + f"; see `orchestrator sweep` for the curve")
+        c.print(
+            f"largest stable delay ({cfg['scheme']}, {len(cfg['users'])} users): "
+            + ("none" if b is None else f"{b:g} ms ({last} steps)")
+            + "; see `orchestrator sweep` for the curve"
+        )
         if result["note"]:
             c.print(result["note"])
     return 0

@@ -1,4 +1,5 @@
 """ConfigError, and pydantic's validation errors turned into one line naming the key path."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -12,15 +13,21 @@ class ConfigError(ValueError):
 
 # ---------------------------------------------------------------- errors, one line each
 
+
 def _path(loc: tuple) -> str:
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in ("list[UserConfig]", "UserPattern") or "[" in str(part) or str(part).startswith(("function-", "literal[")):
+        elif (
+            part in ("list[UserConfig]", "UserPattern")
+            or "[" in str(part)
+            or str(part).startswith(("function-", "literal["))
+        ):
             continue  # pydantic's union-branch tags are not key paths
         else:
-            out += ("." if out else "") + str(part)
+            text = str(part) if str(part).isprintable() else repr(str(part))   # a key may hold a newline
+            out += ("." if out else "") + text
     return out or "(top level)"
 
 
@@ -63,7 +70,7 @@ def _message(err: dict) -> str:
         return "the value refers to itself (a YAML anchor loop)"
     msg = err["msg"]
     if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        msg = msg[len("Value error, ") :]
     return msg.replace("\n", " ")
 
 
@@ -71,12 +78,17 @@ def first_error(exc: ValidationError) -> str:
     errors = exc.errors(include_url=False)
     # A union (users: list | pattern) reports one error per branch; prefer the one that went deepest.
     best = max(errors, key=lambda e: len([p for p in e["loc"] if p not in ("list[UserConfig]", "UserPattern")]))
-    if errors and all(e["loc"][:1] == ("users",) for e in errors) and any(
-            e["loc"][1:2] == ("list[UserConfig]",) and e["type"] == "list_type" for e in errors) and any(
-            e["loc"][1:2] == ("UserPattern",) and e["type"] in ("model_type", "model_attributes_type") for e in errors):
+    if (
+        errors
+        and all(e["loc"][:1] == ("users",) for e in errors)
+        and any(e["loc"][1:2] == ("list[UserConfig]",) and e["type"] == "list_type" for e in errors)
+        and any(
+            e["loc"][1:2] == ("UserPattern",) and e["type"] in ("model_type", "model_attributes_type") for e in errors
+        )
+    ):
         return "users: must be a list of users or {count: N, ...}"
     own = (best.get("ctx") or {}).get("error")
-    if isinstance(own, ConfigError):   # raised by a model validator: it already names its key path
+    if isinstance(own, ConfigError):  # raised by a model validator: it already names its key path
         return str(own)
     loc = best["loc"][:-1] if best["type"] == "invalid_key" else best["loc"]
     return f"{_path(loc)}: {_message(best)}"

@@ -1,4 +1,5 @@
 """Field types and the strict base model every config section shares."""
+
 from __future__ import annotations
 
 from typing import Annotated
@@ -22,7 +23,5 @@ Percent = Annotated[float, _NoBool, Field(ge=0, le=100, allow_inf_nan=False)]
 Index = Annotated[int, _NoBool, Field(ge=0)]
 
 
-
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=False, frozen=False)
-

@@ -3,6 +3,7 @@
 Errors are raised as :class:`ConfigError` with one line naming the key path, e.g.
 ``svo.mass_kg: must be > 0, got -1``.
 """
+
 from __future__ import annotations
 
 import re
@@ -29,7 +30,6 @@ def validate(raw: Any) -> Config:
     except (RecursionError, TypeError, ValueError, OverflowError) as exc:
         # Whatever a YAML file can hold (self-referencing anchors, odd types) ends as one line.
         raise ConfigError(f"(top level): cannot read the config: {type(exc).__name__}") from None
-
 
 
 # ---------------------------------------------------------------- overrides
@@ -90,6 +90,7 @@ def apply_override(raw: dict, text: str) -> dict:
 
 
 # ---------------------------------------------------------------- loading
+
 
 def load_raw(path: str | Path) -> dict:
     p = Path(path)

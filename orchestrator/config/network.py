@@ -1,4 +1,5 @@
 """The ``network`` section: link conditions with tc-netem's vocabulary, per link and over time."""
+
 from __future__ import annotations
 
 from typing import Annotated, Literal
@@ -14,10 +15,10 @@ Distribution = Literal[DISTRIBUTIONS]  # type: ignore[valid-type]  # the shim's 
 class GilbertElliott(_Strict):
     """netem ``loss gemodel p r 1-h 1-k``, all in percent."""
 
-    p: Percent                       # good → bad transition probability
-    r: Percent = 100.0               # bad → good transition probability
-    one_minus_h: Percent = 100.0     # loss probability in the bad state (1-h)
-    one_minus_k: Percent = 0.0       # loss probability in the good state (1-k)
+    p: Percent  # good → bad transition probability
+    r: Percent = 100.0  # bad → good transition probability
+    one_minus_h: Percent = 100.0  # loss probability in the bad state (1-h)
+    one_minus_k: Percent = 0.0  # loss probability in the good state (1-k)
 
 
 class LinkConditions(_Strict):
@@ -34,8 +35,8 @@ class LinkConditions(_Strict):
 
 
 class LinkOverride(LinkConditions):
-    src: Index                       # sender index
-    dst: Index                       # receiver index
+    src: Index  # sender index
+    dst: Index  # receiver index
 
 
 class ScheduleEntry(LinkConditions):
@@ -59,11 +60,11 @@ class ScheduleEntry(LinkConditions):
 class NetworkConfig(_Strict):
     """Defaults for every directed link i→j; ``links`` and ``schedule`` refine them."""
 
-    delay_ms: NonNegative = 1.0      # T_d, one-way delay
+    delay_ms: NonNegative = 1.0  # T_d, one-way delay
     jitter_ms: NonNegative = 0.0
     jitter_distribution: Distribution = "uniform"
     jitter_correlation: Percent = 0.0
-    loss: Percent = 0.0              # percent, as netem `loss random`
+    loss: Percent = 0.0  # percent, as netem `loss random`
     loss_correlation: Percent = 0.0
     gemodel: GilbertElliott | None = None
     duplicate: Percent = 0.0

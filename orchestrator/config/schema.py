@@ -3,6 +3,7 @@
 Every key is documented in configs/README.md. Unknown keys are errors: a typo must never
 be silently ignored.
 """
+
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
@@ -17,24 +18,24 @@ from peer.model.params import CLOCKS, SCHEMES
 
 
 class SvoConfig(_Strict):
-    mass_kg: Positive = 0.15        # m_O, total mass of the shared virtual object, split equally over N copies
-    damping: NonNegative = 5.0      # b_O [N·s/m], inherited by every copy
-    x0_m: Finite = 0.0              # initial position of every copy
+    mass_kg: Positive = 0.15  # m_O, total mass of the shared virtual object, split equally over N copies
+    damping: NonNegative = 5.0  # b_O [N·s/m], inherited by every copy
+    x0_m: Finite = 0.0  # initial position of every copy
 
 
 class CoordinationConfig(_Strict):
     stiffness: NonNegative = 2000.0  # K_T [N/m]
-    damping: NonNegative = 30.0      # B_T [N·s/m]
+    damping: NonNegative = 30.0  # B_T [N·s/m]
 
 
 class DeviceConfig(_Strict):
-    mass_kg: Positive = 0.5          # m_HD
-    damping: NonNegative = 5.0       # b_HD [N·s/m]
+    mass_kg: Positive = 0.5  # m_HD
+    damping: NonNegative = 5.0  # b_HD [N·s/m]
 
 
 class CouplingConfig(_Strict):
     stiffness: NonNegative = 2000.0  # K_VC [N/m]
-    damping: NonNegative = 3.0       # B_VC [N·s/m]
+    damping: NonNegative = 3.0  # B_VC [N·s/m]
 
 
 class DeviceOverride(_Strict):
@@ -48,8 +49,8 @@ class CouplingOverride(_Strict):
 
 
 class UserConfig(_Strict):
-    force_n: Finite                  # F_h [N], constant push of this user
-    x0_m: Finite = 0.0               # initial device position x_HD(0) [m]
+    force_n: Finite  # F_h [N], constant push of this user
+    x0_m: Finite = 0.0  # initial device position x_HD(0) [m]
     device: DeviceOverride | None = None
     coupling: CouplingOverride | None = None
 
@@ -70,10 +71,10 @@ class UserPattern(_Strict):
         n_push = (self.count + 1) // 2
         n_pull = self.count // 2
         pull = -self.force_n * n_push / n_pull
-        return [UserConfig(force_n=self.force_n if i % 2 == 0 else pull,
-                           x0_m=-self.x0_m if i % 2 == 0 else self.x0_m)
-                for i in range(self.count)]
-
+        return [
+            UserConfig(force_n=self.force_n if i % 2 == 0 else pull, x0_m=-self.x0_m if i % 2 == 0 else self.x0_m)
+            for i in range(self.count)
+        ]
 
 
 class ZenohConfig(_Strict):
@@ -81,11 +82,10 @@ class ZenohConfig(_Strict):
     on a free port chosen at launch, with multicast scouting off."""
 
     mode: Literal["peer", "client", "router"] = "peer"
-    listen: list[str] | None = None      # endpoints, e.g. ["tcp/0.0.0.0:7447"]; None: tcp/127.0.0.1:<free port>
-    connect: list[str] = []              # extra endpoints to connect to (routers, peers on other hosts)
+    listen: list[str] | None = None  # endpoints, e.g. ["tcp/0.0.0.0:7447"]; None: tcp/127.0.0.1:<free port>
+    connect: list[str] = []  # extra endpoints to connect to (routers, peers on other hosts)
     multicast_scouting: bool = False
-    options: dict[str, Any] = {}         # raw Zenoh config keys (dotted path → JSON value), passed through
-
+    options: dict[str, Any] = {}  # raw Zenoh config keys (dotted path → JSON value), passed through
 
 
 class Config(_Strict):
@@ -94,7 +94,7 @@ class Config(_Strict):
     clock: Literal[CLOCKS] = "realtime"  # type: ignore[valid-type]
     integrator: Literal[INTEGRATORS] = "forward_euler"  # type: ignore[valid-type]
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0
-    rate_hz: Annotated[float, Field(gt=0, le=100_000, allow_inf_nan=False)] = 1000.0   # 1/T
+    rate_hz: Annotated[float, Field(gt=0, le=100_000, allow_inf_nan=False)] = 1000.0  # 1/T
     svo: SvoConfig = SvoConfig()
     coordination: CoordinationConfig = CoordinationConfig()
     device: DeviceConfig = DeviceConfig()
@@ -124,6 +124,7 @@ class Config(_Strict):
                 if e.src is not None and e.src == e.dst:
                     raise ConfigError(f"{where}[{i}]: src and dst must differ, got {e.src}")
         if self.duration_s * self.rate_hz < 1:
-            raise ConfigError(f"duration_s: must give at least one step at rate_hz={self.rate_hz}, got {self.duration_s}")
+            raise ConfigError(
+                f"duration_s: must give at least one step at rate_hz={self.rate_hz}, got {self.duration_s}"
+            )
         return self
-

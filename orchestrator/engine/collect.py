@@ -2,20 +2,21 @@
 the peers join, start and stop them, and fetch every peer's trace over a queryable (so it
 works when peers run on other hosts), then assemble the N peers' columns into one Trace.
 """
+
 from __future__ import annotations
 
 import json
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import msgpack
 import numpy as np
 import zenoh
 
-from network.wire import keys
 from network.transport import control_publisher, open_session
+from network.wire import keys
 from orchestrator.analysis.reference import Trace
 from peer.process.main import ORCHESTRATOR, STREAM_FIELDS, unpack_arrays
 
@@ -43,7 +44,7 @@ class RunLink:
         self.present: set[int] = set()
         self.ever_present: set[int] = set()
         self.changed = threading.Condition()
-        self.rejected: dict[str, int] = {}           # garbage on status/ and rows/, by reason
+        self.rejected: dict[str, int] = {}  # garbage on status/ and rows/, by reason
         self._rows: dict[int, dict[int, dict[str, np.ndarray]]] = {i: {} for i in range(self.n)}
         self.session = open_session(cfg.get("zenoh"), listen=listen)
         self._config_bytes = json.dumps(cfg).encode()
@@ -51,8 +52,10 @@ class RunLink:
         self.status_sub = self.session.declare_subscriber(keys.status(run_id), self._on_status)
         self.alive_sub = self.session.liveliness().declare_subscriber(keys.alive(run_id), self._on_alive, history=True)
         self.rows_sub = self.session.declare_subscriber(keys.rows(run_id), self._on_rows)
-        self.ctl = {what: control_publisher(self.session, keys.control(run_id, what))
-                    for what in ("start", "stop", "exit", "gone")}
+        self.ctl = {
+            what: control_publisher(self.session, keys.control(run_id, what))
+            for what in ("start", "stop", "exit", "gone")
+        }
         self.token = self.session.liveliness().declare_token(keys.alive(run_id, ORCHESTRATOR))
 
     # ------------------------------------------------------------ callbacks
@@ -71,8 +74,13 @@ class RunLink:
             return self._reject("status_undecodable")
         i = body.get("index") if isinstance(body, dict) else None
         key_i = str(sample.key_expr).rsplit("/", 1)[-1]
-        if (type(i) is not int or not 0 <= i < self.n or key_i != str(i) or body.get("phase") not in PHASES
-                or type(body.get("step", 0)) is not int):
+        if (
+            type(i) is not int
+            or not 0 <= i < self.n
+            or key_i != str(i)
+            or body.get("phase") not in PHASES
+            or type(body.get("step", 0)) is not int
+        ):
             return self._reject("status_invalid")
         with self.changed:
             self.status[i] = body
@@ -91,12 +99,17 @@ class RunLink:
             self.changed.notify_all()
 
     def _on_rows(self, sample) -> None:
-        """A chunk of a peer's recorded rows (peer.process.main.Peer.stream_rows); invalid ones are counted, never kept."""
+        """A chunk of a peer's recorded rows (Peer.stream_rows); invalid ones are counted, never kept."""
         try:
             body = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
             i, start = body["index"], body["from"]
-            if (type(i) is not int or not 0 <= i < self.n or str(sample.key_expr).rsplit("/", 1)[-1] != str(i)
-                    or type(start) is not int or start < 0):
+            if (
+                type(i) is not int
+                or not 0 <= i < self.n
+                or str(sample.key_expr).rsplit("/", 1)[-1] != str(i)
+                or type(start) is not int
+                or start < 0
+            ):
                 raise ValueError("bad header")
             arrays = unpack_arrays(body["arrays"])
             rows = {len(a) for a in arrays.values()}
@@ -104,7 +117,7 @@ class RunLink:
                 raise ValueError("bad arrays")
             if arrays["used_step"].ndim != 2 or arrays["used_step"].shape[1] != self.n:
                 raise ValueError("bad used_step")
-        except Exception:   # noqa: BLE001 — garbage on rows/*
+        except Exception:  # noqa: BLE001 — garbage on rows/*
             return self._reject("rows_invalid")
         with self.changed:
             self._rows[i][start] = arrays
@@ -129,10 +142,20 @@ class RunLink:
         steps = len(arrays["x_copy"]) - 1
         arrays["lateness_ns"] = np.zeros(steps + 1, dtype=np.int64)
         last = self.status.get(index, {})
-        st = {"index": index, "steps": steps, "n_steps": last.get("n_steps"), "deadline_misses": last.get("misses"),
-              "messages_sent": last.get("sent"), "messages_received": last.get("received"),
-              "lateness_us_p50": None, "lateness_us_p99": None, "lateness_us_max": None,
-              "pid": last.get("pid"), "from_streamed_rows": True, **stats}
+        st = {
+            "index": index,
+            "steps": steps,
+            "n_steps": last.get("n_steps"),
+            "deadline_misses": last.get("misses"),
+            "messages_sent": last.get("sent"),
+            "messages_received": last.get("received"),
+            "lateness_us_p50": None,
+            "lateness_us_p99": None,
+            "lateness_us_max": None,
+            "pid": last.get("pid"),
+            "from_streamed_rows": True,
+            **stats,
+        }
         return PeerResult(index, st, [], {}, arrays)
 
     def gone(self, index: int, last_step: int) -> None:
@@ -164,6 +187,7 @@ class RunLink:
     def start(self, lead_s: float = 0.3) -> int:
         """Tell every peer to start at now + lead_s (epoch ns, monotonic-derived); returns it."""
         from peer.process.clock import now_ns
+
         start_ns = now_ns() + int(lead_s * 1e9)
         self.ctl["start"].put(json.dumps({"start_ns": start_ns}).encode())
         return start_ns
@@ -187,15 +211,21 @@ class RunLink:
                 if reply.ok is not None:
                     try:
                         body = msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
-                    except Exception:   # noqa: BLE001
+                    except Exception:  # noqa: BLE001
                         continue
-                    return PeerResult(index, body["stats"], body.get("links", []), body.get("rejected", {}),
-                                      unpack_arrays(body["arrays"]))
+                    return PeerResult(
+                        index,
+                        body["stats"],
+                        body.get("links", []),
+                        body.get("rejected", {}),
+                        unpack_arrays(body["arrays"]),
+                    )
             time.sleep(0.05)
         return None
 
-    def fetch_all(self, timeout_s: float = 10.0, skip: set[int] = frozenset(),
-                  deadline: float | None = None) -> list[PeerResult | None]:
+    def fetch_all(
+        self, timeout_s: float = 10.0, skip: set[int] = frozenset(), deadline: float | None = None
+    ) -> list[PeerResult | None]:
         return [None if i in skip else self.fetch(i, timeout_s, deadline) for i in range(self.n)]
 
     def close(self) -> None:
@@ -218,8 +248,10 @@ def assemble(cfg: dict, results: list[PeerResult | None], failed: set[int] = fro
     else:
         steps = min((int(r.stats["steps"]) for r in have), default=0) if len(have) == n else 0
     rows = steps + 1
-    cols = {name: np.full((rows, n), np.nan) for name in
-            ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination")}
+    cols = {
+        name: np.full((rows, n), np.nan)
+        for name in ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination")
+    }
     used = np.full((rows, n, n), -1, dtype=np.int64)
     for r in have:
         a = r.arrays
@@ -229,5 +261,13 @@ def assemble(cfg: dict, results: list[PeerResult | None], failed: set[int] = fro
         used[:m, r.index, :] = a["used_step"][:m]
         used[:, r.index, r.index] = -1
     t = np.arange(rows) / float(cfg["rate_hz"])
-    return Trace(t, cols["x_device"], cols["v_device"], cols["x_copy"], cols["v_copy"],
-                 cols["f_coupling"], cols["f_coordination"], used), steps
+    return Trace(
+        t,
+        cols["x_device"],
+        cols["v_device"],
+        cols["x_copy"],
+        cols["v_copy"],
+        cols["f_coupling"],
+        cols["f_coordination"],
+        used,
+    ), steps

@@ -21,6 +21,7 @@ the verdict still comes from the trace).
 Every run must also equal the in-process reference (lockstep is deterministic):
 ``reference_max_error_m`` is checked against :data:`REFERENCE_TOLERANCE_M`.
 """
+
 from __future__ import annotations
 
 import math
@@ -31,10 +32,10 @@ from typing import Any, Callable, Mapping
 from orchestrator.analysis import stability
 from orchestrator.config import ConfigError
 
-BRACKET = 0.05                # initial half-width of the bracket around the eigen boundary (relative)
-RESOLUTION = 0.005            # stop when (stable, unstable) is narrower than this (relative)
+BRACKET = 0.05  # initial half-width of the bracket around the eigen boundary (relative)
+RESOLUTION = 0.005  # stop when (stable, unstable) is narrower than this (relative)
 MAX_WIDENINGS = 3
-HEADROOM_DECADES = 150.0      # an unstable run may grow the excitation by at most 10^150
+HEADROOM_DECADES = 150.0  # an unstable run may grow the excitation by at most 10^150
 MIN_STEPS = 200
 REFERENCE_TOLERANCE_M = 1e-12
 DEFAULT_DURATION_S = 1.0
@@ -62,11 +63,12 @@ class RunVerdict:
     run_id: str = ""
 
 
-Runner = Callable[[dict], Any]   # resolved config -> RunResult (summary dict, trace)
+Runner = Callable[[dict], Any]  # resolved config -> RunResult (summary dict, trace)
 
 
 def _default_runner(cfg: dict):
     from orchestrator.cli.run import execute
+
     return execute(cfg, join_timeout_s=60.0)
 
 
@@ -88,8 +90,13 @@ def run_config(cfg: Mapping[str, Any], vary: str, value: float, duration_s: floa
     return c
 
 
-def verdict(cfg: Mapping[str, Any], vary: str, value: float, duration_s: float = DEFAULT_DURATION_S,
-            runner: Runner | None = None) -> RunVerdict:
+def verdict(
+    cfg: Mapping[str, Any],
+    vary: str,
+    value: float,
+    duration_s: float = DEFAULT_DURATION_S,
+    runner: Runner | None = None,
+) -> RunVerdict:
     """Run the real peers once at ``value`` and judge the trace. Raises DistributedError if the run fails."""
     c = run_config(cfg, vary, value, duration_s)
     res = (runner or _default_runner)(c)
@@ -98,14 +105,22 @@ def verdict(cfg: Mapping[str, Any], vary: str, value: float, duration_s: float =
         raise DistributedError(f"run at {vary}={value:.6g} failed: {s.get('error') or 'interrupted'}")
     err = s.get("reference_max_error_m")
     if err is None or not err <= REFERENCE_TOLERANCE_M:
-        raise DistributedError(f"run at {vary}={value:.6g} differs from the reference by {err} m "
-                               f"(> {REFERENCE_TOLERANCE_M:g})")
+        raise DistributedError(
+            f"run at {vary}={value:.6g} differs from the reference by {err} m (> {REFERENCE_TOLERANCE_M:g})"
+        )
     import numpy as np
+
     with np.errstate(over="ignore", invalid="ignore"):
         stable = not stability.diverges(res.trace)
-    return RunVerdict(value=float(value), stable=stable, steps=int(s.get("steps") or 0), reference_max_error_m=err,
-                      wall_s=float(s.get("wall_s") or 0.0), spectral_radius=stability.spectral_radius(c),
-                      run_id=str(s.get("run_id", "")))
+    return RunVerdict(
+        value=float(value),
+        stable=stable,
+        steps=int(s.get("steps") or 0),
+        reference_max_error_m=err,
+        wall_s=float(s.get("wall_s") or 0.0),
+        spectral_radius=stability.spectral_radius(c),
+        run_id=str(s.get("run_id", "")),
+    )
 
 
 @dataclass(frozen=True)
@@ -136,9 +151,15 @@ class DistributedBoundary:
         return d
 
 
-def distributed_boundary(cfg: Mapping[str, Any], vary: str, duration_s: float = DEFAULT_DURATION_S,
-                         bracket: float = BRACKET, resolution: float = RESOLUTION, runner: Runner | None = None,
-                         on_run: Callable[[RunVerdict], None] | None = None) -> DistributedBoundary:
+def distributed_boundary(
+    cfg: Mapping[str, Any],
+    vary: str,
+    duration_s: float = DEFAULT_DURATION_S,
+    bracket: float = BRACKET,
+    resolution: float = RESOLUTION,
+    runner: Runner | None = None,
+    on_run: Callable[[RunVerdict], None] | None = None,
+) -> DistributedBoundary:
     """Bracket the eigen boundary ±``bracket`` with real lockstep runs, bisect below ``resolution`` (relative)."""
     if vary not in stability.VARIABLES:
         raise ConfigError(f"--vary: the distributed method supports {list(stability.VARIABLES)}, got {vary!r}")
@@ -177,17 +198,26 @@ def distributed_boundary(cfg: Mapping[str, Any], vary: str, duration_s: float = 
         else:
             note = f"no unstable run within ×{up ** (MAX_WIDENINGS + 1):.3g} of the eigen boundary"
     if note:
-        return DistributedBoundary(vary, None, side, None, e, None, resolution, duration_s, runs,
-                                   time.monotonic() - t0, note)
+        return DistributedBoundary(
+            vary, None, side, None, e, None, resolution, duration_s, runs, time.monotonic() - t0, note
+        )
     while abs(good - bad) > resolution * max(good, bad):
         mid = math.sqrt(good * bad)
         if judge(mid):
             good = mid
         else:
             bad = mid
-    return DistributedBoundary(vary, good, side, (good, bad), e, (good - e) / e, resolution, duration_s, runs,
-                               time.monotonic() - t0)
+    return DistributedBoundary(
+        vary, good, side, (good, bad), e, (good - e) / e, resolution, duration_s, runs, time.monotonic() - t0
+    )
 
 
-__all__ = ["DistributedBoundary", "DistributedError", "RunVerdict", "distributed_boundary", "run_config",
-           "safe_steps", "verdict"]
+__all__ = [
+    "DistributedBoundary",
+    "DistributedError",
+    "RunVerdict",
+    "distributed_boundary",
+    "run_config",
+    "safe_steps",
+    "verdict",
+]

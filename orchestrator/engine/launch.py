@@ -10,6 +10,7 @@ parent check on its side), so none outlives the orchestrator even on SIGKILL; an
 Supervision is by exit code: :meth:`PeerGroup.exited` lists the peers that ended and how,
 so a caller can tell "peer 2 died with status 1 at step 812" from "never came".
 """
+
 from __future__ import annotations
 
 import atexit
@@ -19,7 +20,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -32,7 +33,7 @@ class PeerProcess:
     argv: list[str]
     log_path: Path | None
     popen: subprocess.Popen | None = None
-    external: bool = False          # started by hand elsewhere: not ours to spawn or kill
+    external: bool = False  # started by hand elsewhere: not ours to spawn or kill
 
     @property
     def pid(self) -> int | None:
@@ -42,9 +43,16 @@ class PeerProcess:
         return self.popen.poll() if self.popen else None
 
 
-def peer_command(run_id: str, index: int, connect: Sequence[str], listen: Sequence[str] | None = None,
-                 zenoh_cfg: dict[str, Any] | None = None, parent_pid: int | None = None,
-                 python: str | None = None, extra: Sequence[str] = ()) -> list[str]:
+def peer_command(
+    run_id: str,
+    index: int,
+    connect: Sequence[str],
+    listen: Sequence[str] | None = None,
+    zenoh_cfg: dict[str, Any] | None = None,
+    parent_pid: int | None = None,
+    python: str | None = None,
+    extra: Sequence[str] = (),
+) -> list[str]:
     """argv of one peer (``python -m peer ...``; ``peer ...`` by hand is the same)."""
     argv = [python or sys.executable, "-m", "peer", "--run-id", run_id, "--index", str(index)]
     for ep in connect:
@@ -73,16 +81,31 @@ atexit.register(_kill_all_at_exit)
 class PeerGroup:
     """The peers of one run: spawn, watch, stop. Use as a context manager."""
 
-    def __init__(self, run_id: str, n_users: int, connect: Sequence[str], zenoh_cfg: dict | None = None,
-                 log_dir: Path | None = None, external: Sequence[int] = (), host: str = "127.0.0.1",
-                 extra_args: Sequence[str] = (), per_peer: dict[int, Sequence[str]] | None = None):
+    def __init__(
+        self,
+        run_id: str,
+        n_users: int,
+        connect: Sequence[str],
+        zenoh_cfg: dict | None = None,
+        log_dir: Path | None = None,
+        external: Sequence[int] = (),
+        host: str = "127.0.0.1",
+        extra_args: Sequence[str] = (),
+        per_peer: dict[int, Sequence[str]] | None = None,
+    ):
         self.run_id = run_id
         ports = free_ports(n_users, host)
         self.peers: list[PeerProcess] = []
         for i in range(n_users):
-            argv = peer_command(run_id, i, connect, [loopback_endpoint(ports[i])] if host == "127.0.0.1"
-                                else [f"tcp/{host}:{ports[i]}"], zenoh_cfg, os.getpid(),
-                                extra=[*extra_args, *(per_peer or {}).get(i, ())])
+            argv = peer_command(
+                run_id,
+                i,
+                connect,
+                [loopback_endpoint(ports[i])] if host == "127.0.0.1" else [f"tcp/{host}:{ports[i]}"],
+                zenoh_cfg,
+                os.getpid(),
+                extra=[*extra_args, *(per_peer or {}).get(i, ())],
+            )
             log = Path(log_dir) / f"peer-{i}.log" if log_dir else None
             self.peers.append(PeerProcess(i, argv, log, external=i in set(external)))
         self._logs: list[Any] = []
@@ -107,8 +130,15 @@ class PeerGroup:
                 self._logs.append(out)
             else:
                 out = subprocess.DEVNULL
-            p.popen = subprocess.Popen(p.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                       start_new_session=True, env=env, close_fds=True)
+            p.popen = subprocess.Popen(
+                p.argv,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env=env,
+                close_fds=True,
+            )
 
     def exited(self) -> dict[int, int]:
         """{index: exit status} of the launched peers that have ended so far."""
@@ -146,7 +176,7 @@ class PeerGroup:
                     p.popen.wait(2.0)
                 except subprocess.TimeoutExpired:
                     pass
-        for p in self.peers:   # stragglers in the groups (a peer's own children, if any)
+        for p in self.peers:  # stragglers in the groups (a peer's own children, if any)
             if p.popen is not None:
                 _signal_group(p.popen.pid, signal.SIGKILL)
         for f in self._logs:
@@ -182,7 +212,7 @@ _INTERRUPT_PENDING = False
 
 def _interrupt(signum, frame):
     global _INTERRUPT_PENDING
-    if _INTERRUPTS_HELD:            # inside the clean-up: remember it, do not cut it short
+    if _INTERRUPTS_HELD:  # inside the clean-up: remember it, do not cut it short
         _INTERRUPT_PENDING = True
         return
     raise KeyboardInterrupt
@@ -195,7 +225,7 @@ def install_signal_handlers() -> None:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
             signal.signal(sig, _interrupt)
-        except (ValueError, OSError):   # not the main thread
+        except (ValueError, OSError):  # not the main thread
             pass
 
 

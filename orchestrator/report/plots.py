@@ -2,6 +2,7 @@
 
 Works for any :class:`orchestrator.reference.Trace`; matplotlib's Agg backend, no display needed.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -34,10 +35,14 @@ def plot_positions(trace, path: str | Path, title: str = "") -> Path:
     ax.grid(True, alpha=0.3)
     _finite_limits(ax, np.concatenate([trace.x_device, trace.x_copy], axis=1))
     # One entry per user (colour) and one per body (line style), not 2N entries.
-    handles = [Line2D([], [], color="k", lw=1.2, label="device x_HD"),
-               Line2D([], [], color="k", lw=1.0, ls="--", label="SVO copy x_O")]
-    handles += [Line2D([], [], color=colours[i % len(colours)], lw=2, label=f"user {i + 1}")
-                for i in range(min(trace.n_users, 10))]
+    handles = [
+        Line2D([], [], color="k", lw=1.2, label="device x_HD"),
+        Line2D([], [], color="k", lw=1.0, ls="--", label="SVO copy x_O"),
+    ]
+    handles += [
+        Line2D([], [], color=colours[i % len(colours)], lw=2, label=f"user {i + 1}")
+        for i in range(min(trace.n_users, 10))
+    ]
     if trace.n_users > 10:
         handles.append(Line2D([], [], color="none", label=f"… {trace.n_users} users (colours repeat)"))
     ax.legend(handles=handles, fontsize=7, ncol=2 if len(handles) > 6 else 1, loc="best")

@@ -14,6 +14,7 @@ the recorded used steps (the survivors held the dead peer's last state, which th
 reproduces; the dead peer's own rows after its death are filled from the seeded schedule
 and not compared), over the entries that exist. ``stable`` is judged on the survivors.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -25,8 +26,15 @@ from orchestrator.analysis.reference import Trace, scheduled_used_steps, simulat
 from orchestrator.analysis.stability import diverges
 from peer.model.params import n_steps as config_steps
 
-PEER_FIELDS = ("steps", "deadline_misses", "lateness_us_p50", "lateness_us_p99", "lateness_us_max",
-               "messages_sent", "messages_received")
+PEER_FIELDS = (
+    "steps",
+    "deadline_misses",
+    "lateness_us_p50",
+    "lateness_us_p99",
+    "lateness_us_max",
+    "messages_sent",
+    "messages_received",
+)
 
 
 def max_error(a: np.ndarray, b: np.ndarray, recorded: np.ndarray | None = None) -> float | None:
@@ -56,9 +64,18 @@ def run_stable(trace: Trace, clock: str) -> bool:
     return not diverges(trace, against="middle" if clock == "lockstep" else "history")
 
 
-def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[int, int | None],
-          wall_s: float, run_id: str, interrupted: bool = False, error: str | None = None,
-          failed: dict[int, dict] | None = None) -> dict[str, Any]:
+def build(
+    cfg: dict,
+    trace: Trace,
+    steps: int,
+    results: list,
+    exit_codes: dict[int, int | None],
+    wall_s: float,
+    run_id: str,
+    interrupted: bool = False,
+    error: str | None = None,
+    failed: dict[int, dict] | None = None,
+) -> dict[str, Any]:
     n = len(cfg["users"])
     failed = dict(failed or {})
     alive = [i for i in range(n) if i not in failed]
@@ -77,16 +94,23 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
     if steps > 0 and failed:
         used = trace.used_step.copy()
         sched = scheduled_used_steps(cfg, steps)
-        recorded = np.ones(trace.x_copy.shape, bool)    # the dead peers' rows after their last chunk are missing
+        recorded = np.ones(trace.x_copy.shape, bool)  # the dead peers' rows after their last chunk are missing
         for i in failed:
             r = results[i] if i < len(results) else None
             have = 0 if r is None else min(len(r.arrays["x_copy"]), steps + 1)
             used[have:, i, :] = sched[have:, i, :]
             recorded[have:, i] = False
         replay = simulate(cfg, used_step=used, n_steps=steps)
-        sub = Trace(trace.t_s, trace.x_device[:, alive], trace.v_device[:, alive], trace.x_copy[:, alive],
-                    trace.v_copy[:, alive], trace.f_coupling[:, alive], trace.f_coordination[:, alive],
-                    trace.used_step[:, alive][:, :, alive])
+        sub = Trace(
+            trace.t_s,
+            trace.x_device[:, alive],
+            trace.v_device[:, alive],
+            trace.x_copy[:, alive],
+            trace.v_copy[:, alive],
+            trace.f_coupling[:, alive],
+            trace.f_coordination[:, alive],
+            trace.used_step[:, alive][:, :, alive],
+        )
         summary.update(
             stable=bool(alive) and run_stable(sub, summary["clock"]),
             delta_final_m=float(delta(trace.x_copy[-1, alive])) if len(alive) > 1 else None,
@@ -96,8 +120,8 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
             reference_positions_final_m=None,
             reference_max_error_m=None,
             reference_note=f"peers {sorted(failed)} failed: the seeded reference does not model the failure; "
-                           "replay_max_error_m compares with a replay of the recorded used steps "
-                           "(the dead peer's last state held), over the recorded entries",
+            "replay_max_error_m compares with a replay of the recorded used steps "
+            "(the dead peer's last state held), over the recorded entries",
             replay_max_error_m=max_error(trace.x_copy, replay.x_copy, recorded),
             used_step_differences=None,
         )
@@ -115,11 +139,16 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
             reference_positions_final_m=[float(x) for x in ref.x_copy[-1]],
             reference_max_error_m=max_error(trace.x_copy, ref.x_copy),
             replay_max_error_m=max_error(trace.x_copy, replay.x_copy),
-            used_step_differences=late,   # entries where a peer used another state than the seeded shim says
+            used_step_differences=late,  # entries where a peer used another state than the seeded shim says
         )
     else:
-        summary.update(stable=False, delta_final_m=None, positions_final_m=None,
-                       reference_max_error_m=None, replay_max_error_m=None)
+        summary.update(
+            stable=False,
+            delta_final_m=None,
+            positions_final_m=None,
+            reference_max_error_m=None,
+            replay_max_error_m=None,
+        )
     peers, links, rejected = [], [], {}
     for i in range(n):
         r = results[i] if i < len(results) else None
@@ -137,7 +166,7 @@ def build(cfg: dict, trace: Trace, steps: int, results: list, exit_codes: dict[i
         entry["exit"] = exit_codes.get(i)
         entry["failed"] = i in failed
         if i in failed:
-            entry.update(failed[i])        # exit (status; -N: killed by signal N), exit_how, last_step, ...
+            entry.update(failed[i])  # exit (status; -N: killed by signal N), exit_how, last_step, ...
         peers.append(entry)
     summary["peers"] = peers
     summary["links"] = links

@@ -2,6 +2,7 @@
 
 Works for any :class:`orchestrator.reference.Trace` (reference or distributed run).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,7 +20,7 @@ def csv_header(n_users: int) -> list[str]:
 
 def csv_table(trace) -> np.ndarray:
     """(n_steps+1, 1 + 6N) array: t_s [s], then per user x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], F_VC, F_T [N]."""
-    per_user = np.stack([getattr(trace, name) for name in CSV_FIELDS], axis=-1)   # (rows, N, 6)
+    per_user = np.stack([getattr(trace, name) for name in CSV_FIELDS], axis=-1)  # (rows, N, 6)
     return np.column_stack([trace.t_s, per_user.reshape(per_user.shape[0], -1)])
 
 
@@ -31,8 +32,9 @@ def write_traces(out_dir: str | Path, trace) -> list[Path]:
     np.savez_compressed(npz, **trace.arrays())
     csv = out / "trace.csv"
     # repr-exact floats (%.17g) so a CSV round trip is bit-exact.
-    np.savetxt(csv, csv_table(trace), delimiter=",", fmt="%.17g",
-               header=",".join(csv_header(trace.n_users)), comments="")
+    np.savetxt(
+        csv, csv_table(trace), delimiter=",", fmt="%.17g", header=",".join(csv_header(trace.n_users)), comments=""
+    )
     return [npz, csv]
 
 

@@ -4,6 +4,7 @@ Every function here uses only + - * / so that it runs unchanged on Python floats
 site, in the peer's 1 kHz loop) and on numpy arrays of shape (N,) (all sites, in the
 reference simulator), with bit-identical results: IEEE arithmetic is elementwise.
 """
+
 from __future__ import annotations
 
 from typing import Sequence

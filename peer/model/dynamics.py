@@ -5,6 +5,7 @@ Copy   (eqs. 4-6):  F_VC - F_T = m_Oi ẍ_O + b_O ẋ_O
 
 Arguments are floats (one site) or arrays of shape (N,) (all sites); see peer.couplers.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -18,21 +19,22 @@ INTEGRATORS = ("forward_euler", "semi_implicit_euler")
 class SiteState(NamedTuple):
     """State of one site (or of all sites, field-wise arrays of shape (N,))."""
 
-    x_device: float   # x_HD   [m]
-    v_device: float   # ẋ_HD   [m/s]
-    x_copy: float     # x_O    [m]
-    v_copy: float     # ẋ_O    [m/s]
+    x_device: float  # x_HD   [m]
+    v_device: float  # ẋ_HD   [m/s]
+    x_copy: float  # x_O    [m]
+    v_copy: float  # ẋ_O    [m/s]
 
 
 class StepForces(NamedTuple):
     """Forces applied during one update   [N]."""
 
-    coupling: float      # F_VC
+    coupling: float  # F_VC
     coordination: float  # F_T
 
 
-def step(p: SiteParams, s: SiteState, x_reference, v_reference,
-         integrator: str = "forward_euler") -> tuple[SiteState, StepForces]:
+def step(
+    p: SiteParams, s: SiteState, x_reference, v_reference, integrator: str = "forward_euler"
+) -> tuple[SiteState, StepForces]:
     """Advance one site by T = p.timestep.
 
     ``x_reference``, ``v_reference``: mean of the peer copies usable at this update
@@ -43,10 +45,10 @@ def step(p: SiteParams, s: SiteState, x_reference, v_reference,
     from the old state. semi_implicit_euler: velocities first, positions from the new
     velocities (symplectic; offered for comparison).
     """
-    f_vc = virtual_coupler_force(p.coupling_stiffness, p.coupling_damping,
-                                 s.x_device, s.v_device, s.x_copy, s.v_copy)
-    f_t = coordination_force(p.coordination_stiffness, p.coordination_damping,
-                             s.x_copy, s.v_copy, x_reference, v_reference)
+    f_vc = virtual_coupler_force(p.coupling_stiffness, p.coupling_damping, s.x_device, s.v_device, s.x_copy, s.v_copy)
+    f_t = coordination_force(
+        p.coordination_stiffness, p.coordination_damping, s.x_copy, s.v_copy, x_reference, v_reference
+    )
     a_device = (p.force - f_vc - p.device_damping * s.v_device) / p.device_mass
     a_copy = (f_vc - f_t - p.svo_damping * s.v_copy) / p.copy_mass
     v_device = s.v_device + p.timestep * a_device
@@ -60,4 +62,3 @@ def step(p: SiteParams, s: SiteState, x_reference, v_reference,
     else:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
     return SiteState(x_device, v_device, x_copy, v_copy), StepForces(f_vc, f_t)
-

@@ -4,6 +4,7 @@ The config reaches this module as a plain dict (``Config.model_dump()`` in the
 orchestrator, JSON in a peer process), so the peer never imports the orchestrator's
 validation layer. Units are SI throughout: kg, N/m, N·s/m, N, m, s.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
@@ -24,16 +25,16 @@ class SiteParams:
     so the step code has one coupler law for both schemes.
     """
 
-    device_mass: float          # m_HD   [kg]
-    device_damping: float       # b_HD   [N·s/m]
-    copy_mass: float            # m_Oi = m_O / N   [kg]
-    svo_damping: float          # b_Oi = b_O (inherited by every copy)   [N·s/m]
-    coupling_stiffness: float   # K_VC   [N/m]
-    coupling_damping: float     # B_VC   [N·s/m]
+    device_mass: float  # m_HD   [kg]
+    device_damping: float  # b_HD   [N·s/m]
+    copy_mass: float  # m_Oi = m_O / N   [kg]
+    svo_damping: float  # b_Oi = b_O (inherited by every copy)   [N·s/m]
+    coupling_stiffness: float  # K_VC   [N/m]
+    coupling_damping: float  # B_VC   [N·s/m]
     coordination_stiffness: float  # g·K_T  [N/m], g from the scheme
-    coordination_damping: float    # g·B_T  [N·s/m]
-    force: float                # F_h, the user's constant push   [N]
-    timestep: float             # T = 1 / rate_hz   [s]
+    coordination_damping: float  # g·B_T  [N·s/m]
+    force: float  # F_h, the user's constant push   [N]
+    timestep: float  # T = 1 / rate_hz   [s]
 
 
 def coordination_gain(scheme: str, n_users: int) -> float:

@@ -13,6 +13,7 @@ It never jumps (monotonic), and on hosts whose clocks are NTP-synchronised it ag
 across machines to NTP accuracy, so an orchestrator's start time and a sender's
 ``t_send_ns`` mean the same thing in every peer. On one host it is the same for all.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -53,7 +54,7 @@ def tune_for_realtime(rt_priority: int | None = None) -> str:
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(29, 1, 0, 0, 0)   # PR_SET_TIMERSLACK = 29
+            libc.prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK = 29
         except (OSError, AttributeError):
             pass
     return policy
@@ -78,7 +79,7 @@ class RealtimeClock:
             time.sleep((remaining - self.spin_ns) * 1e-9)
         now = now_ns()
         while now < deadline:
-            time.sleep(0)            # releases the GIL for the subscriber thread
+            time.sleep(0)  # releases the GIL for the subscriber thread
             now = now_ns()
         late = now - deadline
         self.lateness_ns[k] = late

@@ -23,6 +23,7 @@ The peer exits by itself when the orchestrator disappears: its liveliness token 
 (when launched locally, ``--parent-pid``) the parent process dies (PR_SET_PDEATHSIG on Linux,
 plus a parent-pid check).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,21 +41,39 @@ import msgpack
 import numpy as np
 import zenoh
 
+from network.shim.inbox import Inbox
+from network.shim.inbox import period_ns as _period_ns
+from network.transport import (
+    control_publisher,
+    free_port,
+    local_publisher,
+    loopback_endpoint,
+    open_session,
+    query_one,
+    state_publisher,
+)
 from network.wire import keys
 from network.wire.codec import encode_state
-from network.shim.inbox import Inbox, period_ns as _period_ns
-from network.transport import (control_publisher, free_port, local_publisher, loopback_endpoint, open_session,
-                               query_one, state_publisher)
-from peer.process.clock import RealtimeClock, now_ns, tune_for_realtime
 from peer.model.couplers import neighbour_mean
 from peer.model.dynamics import SiteState, step
-from peer.model.params import initial_state, n_steps as config_steps, site_params, users_of
+from peer.model.params import initial_state, site_params, users_of
+from peer.model.params import n_steps as config_steps
+from peer.process.clock import RealtimeClock, now_ns, tune_for_realtime
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_ORPHANED = 0, 1, 2, 3
 ORCHESTRATOR = "orchestrator"
-STREAM_FIELDS = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination",
-                 "used_step", "t_ns", "work_ns")
-WAKE = b"\x00wake"         # local poke on svo/wake<i>: unblocks the loop thread's recv() (never a state)
+STREAM_FIELDS = (
+    "x_device",
+    "v_device",
+    "x_copy",
+    "v_copy",
+    "f_coupling",
+    "f_coordination",
+    "used_step",
+    "t_ns",
+    "work_ns",
+)
+WAKE = b"\x00wake"  # local poke on svo/wake<i>: unblocks the loop thread's recv() (never a state)
 # Recorded rows are streamed every ROWS_EVERY steps, ROWS_CHUNK rows per message at most
 # (~1 kB with 3 users). Small and often, because measured here a put of ~9 kB or more from
 # the loop thread stalled every peer's loop for 5-12 ms (20-50 missed deadlines per
@@ -67,7 +86,7 @@ def _set_parent_death_signal(parent_pid: int) -> None:
     """Linux: SIGTERM when the parent dies; then make sure it is still alive (race)."""
     if sys.platform.startswith("linux"):
         try:
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)   # PR_SET_PDEATHSIG = 1
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
         except (OSError, AttributeError):
             pass
     if os.getppid() != parent_pid:
@@ -82,10 +101,11 @@ class Recorder:
         self.index = index
         self.n_steps = n_steps
         self.x_device, self.v_device, self.x_copy, self.v_copy, self.f_coupling, self.f_coordination = (
-            np.zeros(rows) for _ in range(6))
+            np.zeros(rows) for _ in range(6)
+        )
         self.used_step = np.full((rows, n_users), -1, dtype=np.int64)
-        self.t_ns = np.zeros(rows, dtype=np.int64)       # when the row's work started (now_ns)
-        self.work_ns = np.zeros(rows, dtype=np.int64)    # take + step + publish
+        self.t_ns = np.zeros(rows, dtype=np.int64)  # when the row's work started (now_ns)
+        self.work_ns = np.zeros(rows, dtype=np.int64)  # take + step + publish
         self.others = [j for j in range(n_users) if j != index]
         self.x_device[0], self.v_device[0], self.x_copy[0], self.v_copy[0] = init
         self.steps_done = 0
@@ -97,21 +117,28 @@ class Recorder:
 
 
 def pack_arrays(arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    return {name: {"dtype": a.dtype.str, "shape": list(a.shape), "data": np.ascontiguousarray(a).tobytes()}
-            for name, a in arrays.items()}
+    return {
+        name: {"dtype": a.dtype.str, "shape": list(a.shape), "data": np.ascontiguousarray(a).tobytes()}
+        for name, a in arrays.items()
+    }
 
 
 def unpack_arrays(packed: dict[str, Any]) -> dict[str, np.ndarray]:
-    return {name: np.frombuffer(d["data"], dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
-            for name, d in packed.items()}
+    return {
+        name: np.frombuffer(d["data"], dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
+        for name, d in packed.items()
+    }
 
 
 def _percentiles_us(lateness_ns: np.ndarray) -> dict[str, float]:
     if lateness_ns.size == 0:
         return {"lateness_us_p50": 0.0, "lateness_us_p99": 0.0, "lateness_us_max": 0.0}
     p50, p99 = np.percentile(lateness_ns, [50, 99]) / 1000.0
-    return {"lateness_us_p50": float(p50), "lateness_us_p99": float(p99),
-            "lateness_us_max": float(lateness_ns.max() / 1000.0)}
+    return {
+        "lateness_us_p50": float(p50),
+        "lateness_us_p99": float(p99),
+        "lateness_us_max": float(lateness_ns.max() / 1000.0),
+    }
 
 
 class Peer:
@@ -135,12 +162,12 @@ class Peer:
         self.cfg: dict | None = None
         self.inbox = None
         self.lateness_ns = np.zeros(0, dtype=np.int64)
-        self._gone_lock = threading.Lock()        # gone_peers vs the inbox's creation (callback threads)
-        self.gone_peers: set[int] = set()       # peers declared dead (ctl/gone or their token went)
-        self.ctl_rejected = 0                   # control messages that were not valid
-        self._rows_sent = 0                     # rows 0 … _rows_sent-1 streamed on rows/<i>
+        self._gone_lock = threading.Lock()  # gone_peers vs the inbox's creation (callback threads)
+        self.gone_peers: set[int] = set()  # peers declared dead (ctl/gone or their token went)
+        self.ctl_rejected = 0  # control messages that were not valid
+        self._rows_sent = 0  # rows 0 … _rows_sent-1 streamed on rows/<i>
         self.fault = _parse_fault(getattr(args, "fault", None))
-        self._raise_at = self.fault.get("raise_at")   # looked up once, not at every step
+        self._raise_at = self.fault.get("raise_at")  # looked up once, not at every step
 
     # ------------------------------------------------------------ the state FIFO (loop thread)
 
@@ -167,13 +194,21 @@ class Peer:
         if pub is not None:
             try:
                 pub.put(WAKE)
-            except Exception:   # noqa: BLE001 — the session may be closing
+            except Exception:  # noqa: BLE001 — the session may be closing
                 pass
 
     def _make_inbox(self, start_ns: int | None) -> None:
         cfg = self.cfg
-        inbox = Inbox(self.run_id, self.index, self.n_users, cfg["network"], float(cfg["rate_hz"]), self.n_steps,
-                      start_ns=start_ns, initial=(self.init[2], self.init[3]))
+        inbox = Inbox(
+            self.run_id,
+            self.index,
+            self.n_users,
+            cfg["network"],
+            float(cfg["rate_hz"]),
+            self.n_steps,
+            start_ns=start_ns,
+            initial=(self.init[2], self.init[3]),
+        )
         with self._gone_lock:
             for j in self.gone_peers:
                 inbox.mark_gone(j)
@@ -199,7 +234,7 @@ class Peer:
         # garbage on ctl/* can neither crash nor start, stop or confuse a peer.
         what = str(sample.key_expr).rsplit("/", 1)[-1]
         try:
-            body = json.loads(sample.payload.to_bytes())      # the orchestrator always sends an object
+            body = json.loads(sample.payload.to_bytes())  # the orchestrator always sends an object
         except (ValueError, UnicodeDecodeError):
             body = None
         if not isinstance(body, dict):
@@ -237,7 +272,7 @@ class Peer:
                 self.stop_requested = True
                 self.start_event.set()
             elif who.isdigit() and self.phase == "running":
-                self._mark_gone(int(who))      # its session ended mid-run: it is dead
+                self._mark_gone(int(who))  # its session ended mid-run: it is dead
         self.wake.set()
         if self.orchestrator_gone:
             self._poke()
@@ -266,8 +301,10 @@ class Peer:
             if self.stop_requested:
                 break
             time.sleep(0.1)
-        raise RuntimeError(f"cannot reach the orchestrator: no config at {keys.config(self.run_id)} "
-                           f"within {limit:g} s via {self.connect} (is --connect right?)")
+        raise RuntimeError(
+            f"cannot reach the orchestrator: no config at {keys.config(self.run_id)} "
+            f"within {limit:g} s via {self.connect} (is --connect right?)"
+        )
 
     def session_args(self) -> tuple[dict, list[str], list[str]]:
         """(zenoh section, listen, connect) of this peer's session: listen defaults to one
@@ -279,7 +316,7 @@ class Peer:
         if self.args.mode:
             zenoh_cfg["mode"] = self.args.mode
         connect = list(self.args.connect)
-        if self.fault.get("unreachable"):     # fault injection: a wrong orchestrator endpoint
+        if self.fault.get("unreachable"):  # fault injection: a wrong orchestrator endpoint
             connect, zenoh_cfg = [loopback_endpoint(free_port())], {**zenoh_cfg, "connect": []}
         return zenoh_cfg, listen, connect
 
@@ -288,9 +325,12 @@ class Peer:
         try:
             self.session = open_session(zenoh_cfg, listen=listen, connect=self.connect)
         except Exception as exc:
-            raise RuntimeError(f"cannot open the Zenoh session (listen {listen}, connect {self.connect}): "
-                               f"{exc} (is the port taken?)") from None
-        self.alive_sub = self.session.liveliness().declare_subscriber(keys.alive(self.run_id), self._on_alive, history=True)
+            raise RuntimeError(
+                f"cannot open the Zenoh session (listen {listen}, connect {self.connect}): {exc} (is the port taken?)"
+            ) from None
+        self.alive_sub = self.session.liveliness().declare_subscriber(
+            keys.alive(self.run_id), self._on_alive, history=True
+        )
         self.ctl_sub = self.session.declare_subscriber(keys.control(self.run_id), self._on_control)
         self.cfg = cfg = self._fetch_config()
         self.n_users = n = len(users_of(cfg))
@@ -314,7 +354,9 @@ class Peer:
         # remote sessions only, so the subscriber takes any origin: the local wake poke
         # (svo/wake<i>, from ctl/stop|exit|gone and liveliness callbacks) unblocks recv();
         # signals (SIGTERM) interrupt it too.
-        self.state_sub = self.session.declare_subscriber(keys.svo_state(self.run_id), zenoh.handlers.FifoChannel(1 << 16))
+        self.state_sub = self.session.declare_subscriber(
+            keys.svo_state(self.run_id), zenoh.handlers.FifoChannel(1 << 16)
+        )
         self._try_recv, self._recv = self.state_sub.handler.try_recv, self.state_sub.handler.recv
         self.pub = state_publisher(self.session, keys.svo_state(self.run_id, self.index))
         self.wake_pub = local_publisher(self.session, keys.svo_state(self.run_id, f"wake{self.index}"))
@@ -329,10 +371,19 @@ class Peer:
         return sorted(int(p) for p in self.present if p.isdigit() and int(p) != self.index)
 
     def status(self, **extra) -> None:
-        body = {"index": self.index, "phase": self.phase, "pid": os.getpid(), "step": self.rec.steps_done,
-                "n_steps": self.n_steps, "misses": self._clock.misses if self._clock else 0,
-                "sent": self.sent, "received": self.received, "seen": self._peers_seen(),
-                "gone": sorted(self.gone_peers), **extra}
+        body = {
+            "index": self.index,
+            "phase": self.phase,
+            "pid": os.getpid(),
+            "step": self.rec.steps_done,
+            "n_steps": self.n_steps,
+            "misses": self._clock.misses if self._clock else 0,
+            "sent": self.sent,
+            "received": self.received,
+            "seen": self._peers_seen(),
+            "gone": sorted(self.gone_peers),
+            **extra,
+        }
         self.status_pub.put(json.dumps(body).encode())
 
     def stream_rows(self) -> None:
@@ -350,7 +401,7 @@ class Peer:
                 self.rows_pub.put(msgpack.packb({"index": self.index, "from": start, "arrays": pack_arrays(arrays)}))
                 start = stop
             self._rows_sent = end
-        except Exception:   # noqa: BLE001 — streaming must never cost the run
+        except Exception:  # noqa: BLE001 — streaming must never cost the run
             pass
 
     _clock: RealtimeClock | None = None
@@ -392,7 +443,7 @@ class Peer:
         rec.x_device[k], rec.v_device[k], rec.x_copy[k], rec.v_copy[k] = s
         rec.f_coupling[k], rec.f_coordination[k] = f
         row = rec.used_step[k]
-        for j, used in zip(rec.others, steps):
+        for j, used in zip(rec.others, steps, strict=False):
             row[j] = used
         rec.t_ns[k] = t
         rec.steps_done = k
@@ -408,22 +459,22 @@ class Peer:
         self._publish(0, t0)
         start, period = clock.start_ns, clock.period_ns
         for k in range(1, self.n_steps + 1):
-            t = clock.wait(k)                            # never before the deadline
-            self._drain(start + k * period)              # integer ns, as the Inbox's deadlines
+            t = clock.wait(k)  # never before the deadline
+            self._drain(start + k * period)  # integer ns, as the Inbox's deadlines
             self._update(k, t)
             rec.work_ns[k] = now_ns() - t
             if k % status_every == 0:
                 if self.stop_requested or self._orphaned():
                     break
-                lat = clock.lateness_ns[max(1, k - status_every + 1):k + 1]
+                lat = clock.lateness_ns[max(1, k - status_every + 1) : k + 1]
                 self.status(late_us_max=float(lat.max()) / 1000.0)
             elif self.stop_requested:
                 break
             if k % ROWS_EVERY == 0:
                 self.stream_rows()
-        time.sleep(0.1)             # the neighbours' last states are on their way: count them too,
-        self._drain(min(now_ns(), start + (rec.steps_done + 1) * period))   # as arrived by the next tick
-        self.lateness_ns = clock.lateness_ns[1:rec.steps_done + 1]
+        time.sleep(0.1)  # the neighbours' last states are on their way: count them too,
+        self._drain(min(now_ns(), start + (rec.steps_done + 1) * period))  # as arrived by the next tick
+        self.lateness_ns = clock.lateness_ns[1 : rec.steps_done + 1]
 
     def run_lockstep(self) -> None:
         t_status = time.monotonic()
@@ -431,11 +482,11 @@ class Peer:
         rec = self.rec
         recv, missing = self._recv, self.inbox.missing
         for k in range(1, self.n_steps + 1):
-            self._drain(0)                      # everything queued, without blocking
-            while missing(k):                   # a needed state is still on its way: block for it
+            self._drain(0)  # everything queued, without blocking
+            while missing(k):  # a needed state is still on its way: block for it
                 if self.stop_requested or self._orphaned():
                     break
-                self._accept(recv(), 0)         # woken by a state, a WAKE poke, or a signal
+                self._accept(recv(), 0)  # woken by a state, a WAKE poke, or a signal
             if self.stop_requested or self._orphaned():
                 break
             t = now_ns()
@@ -451,28 +502,42 @@ class Peer:
     # ------------------------------------------------------------ results
 
     def pack_result(self, wall_s: float) -> bytes:
-        stats = {"index": self.index, "pid": os.getpid(), "clock": self.clock_kind,
-                 "steps": self.rec.steps_done, "n_steps": self.n_steps,
-                 "deadline_misses": self._clock.misses if self._clock else 0,
-                 **_percentiles_us(self.lateness_ns),
-                 "messages_sent": self.sent, "messages_received": self.received,
-                 "sched": getattr(self, "sched_policy", "other"),
-                 "wall_s": wall_s, "interrupted": self.rec.steps_done < self.n_steps,
-                 "orphaned": self.orchestrator_gone, "error": self.error,
-                 "gone": sorted(self.gone_peers), "ctl_rejected": self.ctl_rejected}
+        stats = {
+            "index": self.index,
+            "pid": os.getpid(),
+            "clock": self.clock_kind,
+            "steps": self.rec.steps_done,
+            "n_steps": self.n_steps,
+            "deadline_misses": self._clock.misses if self._clock else 0,
+            **_percentiles_us(self.lateness_ns),
+            "messages_sent": self.sent,
+            "messages_received": self.received,
+            "sched": getattr(self, "sched_policy", "other"),
+            "wall_s": wall_s,
+            "interrupted": self.rec.steps_done < self.n_steps,
+            "orphaned": self.orchestrator_gone,
+            "error": self.error,
+            "gone": sorted(self.gone_peers),
+            "ctl_rejected": self.ctl_rejected,
+        }
         try:
             links = self.inbox.link_stats()
-        except Exception as exc:   # the stats must never cost the trace
+        except Exception as exc:  # the stats must never cost the trace
             links = [{"error": repr(exc)}]
         try:
             rejected = self.inbox.rejected()
         except Exception:
             rejected = {}
         arrays = self.rec.arrays()
-        arrays["lateness_ns"] = np.concatenate([[0], self.lateness_ns]).astype(np.int64) if self.lateness_ns.size else \
-            np.zeros(arrays["x_copy"].shape[0], dtype=np.int64)
-        return msgpack.packb({"stats": stats, "links": links, "rejected": rejected, "arrays": pack_arrays(arrays)},
-                             default=_msgpack_default)
+        arrays["lateness_ns"] = (
+            np.concatenate([[0], self.lateness_ns]).astype(np.int64)
+            if self.lateness_ns.size
+            else np.zeros(arrays["x_copy"].shape[0], dtype=np.int64)
+        )
+        return msgpack.packb(
+            {"stats": stats, "links": links, "rejected": rejected, "arrays": pack_arrays(arrays)},
+            default=_msgpack_default,
+        )
 
     def run(self) -> int:
         self.setup()
@@ -483,7 +548,7 @@ class Peer:
         self.phase = "running"
         self.status()
         print(f"peer {self.index}: running ({self.clock_kind}, {self.n_steps} steps)", flush=True)
-        self.stream_rows()          # row 0 (the initial state): even a peer killed at once has a trace
+        self.stream_rows()  # row 0 (the initial state): even a peer killed at once has a trace
         gc.collect()
         gc.disable()
         t_wall = time.monotonic()
@@ -492,7 +557,7 @@ class Peer:
                 self.run_lockstep()
             else:
                 self.run_realtime()
-        except BaseException as exc:     # an error in the loop, or SIGTERM: say so, keep the rows
+        except BaseException as exc:  # an error in the loop, or SIGTERM: say so, keep the rows
             self.phase = "failed"
             self.error = f"{type(exc).__name__}: {exc}"
             self.stream_rows()
@@ -539,19 +604,38 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="peer", description="One user site of a haptic-coop run (see README).")
     p.add_argument("--run-id", required=True, help="the run's id, as printed by `orchestrator run`")
     p.add_argument("--index", required=True, type=int, help="this site's user index, 0-based")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447 (the orchestrator's); repeatable")
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="Zenoh endpoint to listen on (default: tcp/127.0.0.1:<free port>); repeatable")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447 (the orchestrator's); repeatable",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (default: tcp/127.0.0.1:<free port>); repeatable",
+    )
     p.add_argument("--mode", choices=["peer", "client"], help="Zenoh mode (default: the --zenoh section's, else peer)")
-    p.add_argument("--zenoh", metavar="JSON", help="the config's zenoh section as JSON (mode, connect, multicast_scouting, options)")
-    p.add_argument("--config", help="read the resolved config (JSON, e.g. a run's summary.json) instead of "
-                                    "asking the orchestrator")
+    p.add_argument(
+        "--zenoh",
+        metavar="JSON",
+        help="the config's zenoh section as JSON (mode, connect, multicast_scouting, options)",
+    )
+    p.add_argument(
+        "--config", help="read the resolved config (JSON, e.g. a run's summary.json) instead of asking the orchestrator"
+    )
     p.add_argument("--parent-pid", type=int, help="exit when this process (the launcher) dies")
     p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for config and start")
-    p.add_argument("--config-timeout", type=float, default=None,
-                   help="seconds to wait for the orchestrator's config (default: --join-timeout)")
-    p.add_argument("--fault", help=argparse.SUPPRESS)    # tests: raise_at:K, unreachable
+    p.add_argument(
+        "--config-timeout",
+        type=float,
+        default=None,
+        help="seconds to wait for the orchestrator's config (default: --join-timeout)",
+    )
+    p.add_argument("--fault", help=argparse.SUPPRESS)  # tests: raise_at:K, unreachable
     p.add_argument("--linger", type=float, default=120.0, help="seconds to serve the trace after the run")
     return p
 
