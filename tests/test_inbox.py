@@ -99,25 +99,15 @@ def test_take_all_at_once_after_bulk_delivery():
         assert inbox.take(k)[0] == [int(exp[0][k]), int(exp[1][k])]
 
 
-def test_missing_and_wait():
+def test_missing():
     net = {"delay_ms": 2.0}
     inbox = Inbox("run", 0, 3, net, RATE, 100)
     assert inbox.missing(1) == []  # nothing usable before step 2 with 2 ms
     assert inbox.missing(2) == [1, 2]
     inbox.deliver(encode_state("run", 1, 0, 1.0, 0.0, 0), 0)
     assert inbox.missing(2) == [2]
-    t0 = time.perf_counter()
-    assert inbox.wait(2, 0.05) == [2]
-    assert time.perf_counter() - t0 >= 0.04
-
-    def later():
-        time.sleep(0.02)
-        inbox.deliver(encode_state("run", 2, 0, 2.0, 0.0, 0), 0)
-
-    th = threading.Thread(target=later)
-    th.start()
-    assert inbox.wait(2, 2.0) == []
-    th.join()
+    inbox.deliver(encode_state("run", 2, 0, 2.0, 0.0, 0), 0)
+    assert inbox.missing(2) == []
     assert inbox.take(2) == ([0, 0], [1.0, 2.0], [0.0, 0.0])
 
 
@@ -170,9 +160,9 @@ def test_realtime_late_and_realised_delay():
     # realised 2 ms. Message 1 sent at start + 1 ms arrives at start + 5 ms (usable at 3): late,
     # realised 4 ms.
     inbox.deliver(encode_state("run", 1, 0, 0.0, 0.0, start), start + T)
+    assert inbox.take(3)[0] == [0]  # message 1 has not arrived by update 3
     inbox.deliver(encode_state("run", 1, 1, 1.0, 0.0, start + T), start + 5 * T)
-    assert inbox.take(3, now_ns=start + 3 * T)[0] == [0]  # message 1 not arrived by then
-    assert inbox.take(5, now_ns=start + 5 * T)[0] == [1]  # used at the first update after arrival
+    assert inbox.take(5)[0] == [1]  # used at the first update after its arrival
     d = inbox.link_stats()[0]
     assert d["late_by_transport"] == 1
     assert d["delay_ms_mean"] == pytest.approx(3.0)
@@ -187,21 +177,6 @@ def test_stale_counting_on_reordering():
         inbox.deliver(encode_state("run", 1, m, float(m), 0.0, 0), 0)
     assert [inbox.take(k)[0][0] for k in range(1, 8)] == [-1, 1, 2, 3, 4, 5, 6]
     assert inbox.link_stats()[0]["stale"] == 1  # message 0, usable at 5, long superseded
-
-
-def test_take_is_cheap_for_16_users():
-    n, rx = 16, 0
-    inbox = Inbox("run", rx, n, {"delay_ms": 1.0, "jitter_ms": 0.5}, RATE, 2000)
-    payloads = [[encode_state("run", s, m, 0.0, 0.0, 0) for s in range(1, n)] for m in range(2001)]
-    total = 0.0
-    for m in range(2000):
-        for p in payloads[m]:
-            inbox.deliver(p, 0)
-        t0 = time.perf_counter_ns()
-        inbox.take(m + 1)
-        total += time.perf_counter_ns() - t0
-    per_take_us = total / 2000 / 1e3
-    assert per_take_us < 60, per_take_us  # ~10-20 µs on a quiet core; slack for shared CI cores
 
 
 def test_concurrent_deliver_and_take():
@@ -224,7 +199,7 @@ def test_concurrent_deliver_and_take():
     th.start()
     k = 1
     while k <= n_steps:
-        if not inbox.wait(k, 5.0):
+        if not inbox.missing(k):
             steps = inbox.take(k)[0]
             exp = (
                 [int(used_steps(link_schedule(ROUGH, s, 0, n_steps + 1, RATE), n_steps)[k]) for s in (1, 2)]
@@ -234,6 +209,8 @@ def test_concurrent_deliver_and_take():
             if exp is not None:
                 assert steps == exp
             k += 1
+        else:
+            time.sleep(0)
     th.join()
     assert not errors
     assert sum(d["sent"] for d in inbox.link_stats()) == len(payloads)

@@ -10,8 +10,7 @@ message with usable_step <= k.
 Clocks:
 
 * lockstep (``start_ns=None``): steps are virtual; the peer delivers until
-  :meth:`missing` is empty (:meth:`wait` blocks for a deliverer on another thread), then
-  :meth:`take`. Given every message, ``take(k)`` returns
+  :meth:`missing` is empty, then :meth:`take`. Given every message, ``take(k)`` returns
   exactly ``used_steps(link_schedule(...))[k]`` for every neighbour. Realised delay is
   the drawn one and nothing is late.
 * realtime: update k runs at ``start_ns + k·T`` (integer ns, T = round(1e9 / rate_hz)).
@@ -100,7 +99,8 @@ class Inbox:
     network_cfg:  the resolved ``network`` section (defaults, links, schedule, seed)
     rate_hz:      1/T
     n_steps:      updates in the run; messages carry steps 0 … n_steps
-    start_ns:     time.time_ns() of step 0 in realtime; None for lockstep
+    start_ns:     step 0 on the peer clock (peer.process.clock.now_ns: monotonic, on the Unix epoch)
+                  in realtime; None for lockstep
     initial:      (x_O0, v_O0) [m, m/s] used for a neighbour not heard from yet (step -1)
     """
 
@@ -136,7 +136,7 @@ class Inbox:
     # ------------------------------------------------------------ subscriber thread
 
     def deliver(self, payload: bytes, arrival_ns: int) -> None:
-        """Accept one payload from the transport, received at ``arrival_ns`` (time.time_ns())."""
+        """Accept one payload from the transport, received at ``arrival_ns`` (the peer clock, as ``start_ns``)."""
         try:
             msg = decode_state(payload)
         except CodecError as exc:
@@ -193,12 +193,11 @@ class Inbox:
 
     # ------------------------------------------------------------ control loop
 
-    def take(self, k: int, now_ns: int | None = None) -> tuple[list[int], list[float], list[float]]:
+    def take(self, k: int) -> tuple[list[int], list[float], list[float]]:
         """Neighbour states for update k, ascending sender order: (steps, x, v).
 
         Per neighbour, the newest arrived message with usable_step <= k (kept from earlier
-        updates if nothing newer), or (-1, x0, v0) if none yet. ``now_ns``, if given, also
-        holds back messages whose arrival_ns is later (for replaying recorded arrivals).
+        updates if nothing newer), or (-1, x0, v0) if none yet.
         """
         steps: list[int] = []
         xs: list[float] = []
@@ -208,12 +207,8 @@ class Inbox:
                 heap = link.pending
                 if heap and heap[0][0] <= k:
                     newest, fresh = link.newest, False
-                    early = None
                     while heap and heap[0][0] <= k:
                         item = heapq.heappop(heap)
-                        if now_ns is not None and item[4] > now_ns:
-                            (early := early or []).append(item)
-                            continue
                         if item[1] > newest:
                             if fresh:
                                 link.stale += 1  # superseded within this update, never used
@@ -221,9 +216,6 @@ class Inbox:
                         else:
                             link.stale += 1  # older than what is already in use
                     link.newest = newest
-                    if early:
-                        for item in early:
-                            heapq.heappush(heap, item)
                 steps.append(link.newest)
                 xs.append(link.x)
                 vs.append(link.v)
@@ -241,12 +233,6 @@ class Inbox:
     def missing(self, k: int) -> list[int]:
         """Lockstep: senders whose newest non-lost message with usable_step <= k has not arrived."""
         with self._cond:
-            return self._missing(k)
-
-    def wait(self, k: int, timeout_s: float) -> list[int]:
-        """Block until :meth:`missing` (k) is empty or ``timeout_s`` passed; return what is still missing."""
-        with self._cond:
-            self._cond.wait_for(lambda: not self._missing(k), timeout=max(0.0, timeout_s))
             return self._missing(k)
 
     def mark_gone(self, sender: int) -> bool:

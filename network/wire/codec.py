@@ -8,7 +8,7 @@ sender    int >= 0, the sending peer's index
 step      int >= 0, k: the message carries the state *after* update k (k = 0: initial state)
 x_copy    float, x_O of the sender's SVO copy [m]
 v_copy    float, ẋ_O [m/s]
-send_ns   int >= 0, time.time_ns() at the sender when encoded [ns]
+send_ns   int >= 0, the sender's clock when encoded (peer.process.clock.now_ns: monotonic on the Unix epoch) [ns]
 
 About 40 bytes. Decoding is strict, because the receiver must never use a bad message:
 exactly seven fields; ints must be msgpack ints (a bool is not an int, a float is not an
@@ -46,7 +46,7 @@ class StateMessage(NamedTuple):
     step: int
     x_copy: float  # [m]
     v_copy: float  # [m/s]
-    send_ns: int  # time.time_ns() at the sender
+    send_ns: int  # the sender's clock (peer.process.clock.now_ns) [ns]
 
 
 def encode_state(run_id: str, sender: int, step: int, x_copy: float, v_copy: float, send_ns: int) -> bytes:

@@ -26,7 +26,7 @@ def _path(loc: tuple) -> str:
         ):
             continue  # pydantic's union-branch tags are not key paths
         else:
-            text = str(part) if str(part).isprintable() else repr(str(part))   # a key may hold a newline
+            text = str(part) if str(part).isprintable() else repr(str(part))  # a key may hold a newline
             out += ("." if out else "") + text
     return out or "(top level)"
 
