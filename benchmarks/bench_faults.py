@@ -24,8 +24,9 @@ import psutil
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from orchestrator.cli.run import EXIT_PEER_FAILED, execute  # noqa: E402
 from orchestrator.config import load, resolved  # noqa: E402
+from orchestrator.engine.run import execute  # noqa: E402
+from orchestrator.exit_status import ExitStatus  # noqa: E402
 from peer.model.params import n_steps as config_steps  # noqa: E402
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
@@ -72,12 +73,12 @@ def one(k: int, clock: str, duration: float, rnd: random.Random) -> dict:
     res = execute(cfg, on_started=killer)
     wall = time.monotonic() - t
     s = res.summary
-    pids = [int(p) for p in s.get("pids", {}).values()]
+    pids = [p["pid"] for p in s.get("peers", []) if p.get("pid")]
     left = _left(pids, s["run_id"])
     dead = s["peers"][victim] if s.get("peers") else {}
     survivors = [p for p in s.get("peers", []) if p["index"] != victim]
     completed = (
-        s.get("exit_status") == EXIT_PEER_FAILED
+        s.get("exit_status") == ExitStatus.PEER_FAILED
         and s.get("failed_peers") == [victim]
         and dead.get("exit") == -signal.SIGKILL
         and dead.get("last_step") is not None

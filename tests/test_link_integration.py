@@ -8,7 +8,7 @@ import math
 import pytest
 from _runhelp import assert_no_peer_left, config
 
-from orchestrator.cli.run import execute
+from orchestrator.engine.run import execute
 
 pytestmark = pytest.mark.processes
 

@@ -25,7 +25,8 @@ import psutil
 import pytest
 from _runhelp import CONFIGS, assert_no_peer_left, config
 
-from orchestrator.cli.run import EXIT_INTERRUPTED, EXIT_PEER_FAILED, execute
+from orchestrator.engine.run import execute
+from orchestrator.exit_status import ExitStatus
 
 pytestmark = pytest.mark.processes
 
@@ -113,7 +114,7 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     t_kill = time.time_ns()
     os.kill(procs[victim].pid, signal.SIGKILL)
     _, err = orch.communicate(timeout=90)
-    assert orch.returncode == EXIT_PEER_FAILED == 3, err.decode()[-2000:]
+    assert orch.returncode == ExitStatus.PEER_FAILED == 3, err.decode()[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["failed_peers"] == [victim]
     assert s["exit_status"] == 3 and not s["interrupted"]
@@ -137,7 +138,7 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     assert np.isnan(x[dead["steps_collected"] + 1 :, victim]).all()
     assert np.isfinite(np.delete(x, victim, axis=1)).all()
     # nothing left: the recorded pids and every process of the peers' groups
-    assert _gone(pids + [int(v) for v in s["pids"].values()]) == []
+    assert _gone(pids + [p["pid"] for p in s["peers"] if p["pid"]]) == []
     assert_no_peer_left(s)
 
 
@@ -189,7 +190,7 @@ def test_peer_never_starts(tmp_path, fault, expect):
     assert s["error"] and "peer 1" in s["error"] and expect in s["error"], s["error"]
     assert took < 10.0, took
     assert s["exit_status"] == 1
-    assert _gone([int(v) for v in s["pids"].values()]) == []
+    assert _gone([p["pid"] for p in s["peers"] if p["pid"]]) == []
 
 
 def test_orchestrator_port_taken_is_one_clear_line(tmp_path):
@@ -234,7 +235,7 @@ def test_signal_to_orchestrator_stops_every_peer_within_2s(tmp_path, sig):
     took = time.monotonic() - t
     assert left == [], f"peers {left} still running {took:.2f} s after the signal"
     _, err = orch.communicate(timeout=30)
-    assert orch.returncode == EXIT_INTERRUPTED, err.decode()[-2000:]
+    assert orch.returncode == ExitStatus.INTERRUPTED, err.decode()[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] is True and s["exit_status"] == 130
     assert 0 < s["steps"] < 30000

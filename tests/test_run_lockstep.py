@@ -13,7 +13,7 @@ import pytest
 from _runhelp import CONFIGS, assert_no_peer_left, config
 
 from orchestrator.analysis.reference import simulate
-from orchestrator.cli.run import execute
+from orchestrator.engine.run import execute
 
 pytestmark = pytest.mark.processes
 

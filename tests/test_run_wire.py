@@ -20,7 +20,7 @@ from network.transport import open_session, session_config
 from network.wire import keys
 from network.wire.codec import encode_state
 from orchestrator.analysis.reference import simulate
-from orchestrator.cli.run import execute, orchestrator_listen
+from orchestrator.engine.run import execute, orchestrator_listen
 
 pytestmark = pytest.mark.processes
 
@@ -153,7 +153,7 @@ def test_two_runs_at_once_see_nothing_of_each_other(tmp_path):
         summaries.append(json.loads(out))
     a, b = summaries
     assert a["run_id"] != b["run_id"]
-    pa, pb = (set(s["pids"].values()) for s in (a, b))
+    pa, pb = ({p["pid"] for p in s["peers"] if p["pid"]} for s in (a, b))
     assert not pa & pb
     for k, ((name, sets), s) in enumerate(zip(runs, summaries, strict=False)):
         cfg = config(name, "clock=lockstep", "duration_s=1.5", *sets)
@@ -168,9 +168,9 @@ def _listen_endpoints(conf) -> list[str]:
 
 
 def test_default_session_configs_listen_on_loopback_only():
-    from peer.process.main import Peer, build_parser
+    from peer.process.main import PeerProcess, build_parser
 
-    peer = Peer(build_parser().parse_args(["--run-id", "r1", "--index", "0", "--connect", "tcp/127.0.0.1:7447"]))
+    peer = PeerProcess(build_parser().parse_args(["--run-id", "r1", "--index", "0", "--connect", "tcp/127.0.0.1:7447"]))
     zc, listen, connect = peer.session_args()
     conf = session_config(zc, listen=listen, connect=connect)
     assert _listen_endpoints(conf) and all(e.startswith("tcp/127.0.0.1:") for e in _listen_endpoints(conf))

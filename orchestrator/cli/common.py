@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from orchestrator.config import ConfigError, load, resolved
+from orchestrator.report.jsonable import jsonable
 
 
 def load_config(args, **extra_overrides: Any) -> dict:
@@ -18,17 +19,6 @@ def load_config(args, **extra_overrides: Any) -> dict:
 def print_json(data: Any) -> None:
     json.dump(data, sys.stdout, indent=2, default=jsonable)
     sys.stdout.write("\n")
-
-
-def jsonable(obj: Any):
-    """json.dump ``default=``: numpy scalars and arrays as plain numbers and lists."""
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
 
 
 __all__ = ["ConfigError", "load_config", "print_json"]

@@ -11,14 +11,12 @@ import importlib
 import sys
 
 from orchestrator.config import ConfigError
-
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+from orchestrator.exit_status import ExitStatus
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, not the usage block
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+        self.exit(ExitStatus.USAGE, f"{self.prog}: error: {message}\n")
 
 
 def _common(p: argparse.ArgumentParser, config: bool = True) -> None:
@@ -92,10 +90,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.command(args) or 0)
     except ConfigError as exc:
         print(f"orchestrator {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return ExitStatus.USAGE
     except KeyboardInterrupt:
         print(f"orchestrator {args.command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return ExitStatus.INTERRUPTED
 
 
 if __name__ == "__main__":

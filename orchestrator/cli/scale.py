@@ -178,7 +178,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     import numpy as np
     import psutil
 
-    from orchestrator.cli.run import execute
+    from orchestrator.engine.run import execute
 
     c = realtime_config(cfg, n, scheme, duration_s)
     load_before = os.getloadavg()[0]

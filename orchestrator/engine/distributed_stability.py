@@ -2,7 +2,7 @@
 
 ``orchestrator stability CONFIG --vary svo.mass_kg|coordination.stiffness --method distributed``.
 
-Every verdict is one real run (orchestrator.cli.run.execute: N peer processes over
+Every verdict is one real run (orchestrator.engine.run.execute: N peer processes over
 Zenoh, lockstep clock) of the :func:`orchestrator.stability.excited` config (distinct,
 asymmetric device starts of ~1e-4 m, so no mode hides behind the users' symmetry), and
 the verdict is :func:`orchestrator.stability.diverges` applied to the run's collected
@@ -67,7 +67,7 @@ Runner = Callable[[dict], Any]  # resolved config -> RunResult (summary dict, tr
 
 
 def _default_runner(cfg: dict):
-    from orchestrator.cli.run import execute
+    from orchestrator.engine.run import execute
 
     return execute(cfg, join_timeout_s=60.0)
 

@@ -188,6 +188,10 @@ class PeerGroup:
         if self in _LIVE_GROUPS:
             _LIVE_GROUPS.remove(self)
 
+    def pids(self) -> dict[int, int | None]:
+        """{index: process id} of the peers launched here (None: external, or not started)."""
+        return {p.index: p.pid for p in self.peers}
+
     def exit_codes(self) -> dict[int, int | None]:
         return {p.index: p.returncode() for p in self.peers}
 

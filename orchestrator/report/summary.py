@@ -66,7 +66,7 @@ def run_stable(trace: Trace, clock: str) -> bool:
 
 def build(
     cfg: dict,
-    trace: Trace,
+    trace: Trace | None,
     steps: int,
     results: list,
     exit_codes: dict[int, int | None],
@@ -75,7 +75,10 @@ def build(
     interrupted: bool = False,
     error: str | None = None,
     failed: dict[int, dict] | None = None,
+    pids: dict[int, int | None] | None = None,
 ) -> dict[str, Any]:
+    """summary.json's content. ``trace`` None: the run never started (no peer result);
+    ``pids``: the launched processes' ids (a peer that returned no result still has one)."""
     n = len(cfg["users"])
     failed = dict(failed or {})
     alive = [i for i in range(n) if i not in failed]
@@ -91,7 +94,10 @@ def build(
         "error": error,
         "failed_peers": sorted(failed),
     }
+    if trace is None:
+        steps = 0
     if steps > 0 and failed:
+        assert trace is not None
         used = trace.used_step.copy()
         sched = scheduled_used_steps(cfg, steps)
         recorded = np.ones(trace.x_copy.shape, bool)  # the dead peers' rows after their last chunk are missing
@@ -126,6 +132,7 @@ def build(
             used_step_differences=None,
         )
     elif steps > 0:
+        assert trace is not None
         ref = simulate(cfg, n_steps=steps)
         late = int(np.sum(trace.used_step != ref.used_step))
         # The simulator is deterministic: a replay of the seeded used steps is the reference itself.
@@ -154,7 +161,7 @@ def build(
         r = results[i] if i < len(results) else None
         entry: dict[str, Any] = {"index": i}
         if r is not None:
-            entry["pid"] = r.stats.get("pid")
+            entry["pid"] = r.stats.get("pid") or (pids or {}).get(i)
             entry.update({k: r.stats.get(k) for k in PEER_FIELDS})
             entry["wall_s"] = r.stats.get("wall_s")
             for link in r.links:
@@ -162,7 +169,7 @@ def build(
             if r.rejected:
                 rejected[str(i)] = r.rejected
         else:
-            entry.update({"pid": None, **{k: None for k in PEER_FIELDS}})
+            entry.update({"pid": (pids or {}).get(i), **{k: None for k in PEER_FIELDS}})
         entry["exit"] = exit_codes.get(i)
         entry["failed"] = i in failed
         if i in failed:

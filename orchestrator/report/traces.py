@@ -9,8 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from network.wire.control import SITE_COLUMNS
+
 # Per-user columns of trace.csv, in this order for every user i.
-CSV_FIELDS = ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination")
+CSV_FIELDS = SITE_COLUMNS
 
 
 def csv_header(n_users: int) -> list[str]:

@@ -8,10 +8,7 @@ A tick that starts more than one period late is a deadline miss.
 
 Lockstep has no clock: virtual time advances as soon as the inbox has every usable message.
 
-Time base (``now_ns``): the monotonic clock shifted once, at import, onto the Unix epoch.
-It never jumps (monotonic), and on hosts whose clocks are NTP-synchronised it agrees
-across machines to NTP accuracy, so an orchestrator's start time and a sender's
-``t_send_ns`` mean the same thing in every peer. On one host it is the same for all.
+Time base (``now_ns``): network.wire.timebase, shared with the orchestrator.
 """
 
 from __future__ import annotations
@@ -23,13 +20,7 @@ import time
 
 import numpy as np
 
-_OFFSET_NS = time.time_ns() - time.monotonic_ns()
-_monotonic_ns = time.monotonic_ns
-
-
-def now_ns() -> int:
-    """Monotonic time on the Unix epoch [ns] (see the module docstring)."""
-    return _monotonic_ns() + _OFFSET_NS
+from network.wire.timebase import now_ns
 
 
 def tune_for_realtime(rt_priority: int | None = None) -> str:

@@ -1,0 +1,332 @@
+"""The control protocol between the orchestrator and its peers: one home for both sides.
+
+Key expressions are in :mod:`network.wire.keys`; what travels on them is built and parsed
+here, so a field name, a phase or an array layout is written once. Every parser is strict:
+anything but the exact shape raises :class:`ProtocolError` (and only that) with a short
+``reason`` for counters, so garbage on a key can neither crash nor steer a process.
+
+Messages (JSON unless said otherwise):
+
+=================  ==========================  ===============================================
+key                direction                   body
+=================  ==========================  ===============================================
+``config``         orchestrator → peer (query)  the resolved config
+``ctl/start``      orchestrator → peers         ``{"start_ns": t}``: step 0 at t (peer clock, ns)
+``ctl/stop``       orchestrator → peers         ``{}``: end the loop now, keep the trace
+``ctl/exit``       orchestrator → peers         ``{}``: end the process
+``ctl/gone``       orchestrator → peers         ``{"peer": j, "last_step": s}``: peer j died
+``status/<i>``     peer → orchestrator          :func:`status_message`, ~10 Hz
+``rows/<i>``       peer → orchestrator          msgpack :func:`rows_message`: recorded rows
+``trace/<i>``      peer → orchestrator (query)  msgpack :func:`trace_message`: the whole result
+=================  ==========================  ===============================================
+"""
+
+from __future__ import annotations
+
+import json
+from enum import IntEnum
+from typing import Any, Mapping, NamedTuple
+
+import msgpack
+import numpy as np
+
+# A peer's phases, in the order it goes through them ("failed": its loop raised).
+PHASES = ("joining", "ready", "running", "done", "stopped", "failed")
+# The liveliness token name of the orchestrator (peers' are their indices).
+ORCHESTRATOR = "orchestrator"
+# A peer's local poke on svo/wake<i>: unblocks its loop thread's blocking recv(); never a state.
+WAKE = b"\x00wake"
+# The per-step columns a peer records and streams, in this order: (name, dtype, unit).
+STREAM_COLUMNS = (
+    ("x_device", "f8", "m"),  # x_HD
+    ("v_device", "f8", "m/s"),  # ẋ_HD
+    ("x_copy", "f8", "m"),  # x_O
+    ("v_copy", "f8", "m/s"),  # ẋ_O
+    ("f_coupling", "f8", "N"),  # F_VC
+    ("f_coordination", "f8", "N"),  # F_T
+    ("used_step", "i8", "step"),  # (rows, N): step of each site's state used; -1 none yet / own column
+    ("t_ns", "i8", "ns"),  # when the row's work started (peer clock)
+    ("work_ns", "i8", "ns"),  # take + step + publish
+)
+STREAM_FIELDS = tuple(name for name, _, _ in STREAM_COLUMNS)
+UNITS = {name: unit for name, _, unit in STREAM_COLUMNS}
+# The physical columns, one per user in a run's Trace, trace.npz and trace.csv.
+SITE_COLUMNS = STREAM_FIELDS[:6]
+# A start time further than this from the receiver's clock is not believed [ns].
+START_SKEW_LIMIT_NS = 60_000_000_000
+
+
+class PeerExit(IntEnum):
+    """Exit statuses of a peer process (the orchestrator reads them; its own are orchestrator.status)."""
+
+    OK = 0  # the loop ran (to the end, or until told to stop) and the trace was served
+    ERROR = 1  # an error: session, config, the loop
+    USAGE = 2  # bad command line
+    ORPHANED = 10  # the orchestrator went away (its token, or the launching process died)
+
+
+class ProtocolError(ValueError):
+    """A message that does not have the protocol's exact shape; ``reason`` is a short tag for counters."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def _json(payload: bytes) -> dict:
+    try:
+        body = json.loads(payload)
+    except (ValueError, UnicodeDecodeError):
+        raise ProtocolError("undecodable") from None
+    if not isinstance(body, dict):
+        raise ProtocolError("not_an_object", type(body).__name__)
+    return body
+
+
+def _encode(body: Mapping[str, Any]) -> bytes:
+    return json.dumps(body, separators=(",", ":")).encode()
+
+
+def _int(body: Mapping[str, Any], key: str, lo: int = 0, hi: int = 2**63 - 1) -> int:
+    value = body.get(key)
+    if type(value) is not int or not lo <= value <= hi:  # a bool is not an int here
+        raise ProtocolError("bad_field", f"{key}={value!r}"[:80])
+    return value
+
+
+def key_leaf(key_expr: Any) -> str:
+    """The last chunk of a key expression: a peer index, a control verb, a token name."""
+    return str(key_expr).rsplit("/", 1)[-1]
+
+
+# ---------------------------------------------------------------- arrays
+
+
+def pack_arrays(arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """numpy arrays as msgpack-able {name: {dtype, shape, data}} (bytes, exact)."""
+    return {
+        name: {"dtype": a.dtype.str, "shape": list(a.shape), "data": np.ascontiguousarray(a).tobytes()}
+        for name, a in arrays.items()
+    }
+
+
+def unpack_arrays(packed: Any) -> dict[str, np.ndarray]:
+    """Inverse of :func:`pack_arrays`; ProtocolError for anything that is not exactly that."""
+    if not isinstance(packed, dict):
+        raise ProtocolError("bad_arrays", type(packed).__name__)
+    out = {}
+    for name, d in packed.items():
+        try:
+            dtype = np.dtype(d["dtype"])
+            shape = [int(s) for s in d["shape"]]
+            if dtype.kind not in "fiub" or len(d) != 3:
+                raise ValueError("dtype")
+            out[str(name)] = np.frombuffer(d["data"], dtype=dtype).reshape(shape).copy()
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ProtocolError("bad_arrays", f"{name}: {type(exc).__name__}") from None
+    return out
+
+
+# ---------------------------------------------------------------- orchestrator → peers
+
+
+def start_message(start_ns: int) -> bytes:
+    return _encode({"start_ns": int(start_ns)})
+
+
+def parse_start(payload: bytes, now_ns: int) -> int:
+    """The common start time [ns]; rejected if more than a minute from ``now_ns``."""
+    t = _int(_json(payload), "start_ns")
+    if abs(t - now_ns) > START_SKEW_LIMIT_NS:
+        raise ProtocolError("start_skew", f"{(t - now_ns) / 1e9:+.3g} s")
+    return t
+
+
+def stop_message() -> bytes:
+    return b"{}"
+
+
+def exit_message() -> bytes:
+    return b"{}"
+
+
+def parse_empty(payload: bytes) -> None:
+    """ctl/stop and ctl/exit carry ``{}``."""
+    if _json(payload):
+        raise ProtocolError("unexpected_fields")
+
+
+class Gone(NamedTuple):
+    peer: int  # the index of the peer that died
+    last_step: int  # its last step the orchestrator knew of
+
+
+def gone_message(peer: int, last_step: int) -> bytes:
+    return _encode({"peer": int(peer), "last_step": int(last_step)})
+
+
+def parse_gone(payload: bytes, n_users: int, receiver: int) -> Gone:
+    body = _json(payload)
+    peer = _int(body, "peer", 0, n_users - 1)
+    if peer == receiver:
+        raise ProtocolError("gone_is_me")
+    return Gone(peer, _int(body, "last_step", -1))
+
+
+def config_message(cfg: Mapping[str, Any]) -> bytes:
+    return json.dumps(cfg).encode()
+
+
+def parse_config(payload: bytes) -> dict:
+    return _json(payload)
+
+
+# ---------------------------------------------------------------- peers → orchestrator
+
+
+def status_message(
+    *,
+    index: int,
+    phase: str,
+    pid: int,
+    step: int,
+    n_steps: int,
+    misses: int,
+    sent: int,
+    received: int,
+    seen: list[int],
+    gone: list[int],
+    **extra: Any,
+) -> bytes:
+    """A peer's status: phase, progress and loop health; ``extra`` e.g. late_us_max [µs], error."""
+    if phase not in PHASES:
+        raise ValueError(f"phase must be one of {PHASES}, got {phase!r}")
+    body = {
+        "index": index,
+        "phase": phase,
+        "pid": pid,
+        "step": step,
+        "n_steps": n_steps,
+        "misses": misses,
+        "sent": sent,
+        "received": received,
+        "seen": seen,
+        "gone": gone,
+        **extra,
+    }
+    return _encode(body)
+
+
+def parse_status(key_expr: Any, payload: bytes, n_users: int) -> dict:
+    """A status body whose index matches its key, in range, with a known phase and an integer step."""
+    body = _json(payload)
+    i = _int(body, "index", 0, n_users - 1)
+    if key_leaf(key_expr) != str(i):
+        raise ProtocolError("index_not_key", f"{i} on {key_leaf(key_expr)}")
+    if body.get("phase") not in PHASES:
+        raise ProtocolError("bad_phase", repr(body.get("phase"))[:40])
+    _int(body, "step")
+    return body
+
+
+def rows_message(index: int, start: int, arrays: Mapping[str, np.ndarray]) -> bytes:
+    """Rows ``start`` … of peer ``index``'s recorded columns (every one of :data:`STREAM_FIELDS`)."""
+    return msgpack.packb({"index": index, "from": start, "arrays": pack_arrays(arrays)})
+
+
+class Rows(NamedTuple):
+    index: int
+    start: int
+    arrays: dict[str, np.ndarray]
+
+
+def parse_rows(key_expr: Any, payload: bytes, n_users: int) -> Rows:
+    """A rows chunk: exactly the stream columns, one row count, used_step of shape (rows, N)."""
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except Exception:  # noqa: BLE001 — msgpack raises many kinds
+        raise ProtocolError("undecodable") from None
+    if not isinstance(body, dict):
+        raise ProtocolError("not_an_object")
+    i = _int(body, "index", 0, n_users - 1)
+    start = _int(body, "from")
+    if key_leaf(key_expr) != str(i):
+        raise ProtocolError("index_not_key")
+    arrays = unpack_arrays(body.get("arrays"))
+    if set(arrays) != set(STREAM_FIELDS) or len({len(a) for a in arrays.values()}) != 1:
+        raise ProtocolError("bad_columns")
+    if arrays["used_step"].ndim != 2 or arrays["used_step"].shape[1] != n_users:
+        raise ProtocolError("bad_used_step")
+    return Rows(i, start, arrays)
+
+
+def trace_message(stats: Mapping[str, Any], links: list, rejected: Mapping[str, int], arrays) -> bytes:
+    """A peer's whole result: stats, per-link statistics, rejected payloads by reason, recorded arrays."""
+    return msgpack.packb(
+        {"stats": dict(stats), "links": links, "rejected": dict(rejected), "arrays": pack_arrays(arrays)},
+        default=_plain,
+    )
+
+
+class TraceReply(NamedTuple):
+    stats: dict
+    links: list
+    rejected: dict
+    arrays: dict[str, np.ndarray]
+
+
+def parse_trace(payload: bytes) -> TraceReply:
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except Exception:  # noqa: BLE001
+        raise ProtocolError("undecodable") from None
+    if not isinstance(body, dict) or not isinstance(body.get("stats"), dict):
+        raise ProtocolError("not_a_trace")
+    return TraceReply(
+        body["stats"],
+        list(body.get("links") or []),
+        dict(body.get("rejected") or {}),
+        unpack_arrays(body.get("arrays")),
+    )
+
+
+def _plain(obj):
+    """msgpack ``default=``: numpy scalars and arrays as plain values."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not serialisable: {type(obj).__name__}")
+
+
+__all__ = [
+    "ORCHESTRATOR",
+    "PHASES",
+    "STREAM_COLUMNS",
+    "UNITS",
+    "STREAM_FIELDS",
+    "WAKE",
+    "Gone",
+    "PeerExit",
+    "ProtocolError",
+    "Rows",
+    "TraceReply",
+    "config_message",
+    "exit_message",
+    "gone_message",
+    "key_leaf",
+    "pack_arrays",
+    "parse_config",
+    "parse_empty",
+    "parse_gone",
+    "parse_rows",
+    "parse_start",
+    "parse_status",
+    "parse_trace",
+    "rows_message",
+    "start_message",
+    "status_message",
+    "stop_message",
+    "trace_message",
+    "unpack_arrays",
+]

@@ -1,0 +1,199 @@
+"""The orchestrator's control plane: its Zenoh session in a run, and everything it hears and says.
+
+It serves the resolved config, watches the peers' liveliness tokens and status messages,
+keeps the rows they stream, starts, stops and releases them, announces dead peers, and
+fetches every peer's trace over its queryable (so peers on other hosts work alike). The
+messages are network.wire.control's; garbage is counted by reason, never kept.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from typing import Callable
+
+import numpy as np
+import zenoh
+
+from network.transport import control_publisher, open_session
+from network.wire import control as proto
+from network.wire import keys
+from network.wire.timebase import now_ns
+from orchestrator.engine.collect import PeerResult
+
+START_LEAD_S = 0.3  # the common start is this far ahead of ctl/start, so every peer hears it in time
+
+
+class ControlPlane:
+    """One Zenoh session for the orchestrator of run ``run_id`` (config: the resolved config dict)."""
+
+    def __init__(self, run_id: str, cfg: dict, listen: list[str]):
+        self.run_id = run_id
+        self.cfg = cfg
+        self.n = len(cfg["users"])
+        self.listen = listen
+        self.status: dict[int, dict] = {}
+        self.present: set[int] = set()
+        self.ever_present: set[int] = set()
+        self.changed = threading.Condition()
+        self.rejected: Counter[str] = Counter()  # garbage on status/ and rows/, by reason
+        self._rows: dict[int, dict[int, dict[str, np.ndarray]]] = {i: {} for i in range(self.n)}
+        self._config_bytes = proto.config_message(cfg)
+        self.session = open_session(cfg.get("zenoh"), listen=listen)
+        s = self.session
+        self._config_q = s.declare_queryable(keys.config(run_id), self._on_config_query)
+        self._status_sub = s.declare_subscriber(keys.status(run_id), self._on_status)
+        self._alive_sub = s.liveliness().declare_subscriber(keys.alive(run_id), self._on_alive, history=True)
+        self._rows_sub = s.declare_subscriber(keys.rows(run_id), self._on_rows)
+        self._ctl = {
+            what: control_publisher(s, keys.control(run_id, what)) for what in ("start", "stop", "exit", "gone")
+        }
+        self._token = s.liveliness().declare_token(keys.alive(run_id, proto.ORCHESTRATOR))
+
+    # ------------------------------------------------------------ callbacks (Zenoh's threads)
+
+    def _on_config_query(self, query) -> None:
+        query.reply(keys.config(self.run_id), self._config_bytes)
+
+    def _reject(self, reason: str) -> None:
+        with self.changed:
+            self.rejected[reason] += 1
+
+    def _on_status(self, sample) -> None:
+        try:
+            body = proto.parse_status(sample.key_expr, sample.payload.to_bytes(), self.n)
+        except proto.ProtocolError as exc:
+            return self._reject(f"status_{exc.reason}")
+        with self.changed:
+            self.status[body["index"]] = body
+            self.changed.notify_all()
+
+    def _on_alive(self, sample) -> None:
+        who = proto.key_leaf(sample.key_expr)
+        if not who.isdigit():
+            return
+        with self.changed:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.present.add(int(who))
+                self.ever_present.add(int(who))
+            else:
+                self.present.discard(int(who))
+            self.changed.notify_all()
+
+    def _on_rows(self, sample) -> None:
+        try:
+            rows = proto.parse_rows(sample.key_expr, sample.payload.to_bytes(), self.n)
+        except proto.ProtocolError as exc:
+            return self._reject(f"rows_{exc.reason}")
+        with self.changed:
+            self._rows[rows.index][rows.start] = rows.arrays
+
+    # ------------------------------------------------------------ what was heard
+
+    def statuses(self) -> dict[int, dict]:
+        with self.changed:
+            return dict(self.status)
+
+    def streamed(self, index: int) -> dict[str, np.ndarray] | None:
+        """The rows of peer ``index`` received so far on rows/<i>, contiguous from row 0 (None if none)."""
+        with self.changed:
+            chunks = dict(self._rows.get(index, {}))
+        parts, at = [], 0
+        while at in chunks:
+            parts.append(chunks[at])
+            at += len(chunks[at]["x_copy"])
+        if not parts:
+            return None
+        return {name: np.concatenate([p[name] for p in parts]) for name in proto.STREAM_FIELDS}
+
+    def streamed_result(self, index: int, stats: dict) -> PeerResult | None:
+        """A PeerResult from the streamed rows (a peer that died: its trace up to the last chunk)."""
+        arrays = self.streamed(index)
+        if arrays is None:
+            return None
+        steps = len(arrays["x_copy"]) - 1
+        arrays["lateness_ns"] = np.zeros(steps + 1, dtype=np.int64)
+        last = self.statuses().get(index, {})
+        st = {
+            "index": index,
+            "steps": steps,
+            "n_steps": last.get("n_steps"),
+            "deadline_misses": last.get("misses"),
+            "messages_sent": last.get("sent"),
+            "messages_received": last.get("received"),
+            "lateness_us_p50": None,
+            "lateness_us_p99": None,
+            "lateness_us_max": None,
+            "pid": last.get("pid"),
+            "from_streamed_rows": True,
+            **stats,
+        }
+        return PeerResult(index, st, [], {}, arrays)
+
+    def ready(self) -> set[int]:
+        with self.changed:
+            return {i for i, s in self.status.items() if s.get("phase") == "ready" and i in self.present}
+
+    def wait_ready(self, timeout_s: float, abort: Callable[[], str | None] = lambda: None) -> list[int]:
+        """Block until every peer reports ``ready``; returns the peers still not ready (empty: all).
+
+        ``abort()`` is polled; if it returns a message, raise RuntimeError with it (a launched
+        peer that exited, say)."""
+        deadline = time.monotonic() + timeout_s
+        while len(self.ready()) < self.n:
+            msg = abort()
+            if msg:
+                raise RuntimeError(msg)
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            with self.changed:
+                self.changed.wait(min(left, 0.1))
+        return sorted(set(range(self.n)) - self.ready())
+
+    # ------------------------------------------------------------ what it says
+
+    def start(self, lead_s: float = START_LEAD_S) -> int:
+        """Tell every peer to start at now + lead_s (peer clock, ns); returns that time."""
+        start_ns = now_ns() + int(lead_s * 1e9)
+        self._ctl["start"].put(proto.start_message(start_ns))
+        return start_ns
+
+    def stop(self) -> None:
+        self._ctl["stop"].put(proto.stop_message())
+
+    def exit(self) -> None:
+        self._ctl["exit"].put(proto.exit_message())
+
+    def gone(self, index: int, last_step: int) -> None:
+        """Tell the other peers that ``index`` died after ``last_step``: never wait for it again."""
+        self._ctl["gone"].put(proto.gone_message(index, last_step))
+
+    def fetch(self, index: int, timeout_s: float = 10.0, deadline: float | None = None) -> PeerResult | None:
+        """The trace of one peer, once it has finished (retries while it reports still running)."""
+        deadline = min(deadline or float("inf"), time.monotonic() + timeout_s)
+        while time.monotonic() < deadline:
+            left = max(0.05, deadline - time.monotonic())
+            for reply in self.session.get(keys.trace(self.run_id, index), timeout=min(left, 5.0)):
+                if reply.ok is None:
+                    continue
+                try:
+                    t = proto.parse_trace(reply.ok.payload.to_bytes())
+                except proto.ProtocolError as exc:
+                    self._reject(f"trace_{exc.reason}")
+                    continue
+                return PeerResult(index, t.stats, t.links, t.rejected, t.arrays)
+            time.sleep(0.05)
+        return None
+
+    def fetch_all(
+        self, timeout_s: float = 10.0, skip: set[int] | frozenset[int] = frozenset(), deadline: float | None = None
+    ) -> list[PeerResult | None]:
+        return [None if i in skip else self.fetch(i, timeout_s, deadline) for i in range(self.n)]
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001 — closing a session that is already gone
+            pass
