@@ -22,12 +22,10 @@ import time
 
 import psutil
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from orchestrator.config import load, resolved  # noqa: E402
-from orchestrator.engine.run import execute  # noqa: E402
-from orchestrator.exit_status import ExitStatus  # noqa: E402
-from peer.model.params import n_steps as config_steps  # noqa: E402
+from orchestrator.config import load, resolved
+from orchestrator.engine.run import execute
+from orchestrator.exit_status import ExitStatus
+from peer.model.params import n_steps as config_steps
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
 

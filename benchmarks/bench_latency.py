@@ -22,16 +22,13 @@ import argparse
 import json
 import multiprocessing as mp
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from network.wire.codec import decode_state, encode_state  # noqa: E402
+from network.wire.codec import decode_state, encode_state
 
 RUN = "bench"
 WARMUP = 200

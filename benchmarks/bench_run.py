@@ -18,10 +18,8 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from orchestrator.config import load, resolved  # noqa: E402
-from orchestrator.engine.run import execute  # noqa: E402
+from orchestrator.config import load, resolved
+from orchestrator.engine.run import execute
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
 

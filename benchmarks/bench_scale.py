@@ -24,16 +24,15 @@ import sys
 import time
 from pathlib import Path
 
+from orchestrator.analysis import scaling, sweep
+from orchestrator.config import load, resolved
+from orchestrator.engine import distributed_stability as ds
+from orchestrator.engine import scale as scale_runs
+from orchestrator.engine.launch import install_signal_handlers
+from orchestrator.report import analysis_plots
+from orchestrator.report.analysis_files import write_scale
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from orchestrator.analysis import scaling  # noqa: E402
-from orchestrator.cli import scale as scale_cmd  # noqa: E402
-from orchestrator.cli import sweep as sweep_cmd  # noqa: E402
-from orchestrator.config import load, resolved  # noqa: E402
-from orchestrator.engine import distributed_stability as ds  # noqa: E402
-from orchestrator.engine.launch import install_signal_handlers  # noqa: E402
-
 RESULTS = ROOT / "benchmarks" / "results"
 CONFIG = ROOT / "configs" / "scaling.yaml"
 
@@ -54,16 +53,16 @@ def bench_scale(args) -> None:
     cfg = resolved(load(CONFIG, [f"duration_s={args.duration}"]))
     ns = scaling.parse_n_values(args.n)
     t0 = time.monotonic()
-    result = scale_cmd.analyse(cfg, ns, ["traditional", "averaged"], distributed=False)
+    result = scale_runs.analyse(cfg, ns, ["traditional", "averaged"], distributed=False)
     rows = scaling.scale_rows(cfg, ns)
     for row, d in zip(rows, result["rows"], strict=False):
         _say(f"lockstep N={row.n} {row.scheme}: ±2 % of {row.min_mass_kg:.6g} kg, {args.duration:g} s each")
-        d["distributed"] = scale_cmd.confirm_row(cfg, row, args.duration)
-        _say(f"  → {scale_cmd._confirm_text(d['distributed'])}")
+        d["distributed"] = scale_runs.confirm_row(cfg, row, args.duration)
+        _say(f"  → {scale_runs.confirm_text(d['distributed'])}")
     result["wall_s"] = time.monotonic() - t0
     result["load_avg_after"] = os.getloadavg()
     _write("scale.json", result)
-    scale_cmd.write_outputs(RESULTS, {**result, "realtime": None})
+    write_scale(RESULTS, {**result, "realtime": None})
     (RESULTS / "scale.json").write_text(json.dumps(result, indent=2) + "\n")  # write_outputs rewrote it
 
 
@@ -73,7 +72,7 @@ def bench_capacity(args) -> None:
     for n in scaling.parse_n_values(args.n):
         for rep in range(args.repeats):
             _say(f"realtime N={n} ({args.duration:g} s), load {os.getloadavg()[0]:.1f}")
-            r = scale_cmd.capacity_run(cfg, n, "averaged", args.duration)
+            r = scale_runs.capacity_run(cfg, n, "averaged", args.duration)
             r.update(series=args.label, repeat=rep, time=time.strftime("%Y-%m-%d %H:%M:%S"))
             _say(
                 f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} % (after 0.5 s: "
@@ -95,7 +94,9 @@ def bench_figures(args) -> None:
         runs += json.loads(p.read_text())
     if runs:
         print(capacity_markdown(runs))
-        scale_cmd.plot_realtime(runs, RESULTS / "realtime.png", "real peer processes at 1 kHz on this 2-core machine")
+        analysis_plots.plot_realtime(
+            runs, RESULTS / "realtime.png", "real peer processes at 1 kHz on this 2-core machine"
+        )
         _say(f"wrote {RESULTS / 'realtime.png'}")
 
 
@@ -156,10 +157,10 @@ def bench_distributed(args) -> None:
 
 def bench_sweep(args) -> None:
     cfg = resolved(load(CONFIG))
-    rows = sweep_cmd.sweep_rows(cfg, sweep_cmd.parse_delays("1:20"), "svo.mass_kg")
+    rows = sweep.sweep_rows(cfg, sweep.parse_delays("1:20"), "svo.mass_kg")
     data = {"vary": "svo.mass_kg", "n_users": 3, "rows": [r.__dict__ for r in rows]}
     _write("sweep.json", data)
-    sweep_cmd._figure(rows, RESULTS / "sweep.png", "minimum stable SVO mass against delay, N = 3 (eigenvalues)")
+    analysis_plots.plot_sweep(rows, RESULTS / "sweep.png", "minimum stable SVO mass against delay, N = 3 (eigenvalues)")
 
 
 def main() -> int:

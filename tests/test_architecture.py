@@ -1,4 +1,13 @@
-"""Imports point one way: orchestrator -> peer, network; peer -> network; never back."""
+"""The layering the folders promise, checked on every module's imports (lazy ones inside functions too).
+
+* network/ never imports peer/ or orchestrator/; peer/ never imports orchestrator/.
+* pure layers (peer/model, network/shim, network/wire, orchestrator/analysis, orchestrator/config)
+  import no sockets, Zenoh, processes or the impure layers; the model reads no clock and no file.
+* nothing imports the CLI (orchestrator/cli) but the CLI itself and ``python -m orchestrator``;
+  the orchestrator never imports the peer's process (it speaks network.wire.control).
+* no function is over 60 lines unless its docstring says why ("Long because"); no class
+  creates attributes outside ``__init__``.
+"""
 
 import ast
 from pathlib import Path
@@ -6,29 +15,131 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FORBIDDEN = {"peer": {"orchestrator"}, "network": {"orchestrator", "peer"}}
-MODEL = ("peer/model/params.py", "peer/model/couplers.py", "peer/model/dynamics.py")
+PACKAGES = ("peer", "network", "orchestrator", "configs")
+IMPURE = {
+    "zenoh",
+    "socket",
+    "subprocess",
+    "psutil",
+    "network.transport",
+    "peer.process",
+    "orchestrator.engine",
+    "orchestrator.report",
+    "orchestrator.cli",
+}
+# folder -> module prefixes it must not import
+RULES = {
+    "network": {"peer", "orchestrator"},
+    "peer": {"orchestrator"},
+    "peer/model": {"network", "peer.process", "zenoh", "socket", "time", "os", "threading", "msgpack", "subprocess"},
+    "network/shim": IMPURE,
+    "network/wire": IMPURE,
+    "orchestrator/config": IMPURE,
+    "orchestrator/analysis": IMPURE,
+    "orchestrator/report": IMPURE - {"orchestrator.report"},
+    "orchestrator": {"peer.process"},
+}
+CLI_ENTRY = {"orchestrator/__main__.py"}
+MAX_FUNCTION_LINES = 60
+
+
+def _modules(folder: str) -> list[Path]:
+    return sorted((ROOT / folder).rglob("*.py"))
 
 
 def _imports(path: Path) -> set[str]:
+    """Every module name imported by ``path``, absolute, lazy imports included."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
+    package = ".".join(path.relative_to(ROOT).parent.parts)
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module.split(".")[0])
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module != "__future__":
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                base = ".".join(parts + ([base] if base else []))
+            names.add(base)
+            names |= {f"{base}.{a.name}" for a in node.names}
     return names
 
 
-@pytest.mark.parametrize("package", sorted(FORBIDDEN))
-def test_no_import_points_back(package):
-    for path in sorted((ROOT / package).rglob("*.py")):
-        bad = _imports(path) & FORBIDDEN[package]
+def _hits(names: set[str], forbidden: set[str]) -> set[str]:
+    return {n for n in names for f in forbidden if n == f or n.startswith(f + ".")}
+
+
+@pytest.mark.parametrize("folder", sorted(RULES))
+def test_layers(folder):
+    for path in _modules(folder):
+        bad = _hits(_imports(path), RULES[folder])
         assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
 
 
-@pytest.mark.parametrize("module", MODEL)
-def test_the_model_knows_no_sockets_clocks_or_files(module):
-    bad = _imports(ROOT / module) & {"zenoh", "socket", "time", "os", "threading", "network", "msgpack"}
-    assert not bad, f"{module} imports {sorted(bad)}"
+def test_nothing_imports_the_cli():
+    for path in [p for pkg in (*PACKAGES, "tests", "benchmarks") for p in _modules(pkg)]:
+        rel = str(path.relative_to(ROOT))
+        if rel.startswith("orchestrator/cli/") or rel in CLI_ENTRY:
+            continue
+        assert not _hits(_imports(path), {"orchestrator.cli"}), f"{rel} imports the CLI"
+
+
+def test_the_checker_sees_lazy_and_relative_imports(tmp_path):
+    src = ROOT / "orchestrator" / "analysis" / "_probe_for_test.py"
+    src.write_text("def f():\n    from ..engine import run\n    import zenoh\n")
+    try:
+        assert _hits(_imports(src), RULES["orchestrator/analysis"]) == {
+            "orchestrator.engine",
+            "orchestrator.engine.run",
+            "zenoh",
+        }
+    finally:
+        src.unlink()
+
+
+def _functions(tree):
+    return [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+
+
+@pytest.mark.parametrize("package", [*PACKAGES, "benchmarks"])
+def test_functions_are_short_or_say_why(package):
+    for path in _modules(package):
+        for fn in _functions(ast.parse(path.read_text(encoding="utf-8"))):
+            length = fn.end_lineno - fn.lineno + 1
+            why = "Long because" in (ast.get_docstring(fn) or "")
+            assert length <= MAX_FUNCTION_LINES or why, (
+                f"{path.relative_to(ROOT)}:{fn.lineno} {fn.name}: {length} lines"
+            )
+
+
+def _self_assignments(fn) -> set[str]:
+    out = set()
+    for node in ast.walk(fn):
+        targets = (
+            node.targets
+            if isinstance(node, ast.Assign)
+            else [node.target]
+            if isinstance(node, (ast.AnnAssign, ast.AugAssign))
+            else []
+        )
+        for t in targets:
+            for e in ast.walk(t):
+                if isinstance(e, ast.Attribute) and isinstance(e.value, ast.Name) and e.value.id == "self":
+                    out.add(e.attr)
+    return out
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_attributes_are_created_in_init(package):
+    for path in _modules(package):
+        for cls in [n for n in ast.walk(ast.parse(path.read_text(encoding="utf-8"))) if isinstance(n, ast.ClassDef)]:
+            methods = [f for f in cls.body if isinstance(f, ast.FunctionDef)]
+            declared = {
+                t.target.id for t in cls.body if isinstance(t, ast.AnnAssign) and isinstance(t.target, ast.Name)
+            }
+            declared |= {
+                n.id for t in cls.body if isinstance(t, ast.Assign) for n in t.targets if isinstance(n, ast.Name)
+            }
+            declared |= set().union(*(_self_assignments(f) for f in methods if f.name == "__init__"))
+            late = set().union(*(_self_assignments(f) for f in methods if f.name != "__init__")) - declared
+            assert not late, f"{path.relative_to(ROOT)} {cls.name} creates {sorted(late)} outside __init__"

@@ -1,8 +1,6 @@
 """Config loading and validation: one-line errors naming the key path, through the API and the real CLI."""
 
 import copy
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,7 +12,6 @@ from orchestrator.config import ConfigError, apply_override, load, parse_overrid
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = yaml.safe_load((ROOT / "configs/three_users_avg.yaml").read_text())
-CLI = str(Path(sys.executable).with_name("orchestrator"))
 
 
 def mutated(edit):
@@ -221,9 +218,9 @@ CLI_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CLI_CASES))
-def test_cli_bad_input_exits_2_with_one_line(tmp_path, case):
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, case, cli):
     args = CLI_CASES[case](tmp_path)
-    proc = subprocess.run([CLI, "simulate", *args], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    proc = cli("simulate", *args, timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()

@@ -1,8 +1,6 @@
 """The model's commands and writers: simulate --out (summary, traces, figures), stability --json (eigen)."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +11,6 @@ from orchestrator.config import load, resolved
 from orchestrator.report.traces import csv_header, read_npz, write_traces
 
 ROOT = Path(__file__).resolve().parents[1]
-CLI = str(Path(sys.executable).with_name("orchestrator"))
-
-
-def run(*args):
-    return subprocess.run([CLI, *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
 
 
 def test_write_traces_round_trip(tmp_path):
@@ -35,9 +28,9 @@ def test_write_traces_round_trip(tmp_path):
     assert np.array_equal(table[:, 1 + 6 * 3 + 5], trace.f_coordination[:, 3])
 
 
-def test_simulate_cli_out(tmp_path):
+def test_simulate_cli_out(tmp_path, cli):
     out = tmp_path / "run"
-    proc = run("simulate", "configs/three_users_trad.yaml", "--set", "duration_s=1", "--out", str(out), "--json")
+    proc = cli("simulate", "configs/three_users_trad.yaml", "--set", "duration_s=1", "--out", str(out), "--json")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     for key in ("final_x_copy_m", "final_delta_m", "stable_eigen", "stable_simulated", "wall_s", "spectral_radius"):
@@ -49,9 +42,9 @@ def test_simulate_cli_out(tmp_path):
     assert json.loads((out / "summary.json").read_text())["config"]["scheme"] == "traditional"
 
 
-def test_simulate_cli_no_plots_and_unstable(tmp_path):
+def test_simulate_cli_no_plots_and_unstable(tmp_path, cli):
     out = tmp_path / "run"
-    proc = run(
+    proc = cli(
         "simulate",
         "configs/three_users_trad.yaml",
         "--set",
@@ -70,8 +63,8 @@ def test_simulate_cli_no_plots_and_unstable(tmp_path):
 @pytest.mark.parametrize(
     "vary, side, value", [("svo.mass_kg", "above", 0.0757561), ("coordination.stiffness", "below", 34006.49)]
 )
-def test_stability_cli_json(vary, side, value):
-    proc = run("stability", "configs/three_users_avg.yaml", "--vary", vary, "--json")
+def test_stability_cli_json(vary, side, value, cli):
+    proc = cli("stability", "configs/three_users_avg.yaml", "--vary", vary, "--json")
     assert proc.returncode == 0, proc.stderr
     r = json.loads(proc.stdout)
     assert r["vary"] == vary and r["method"] == "eigen" and r["stable_side"] == side

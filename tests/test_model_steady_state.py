@@ -5,7 +5,7 @@ import pytest
 
 from orchestrator.analysis.metrics import delta
 from orchestrator.analysis.reference import simulate
-from orchestrator.config import load, resolved
+from orchestrator.config import load, resolved, variant
 
 
 @pytest.mark.parametrize(
@@ -50,12 +50,12 @@ def closed_form(scheme, forces, x0, k_t, k_vc):
 @pytest.mark.parametrize("scheme", ["traditional", "averaged"])
 def test_closed_form_steady_state_any_n(n, scheme):
     from orchestrator.analysis import stability
-    from orchestrator.cli.reproduce import settled_positions
+    from orchestrator.analysis.paper import settled_positions
 
     path = f"configs/three_users_{'trad' if scheme == 'traditional' else 'avg'}.yaml"
     cfg = resolved(load(path, [f"users={{count: {n}}}"]))
     # Twice the lightest stable SVO: well inside the stable region whatever N.
-    cfg = stability.with_value(cfg, "svo.mass_kg", 2 * stability.boundary(cfg, "svo.mass_kg").value)
+    cfg = variant(cfg, {"svo.mass_kg": 2 * stability.boundary(cfg, "svo.mass_kg").value})
     forces = [u["force_n"] for u in cfg["users"]]
     assert sum(forces) == pytest.approx(0.0, abs=1e-12)
     expected_copy, expected_device = closed_form(

@@ -1,17 +1,18 @@
 """The paper's Tables I-III, reproduced (orchestrator reproduce), against the paper's numbers."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from orchestrator.analysis.metrics import delta
-from orchestrator.cli.reproduce import PAPER, json_shape, reproduce
+from orchestrator.analysis.paper import PAPER, json_shape, reproduce
 
 PAPER_JSON = Path(__file__).resolve().parents[2] / "shared" / "paper_tables.json"
+
+
+pytestmark = pytest.mark.slow  # the paper's grid searches and long settling runs
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +92,8 @@ def test_json_shape(result):
         assert len(shaped["table1"][s]["positions_m"]) == 3
 
 
-def test_cli_json_prints_the_shape():
-    exe = Path(sys.executable).with_name("orchestrator")
-    out = subprocess.run([str(exe), "reproduce", "--json"], capture_output=True, text=True, timeout=120, check=True)
+def test_cli_json_prints_the_shape(cli, tmp_path):
+    out = cli("reproduce", "--json", cwd=tmp_path, timeout=120, check=True)  # any folder: the shipped configs
     data = json.loads(out.stdout)
     assert data["table1"]["traditional"]["min_mass_kg"] == pytest.approx(0.142)
     assert data["table2"]["averaged"]["max_stiffness_n_per_m"] == pytest.approx(34000)

@@ -39,32 +39,28 @@ def test_three_peers_realtime(tmp_path):
     assert back["n_users"] == 3 and back["clock"] == "realtime"
 
 
-def test_cli_run_json(tmp_path, capsys):
-    from orchestrator.cli.main import main
-
-    rc = main(
-        [
-            "run",
-            f"{__import__('_runhelp').CONFIGS}/three_users_trad.yaml",
-            "--clock",
-            "lockstep",
-            "--out",
-            str(tmp_path),
-            "--json",
-            "--no-plots",
-            "--set",
-            "duration_s=0.5",
-        ]
-    )
-    out = json.loads(capsys.readouterr().out)
-    assert rc == 0
+def test_cli_run_json(tmp_path, cli):
+    proc = cli(
+        "run",
+        "configs/three_users_trad.yaml",
+        "--clock",
+        "lockstep",
+        "--out",
+        tmp_path / "out",
+        "--json",
+        "--no-plots",
+        "--set",
+        "duration_s=0.5",
+        cwd=tmp_path,
+    )  # a shipped config, from another folder
+    out = json.loads(proc.stdout)
+    assert proc.returncode == 0, proc.stderr
     assert out["clock"] == "lockstep" and out["steps"] == 500
     assert out["reference_max_error_m"] == 0.0
-    assert (tmp_path / "summary.json").exists()
+    assert (tmp_path / "out" / "summary.json").exists()
 
 
-def test_bad_config_exits_2(tmp_path, capsys):
-    from orchestrator.cli.main import main
-
-    assert main(["run", str(tmp_path / "missing.yaml")]) == 2
-    assert "no such config file" in capsys.readouterr().err
+def test_bad_config_exits_2(tmp_path, cli):
+    proc = cli("run", tmp_path / "missing.yaml")
+    assert proc.returncode == 2
+    assert "no such config file" in proc.stderr and "Traceback" not in proc.stderr

@@ -13,11 +13,10 @@ from types import SimpleNamespace
 import pytest
 from _runhelp import CONFIGS, config
 
-from orchestrator.analysis import scaling, stability
+from orchestrator.analysis import scaling, stability, sweep
 from orchestrator.analysis.reference import simulate
-from orchestrator.cli import sweep
-from orchestrator.cli.main import main
 from orchestrator.config import ConfigError
+from orchestrator.config.variant import variant
 from orchestrator.engine import distributed_stability as ds
 
 SCALING = f"{CONFIGS}/scaling.yaml"
@@ -78,8 +77,8 @@ def test_min_mass_against_reference_simulation(cfg, rows, n, scheme):
     """The time-domain reference simulator (not the eigenvalues) agrees at ±1 % of the minimum mass."""
     m = rows[(n, scheme)].min_mass_kg
     c = scaling.config_for(cfg, n, scheme)
-    assert stability.simulate_stable(stability.with_value(c, "svo.mass_kg", m * 1.01), duration_s=1.0)
-    assert not stability.simulate_stable(stability.with_value(c, "svo.mass_kg", m * 0.99), duration_s=1.0)
+    assert stability.simulate_stable(variant(c, {"svo.mass_kg": m * 1.01}), duration_s=1.0)
+    assert not stability.simulate_stable(variant(c, {"svo.mass_kg": m * 0.99}), duration_s=1.0)
 
 
 def test_rows_equal_stability_boundary(cfg, rows):
@@ -95,11 +94,11 @@ def test_no_stable_stiffness_case(cfg, rows):
     r = rows[(4, "traditional")]  # m_O = 0.15 kg < 0.246 kg: unstable at every K_T
     assert r.max_stiffness_n_per_m is None and r.stiffness_case == "none_stable" and not r.stable
     c = scaling.config_for(cfg, 4, "traditional")
-    assert not stability.is_stable(stability.with_value(c, "coordination.stiffness", 0.0))
-    heavy = stability.with_value(c, "svo.mass_kg", 0.3)
+    assert not stability.is_stable(variant(c, {"coordination.stiffness": 0.0}))
+    heavy = variant(c, {"svo.mass_kg": 0.3})
     k, case, _, _ = scaling.stiffness_limit(heavy)
-    assert case == "bounded" and stability.is_stable(stability.with_value(heavy, "coordination.stiffness", k))
-    assert not stability.is_stable(stability.with_value(heavy, "coordination.stiffness", k * 1.001))
+    assert case == "bounded" and stability.is_stable(variant(heavy, {"coordination.stiffness": k}))
+    assert not stability.is_stable(variant(heavy, {"coordination.stiffness": k * 1.001}))
 
 
 @pytest.mark.parametrize(
@@ -124,9 +123,10 @@ def test_n_values_and_schemes():
         scaling.parse_schemes("avg")
 
 
-def test_scale_cli_json(capsys):
-    assert main(["scale", SCALING, "--n", "2,3", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+def test_scale_cli_json(cli):
+    proc = cli("scale", SCALING, "--n", "2,3", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
     assert [(r["n"], r["scheme"]) for r in out["rows"]] == [
         (2, "traditional"),
         (2, "averaged"),
@@ -138,9 +138,10 @@ def test_scale_cli_json(capsys):
     assert out["mass_ratio_traditional_over_averaged"]["2"] == 1.0
 
 
-def test_scale_cli_bad_n_is_one_line(capsys):
-    assert main(["scale", SCALING, "--n", "1"]) == 2
-    err = capsys.readouterr().err
+def test_scale_cli_bad_n_is_one_line(cli):
+    proc = cli("scale", SCALING, "--n", "1")
+    assert proc.returncode == 2
+    err = proc.stderr
     assert err.count("\n") == 1 and "--n" in err
 
 
@@ -158,14 +159,15 @@ def test_sweep_rows(cfg):
     assert sweep.parse_delays("1:3") == [1.0, 2.0, 3.0]
 
 
-def test_stability_max_delay(capsys):
-    assert main(["stability", f"{CONFIGS}/three_users_trad.yaml", "--vary", "network.delay_ms", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+def test_stability_max_delay(cli):
+    proc = cli("stability", f"{CONFIGS}/three_users_trad.yaml", "--vary", "network.delay_ms", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
     assert out["boundary_steps"] == 1 and out["first_unstable_steps"] == 2  # Table: 0.15 kg needs ≤ 1 ms traditional
 
 
 def _in_process(c):
-    """A stand-in for commands.run.execute: the reference simulator (what a lockstep run equals bit for bit)."""
+    """A stand-in for orchestrator.engine.run.execute: the reference simulator (a lockstep run equals it)."""
     tr = simulate(c)
     return SimpleNamespace(
         summary={"error": None, "steps": tr.n_steps, "reference_max_error_m": 0.0, "wall_s": 0.0}, trace=tr
@@ -186,7 +188,7 @@ def test_distributed_bisection_logic(name, vary):
 def test_overflow_guard_shortens_only_unstable_runs(cfg):
     c = scaling.config_for(cfg, 16, "averaged")  # ρ ≈ 3.2 at 0.15 kg
     assert ds.safe_steps(c, 2000) < 2000
-    assert ds.safe_steps(stability.with_value(c, "svo.mass_kg", 1.0), 2000) == 2000
+    assert ds.safe_steps(variant(c, {"svo.mass_kg": 1.0}), 2000) == 2000
 
 
 @pytest.mark.processes
@@ -215,7 +217,7 @@ def test_stiffness_cases_cap_and_zero(cfg, monkeypatch):
 
 
 def test_cpu_fraction_interpolates_over_the_loop_span():
-    from orchestrator.cli.scale import CpuSampler
+    from orchestrator.engine.scale import CpuSampler
 
     s = CpuSampler(interval_s=0.1)
     s.samples[0] = [(100.0 + 0.1 * k, 0.5 + (0.03 * k if k >= 10 else 0.0)) for k in range(60)]  # busy 30 % from t=101
@@ -226,7 +228,7 @@ def test_cpu_fraction_interpolates_over_the_loop_span():
 
 def test_distributed_bracket_failure_is_reported():
     c = config("three_users_avg.yaml")
-    heavy = stability.with_value(stability.excited(c), "svo.mass_kg", 1.0)
+    heavy = variant(stability.excited(c), {"svo.mass_kg": 1.0})
     always_stable = lambda run_cfg: _in_process({**heavy, "duration_s": run_cfg["duration_s"]})  # noqa: E731
     b = ds.distributed_boundary(c, "svo.mass_kg", runner=always_stable)
     assert b.value is None and "no unstable run" in b.note

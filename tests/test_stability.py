@@ -6,6 +6,7 @@ import pytest
 from orchestrator.analysis import stability as st
 from orchestrator.analysis.reference import simulate
 from orchestrator.config import load, resolved
+from orchestrator.config.variant import variant
 from peer.model.params import n_steps
 
 # Unstable runs overflow on purpose.
@@ -87,8 +88,8 @@ def test_paper_setup_boundaries(scheme, vary, exact):
     assert b.stable_side == st.STABLE_SIDE[vary]
     good, bad = b.bracket
     assert abs(good - bad) <= 1e-6 * good
-    assert st.is_stable(st.with_value(cfg_of(scheme), vary, good))
-    assert not st.is_stable(st.with_value(cfg_of(scheme), vary, bad))
+    assert st.is_stable(variant(cfg_of(scheme), {vary: good}))
+    assert not st.is_stable(variant(cfg_of(scheme), {vary: bad}))
 
 
 def test_grid_search_reproduces_table_one():
@@ -105,15 +106,17 @@ AGREEMENT = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scheme, n, d", AGREEMENT)
 def test_simulation_agrees_with_eigen_within_one_percent(scheme, n, d):
     cfg = cfg_of(scheme, n, d)
     b = st.boundary(cfg, "svo.mass_kg")
     assert b.value is not None
-    assert st.simulate_stable(st.with_value(cfg, "svo.mass_kg", b.value * 1.01), duration_s=10)
-    assert not st.simulate_stable(st.with_value(cfg, "svo.mass_kg", b.value * 0.99), duration_s=10)
+    assert st.simulate_stable(variant(cfg, {"svo.mass_kg": b.value * 1.01}), duration_s=10)
+    assert not st.simulate_stable(variant(cfg, {"svo.mass_kg": b.value * 0.99}), duration_s=10)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scheme, vary", [("traditional", "svo.mass_kg"), ("averaged", "coordination.stiffness")])
 def test_simulated_bisection_matches_eigen(scheme, vary):
     cfg = cfg_of(scheme, 3, 1)
@@ -125,8 +128,8 @@ def test_simulated_bisection_matches_eigen(scheme, vary):
 def test_semi_implicit_agrees_too():
     cfg = cfg_of("averaged", 4, 2, "integrator=semi_implicit_euler")
     b = st.boundary(cfg, "coordination.stiffness").value
-    assert st.simulate_stable(st.with_value(cfg, "coordination.stiffness", b * 0.99))
-    assert not st.simulate_stable(st.with_value(cfg, "coordination.stiffness", b * 1.01))
+    assert st.simulate_stable(variant(cfg, {"coordination.stiffness": b * 0.99}))
+    assert not st.simulate_stable(variant(cfg, {"coordination.stiffness": b * 1.01}))
 
 
 def test_diverges_on_settled_and_exploding_runs():
@@ -150,21 +153,23 @@ def test_history_mode_ignores_a_late_kick_but_not_growth():
     assert st.diverges(unstable, against="history")
 
 
-def test_the_pure_module_leaves_distributed_runs_to_their_own():
-    with pytest.raises(NotImplementedError, match="distributed_stability"):
+def test_the_pure_module_knows_only_its_own_methods():
+    # "distributed" runs real peers: orchestrator.engine.distributed_stability, not this pure module
+    with pytest.raises(ValueError, match="method must be one of"):
         st.boundary(cfg_of(), "svo.mass_kg", method="distributed")
 
 
 def test_boundary_and_grid_from_the_unstable_side():
     cfg = cfg_of("traditional")
-    light = st.with_value(cfg, "svo.mass_kg", 0.05)
+    light = variant(cfg, {"svo.mass_kg": 0.05})
     assert not st.is_stable(light)
     assert st.boundary(light, "svo.mass_kg").value == pytest.approx(st.boundary(cfg, "svo.mass_kg").value, rel=2e-6)
     assert st.grid_search(light, "svo.mass_kg", 0.001).value == pytest.approx(0.142)
-    stiff = st.with_value(cfg, "coordination.stiffness", 40000.0)
+    stiff = variant(cfg, {"coordination.stiffness": 40000.0})
     assert st.grid_search(stiff, "coordination.stiffness", 100.0).value == pytest.approx(32000.0)
 
 
+@pytest.mark.slow
 def test_no_crossing_is_reported_not_invented():
     # N = 16 at m_O = 0.15 with a 10-step delay: unstable whatever K_T.
     b = st.boundary(cfg_of("averaged", 16, 10), "coordination.stiffness")

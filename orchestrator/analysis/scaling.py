@@ -10,7 +10,7 @@ two exact (eigenvalue) boundaries are computed with :func:`orchestrator.stabilit
   has, which is what the paper's argument is about (the coupler gain at a site grows with
   N in the traditional scheme S_1N, so its copy must be heavier; with the averaged scheme
   S_2N the gain is 1 and the copy's minimum mass barely depends on N);
-* ``max_stiffness_n_per_m``: the largest stable K_T [N/m] at the config's mass. Three cases
+* ``max_stiffness_n_per_m``: the largest stable K_T [N/m] at the config's mass. Four cases
   are told apart in ``stiffness_case``:
     - ``"bounded"``: a finite maximum exists (the usual case);
     - ``"none_stable"``: the mass is unstable at every K_T, even K_T = 0 (checked
@@ -26,12 +26,12 @@ Nothing here starts a process or mutates its input; ``cfg`` is a resolved config
 
 from __future__ import annotations
 
-import copy
 from dataclasses import asdict, dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
 from orchestrator.analysis import stability
-from orchestrator.config import ConfigError, UserPattern, resolved, validate
+from orchestrator.config import ConfigError, UserPattern
+from orchestrator.config.variant import variant
 from peer.model.params import SCHEMES, coordination_gain
 
 # The ceiling of stability.boundary's scan along coordination.stiffness [N/m].
@@ -64,13 +64,11 @@ def config_for(
     if scheme is not None and scheme not in SCHEMES:
         raise ConfigError(f"--schemes: must be among {list(SCHEMES)}, got {scheme!r}")
     f0, x0 = pattern_of(cfg)
-    raw = copy.deepcopy(dict(cfg))
-    raw["users"] = UserPattern(
-        count=n_users, force_n=f0 if force_n is None else force_n, x0_m=x0 if x0_m is None else x0_m
-    ).model_dump()
+    pattern = UserPattern(count=n_users, force_n=f0 if force_n is None else force_n, x0_m=x0 if x0_m is None else x0_m)
+    changes: dict[str, Any] = {"users": pattern.model_dump()}
     if scheme is not None:
-        raw["scheme"] = scheme
-    return resolved(validate(raw))
+        changes["scheme"] = scheme
+    return variant(cfg, changes)
 
 
 # ---------------------------------------------------------------- one row per (N, scheme)
@@ -128,7 +126,7 @@ def stiffness_limit(cfg: Mapping[str, Any]) -> tuple[float | None, str, tuple[fl
             None,
             f"stable at every K_T from the config's up to the cap {STIFFNESS_CAP_N_PER_M:g} N/m",
         )
-    if stability.is_stable(stability.with_value(cfg, "coordination.stiffness", 0.0)):
+    if stability.is_stable(variant(cfg, {"coordination.stiffness": 0.0}, validate_result=False)):
         return 0.0, "only_zero", None, "stable at K_T = 0 only"
     return (
         None,

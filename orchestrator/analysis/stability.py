@@ -25,7 +25,6 @@ mutates it.
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -33,7 +32,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from network.shim.schedule import delay_steps, link_conditions
+from orchestrator.analysis.bisection import bisect_geometric
 from orchestrator.config import ConfigError
+from orchestrator.config.variant import variant
 from peer.model.params import site_params, users_of
 
 VARIABLES = ("svo.mass_kg", "coordination.stiffness")
@@ -229,12 +230,11 @@ def excited(cfg: Mapping[str, Any], size_m: float = 1e-4) -> dict:
     paper's pattern at N = 8 hides the Nyquist mode this way). Offsets of about ``size_m``,
     different for every user (fractional parts of i·φ), excite every mode.
     """
-    out = copy.deepcopy(dict(cfg))
     golden = (1 + math.sqrt(5)) / 2
-    out["users"] = [
+    users = [
         {**u, "x0_m": float(u["x0_m"]) + size_m * ((i + 1) * golden % 1.0 - 0.5)} for i, u in enumerate(users_of(cfg))
     ]
-    return out
+    return variant(cfg, {"users": users}, validate_result=False)
 
 
 def simulate_stable(cfg: Mapping[str, Any], duration_s: float = 10.0) -> bool:
@@ -244,23 +244,12 @@ def simulate_stable(cfg: Mapping[str, Any], duration_s: float = 10.0) -> bool:
     """
     from orchestrator.analysis.reference import simulate  # late: the reference imports nothing from here
 
-    run = excited(cfg)
-    run["duration_s"] = float(duration_s)
+    run = variant(excited(cfg), {"duration_s": float(duration_s)}, validate_result=False)
     with np.errstate(over="ignore", invalid="ignore"):
         return not diverges(simulate(run))
 
 
 # ---------------------------------------------------------------- boundaries
-
-
-def with_value(cfg: Mapping[str, Any], vary: str, value: float) -> dict:
-    """A copy of ``cfg`` with the dotted key ``vary`` set to ``value``."""
-    if vary not in VARIABLES:
-        raise ValueError(f"vary must be one of {VARIABLES}, got {vary!r}")
-    out = copy.deepcopy(dict(cfg))
-    section, key = vary.split(".")
-    out[section] = {**out[section], key: float(value)}
-    return out
 
 
 def _value(cfg: Mapping[str, Any], vary: str) -> float:
@@ -298,10 +287,6 @@ def _verdict(method: str, duration_s: float | None) -> Callable[[Mapping[str, An
         return is_stable
     if method == "simulate":
         return lambda c: simulate_stable(c, duration_s or 10.0)
-    # method="distributed" starts real peer processes, which this pure module must not:
-    # orchestrator.distributed_stability searches with it, from the eigen boundary.
-    if method == "distributed":
-        raise NotImplementedError("method 'distributed' runs real peers: use orchestrator.distributed_stability")
     raise ValueError(f"method must be one of {METHODS}, got {method!r}")
 
 
@@ -334,7 +319,7 @@ def boundary(
     def stable(v: float) -> bool:
         nonlocal evaluations
         evaluations += 1
-        return stable_at(with_value(cfg, vary, v))
+        return stable_at(variant(cfg, {vary: float(v)}, validate_result=False))
 
     v = min(max(_value(cfg, vary), floor), ceiling)
     here = stable(v)
@@ -349,12 +334,7 @@ def boundary(
             break
         v = nxt
     good, bad = (v, nxt) if here else (nxt, v)
-    while abs(good - bad) > resolution * max(abs(good), abs(bad)):
-        mid = math.sqrt(good * bad)
-        if stable(mid):
-            good = mid
-        else:
-            bad = mid
+    good, bad = bisect_geometric(good, bad, stable, resolution)
     return Boundary(vary, method, good, side, (good, bad), resolution, evaluations)
 
 
@@ -395,20 +375,20 @@ def grid_search(
     direction = -1.0 if STABLE_SIDE[vary] == "above" else 1.0
     value = _value(cfg, vary) if start is None else float(start)
     count = 1
-    if not stable_at(with_value(cfg, vary, value)):
+    if not stable_at(variant(cfg, {vary: value}, validate_result=False)):
         # Start on the unstable side: walk back toward stability; the first stable grid
         # point is then the answer the paper's downward (upward) scan would have found.
         for count in range(2, max_steps + 2):
             nxt = round(value - direction * step, decimals)
             if nxt <= 0:
                 break
-            if stable_at(with_value(cfg, vary, nxt)):
+            if stable_at(variant(cfg, {vary: nxt}, validate_result=False)):
                 return GridResult(vary, nxt, value, step, count)
             value = nxt
         raise ConfigError(f"{vary}: no stable grid point within {max_steps} steps of {step} from the config value")
     for count in range(2, max_steps + 2):
         nxt = round(value + direction * step, decimals)
-        if nxt <= 0 or not stable_at(with_value(cfg, vary, nxt)):
+        if nxt <= 0 or not stable_at(variant(cfg, {vary: nxt}, validate_result=False)):
             return GridResult(vary, value, nxt, step, count)
         value = nxt
     raise ConfigError(f"{vary}: no unstable grid point within {max_steps} steps of {step}")
@@ -431,5 +411,4 @@ __all__ = [
     "spectral_radius",
     "state_matrix",
     "translation_mode",
-    "with_value",
 ]

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from importlib import metadata
 
 from orchestrator.config import ConfigError
 from orchestrator.exit_status import ExitStatus
@@ -33,10 +35,19 @@ def _common(p: argparse.ArgumentParser, config: bool = True) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
 
 
+def package_version() -> str:
+    """The installed distribution's version (pyproject.toml), or "unknown" when run from a bare checkout."""
+    try:
+        return metadata.version("haptic-coop")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="orchestrator", description="Networked haptic cooperation: N peers, one shared virtual object."
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("run", help="launch N peer processes over Zenoh, collect traces, compare with the model")
@@ -94,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"orchestrator {args.command}: interrupted", file=sys.stderr)
         return ExitStatus.INTERRUPTED
+    except BrokenPipeError:  # `orchestrator … | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return ExitStatus.OK
 
 
 if __name__ == "__main__":

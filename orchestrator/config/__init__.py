@@ -2,8 +2,18 @@
 overrides, one-line errors naming the key path, and derived configs."""
 
 from orchestrator.config.errors import ConfigError
-from orchestrator.config.load import apply_override, load, load_raw, parse_override, resolved, validate
+from orchestrator.config.load import (
+    apply_override,
+    find_config,
+    load,
+    load_raw,
+    parse_override,
+    resolved,
+    shipped_configs,
+    validate,
+)
 from orchestrator.config.schema import Config, UserConfig, UserPattern
+from orchestrator.config.variant import variant
 
 __all__ = [
     "Config",
@@ -11,9 +21,12 @@ __all__ = [
     "UserConfig",
     "UserPattern",
     "apply_override",
+    "find_config",
     "load",
     "load_raw",
     "parse_override",
     "resolved",
+    "shipped_configs",
     "validate",
+    "variant",
 ]

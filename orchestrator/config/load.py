@@ -7,6 +7,7 @@ Errors are raised as :class:`ConfigError` with one line naming the key path, e.g
 from __future__ import annotations
 
 import re
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -92,10 +93,29 @@ def apply_override(raw: dict, text: str) -> dict:
 # ---------------------------------------------------------------- loading
 
 
-def load_raw(path: str | Path) -> dict:
+def shipped_configs() -> dict[str, Path]:
+    """The configs shipped with the package (the repository's configs/ folder): {file name: path}."""
+    folder = Path(str(resources.files("configs")))
+    return {p.name: p for p in sorted(folder.glob("*.yaml"))}
+
+
+def find_config(path: str | Path) -> Path:
+    """``path`` if it exists, else the shipped config of that name (``three_users_avg.yaml``,
+    ``configs/three_users_avg.yaml`` or ``three_users_avg``), so the shipped configs work from
+    any folder after a normal install. ConfigError naming the shipped ones otherwise."""
     p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"{path}: no such config file")
+    if p.exists():
+        return p
+    shipped = shipped_configs()
+    if p.parent in (Path("."), Path("configs")):
+        for name in (p.name, f"{p.name}.yaml"):
+            if name in shipped:
+                return shipped[name]
+    raise ConfigError(f"{path}: no such config file (shipped: {', '.join(shipped) or 'none'})")
+
+
+def load_raw(path: str | Path) -> dict:
+    p = find_config(path)
     if p.is_dir():
         raise ConfigError(f"{path}: is a directory, not a config file")
     try:

@@ -3,7 +3,7 @@
 ``orchestrator stability CONFIG --vary svo.mass_kg|coordination.stiffness --method distributed``.
 
 Every verdict is one real run (orchestrator.engine.run.execute: N peer processes over
-Zenoh, lockstep clock) of the :func:`orchestrator.stability.excited` config (distinct,
+Zenoh, lockstep clock) of the :func:`orchestrator.analysis.stability.excited` config (distinct,
 asymmetric device starts of ~1e-4 m, so no mode hides behind the users' symmetry), and
 the verdict is :func:`orchestrator.stability.diverges` applied to the run's collected
 trace. The search starts from the eigenvalue boundary: the bracket is its value ±5 %
@@ -13,10 +13,10 @@ geometrically until the (stable, unstable) bracket is narrower than 0.5 % relati
 Why short runs are decisive: at ±0.5 % of the boundary the spectral radius differs from 1
 by ~0.01 (mass) or ~0.003 (stiffness), so a 1 000-step run grows or decays by e^3 … e^10;
 measured with the reference simulator, 1 s runs still separate ±0.1 % at N = 3.
-Overflow guard: a peer publishing a non-finite state is rejected by the codec and a
-lockstep run would stall, so an *unstable* point is run for at most
-``HEADROOM_DECADES / log10(ρ)`` steps (ρ from the eigenvalues: this only shortens a run,
-the verdict still comes from the trace).
+Overflow guard: non-finite states travel (the codec carries inf and NaN, and the reference
+computes them too), but a run that overflows tells nothing more than one that grew by
+10^150, so an *unstable* point is run for at most ``HEADROOM_DECADES / log10(ρ)`` steps
+(ρ from the eigenvalues: this only shortens a run, the verdict still comes from the trace).
 
 Every run must also equal the in-process reference (lockstep is deterministic):
 ``reference_max_error_m`` is checked against :data:`REFERENCE_TOLERANCE_M`.
@@ -30,7 +30,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Mapping
 
 from orchestrator.analysis import stability
+from orchestrator.analysis.bisection import bisect_geometric
 from orchestrator.config import ConfigError
+from orchestrator.config.variant import variant
 
 BRACKET = 0.05  # initial half-width of the bracket around the eigen boundary (relative)
 RESOLUTION = 0.005  # stop when (stable, unstable) is narrower than this (relative)
@@ -82,12 +84,10 @@ def safe_steps(cfg: Mapping[str, Any], n_steps: int) -> int:
 
 def run_config(cfg: Mapping[str, Any], vary: str, value: float, duration_s: float) -> dict:
     """The config of one verdict run: ``vary`` = ``value``, excited, lockstep, ``duration_s`` [s] (overflow-guarded)."""
-    c = stability.excited(stability.with_value(cfg, vary, value))
-    c["clock"] = "lockstep"
+    c = stability.excited(variant(cfg, {vary: float(value)}, validate_result=False))
     rate = float(c["rate_hz"])
     steps = safe_steps(c, max(MIN_STEPS, int(round(duration_s * rate))))
-    c["duration_s"] = steps / rate
-    return c
+    return variant(c, {"clock": "lockstep", "duration_s": steps / rate})
 
 
 def verdict(
@@ -201,12 +201,7 @@ def distributed_boundary(
         return DistributedBoundary(
             vary, None, side, None, e, None, resolution, duration_s, runs, time.monotonic() - t0, note
         )
-    while abs(good - bad) > resolution * max(good, bad):
-        mid = math.sqrt(good * bad)
-        if judge(mid):
-            good = mid
-        else:
-            bad = mid
+    good, bad = bisect_geometric(good, bad, judge, resolution)
     return DistributedBoundary(
         vary, good, side, (good, bad), e, (good - e) / e, resolution, duration_s, runs, time.monotonic() - t0
     )

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from network.wire.control import SITE_COLUMNS
 from orchestrator.analysis.metrics import delta
 from orchestrator.analysis.reference import Trace, scheduled_used_steps, simulate
 from orchestrator.analysis.stability import diverges
@@ -79,14 +80,13 @@ def build(
 ) -> dict[str, Any]:
     """summary.json's content. ``trace`` None: the run never started (no peer result);
     ``pids``: the launched processes' ids (a peer that returned no result still has one)."""
-    n = len(cfg["users"])
     failed = dict(failed or {})
-    alive = [i for i in range(n) if i not in failed]
+    steps = steps if trace is not None else 0
     summary: dict[str, Any] = {
         "run_id": run_id,
         "config": cfg,
         "clock": cfg.get("clock", "realtime"),
-        "n_users": n,
+        "n_users": len(cfg["users"]),
         "steps": steps,
         "n_steps_planned": config_steps(cfg),
         "wall_s": wall_s,
@@ -94,60 +94,10 @@ def build(
         "error": error,
         "failed_peers": sorted(failed),
     }
-    if trace is None:
-        steps = 0
-    if steps > 0 and failed:
-        assert trace is not None
-        used = trace.used_step.copy()
-        sched = scheduled_used_steps(cfg, steps)
-        recorded = np.ones(trace.x_copy.shape, bool)  # the dead peers' rows after their last chunk are missing
-        for i in failed:
-            r = results[i] if i < len(results) else None
-            have = 0 if r is None else min(len(r.arrays["x_copy"]), steps + 1)
-            used[have:, i, :] = sched[have:, i, :]
-            recorded[have:, i] = False
-        replay = simulate(cfg, used_step=used, n_steps=steps)
-        sub = Trace(
-            trace.t_s,
-            trace.x_device[:, alive],
-            trace.v_device[:, alive],
-            trace.x_copy[:, alive],
-            trace.v_copy[:, alive],
-            trace.f_coupling[:, alive],
-            trace.f_coordination[:, alive],
-            trace.used_step[:, alive][:, :, alive],
-        )
-        summary.update(
-            stable=bool(alive) and run_stable(sub, summary["clock"]),
-            delta_final_m=float(delta(trace.x_copy[-1, alive])) if len(alive) > 1 else None,
-            delta_reference_final_m=None,
-            positions_final_m=[None if i in failed else float(trace.x_copy[-1, i]) for i in range(n)],
-            device_positions_final_m=[None if i in failed else float(trace.x_device[-1, i]) for i in range(n)],
-            reference_positions_final_m=None,
-            reference_max_error_m=None,
-            reference_note=f"peers {sorted(failed)} failed: the seeded reference does not model the failure; "
-            "replay_max_error_m compares with a replay of the recorded used steps "
-            "(the dead peer's last state held), over the recorded entries",
-            replay_max_error_m=max_error(trace.x_copy, replay.x_copy, recorded),
-            used_step_differences=None,
-        )
-    elif steps > 0:
-        assert trace is not None
-        ref = simulate(cfg, n_steps=steps)
-        late = int(np.sum(trace.used_step != ref.used_step))
-        # The simulator is deterministic: a replay of the seeded used steps is the reference itself.
-        replay = ref if late == 0 else simulate(cfg, used_step=trace.used_step, n_steps=steps)
-        summary.update(
-            stable=run_stable(trace, summary["clock"]),
-            delta_final_m=float(delta(trace.x_copy[-1])),
-            delta_reference_final_m=float(delta(ref.x_copy[-1])),
-            positions_final_m=[float(x) for x in trace.x_copy[-1]],
-            device_positions_final_m=[float(x) for x in trace.x_device[-1]],
-            reference_positions_final_m=[float(x) for x in ref.x_copy[-1]],
-            reference_max_error_m=max_error(trace.x_copy, ref.x_copy),
-            replay_max_error_m=max_error(trace.x_copy, replay.x_copy),
-            used_step_differences=late,  # entries where a peer used another state than the seeded shim says
-        )
+    if trace is not None and steps > 0 and failed:
+        summary.update(compare_with_failures(cfg, trace, steps, results, failed))
+    elif trace is not None and steps > 0:
+        summary.update(compare_with_model(cfg, trace, steps))
     else:
         summary.update(
             stable=False,
@@ -156,12 +106,77 @@ def build(
             reference_max_error_m=None,
             replay_max_error_m=None,
         )
+    summary["peers"], summary["links"], summary["rejected"] = peer_entries(
+        len(cfg["users"]), results, exit_codes, failed, pids or {}
+    )
+    total = sum(p["steps"] or 0 for p in summary["peers"])
+    misses = sum(p["deadline_misses"] or 0 for p in summary["peers"])
+    summary["deadline_miss_rate"] = misses / total if total else None
+    return summary
+
+
+def compare_with_model(cfg: dict, trace: Trace, steps: int) -> dict[str, Any]:
+    """Final state, Δ and the errors against the seeded reference and against the replay of what was used."""
+    ref = simulate(cfg, n_steps=steps)
+    late = int(np.sum(trace.used_step != ref.used_step))
+    # The simulator is deterministic: a replay of the seeded used steps is the reference itself.
+    replay = ref if late == 0 else simulate(cfg, used_step=trace.used_step, n_steps=steps)
+    return dict(
+        stable=run_stable(trace, cfg.get("clock", "realtime")),
+        delta_final_m=float(delta(trace.x_copy[-1])),
+        delta_reference_final_m=float(delta(ref.x_copy[-1])),
+        positions_final_m=[float(x) for x in trace.x_copy[-1]],
+        device_positions_final_m=[float(x) for x in trace.x_device[-1]],
+        reference_positions_final_m=[float(x) for x in ref.x_copy[-1]],
+        reference_max_error_m=max_error(trace.x_copy, ref.x_copy),
+        replay_max_error_m=max_error(trace.x_copy, replay.x_copy),
+        used_step_differences=late,  # entries where a peer used another state than the seeded shim says
+    )
+
+
+def compare_with_failures(cfg: dict, trace: Trace, steps: int, results: list, failed: dict[int, dict]) -> dict:
+    """As :func:`compare_with_model` for a run in which peers died (module docstring): replay only."""
+    n = len(cfg["users"])
+    alive = [i for i in range(n) if i not in failed]
+    used = trace.used_step.copy()
+    sched = scheduled_used_steps(cfg, steps)
+    recorded = np.ones(trace.x_copy.shape, bool)  # the dead peers' rows after their last chunk are missing
+    for i in failed:
+        r = results[i] if i < len(results) else None
+        have = 0 if r is None else min(len(r.arrays["x_copy"]), steps + 1)
+        used[have:, i, :] = sched[have:, i, :]
+        recorded[have:, i] = False
+    replay = simulate(cfg, used_step=used, n_steps=steps)
+    sub = Trace(
+        **{k: (v[:, alive] if k in SITE_COLUMNS else v) for k, v in trace.arrays().items() if k != "used_step"},
+        used_step=trace.used_step[:, alive][:, :, alive],
+    )
+    return dict(
+        stable=bool(alive) and run_stable(sub, cfg.get("clock", "realtime")),
+        delta_final_m=float(delta(trace.x_copy[-1, alive])) if len(alive) > 1 else None,
+        delta_reference_final_m=None,
+        positions_final_m=[None if i in failed else float(trace.x_copy[-1, i]) for i in range(n)],
+        device_positions_final_m=[None if i in failed else float(trace.x_device[-1, i]) for i in range(n)],
+        reference_positions_final_m=None,
+        reference_max_error_m=None,
+        reference_note=f"peers {sorted(failed)} failed: the seeded reference does not model the failure; "
+        "replay_max_error_m compares with a replay of the recorded used steps "
+        "(the dead peer's last state held), over the recorded entries",
+        replay_max_error_m=max_error(trace.x_copy, replay.x_copy, recorded),
+        used_step_differences=None,
+    )
+
+
+def peer_entries(
+    n: int, results: list, exit_codes: dict, failed: dict[int, dict], pids: dict
+) -> tuple[list, list, dict]:
+    """(peers, links, rejected) of summary.json from each of the ``n`` peers' result and how its process ended."""
     peers, links, rejected = [], [], {}
     for i in range(n):
         r = results[i] if i < len(results) else None
         entry: dict[str, Any] = {"index": i}
         if r is not None:
-            entry["pid"] = r.stats.get("pid") or (pids or {}).get(i)
+            entry["pid"] = r.stats.get("pid") or pids.get(i)
             entry.update({k: r.stats.get(k) for k in PEER_FIELDS})
             entry["wall_s"] = r.stats.get("wall_s")
             for link in r.links:
@@ -169,16 +184,10 @@ def build(
             if r.rejected:
                 rejected[str(i)] = r.rejected
         else:
-            entry.update({"pid": (pids or {}).get(i), **{k: None for k in PEER_FIELDS}})
+            entry.update({"pid": pids.get(i), **{k: None for k in PEER_FIELDS}})
         entry["exit"] = exit_codes.get(i)
         entry["failed"] = i in failed
         if i in failed:
             entry.update(failed[i])  # exit (status; -N: killed by signal N), exit_how, last_step, ...
         peers.append(entry)
-    summary["peers"] = peers
-    summary["links"] = links
-    summary["rejected"] = rejected
-    total = sum(p["steps"] or 0 for p in peers)
-    misses = sum(p["deadline_misses"] or 0 for p in peers)
-    summary["deadline_miss_rate"] = misses / total if total else None
-    return summary
+    return peers, links, rejected
