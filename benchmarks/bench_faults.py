@@ -1,4 +1,4 @@
-"""Fault-injection benchmark (issue 6): runs of 3 real peer processes, each killing a random peer
+"""Fault-injection benchmark: runs of 3 real peer processes, each killing a random peer
 (SIGKILL) at a random step; reports how many runs completed as documented, whether the survivors
 finished every step and stayed stable, and how many processes were left behind (must be 0).
 

@@ -1,4 +1,4 @@
-"""Scaling with N real peer processes: the heavy runs of issue 5 (not CI).
+"""Scaling with N real peer processes: the heavy runs (not CI).
 
     .venv/bin/python benchmarks/bench_scale.py scale        [--n 2,3,4,8,16]          # table + lockstep ±2 % confirms
     .venv/bin/python benchmarks/bench_scale.py capacity [--n 2,3,4,6,8,12,16] [--duration 3] --label first [--append]

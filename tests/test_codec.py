@@ -148,7 +148,7 @@ def test_encode_is_cheap_and_accepts_numpy_scalars():
     )
 )
 def test_any_python_object_raises_only_codec_error(obj):
-    """Issue 6, item 7: not only bytes: whatever a transport (or a bug) hands decode_state."""
+    """Not only bytes: whatever a transport (or a bug) hands decode_state."""
     _check(obj)
 
 

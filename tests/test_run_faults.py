@@ -1,4 +1,4 @@
-"""Issue 6: faults and bad input with real peer processes. Nothing hangs, nothing is lost,
+"""Faults and bad input with real peer processes. Nothing hangs, nothing is lost,
 nothing is left running.
 
 * a peer killed (SIGKILL at a random-ish time) or failing in its loop: the survivors finish,

@@ -1,4 +1,4 @@
-"""Issue 6, items 5, 6 and 8 with real peer processes: garbage on the wire is counted and never
+"""With real peer processes: garbage on the wire is counted and never
 used, two runs at once see nothing of each other, and nothing listens beyond 127.0.0.1."""
 
 from __future__ import annotations

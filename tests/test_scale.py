@@ -1,4 +1,4 @@
-"""Issue 5: boundaries against N (scale), against delay (sweep), and the distributed boundary.
+"""Boundaries against N (scale), against delay (sweep), and the distributed boundary.
 
 Fast checks of the eigen rows against independent truth (the time-domain reference
 simulator, the scheme's gain structure, N = 2 where the schemes coincide), the one-line

@@ -59,7 +59,7 @@ def gilbert_elliott_states(rnd_transition: np.ndarray, p_percent, r_percent) -> 
     last_set = np.maximum.accumulate(np.where(set_good | set_bad, idx, -1))
     base = np.where(last_set >= 0, set_bad[np.maximum(last_set, 0)], False)
     cflip = np.cumsum(flip)
-    flips_since = cflip - np.where(last_set >= 0, cflip[np.maximum(last_set, 0)], 0)
+    flips_since: np.ndarray = cflip - np.where(last_set >= 0, cflip[np.maximum(last_set, 0)], 0)
     next_state = base ^ (flips_since % 2 == 1)
     state = np.empty(n, dtype=bool)
     if n:

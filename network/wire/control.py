@@ -235,7 +235,7 @@ def rows_message(index: int, start: int, arrays: Mapping[str, np.ndarray]) -> by
 
 
 class Rows(NamedTuple):
-    index: int
+    peer: int  # the sender's index
     start: int
     arrays: dict[str, np.ndarray]
 

@@ -11,11 +11,11 @@ from orchestrator.cli.common import load_config, print_json
 
 
 def command(args) -> int:
-    if args.vary == "network.delay_ms":  # issue 5: the largest stable delay, by delay steps
+    if args.vary == "network.delay_ms":  # the largest stable delay, by delay steps
         from orchestrator.cli.sweep import max_delay_command
 
         return max_delay_command(args)
-    if args.method == "distributed":  # issue 5: bisection over lockstep runs of real peers
+    if args.method == "distributed":  # bisection over lockstep runs of real peers
         return distributed_command(args)
     cfg = load_config(args)
     start = time.perf_counter()

@@ -87,7 +87,7 @@ class ControlPlane:
         except proto.ProtocolError as exc:
             return self._reject(f"rows_{exc.reason}")
         with self.changed:
-            self._rows[rows.index][rows.start] = rows.arrays
+            self._rows[rows.peer][rows.start] = rows.arrays
 
     # ------------------------------------------------------------ what was heard
 

@@ -89,7 +89,8 @@ def site_params(cfg: Mapping[str, Any], index: int) -> SiteParams:
 def stacked_params(cfg: Mapping[str, Any]) -> SiteParams:
     """All sites' parameters at once: every field an array of shape (N,)."""
     sites = [site_params(cfg, i) for i in range(len(users_of(cfg)))]
-    return SiteParams(**{f.name: np.array([getattr(s, f.name) for s in sites]) for f in fields(SiteParams)})
+    arrays = {f.name: np.array([getattr(s, f.name) for s in sites]) for f in fields(SiteParams)}
+    return SiteParams(**arrays)  # type: ignore[arg-type]  # the fields are arrays when stacked (class docstring)
 
 
 def initial_state(cfg: Mapping[str, Any], index: int) -> tuple[float, float, float, float]:

@@ -95,7 +95,7 @@ class PeerLink:
         self.signals = Signals()
         self.n_users = 0  # known once the config is: messages naming a peer are checked against it
         self.running = False  # the loop runs: a peer whose token goes is dead, not late
-        self.on_gone: Callable[[int], None] = lambda j: None
+        self.on_gone: Callable[[int], object] = lambda j: None
         self.result: bytes | None = None
         self.phase = "joining"
         try:
