@@ -1,0 +1,353 @@
+"""Baselines beside every speed figure: what N naive processes over the same Zenoh transport do.
+
+    python benchmarks/bench_baseline.py lockstep --n 3 [--steps 5000] [--delay-ms 1] [--pairs 3]
+    python benchmarks/bench_baseline.py realtime --n 3 [--duration 5] [--pairs 3]
+    python benchmarks/bench_baseline.py capacity --n 2,3,4,6,8 [--duration 3] [--pairs 3]
+    ... [--json FILE]
+
+Each mode alternates the baseline (A) and the project (B) run by run, A B A B …, and
+reports every pair's ratio B/A and their median, with the hypervisor's CPU steal during
+each run (/proc/stat): on a shared VM absolute speeds drift, ratios measured in the same
+minutes do not.
+
+Baselines (no orchestrator, no shim, no recording; N processes, started with
+multiprocessing's spawn):
+
+* naive lockstep: a full Zenoh mesh on 127.0.0.1 (peer mode, each listens and connects to
+  every other), publishers with the project's QoS (express, REAL_TIME, reliable, BLOCK,
+  remote only), the project's state message (network.wire.codec.encode_state, ~40 bytes),
+  a FIFO subscriber drained with recv(); update k waits for every neighbour's state k−d
+  (d = the delay in steps), then publishes its own.
+* naive realtime: the same mesh, absolute 1 kHz deadlines (sleep until 200 µs before the
+  deadline, then spin), each tick drains the FIFO with try_recv and publishes.
+* floor: N bare 1 kHz loops (the same sleep-then-spin), no network at all.
+
+The project: ``orchestrator.engine.run.execute`` of configs/scaling.yaml with N users. Its
+speed is the peers' own (steps over each peer's wall_s); CPU per step is each peer
+process's CPU time (psutil, sampled from outside over the peer's own loop span) over its
+steps. Lockstep speed ratio: project steps/s ÷ naive steps/s (≥ 0.9 is the aim at N = 3);
+CPU ratio: project CPU/step ÷ naive CPU/step; realtime: project miss rate ÷ floor miss rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import socket
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "scaling.yaml"
+SPIN_NS = 200_000
+PERIOD_NS = 1_000_000
+RUN = "bench"
+
+
+# ---------------------------------------------------------------- shared
+
+
+def free_ports(n: int) -> list[int]:
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def cpu_ticks() -> tuple[int, int]:
+    """(steal, total) jiffies of all CPUs (Linux /proc/stat)."""
+    with open("/proc/stat") as f:
+        fields = [int(x) for x in f.readline().split()[1:]]
+    return fields[7], sum(fields[:8])
+
+
+def steal_between(a: tuple[int, int], b: tuple[int, int]) -> float | None:
+    return (b[0] - a[0]) / (b[1] - a[1]) if b[1] > a[1] else None
+
+
+def wait_until(deadline_ns: int) -> int:
+    """Sleep until SPIN_NS before ``deadline_ns`` (monotonic), spin the rest; returns the time work starts."""
+    remaining = deadline_ns - time.monotonic_ns()
+    if remaining > SPIN_NS:
+        time.sleep((remaining - SPIN_NS) * 1e-9)
+    now = time.monotonic_ns()
+    while now < deadline_ns:
+        time.sleep(0)
+        now = time.monotonic_ns()
+    return now
+
+
+def _mesh(index: int, ports: list[int]):
+    """The naive peer's Zenoh session, FIFO subscriber and publisher, as the project configures them."""
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{ports[index]}"]))
+    conf.insert_json5(
+        "connect/endpoints", json.dumps([f"tcp/127.0.0.1:{p}" for j, p in enumerate(ports) if j != index])
+    )
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+    sub = session.declare_subscriber(f"{RUN}/svo/*", zenoh.handlers.FifoChannel(1 << 16))
+    pub = session.declare_publisher(
+        f"{RUN}/svo/{index}",
+        express=True,
+        priority=zenoh.Priority.REAL_TIME,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+        allowed_destination=zenoh.Locality.REMOTE,
+    )
+    token = session.liveliness().declare_token(f"{RUN}/alive/{index}")
+    return session, sub, pub, token
+
+
+def _await_mesh(session, n: int, barrier) -> None:
+    """Every process's liveliness token seen, then all pass the barrier together (subscriptions are routed)."""
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        seen = {str(r.ok.key_expr) for r in session.liveliness().get(f"{RUN}/alive/*", timeout=1.0) if r.ok}
+        if len(seen) >= n:
+            break
+        time.sleep(0.05)
+    barrier.wait(timeout=60)
+    time.sleep(0.3)
+
+
+# ---------------------------------------------------------------- the naive processes
+
+
+def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, barrier, out) -> None:
+    import msgpack
+
+    from network.wire.codec import encode_state
+
+    n = len(ports)
+    session, sub, pub, _token = _mesh(index, ports)
+    _await_mesh(session, n, barrier)
+    newest = {j: -1 for j in range(n) if j != index}
+    recv, unpack = sub.handler.recv, msgpack.unpackb
+    x = v = 0.0
+    cpu0, t0 = time.process_time(), time.monotonic()
+    for m in range(delay):  # states 0 … d-1 are needed before update d
+        pub.put(encode_state(RUN, index, m, x, v, time.time_ns()))
+    for k in range(delay, steps + delay):
+        need = k - delay
+        for j in newest:
+            while newest[j] < need:
+                msg = unpack(recv().payload.to_bytes())
+                newest[msg[2]] = max(newest[msg[2]], msg[3])
+        x, v = x + 1e-3 * v, v - 1e-3 * x  # a token update
+        pub.put(encode_state(RUN, index, k, x, v, time.time_ns()))
+    out.put({"index": index, "wall_s": time.monotonic() - t0, "cpu_s": time.process_time() - cpu0, "steps": steps})
+    time.sleep(0.5)  # the last states are still on their way to slower peers
+    session.close()
+
+
+def naive_realtime_proc(index: int, ports: list[int], duration_s: float, barrier, out) -> None:
+    import msgpack
+
+    from network.wire.codec import encode_state
+
+    n = len(ports)
+    session, sub, pub, _token = _mesh(index, ports)
+    _await_mesh(session, n, barrier)
+    try_recv, unpack = sub.handler.try_recv, msgpack.unpackb
+    steps = int(duration_s * 1000)
+    lateness = np.zeros(steps, dtype=np.int64)
+    x = v = 0.0
+    start = (time.monotonic_ns() // PERIOD_NS + 50) * PERIOD_NS
+    cpu0 = time.process_time()
+    for k in range(steps):
+        deadline = start + k * PERIOD_NS
+        lateness[k] = wait_until(deadline) - deadline
+        sample = try_recv()
+        while sample is not None:
+            unpack(sample.payload.to_bytes())
+            sample = try_recv()
+        x, v = x + 1e-3 * v, v - 1e-3 * x
+        pub.put(encode_state(RUN, index, k, x, v, time.time_ns()))
+    out.put({"index": index, "cpu_s": time.process_time() - cpu0, "steps": steps, "lateness_ns": lateness.tolist()})
+    time.sleep(0.3)
+    session.close()
+
+
+def floor_proc(index: int, n: int, duration_s: float, barrier, out) -> None:
+    steps = int(duration_s * 1000)
+    lateness = np.zeros(steps, dtype=np.int64)
+    barrier.wait(timeout=60)
+    start = (time.monotonic_ns() // PERIOD_NS + 50) * PERIOD_NS
+    for k in range(steps):
+        deadline = start + k * PERIOD_NS
+        lateness[k] = wait_until(deadline) - deadline
+    out.put({"index": index, "steps": steps, "lateness_ns": lateness.tolist()})
+
+
+def run_procs(n: int, target: Callable, args: tuple) -> list[dict]:
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(n), ctx.Queue()
+    procs = [ctx.Process(target=target, args=(i, *args, barrier, out)) for i in range(n)]
+    for p in procs:
+        p.start()
+    results = [out.get(timeout=600) for _ in procs]
+    for p in procs:
+        p.join(30)
+        if p.is_alive():
+            p.kill()
+    return sorted(results, key=lambda r: r["index"])
+
+
+def miss_stats(results: list[dict]) -> dict[str, float]:
+    late = np.concatenate([np.asarray(r["lateness_ns"]) for r in results])
+    return {"miss_rate": float(np.mean(late > PERIOD_NS)), "lateness_us_p99": float(np.percentile(late, 99) / 1e3)}
+
+
+# ---------------------------------------------------------------- the project
+
+
+def project_run(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) -> dict[str, Any]:
+    """One run of N real peers; speed from the peers' own wall_s, CPU per step from psutil samples."""
+    from orchestrator.config import load, resolved
+    from orchestrator.engine.run import execute
+    from orchestrator.engine.scale import CpuSampler, peer_cpu
+
+    cfg = resolved(
+        load(CONFIG, [f"users.count={n}", f"clock={clock}", f"duration_s={duration_s}", f"network.delay_ms={delay_ms}"])
+    )
+    with CpuSampler(interval_s=0.05) as sampler:
+        res = execute(cfg, join_timeout_s=120)
+    s = res.summary
+    if s["error"]:
+        raise RuntimeError(f"project run failed: {s['error']}")
+    walls = [r.stats["wall_s"] for r in res.results if r is not None]
+    cpu = peer_cpu(res.results, sampler)  # fractions of a core over each loop's span
+    steps = s["steps"]
+    out = {
+        "steps": steps,
+        "steps_per_s": steps / max(walls),
+        "wall_s": max(walls),
+        "reference_max_error_m": s.get("reference_max_error_m"),
+        "miss_rate": s.get("deadline_miss_rate"),
+    }
+    if cpu:
+        out["cpu_per_step_us"] = float(np.mean(cpu)) * max(walls) / steps * 1e6
+    return out
+
+
+# ---------------------------------------------------------------- modes
+
+
+def alternate(pairs: int, a: Callable[[], dict], b: Callable[[], dict], ratio: Callable[[dict, dict], dict]) -> dict:
+    """A B A B …: every pair's measurements, the steal during each, the per-pair ratios and their medians."""
+    rows = []
+    for _ in range(pairs):
+        t0 = cpu_ticks()
+        ra = a()
+        t1 = cpu_ticks()
+        rb = b()
+        t2 = cpu_ticks()
+        rows.append(
+            {
+                "baseline": ra,
+                "project": rb,
+                "steal_baseline": steal_between(t0, t1),
+                "steal_project": steal_between(t1, t2),
+                "ratios": ratio(ra, rb),
+            }
+        )
+    keys = rows[0]["ratios"].keys()
+    medians = {k: statistics.median(r["ratios"][k] for r in rows if r["ratios"][k] is not None) for k in keys}
+    steal = [x for r in rows for x in (r["steal_baseline"], r["steal_project"]) if x is not None]
+    return {"pairs": rows, "median_ratios": medians, "steal_range": [min(steal), max(steal)] if steal else None}
+
+
+def lockstep_mode(n: int, steps: int, delay_ms: float, pairs: int) -> dict:
+    delay = max(1, round(delay_ms))
+
+    def baseline() -> dict:
+        res = run_procs(n, naive_lockstep_proc, (free_ports(n), steps, delay))
+        wall = max(r["wall_s"] for r in res)
+        return {"steps_per_s": steps / wall, "cpu_per_step_us": float(np.mean([r["cpu_s"] for r in res])) / steps * 1e6}
+
+    def project() -> dict:
+        return project_run(n, "lockstep", steps / 1000.0, delay_ms)
+
+    def ratio(a: dict, b: dict) -> dict:
+        return {
+            "speed": b["steps_per_s"] / a["steps_per_s"],
+            "cpu_per_step": b["cpu_per_step_us"] / a["cpu_per_step_us"] if "cpu_per_step_us" in b else None,
+        }
+
+    return {
+        "mode": "lockstep",
+        "n": n,
+        "steps": steps,
+        "delay_steps": delay,
+        **alternate(pairs, baseline, project, ratio),
+    }
+
+
+def realtime_mode(n: int, duration_s: float, pairs: int) -> dict:
+    def baseline() -> dict:
+        floor = miss_stats(run_procs(n, floor_proc, (n, duration_s)))
+        naive = run_procs(n, naive_realtime_proc, (free_ports(n), duration_s))
+        cpu = float(np.mean([r["cpu_s"] / r["steps"] for r in naive])) * 1e6
+        return {"floor": floor, "naive": {**miss_stats(naive), "cpu_per_step_us": cpu}}
+
+    def project() -> dict:
+        return project_run(n, "realtime", duration_s)
+
+    def ratio(a: dict, b: dict) -> dict:
+        floor = a["floor"]["miss_rate"]
+        return {
+            "miss_rate_vs_floor": (b["miss_rate"] or 0.0) / floor if floor else None,
+            "miss_rate_minus_floor": (b["miss_rate"] or 0.0) - floor,
+            "cpu_per_step_vs_naive": b["cpu_per_step_us"] / a["naive"]["cpu_per_step_us"]
+            if "cpu_per_step_us" in b
+            else None,
+        }
+
+    return {"mode": "realtime", "n": n, "duration_s": duration_s, **alternate(pairs, baseline, project, ratio)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("mode", choices=["lockstep", "realtime", "capacity"])
+    ap.add_argument("--n", default="3", help="number of processes (capacity: a comma-separated list)")
+    ap.add_argument("--steps", type=int, default=5000, help="lockstep: updates per run")
+    ap.add_argument("--delay-ms", type=float, default=1.0, help="lockstep: the one-way delay (whole steps at 1 kHz)")
+    ap.add_argument("--duration", type=float, default=5.0, help="realtime / capacity: seconds per run")
+    ap.add_argument("--pairs", type=int, default=3, help="A B pairs (≥ 3 for a median)")
+    ap.add_argument("--json", help="write every measurement to this file")
+    a = ap.parse_args()
+    ns = [int(x) for x in a.n.split(",")]
+    results = []
+    for n in ns:
+        if a.mode == "lockstep":
+            r = lockstep_mode(n, a.steps, a.delay_ms, a.pairs)
+        else:
+            r = realtime_mode(n, a.duration, a.pairs)
+        results.append(r)
+        print(
+            json.dumps(
+                {"mode": r["mode"], "n": n, "median_ratios": r["median_ratios"], "steal_range": r["steal_range"]}
+            ),
+            flush=True,
+        )
+    if a.json:
+        Path(a.json).write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
