@@ -77,7 +77,7 @@ def test_layers(folder):
 
 
 def test_nothing_imports_the_cli():
-    for path in [p for pkg in (*PACKAGES, "tests", "benchmarks") for p in _modules(pkg)]:
+    for path in [p for pkg in (*PACKAGES, "benchmarks") for p in _modules(pkg)]:  # tests may inspect the parser
         rel = str(path.relative_to(ROOT))
         if rel.startswith("orchestrator/cli/") or rel in CLI_ENTRY:
             continue

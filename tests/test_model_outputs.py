@@ -33,9 +33,9 @@ def test_simulate_cli_out(tmp_path, cli):
     proc = cli("simulate", "configs/three_users_trad.yaml", "--set", "duration_s=1", "--out", str(out), "--json")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
-    for key in ("final_x_copy_m", "final_delta_m", "stable_eigen", "stable_simulated", "wall_s", "spectral_radius"):
+    for key in ("positions_final_m", "delta_final_m", "stable_eigen", "stable", "wall_s", "spectral_radius"):
         assert key in summary
-    assert summary["stable_eigen"] and summary["stable_simulated"]
+    assert summary["stable_eigen"] and summary["stable"]
     for name in ("summary.json", "trace.npz", "trace.csv", "positions.png", "delta.png"):
         assert (out / name).stat().st_size > 0, name
     assert (out / "positions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -56,7 +56,7 @@ def test_simulate_cli_no_plots_and_unstable(tmp_path, cli):
     )
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
-    assert not summary["stable_eigen"] and not summary["stable_simulated"]
+    assert not summary["stable_eigen"] and not summary["stable"]
     assert not (out / "positions.png").exists() and (out / "trace.npz").exists()
 
 

@@ -10,6 +10,7 @@ of configs/three_users_*.yaml at the boundary found; Table III is Δ (eq. 16) of
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -26,6 +27,15 @@ MASS_STEP_KG = 0.001
 STIFFNESS_STEP_N_PER_M = 100.0
 TABLE1_STIFFNESS = 2000.0  # K_T of Table I [N/m]
 TABLE2_MASS = 0.15  # m_O of Table II [kg]
+STEPS_PER_SCHEME = 4  # progress steps of reproduce() per scheme
+
+# The paper's Figs 4-7: the scheme and the parameters of each (Section III), at the paper's own values.
+PAPER_FIGURES = {
+    4: ("traditional", {"svo.mass_kg": 0.142, "coordination.stiffness": TABLE1_STIFFNESS}),
+    5: ("averaged", {"svo.mass_kg": 0.076, "coordination.stiffness": TABLE1_STIFFNESS}),
+    6: ("traditional", {"svo.mass_kg": TABLE2_MASS, "coordination.stiffness": 31500.0}),
+    7: ("averaged", {"svo.mass_kg": TABLE2_MASS, "coordination.stiffness": 33800.0}),
+}
 
 # The paper's numbers (../shared/paper_tables.json).
 PAPER = {
@@ -61,8 +71,11 @@ def settled_positions(cfg: dict, tolerance_m: float = 1e-8) -> tuple[np.ndarray,
     return trace.x_copy[-1], duration, float(np.max(np.abs(trace.x_copy[-1] - trace.x_copy[-2])))
 
 
-def reproduce(overrides: list[str] | tuple[str, ...] = ()) -> dict:
-    """Every number of Tables I-III from this model, with the search details. Plain JSON-able dict."""
+def reproduce(overrides: list[str] | tuple[str, ...] = (), on_step: Callable[[str], None] | None = None) -> dict:
+    """Every number of Tables I-III from this model, with the search details. Plain JSON-able dict.
+
+    ``on_step(text)`` is called after each of the :data:`STEPS_PER_SCHEME` steps per scheme (progress)."""
+    done = on_step or (lambda text: None)
     out: dict = {"table1": {}, "table2": {}, "table3": {}, "details": {}}
     for scheme, path in PAPER_CONFIGS.items():
         base = resolved(load(path, list(overrides)))
@@ -71,13 +84,17 @@ def reproduce(overrides: list[str] | tuple[str, ...] = ()) -> dict:
         # Table I: lightest stable SVO at K_T = 2000 N/m.
         grid1 = stability.grid_search(start, "svo.mass_kg", MASS_STEP_KG)
         exact1 = stability.boundary(start, "svo.mass_kg")
+        done(f"{LABEL[scheme]}: Table I search")
         cfg1 = variant(start, {"svo.mass_kg": grid1.value})
         x1, dur1, change1 = settled_positions(cfg1)
+        done(f"{LABEL[scheme]}: Table I steady state")
         # Table II: stiffest stable coordination at m_O = 0.15 kg.
         grid2 = stability.grid_search(start, "coordination.stiffness", STIFFNESS_STEP_N_PER_M)
         exact2 = stability.boundary(start, "coordination.stiffness")
+        done(f"{LABEL[scheme]}: Table II search")
         cfg2 = variant(start, {"coordination.stiffness": grid2.value})
         x2, dur2, change2 = settled_positions(cfg2)
+        done(f"{LABEL[scheme]}: Table II steady state")
         n = len(base["users"])
         out["table1"][scheme] = {
             "min_mass_kg": grid1.value,
@@ -141,3 +158,28 @@ def rows(result: dict) -> dict[str, list[tuple[str, str, str, str, str]]]:
             )
     tables["Table III: position coherence Δ (eq. 16)"] = r3
     return tables
+
+
+def figure_configs(result: dict | None = None) -> list[tuple[str, str, dict]]:
+    """(file stem, title, config) of the paper's Figs 4-7 at the paper's values, and, where this model's
+    boundary (``result`` of :func:`reproduce`) differs from the paper's, at this model's value too."""
+    out = []
+    for fig, (scheme, values) in PAPER_FIGURES.items():
+        base = resolved(load(PAPER_CONFIGS[scheme]))
+        variants = [("paper", values)]
+        if result is not None:
+            table, key, name = (
+                ("table1", "min_mass_kg", "svo.mass_kg")
+                if fig in (4, 5)
+                else ("table2", "max_stiffness_n_per_m", "coordination.stiffness")
+            )
+            ours = float(result[table][scheme][key])
+            if ours != values[name]:
+                variants.append(("model", {**values, name: ours}))
+        for source, v in variants:
+            title = (
+                f"Fig. {fig} ({'the paper' if source == 'paper' else 'this model'}'s value): {LABEL[scheme]}, "
+                f"m_O = {v['svo.mass_kg']:g} kg, K_T = {v['coordination.stiffness']:g} N/m"
+            )
+            out.append((f"fig{fig}_{source}", title, variant(base, v)))
+    return out

@@ -296,6 +296,7 @@ def boundary(
     method: str = "eigen",
     resolution: float | None = None,
     duration_s: float | None = None,
+    on_verdict: Callable[[float, bool], None] | None = None,
 ) -> Boundary:
     """The stability boundary along ``vary`` ("svo.mass_kg" or "coordination.stiffness").
 
@@ -305,6 +306,7 @@ def boundary(
     the bracket is narrower than ``resolution`` relative (default 1e-6 for eigen, 1e-3 for
     simulate). The crossing found is the one nearest the config value along that path.
     ``duration_s``: simulated time per verdict for method="simulate" (default 10 s).
+    ``on_verdict(value, stable)``: called after every verdict (progress).
     """
     if vary not in VARIABLES:
         raise ValueError(f"vary must be one of {VARIABLES}, got {vary!r}")
@@ -319,7 +321,10 @@ def boundary(
     def stable(v: float) -> bool:
         nonlocal evaluations
         evaluations += 1
-        return stable_at(variant(cfg, {vary: float(v)}, validate_result=False))
+        verdict = stable_at(variant(cfg, {vary: float(v)}, validate_result=False))
+        if on_verdict is not None:
+            on_verdict(v, verdict)
+        return verdict
 
     v = min(max(_value(cfg, vary), floor), ceiling)
     here = stable(v)

@@ -14,7 +14,7 @@ ends the scan).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from orchestrator.analysis import scaling, stability
 from orchestrator.config import ConfigError
@@ -75,9 +75,13 @@ class SweepRow:
 
 
 def sweep_rows(
-    cfg: Mapping[str, Any], delays_ms: Iterable[float], vary: str = "svo.mass_kg", schemes: Sequence[str] = SCHEMES
+    cfg: Mapping[str, Any],
+    delays_ms: Iterable[float],
+    vary: str = "svo.mass_kg",
+    schemes: Sequence[str] = SCHEMES,
+    on_row: Callable[[SweepRow], None] | None = None,
 ) -> list[SweepRow]:
-    """The exact boundary along ``vary`` for every delay [ms] × scheme, delay outer."""
+    """The exact boundary along ``vary`` for every delay [ms] × scheme, delay outer (``on_row``: progress)."""
     if vary not in stability.VARIABLES:
         raise ConfigError(f"--vary: must be one of {list(stability.VARIABLES)}, got {vary!r}")
     rows = []
@@ -94,15 +98,132 @@ def sweep_rows(
                     "bounded" if value is not None else ("stable_to_floor" if stability.is_stable(c) else "none_stable")
                 )
             rows.append(SweepRow(float(d), steps, scheme, len(c["users"]), vary, value, case, note))
+            if on_row is not None:
+                on_row(rows[-1])
     return rows
 
 
-def max_stable_delay_steps(cfg: Mapping[str, Any], max_steps: int = MAX_DELAY_SCAN_STEPS) -> tuple[int | None, int]:
-    """(largest stable delay in steps before the first unstable one, or None if 1 step is unstable; steps scanned)."""
+def max_stable_delay_steps(
+    cfg: Mapping[str, Any], max_steps: int = MAX_DELAY_SCAN_STEPS, on_step: Callable[[int], None] | None = None
+) -> tuple[int | None, int]:
+    """(largest stable delay in steps before the first unstable one, or None if 1 step is unstable; steps scanned).
+
+    ``on_step(d)`` is called after each delay d [steps] is judged (progress)."""
     rate = float(cfg["rate_hz"])
     last = None
     for d in range(1, max_steps + 1):
-        if not stability.is_stable(variant(cfg, {"network.delay_ms": d * 1000.0 / rate})):
+        stable = stability.is_stable(variant(cfg, {"network.delay_ms": d * 1000.0 / rate}))
+        if on_step is not None:
+            on_step(d)
+        if not stable:
             return last, d
         last = d
     return last, max_steps
+
+
+# ---------------------------------------------------------------- a grid over any keys
+
+
+def parse_spec(key: str, spec: str) -> list[Any]:
+    """The values of ``--vary KEY=SPEC``: ``start:stop[:step]`` (inclusive, numbers; step 1 by default) or
+    a comma-separated list, each value read as YAML like ``--set`` (so ``traditional,averaged`` and
+    ``1,2.5`` both work)."""
+    import yaml
+
+    text = spec.strip()
+    if not text:
+        raise ConfigError(f"--vary {key}=: no values")
+    parts = text.split(":")
+    if len(parts) in (2, 3) and "," not in text:
+        try:
+            a, b, step = (float(x) for x in (parts + ["1"])[:3])
+        except ValueError:
+            raise ConfigError(f"--vary {key}={spec}: start:stop[:step] must be numbers") from None
+        if step <= 0 or b < a:
+            raise ConfigError(f"--vary {key}={spec}: empty range (need start <= stop and step > 0)")
+        count = int(round((b - a) / step)) + 1
+        values: list[Any] = [round(a + i * step, 12) for i in range(count) if a + i * step <= b * (1 + 1e-12) + 1e-12]
+        integral = all(float(x).is_integer() for x in (a, step))
+        return [int(v) if integral else v for v in values]
+    try:
+        return [yaml.safe_load(part) for part in text.split(",")]
+    except yaml.YAMLError:
+        raise ConfigError(f"--vary {key}={spec}: not a list of values") from None
+
+
+def parse_varies(texts: Sequence[str]) -> list[tuple[str, list[Any]]]:
+    """``["a.b=1,2", "c=0:1:0.5"]`` → [("a.b", [1, 2]), ("c", [0, 0.5, 1])]; a key given twice is an error."""
+    out: list[tuple[str, list[Any]]] = []
+    for text in texts:
+        key, eq, spec = text.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ConfigError(
+                f"--vary {text}: expected KEY=SPEC, e.g. network.delay_ms=1,2,5 or svo.mass_kg=0.05:0.2:0.05"
+            )
+        if any(k == key for k, _ in out):
+            raise ConfigError(f"--vary {key}: given twice")
+        out.append((key, parse_spec(key, spec)))
+    return out
+
+
+def grid(cfg: Mapping[str, Any], varies: Sequence[tuple[str, list[Any]]]) -> list[tuple[dict[str, Any], dict]]:
+    """Every combination of the varied values (the first key outermost), each with its validated config.
+
+    ConfigError naming the key if a value is not valid there (an unknown key, a value out of range).
+    """
+    import itertools
+
+    points = []
+    for combo in itertools.product(*(values for _, values in varies)):
+        values = {key: value for (key, _), value in zip(varies, combo, strict=True)}
+        try:
+            points.append((values, variant(cfg, values)))
+        except ConfigError as exc:
+            shown = ", ".join(f"{k}={v}" for k, v in values.items())
+            raise ConfigError(f"--vary ({shown}): {exc}") from None
+    return points
+
+
+def evaluate_eigen(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The exact verdict at one grid point: spectral radius ρ (translation mode excluded), stable, delay [steps]."""
+    try:
+        rho: float | None = stability.spectral_radius(cfg)
+    except ConfigError:  # too many states for a dense eigenvalue solve
+        rho = None
+    return {
+        "spectral_radius": rho,
+        "stable": None if rho is None else rho < 1.0,
+        "delay_steps": int(stability.link_delay_steps(cfg).max()),
+    }
+
+
+def evaluate_simulate(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The reference simulation at one grid point: final copy positions [m], Δ final [m], stable (detector), ρ."""
+    import numpy as np
+
+    from orchestrator.analysis.metrics import delta
+    from orchestrator.analysis.reference import simulate
+
+    with np.errstate(over="ignore", invalid="ignore"):
+        trace = simulate(cfg)
+        d = float(delta(trace.x_copy[-1]))
+        stable = not stability.diverges(trace)
+    return {
+        **evaluate_eigen(cfg),
+        "stable": stable,
+        "delta_final_m": d if np.isfinite(d) else None,
+        "positions_final_m": [float(x) for x in trace.x_copy[-1]],
+    }
+
+
+def evaluate_boundary(cfg: Mapping[str, Any], along: str) -> dict[str, Any]:
+    """The exact boundary along ``along`` (svo.mass_kg or coordination.stiffness) at one grid point."""
+    if along not in stability.VARIABLES:
+        raise ConfigError(f"--boundary: must be one of {list(stability.VARIABLES)}, got {along!r}")
+    if along == "coordination.stiffness":
+        value, case, _, _ = scaling.stiffness_limit(cfg)
+    else:
+        value = stability.boundary(cfg, along).value
+        case = "bounded" if value is not None else ("stable_to_floor" if stability.is_stable(cfg) else "none_stable")
+    return {"boundary": value, "boundary_case": case}

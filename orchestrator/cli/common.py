@@ -1,10 +1,14 @@
-"""Helpers every subcommand shares: loading the config with overrides, JSON output."""
+"""What every subcommand shares: the config with overrides, output folders checked before any work,
+tables that stay whole when piped, progress on stderr, JSON output."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
-from typing import Any
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
 
 from orchestrator.config import ConfigError, load, resolved
 from orchestrator.report.jsonable import jsonable
@@ -16,9 +20,121 @@ def load_config(args, **extra_overrides: Any) -> dict:
     return resolved(load(args.config, overrides))
 
 
+def output_dir(path: str | Path | None, default: str | Path | None = None) -> Path | None:
+    """The output folder ``path`` (or ``default``), created and proven writable now, before any work.
+
+    ConfigError (exit 2, one line) if it cannot be: under a file, on a read-only or special
+    filesystem, without permission. None if neither is given.
+    """
+    chosen = path if path is not None else default
+    if chosen is None:
+        return None
+    out = Path(chosen)
+    option = "--out" if path is not None else "the output folder"
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{option} {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-check-"):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{option} {out}: cannot write there ({exc.strerror or type(exc).__name__})") from None
+    return out
+
+
+def console(stderr: bool = False):
+    """A rich Console: colours and the terminal's width on a terminal; plain and unbounded when piped
+    (so a table is never cut to 80 columns)."""
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    if stream.isatty():
+        return Console(file=stream)
+    return Console(file=stream, width=100_000, no_color=True, highlight=False, soft_wrap=True)
+
+
+def print_table(table) -> None:
+    """A rich Table on stdout; a Markdown table (whole, unwrapped, no colour) when stdout is not a terminal."""
+    if sys.stdout.isatty():
+        console().print(table)
+        return
+    sys.stdout.write(markdown_table(table) + "\n")
+
+
+def markdown_table(table) -> str:
+    """The title (if any), then the header and rows of a rich Table as GitHub Markdown."""
+    columns = list(table.columns)
+    cells = [[str(c.header)] + [str(getattr(x, "plain", x)) for x in c.cells] for c in columns]
+    widths = [max(3, *(len(v) for v in col)) for col in cells]
+
+    def line(i: int) -> str:
+        parts = []
+        for col, c, w in zip(columns, cells, widths, strict=True):
+            parts.append(c[i].rjust(w) if col.justify == "right" else c[i].ljust(w))
+        return "| " + " | ".join(parts) + " |"
+
+    rule = (
+        "|"
+        + "|".join(
+            ("-" * (w + 1) + ":") if col.justify == "right" else "-" * (w + 2)
+            for col, w in zip(columns, widths, strict=True)
+        )
+        + "|"
+    )
+    rows = [line(0), rule] + [line(i) for i in range(1, len(cells[0]) if cells else 1)]
+    title = f"{table.title}\n\n" if table.title else ""
+    return title + "\n".join(rows)
+
+
+@contextlib.contextmanager
+def progress(total: int | None, description: str, enabled: bool = True) -> Iterator:
+    """A rich progress bar on stderr while the block runs, when stderr is a terminal and ``enabled``.
+
+    Yields ``advance(text="")``: one unit done (``text``: what is being done now).
+    """
+    if not (enabled and sys.stderr.isatty()):
+        yield lambda text="": None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[now]}"),
+        console=console(stderr=True),
+        transient=True,
+    )
+    task = bar.add_task(description, total=total, now="")
+    with bar:
+        yield lambda text="": bar.update(task, advance=1, now=text)
+
+
 def print_json(data: Any) -> None:
     json.dump(data, sys.stdout, indent=2, default=jsonable)
     sys.stdout.write("\n")
 
 
-__all__ = ["ConfigError", "load_config", "print_json"]
+def quiet(args) -> bool:
+    """No progress and no tables: ``--quiet``, or ``--json`` (stdout is the JSON)."""
+    return bool(getattr(args, "quiet", False) or getattr(args, "json", False))
+
+
+def say(args, text: str) -> None:
+    """A line on stderr unless quiet."""
+    if not quiet(args):
+        print(text, file=sys.stderr, flush=True)
+
+
+__all__ = [
+    "ConfigError",
+    "console",
+    "load_config",
+    "output_dir",
+    "print_json",
+    "print_table",
+    "progress",
+    "quiet",
+    "say",
+]

@@ -12,8 +12,10 @@ import os
 import sys
 from importlib import metadata
 
+from orchestrator.analysis.stability import METHODS, VARIABLES
 from orchestrator.config import ConfigError
 from orchestrator.exit_status import ExitStatus
+from peer.model.params import CLOCKS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -21,18 +23,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(ExitStatus.USAGE, f"{self.prog}: error: {message}\n")
 
 
-def _common(p: argparse.ArgumentParser, config: bool = True) -> None:
+def _common(p: argparse.ArgumentParser, config: bool = True, overrides: bool = True) -> None:
     if config:
-        p.add_argument("config", help="YAML experiment config (see configs/README.md)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY.PATH=VALUE",
-        help="override a config key, e.g. --set svo.mass_kg=0.1 (repeatable)",
-    )
-    p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+        p.add_argument("config", help="YAML experiment config: a path, or a shipped one by name (three_users_avg.yaml)")
+    if overrides:
+        p.add_argument(
+            "--set",
+            dest="overrides",
+            action="append",
+            default=[],
+            metavar="KEY.PATH=VALUE",
+            help="override a config key, e.g. --set svo.mass_kg=0.1 (repeatable, applied in order)",
+        )
+    p.add_argument("--json", action="store_true", help="print the result as JSON on stdout (no table, no progress)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors (files are still written)")
 
 
 def package_version() -> str:
@@ -44,54 +48,116 @@ def package_version() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """Every command and option, with its help text."""
     parser = _Parser(
         prog="orchestrator", description="Networked haptic cooperation: N peers, one shared virtual object."
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_run(sub)
+    _add_simulate(sub)
+    _add_stability(sub)
+    _add_reproduce(sub)
+    _add_scale(sub)
+    _add_sweep(sub)
+    _add_config(sub)
+    return parser
 
+
+def _add_run(sub) -> None:
     p = sub.add_parser("run", help="launch N peer processes over Zenoh, collect traces, compare with the model")
     _common(p)
     p.add_argument("--out", help="output folder (default: runs/<time>-<name>)")
-    p.add_argument("--clock", choices=["realtime", "lockstep"], help="override the config's clock")
+    p.add_argument("--clock", choices=CLOCKS, help="override the config's clock")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument(
         "--remote", default="", metavar="I,J", help="peer indices started by hand elsewhere (not launched; see README)"
     )
     p.set_defaults(module="run")
 
+
+def _add_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="the in-process reference simulation alone")
     _common(p)
-    p.add_argument("--out", help="output folder for summary.json, traces and figures")
+    p.add_argument("--out", help="output folder for summary.json, traces and figures (default: runs/<time>-<name>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.set_defaults(module="simulate")
 
+
+def _add_stability(sub) -> None:
     p = sub.add_parser("stability", help="stability boundary along one parameter")
     _common(p)
-    p.add_argument("--vary", required=True, choices=["svo.mass_kg", "coordination.stiffness", "network.delay_ms"])
-    p.add_argument("--method", default="eigen", choices=["eigen", "simulate", "distributed"])
-    p.add_argument("--out", help="output folder (figures of a delay sweep)")
+    p.add_argument(
+        "--vary",
+        required=True,
+        choices=[*VARIABLES, "network.delay_ms"],
+        help="the parameter searched: the SVO mass m_O, the coordination stiffness K_T, or the delay",
+    )
+    p.add_argument(
+        "--method",
+        default="eigen",
+        choices=[*METHODS, "distributed"],
+        help="eigen: exact, from the state matrix; simulate: the reference simulation's divergence "
+        "detector; distributed: lockstep runs of real peers",
+    )
     p.set_defaults(module="stability")
 
+
+def _add_reproduce(sub) -> None:
     p = sub.add_parser("reproduce", help="the paper's Tables I-III, side by side with this model")
-    _common(p, config=False)
+    _common(p, config=False, overrides=False)
+    p.add_argument("--figures", metavar="DIR", help="also write the paper's Figs 4-7 (this model's runs) into DIR")
     p.set_defaults(module="reproduce")
 
+
+def _add_scale(sub) -> None:
     p = sub.add_parser("scale", help="boundaries and real-time capacity against the number of users N")
     _common(p)
-    p.add_argument("--n", default="2,3,4,8,16", help="comma-separated N values")
-    p.add_argument("--schemes", default="traditional,averaged")
+    p.add_argument("--n", default="2,3,4,8,16", help="the numbers of users: comma-separated, or a:b (inclusive)")
+    p.add_argument("--schemes", default="traditional,averaged", help="comma-separated coordination schemes")
     p.add_argument("--distributed", action="store_true", help="also confirm with real peer processes")
     p.add_argument("--out", help="output folder for the table and figures")
     p.set_defaults(module="scale")
 
-    p = sub.add_parser("sweep", help="stability boundaries over network.delay_ms for both schemes")
+
+def _add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="any config keys over a grid (--vary KEY=SPEC); or boundaries against delay")
     _common(p)
-    p.add_argument("--delays", default="1:20", help="delay_ms values, 'a:b' (1 ms steps) or comma-separated")
-    p.add_argument("--vary", default="svo.mass_kg", choices=["svo.mass_kg", "coordination.stiffness"])
-    p.add_argument("--out", help="output folder for the table and figure")
+    p.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=SPEC",
+        help="a config key and its values: a list (1,2,5; traditional,averaged) or start:stop:step "
+        "(inclusive); repeat for a grid. Without '=' (svo.mass_kg or coordination.stiffness): the earlier "
+        "form, the boundary along it against --delays",
+    )
+    p.add_argument(
+        "--method",
+        default="eigen",
+        choices=["eigen", "simulate", "lockstep"],
+        help="per grid point: the exact verdict, the reference simulation, or a lockstep run of real peers",
+    )
+    p.add_argument("--boundary", choices=VARIABLES, help="also the exact stability boundary along this key per point")
+    p.add_argument("--delays", default=None, help="the earlier form: delay_ms values, 'a:b' (1 ms steps) or a list")
+    p.add_argument("--out", help="output folder for sweep.json, sweep.csv and sweep.png")
     p.set_defaults(module="sweep")
-    return parser
+
+
+def _add_config(sub) -> None:
+    p = sub.add_parser("config", help="print a resolved, validated config (or list the shipped ones)")
+    p.add_argument("config", nargs="?", help="YAML config: a path, or a shipped one by name")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a config key (repeatable)",
+    )
+    p.add_argument("--json", action="store_true", help="JSON instead of YAML")
+    p.add_argument("--list", action="store_true", help="list the shipped configs")
+    p.set_defaults(module="config")
 
 
 def main(argv: list[str] | None = None) -> int:

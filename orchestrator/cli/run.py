@@ -9,8 +9,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from orchestrator.cli.common import load_config, print_json
-from orchestrator.config import ConfigError
+from network.wire.control import PeerExit
+from orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
 from orchestrator.engine.launch import ignore_interrupts, install_signal_handlers
 from orchestrator.engine.run import execute, new_run_id
 from orchestrator.report.run_files import write_outputs
@@ -56,56 +56,98 @@ class Progress:
             self.bar.stop()
 
 
-def print_table(s: dict, out: Path | None) -> None:
-    from rich.console import Console
+def _num(value, spec: str, unit: str = "") -> str:
+    return "-" if value is None else f"{format(value, spec)}{unit}"
+
+
+def peer_exit_text(p: dict) -> str:
+    """A peer's end in the summary's words: its exit status by name, or how it was killed."""
+    rc = p.get("exit")
+    if p.get("exit_how"):
+        return str(p["exit_how"]).split(":")[0]
+    if rc is None:
+        return "-"
+    if rc < 0:
+        return f"killed by signal {-rc}"
+    try:
+        return f"{rc} ({PeerExit(rc).name.lower()})"
+    except ValueError:
+        return str(rc)
+
+
+def print_summary(s: dict, out: Path | None) -> None:
+    """The run's table: per user the final copy position beside the model's, timing (realtime only), exit."""
     from rich.table import Table
 
-    console = Console()
+    realtime = s["clock"] == "realtime"
     t = Table(
-        title=f"{s['config'].get('name')} — {s['clock']}, {s['n_users']} peers, {s['steps']} steps "
+        title=f"{s['config'].get('name')}: {s['clock']}, {s['n_users']} peers, {s['steps']} steps "
         f"in {s['wall_s']:.2f} s"
     )
-    for col in ("user", "copy x_O [m]", "reference [m]", "misses", "late p50 [µs]", "p99 [µs]", "max [µs]", "exit"):
+    columns = ["user", "copy x_O final [m]", "reference x_O final [m]"]
+    if realtime:
+        columns += ["deadline misses", "lateness p50 [µs]", "p99 [µs]", "max [µs]"]
+    for col in columns + ["exit"]:
         t.add_column(col, justify="right")
     ref = s.get("reference_positions_final_m") or [None] * s["n_users"]
     pos = s.get("positions_final_m") or [None] * s["n_users"]
     for p in s["peers"]:
         i = p["index"]
-        f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
-        t.add_row(
-            str(i),
-            f(pos[i], ".5f"),
-            f(ref[i], ".5f"),
-            f(p.get("deadline_misses"), "d"),
-            f(p.get("lateness_us_p50"), ".0f"),
-            f(p.get("lateness_us_p99"), ".0f"),
-            f(p.get("lateness_us_max"), ".0f"),
-            str(p.get("exit")),
-        )
-    console.print(t)
+        cells = [str(i), _num(pos[i], ".5f"), _num(ref[i], ".5f")]
+        if realtime:
+            cells += [
+                _num(p.get("deadline_misses"), "d"),
+                _num(p.get("lateness_us_p50"), ".0f"),
+                _num(p.get("lateness_us_p99"), ".0f"),
+                _num(p.get("lateness_us_max"), ".0f"),
+            ]
+        t.add_row(*cells, peer_exit_text(p))
+    print_table(t)
+    con = console()
     d = s.get("delta_final_m")
-    console.print(
-        f"stable: {s.get('stable')}   Δ final: {d if d is None else format(d, '.4e')} m   "
-        f"reference error: {s.get('reference_max_error_m')}   replay error: {s.get('replay_max_error_m')}"
+    con.print(
+        f"stable: {'yes' if s.get('stable') else 'no'}   Δ final: {_num(d, '.4g', ' m')}   "
+        f"max |x_O − reference|: {_num(s.get('reference_max_error_m'), '.3g', ' m')}   "
+        f"max |x_O − replay|: {_num(s.get('replay_max_error_m'), '.3g', ' m')}"
     )
+    if s.get("reference_note"):
+        con.print(s["reference_note"])
+    for note in rounding_notes(s["config"]):
+        con.print(note)
     if s.get("interrupted"):
-        console.print("[yellow]interrupted: partial run[/yellow]")
+        con.print("interrupted: a partial run, what was collected is written")
     if s.get("error"):
-        console.print(f"[red]error: {s['error']}[/red]")
+        con.print(f"error: {s['error']}")
     if out is not None:
-        console.print(f"written to {out}/")
+        con.print(f"written to {out}/")
+
+
+def rounding_notes(cfg: dict) -> list[str]:
+    """A line for every link delay that is not a whole number of steps (the shim rounds it)."""
+    rate = float(cfg["rate_hz"])
+    delays = {float(cfg["network"]["delay_ms"])} | {
+        float(x["delay_ms"]) for x in cfg["network"].get("links") or [] if x.get("delay_ms") is not None
+    }
+    notes = []
+    for d in sorted(delays):
+        steps = d * rate / 1000.0
+        if abs(steps - round(steps)) > 1e-9 or steps < 1:
+            used = max(1, round(steps))
+            notes.append(
+                f"note: a delay of {d:g} ms is {steps:g} steps at {rate:g} Hz; "
+                f"states are used {used} step(s) ({used * 1000 / rate:g} ms) after they were computed"
+            )
+    return notes
 
 
 def command(args) -> int:
     cfg = load_config(args, clock=getattr(args, "clock", None))
-    install_signal_handlers()
     run_id = new_run_id(cfg)
-    out = Path(args.out) if args.out else Path("runs") / run_id
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(args.out, Path("runs") / run_id)
+    assert out is not None
+    install_signal_handlers()
     external = [int(x) for x in str(getattr(args, "remote", "") or "").split(",") if x.strip()]
-    bar = Progress(not args.json and sys.stderr.isatty(), config_steps(cfg), cfg.get("clock", "realtime"))
+    bar = Progress(not quiet(args) and sys.stderr.isatty(), config_steps(cfg), cfg.get("clock", "realtime"))
     try:
         res = execute(
             cfg,
@@ -122,6 +164,6 @@ def command(args) -> int:
         write_outputs(out, res, plots=not getattr(args, "no_plots", False) and not res.summary.get("interrupted"))
     if args.json:
         print_json(res.summary)
-    else:
-        print_table(res.summary, out)
+    elif not quiet(args):
+        print_summary(res.summary, out)
     return int(res.summary["exit_status"])

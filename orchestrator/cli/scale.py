@@ -23,13 +23,16 @@ against N, and the traditional/averaged ratio) and, with --distributed, realtime
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from orchestrator.analysis import scaling
-from orchestrator.cli.common import load_config, print_json
-from orchestrator.config import ConfigError
+from orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
 from orchestrator.engine.scale import analyse
 from orchestrator.report.analysis_files import write_scale
+
+
+def say_line(text: str) -> None:
+    """A progress line on stderr (the distributed runs take minutes; each says what it does)."""
+    print(text, file=sys.stderr, flush=True)
 
 
 def _fmt(v, spec: str) -> str:
@@ -121,46 +124,41 @@ def _realtime_table(result: dict):
 
 def print_tables(result: dict) -> None:
     """The boundaries table (and, if measured, the realtime capacity table)."""
-    from rich.console import Console
-
-    console = Console()
-    console.print(_rows_table(result))
+    con = console()
+    print_table(_rows_table(result))
     rows = result["rows"]
     if any(r["stiffness_case"] == "none_stable" for r in rows):
-        console.print(
+        con.print(
             "¹ the config's mass is unstable at every K_T, K_T = 0 included (the coordination damping "
             "g·B_T on the light copy alone destabilises it)"
         )
     ratios = result["mass_ratio_traditional_over_averaged"]
     if any(ratios.values()):
-        console.print(
+        con.print(
             "min mass traditional / averaged: " + ", ".join(f"N={n}: {_fmt(v, '.3f')}" for n, v in ratios.items())
         )
     if result.get("realtime"):
-        console.print(_realtime_table(result))
+        print_table(_realtime_table(result))
 
 
 def command(args) -> int:
     ns = scaling.parse_n_values(args.n)
     schemes = scaling.parse_schemes(args.schemes)
     cfg = load_config(args)
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder")
+    out = output_dir(args.out)
     if args.distributed:
         from orchestrator.engine.launch import install_signal_handlers
 
         install_signal_handlers()
-    say = None if args.json else (lambda text: print(text, file=sys.stderr, flush=True))
-    result = analyse(cfg, ns, schemes, distributed=args.distributed, progress=say)
+    result = analyse(cfg, ns, schemes, distributed=args.distributed, progress=None if quiet(args) else say_line)
     if out is not None:
         result["files"] = [str(p) for p in write_scale(out, result)]
     if args.json:
         print_json(result)
-    else:
+    elif not quiet(args):
         print_tables(result)
         if out is not None:
-            print(f"written to {out}/")
+            console().print(f"written to {out}/")
     failed = any(
         (r.get("distributed") or {}).get("error") or (r.get("distributed") and not r["distributed"]["confirmed"])
         for r in result["rows"]

@@ -11,7 +11,11 @@ import numpy as np
 from orchestrator.analysis import stability
 from orchestrator.analysis.metrics import delta
 from orchestrator.analysis.reference import simulate
-from orchestrator.cli.common import ConfigError, load_config, print_json
+from orchestrator.cli.common import ConfigError, console, load_config, output_dir, print_json, print_table, quiet
+from orchestrator.cli.run import rounding_notes
+from orchestrator.engine.run import new_run_id
+from orchestrator.report.plots import plot_delta, plot_positions
+from orchestrator.report.traces import write_traces
 
 
 def summarise(cfg: dict, trace, wall_s: float) -> dict:
@@ -26,68 +30,64 @@ def summarise(cfg: dict, trace, wall_s: float) -> dict:
             "name": cfg["name"],
             "scheme": cfg["scheme"],
             "n_users": trace.n_users,
-            "n_steps": trace.n_steps,
+            "steps": trace.n_steps,
             "duration_s": float(trace.t_s[-1]),
             "delay_steps": int(stability.link_delay_steps(cfg).max()),
-            "final_x_copy_m": trace.x_copy[-1].tolist(),
-            "final_x_device_m": trace.x_device[-1].tolist(),
-            "final_delta_m": final_delta if np.isfinite(final_delta) else None,
+            "positions_final_m": trace.x_copy[-1].tolist(),
+            "device_positions_final_m": trace.x_device[-1].tolist(),
+            "delta_final_m": final_delta if np.isfinite(final_delta) else None,
             "spectral_radius": rho,
             "stable_eigen": None if rho is None else rho < 1.0,
-            "stable_simulated": not stability.diverges(trace),
+            "stable": not stability.diverges(trace),
             "wall_s": wall_s,
         }
 
 
 def command(args) -> int:
     cfg = load_config(args)
+    out = output_dir(args.out, Path("runs") / new_run_id(cfg))
+    assert out is not None
     start = time.perf_counter()
     with np.errstate(over="ignore", invalid="ignore"):
         trace = simulate(cfg)
     wall = time.perf_counter() - start
     summary = summarise(cfg, trace, wall)
-    if args.out:
-        out = Path(args.out)
-        from orchestrator.report.traces import write_traces
-
-        files = write_traces(out, trace)
-        if not args.no_plots:
-            from orchestrator.report.plots import plot_delta, plot_positions
-
-            label = (
-                f"{cfg['name']}: {cfg['scheme']}, N={trace.n_users}, m_O={cfg['svo']['mass_kg']} kg, "
-                f"K_T={cfg['coordination']['stiffness']:g} N/m"
-            )
-            files += [plot_positions(trace, out / "positions.png", label), plot_delta(trace, out / "delta.png", label)]
-        summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
-        (out / "summary.json").write_text(json.dumps({**summary, "config": cfg}, indent=2) + "\n")
+    files = write_traces(out, trace)
+    if not args.no_plots:
+        label = (
+            f"{cfg['name']}: {cfg['scheme']}, N={trace.n_users}, m_O={cfg['svo']['mass_kg']:g} kg, "
+            f"K_T={cfg['coordination']['stiffness']:g} N/m"
+        )
+        files += [plot_positions(trace, out / "positions.png", label), plot_delta(trace, out / "delta.png", label)]
+    summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
+    (out / "summary.json").write_text(json.dumps({**summary, "config": cfg}, indent=2) + "\n")
     if args.json:
         print_json(summary)
-    else:
-        _print(summary)
+    elif not quiet(args):
+        _print(summary, cfg, out)
     return 0
 
 
-def _print(s: dict) -> None:
-    from rich.console import Console
+def _print(s: dict, cfg: dict, out: Path) -> None:
     from rich.table import Table
 
-    console = Console()
-    console.print(
-        f"[bold]{s['name']}[/]: reference simulation, {s['scheme']}, N={s['n_users']}, "
-        f"{s['duration_s']:g} s, delay {s['delay_steps']} step(s)"
+    con = console()
+    table = Table(
+        title=f"{s['name']}: reference simulation, {s['scheme']}, N = {s['n_users']}, {s['duration_s']:g} s, "
+        f"delay {s['delay_steps']} step(s)"
     )
-    table = Table()
-    table.add_column("user", justify="right")
-    table.add_column("x_HD final [m]", justify="right")
-    table.add_column("x_O final [m]", justify="right")
-    for i, (xd, xo) in enumerate(zip(s["final_x_device_m"], s["final_x_copy_m"], strict=False)):
-        table.add_row(str(i + 1), f"{xd:.6g}", f"{xo:.6g}")
-    console.print(table)
-    d = s["final_delta_m"]
-    console.print(f"Δ final = {d:.4g} m" if d is not None else "Δ final = (diverged)")
-    rho = "n/a" if s["spectral_radius"] is None else f"{s['spectral_radius']:.6f}"
-    console.print(f"stable: eigen {s['stable_eigen']} (ρ = {rho}), divergence detector {s['stable_simulated']}")
-    console.print(f"wall time {s['wall_s'] * 1000:.1f} ms")
-    for f in s.get("files", []):
-        console.print(f"wrote {f}")
+    for col in ("user", "device x_HD final [m]", "copy x_O final [m]"):
+        table.add_column(col, justify="right")
+    for i, (xd, xo) in enumerate(zip(s["device_positions_final_m"], s["positions_final_m"], strict=True)):
+        table.add_row(str(i), f"{xd:.5f}", f"{xo:.5f}")
+    print_table(table)
+    d = s["delta_final_m"]
+    con.print(f"Δ final: {d:.4g} m" if d is not None else "Δ final: none (diverged)")
+    rho = "n/a (too many states)" if s["spectral_radius"] is None else f"{s['spectral_radius']:.6f}"
+    verdict = {True: "yes", False: "no", None: "n/a"}
+    con.print(
+        f"stable: eigenvalues {verdict[s['stable_eigen']]} (ρ = {rho}), divergence detector {verdict[s['stable']]}"
+    )
+    for note in rounding_notes(cfg):
+        con.print(note)
+    con.print(f"wall time {s['wall_s'] * 1000:.1f} ms; written to {out}/")

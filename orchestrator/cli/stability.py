@@ -7,7 +7,7 @@ import time
 from dataclasses import asdict
 
 from orchestrator.analysis import stability
-from orchestrator.cli.common import load_config, print_json
+from orchestrator.cli.common import console, load_config, print_json, print_table, progress, quiet
 
 
 def command(args) -> int:
@@ -19,7 +19,14 @@ def command(args) -> int:
         return distributed_command(args)
     cfg = load_config(args)
     start = time.perf_counter()
-    b = stability.boundary(cfg, args.vary, method=args.method)
+    unit = "kg" if args.vary == "svo.mass_kg" else "N/m"
+    with progress(None, f"{args.vary} ({args.method})", enabled=not quiet(args) and args.method != "eigen") as advance:
+        b = stability.boundary(
+            cfg,
+            args.vary,
+            method=args.method,
+            on_verdict=lambda v, ok: advance(f"{v:.6g} {unit}: {'stable' if ok else 'unstable'}"),
+        )
     wall = time.perf_counter() - start
     section, key = args.vary.split(".")
     result = {
@@ -42,13 +49,12 @@ def command(args) -> int:
     }
     if args.json:
         print_json(result)
-    else:
+    elif not quiet(args):
         _print(result)
     return 0
 
 
 def _print(r: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     unit = "kg" if r["vary"] == "svo.mass_kg" else "N/m"
@@ -60,14 +66,13 @@ def _print(r: dict) -> None:
     table.add_row("stable side", r["stable_side"])
     table.add_row("config value", f"{r['config_value']:g} {unit}")
     table.add_row("ρ at config (translation excl.)", f"{r['spectral_radius']:.6f}")
-    table.add_row("stable at config", str(r["stable"]))
+    table.add_row("stable at config", "yes" if r["stable"] else "no")
     table.add_row("N, scheme", f"{r['n_users']}, {r['scheme']}")
     table.add_row("integrator, delay", f"{r['integrator']}, {r['delay_steps']} step(s)")
     table.add_row("verdicts, wall time", f"{r['evaluations']}, {r['wall_s'] * 1000:.0f} ms")
-    console = Console()
-    console.print(table)
+    print_table(table)
     if r["note"]:
-        console.print(r["note"])
+        console().print(r["note"])
 
 
 def distributed_command(args) -> int:
@@ -83,18 +88,16 @@ def distributed_command(args) -> int:
     cfg = load_config(args)
     install_signal_handlers()
     duration = max(float(cfg["duration_s"]), DEFAULT_DURATION_S)
-    quiet = bool(args.json)
-
-    def show(r: RunVerdict) -> None:
-        if not quiet:
-            print(
-                f"  run {args.vary}={r.value:.6g}: {'stable' if r.stable else 'unstable'}  "
-                f"({r.steps} steps, {r.wall_s:.1f} s, reference error {r.reference_max_error_m})",
-                file=sys.stderr,
-            )
-
+    unit = "kg" if args.vary == "svo.mass_kg" else "N/m"
     try:
-        b = distributed_boundary(cfg, args.vary, duration_s=duration, on_run=show)
+        with progress(None, f"{args.vary} (lockstep runs)", enabled=not quiet(args)) as advance:
+
+            def show(r: RunVerdict) -> None:
+                advance(
+                    f"{r.value:.6g} {unit}: {'stable' if r.stable else 'unstable'} ({r.steps} steps, {r.wall_s:.1f} s)"
+                )
+
+            b = distributed_boundary(cfg, args.vary, duration_s=duration, on_run=show)
     except DistributedError as exc:
         print(f"orchestrator stability: error: {exc}", file=sys.stderr)
         return 1
@@ -110,13 +113,12 @@ def distributed_command(args) -> int:
     result["runs"] = [asdict(r) for r in b.runs]
     if args.json:
         print_json(result)
-    else:
+    elif not quiet(args):
         _print_distributed(result)
     return 0 if b.value is not None else 1
 
 
 def _print_distributed(r: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     unit = "kg" if r["vary"] == "svo.mass_kg" else "N/m"
@@ -131,9 +133,8 @@ def _print_distributed(r: dict) -> None:
     t.add_row("stable side", r["stable_side"])
     t.add_row("runs × duration", f"{len(r['runs'])} × {r['duration_s']:g} s")
     worst = max((x["reference_max_error_m"] or 0.0 for x in r["runs"]), default=0.0)
-    t.add_row("max reference error", f"{worst:g} m")
+    t.add_row("max |x_O − reference|", f"{worst:.3g} m")
     t.add_row("wall time", f"{r['wall_s']:.1f} s")
-    console = Console()
-    console.print(t)
+    print_table(t)
     if r["note"]:
-        console.print(r["note"])
+        console().print(r["note"])

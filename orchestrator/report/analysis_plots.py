@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Sequence
 
@@ -158,3 +159,67 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
+
+
+def plot_grid(
+    rows: Sequence[dict], keys: Sequence[str], metric: str, path: Path, title: str, label: str | None = None
+) -> Path:
+    """A sweep's ``metric`` over its grid: one key → a line (a line per value of a second, non-numeric
+    key); two numeric keys → a heat map with unstable points crossed out. Later keys: the first value."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    def numeric(key: str) -> bool:
+        return all(isinstance(r[key], (int, float)) and not isinstance(r[key], bool) for r in rows)
+
+    rest = {k: rows[0][k] for k in keys[2:]}
+    rows = [r for r in rows if all(r[k] == v for k, v in rest.items())]
+    label = label or METRIC_LABELS.get(metric, metric)
+    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=110)
+    if len(keys) >= 2 and numeric(keys[0]) and numeric(keys[1]):
+        xs, ys = sorted({r[keys[0]] for r in rows}), sorted({r[keys[1]] for r in rows})
+        z = np.full((len(ys), len(xs)), np.nan)
+        for r in rows:
+            if r.get(metric) is not None:
+                z[ys.index(r[keys[1]]), xs.index(r[keys[0]])] = r[metric]
+        mesh = ax.pcolormesh(range(len(xs)), range(len(ys)), z, shading="nearest", cmap="viridis")
+        fig.colorbar(mesh, ax=ax, label=label)
+        for r in rows:
+            if r.get("stable") is False:
+                ax.plot(xs.index(r[keys[0]]), ys.index(r[keys[1]]), "x", color="red", ms=9, mew=2)
+        ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
+        ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
+        ax.set(xlabel=keys[0], ylabel=keys[1])
+        if any(r.get("stable") is False for r in rows):
+            ax.plot([], [], "x", color="red", label="unstable")
+            ax.legend(fontsize=8, loc="upper right")
+    else:
+        series = keys[1] if len(keys) >= 2 else None
+        for value in sorted({r[series] for r in rows}, key=str) if series else [None]:
+            pts = [(r[keys[0]], r.get(metric)) for r in rows if series is None or r[series] == value]
+            pts = [(x, y) for x, y in pts if y is not None]
+            if pts:
+                ax.plot(*zip(*pts, strict=True), "o-", ms=4, label=None if series is None else f"{series} = {value}")
+        ax.set(xlabel=keys[0], ylabel=label)
+        if metric == "spectral_radius":
+            ax.axhline(1.0, color="grey", ls=":", lw=1, label="ρ = 1 (stability limit)")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+        ax.grid(True, alpha=0.3)
+    suffix = ", ".join(f"{k} = {v}" for k, v in rest.items())
+    ax.set_title(textwrap.fill(title, 85) + (f"\n({suffix})" if suffix else ""), fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+METRIC_LABELS = {
+    "spectral_radius": "spectral radius ρ (translation mode excluded)",
+    "delta_final_m": "final position coherence Δ [m]",
+    "boundary": "stability boundary",
+}

@@ -1,0 +1,153 @@
+"""What a user sees: sweeps over any key, the resolved config, bad output folders refused before any
+work, tables that stay whole when piped, help for every option."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+
+import pytest
+
+from orchestrator.analysis import stability
+from orchestrator.analysis.sweep import parse_spec, parse_varies
+from orchestrator.config import ConfigError, load, resolved, variant
+
+CFG = "configs/three_users_avg.yaml"
+
+
+def test_parse_spec_ranges_and_lists():
+    assert parse_spec("k", "500:4000:500") == [500, 1000, 1500, 2000, 2500, 3000, 3500, 4000]
+    assert parse_spec("k", "1:4") == [1, 2, 3, 4]  # not YAML's sexagesimal 1:4 = 64
+    assert parse_spec("k", "0.05:0.2:0.05") == [0.05, 0.1, 0.15, 0.2]
+    assert parse_spec("k", "1,2.5,5") == [1, 2.5, 5]
+    assert parse_spec("scheme", "traditional,averaged") == ["traditional", "averaged"]
+    for bad in ("5:1", "1:2:0", "a:b", ""):
+        with pytest.raises(ConfigError):
+            parse_spec("k", bad)
+    with pytest.raises(ConfigError, match="given twice"):
+        parse_varies(["a=1", "a=2"])
+
+
+def test_grid_sweep_eigen_matches_the_stability_module(cli, tmp_path):
+    out = tmp_path / "sw"
+    proc = cli(
+        "sweep",
+        CFG,
+        "--vary",
+        "coordination.stiffness=500:4000:500",
+        "--vary",
+        "network.delay_ms=1,2,5",
+        "--out",
+        out,
+        "--json",
+    )
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["n_points"] == 24 and result["keys"] == ["coordination.stiffness", "network.delay_ms"]
+    base = resolved(load(CFG))
+    for row in result["rows"][::7]:  # an independent evaluation of a few points
+        c = variant(
+            base, {"coordination.stiffness": row["coordination.stiffness"], "network.delay_ms": row["network.delay_ms"]}
+        )
+        assert row["spectral_radius"] == pytest.approx(stability.spectral_radius(c), rel=1e-12)
+        assert row["delay_steps"] == row["network.delay_ms"]
+    assert {p.name for p in out.iterdir()} >= {"sweep.json", "sweep.csv", "sweep.png"}
+    assert (out / "sweep.csv").read_text().splitlines()[0].startswith("coordination.stiffness,network.delay_ms,")
+
+
+def test_grid_sweep_boundary_and_unknown_key(cli):
+    proc = cli("sweep", CFG, "--vary", "scheme=traditional,averaged", "--boundary", "svo.mass_kg", "--json")
+    assert proc.returncode == 0, proc.stderr
+    rows = {r["scheme"]: r["boundary"] for r in json.loads(proc.stdout)["rows"]}
+    assert rows["traditional"] == pytest.approx(0.14101, rel=1e-4)  # Table I, exact
+    assert rows["averaged"] == pytest.approx(0.07576, rel=1e-4)
+    proc = cli("sweep", CFG, "--vary", "svo.masss_kg=1,2")
+    assert proc.returncode == 2 and "svo.masss_kg" in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_grid_sweep_simulate_gives_the_steady_gap(cli):
+    # Traditional scheme, N = 3, pushes +5, -10, +5 N: at rest copy 1's coordination force 2 K_T (x_1 - x_0)
+    # balances its user's -10 N, so the gap is 5 N / K_T and Δ (eq. 16) = gap·√2/3.
+    proc = cli(
+        "sweep",
+        "configs/three_users_trad.yaml",
+        "--vary",
+        "coordination.stiffness=2000,4000",
+        "--method",
+        "simulate",
+        "--set",
+        "duration_s=10",
+        "--json",
+    )
+    assert proc.returncode == 0, proc.stderr
+    for row in json.loads(proc.stdout)["rows"]:
+        gap = 5.0 / row["coordination.stiffness"]
+        assert row["delta_final_m"] == pytest.approx(gap * 2**0.5 / 3, rel=1e-3)
+
+
+def test_config_command_prints_the_resolved_config(cli, tmp_path):
+    proc = cli("config", "three_users_avg.yaml", "--set", "users={count: 5}", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    cfg = json.loads(proc.stdout)
+    assert len(cfg["users"]) == 5 and cfg["svo"]["mass_kg"] == 0.15
+    assert cli("config", "--list").stdout.count(".yaml") >= 3
+    bad = cli("config", CFG, "--set", "svo.mass_kg=-1")
+    assert bad.returncode == 2 and "svo.mass_kg" in bad.stderr
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["simulate", CFG],
+        ["sweep", CFG, "--vary", "scheme=averaged"],
+        ["scale", "configs/scaling.yaml", "--n", "2"],
+        ["run", CFG],
+    ],
+)
+def test_bad_out_is_refused_before_any_work(cli, tmp_path, command):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    for out in (a_file, a_file / "under", "/proc/haptic-out"):
+        proc = cli(*command, "--out", out, timeout=60)
+        assert proc.returncode == 2, (out, proc.stderr)
+        assert proc.stderr.count("\n") == 1 and "--out" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="mounting a read-only tmpfs needs root")
+def test_read_only_out_is_refused(cli, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)]).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        proc = cli("simulate", CFG, "--out", ro / "x")
+        assert proc.returncode == 2 and "cannot write there" in proc.stderr, proc.stderr
+    finally:
+        subprocess.run(["umount", str(ro)])
+
+
+def test_piped_tables_are_whole(cli):
+    proc = cli("scale", "configs/scaling.yaml", "--n", "2,3")  # stdout is a pipe here
+    assert proc.returncode == 0
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("|")]
+    assert lines and "traditional" in proc.stdout and "…" not in proc.stdout
+    assert len({line.count("|") for line in lines}) == 1  # every row has every column
+
+
+def test_every_option_has_help():
+    import argparse
+
+    from orchestrator.cli.main import build_parser  # the test may look at the parser; nothing else imports the CLI
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, p in sub.choices.items():
+        for action in p._actions:
+            if action.option_strings and action.dest != "help":
+                assert action.help, f"{name} {action.option_strings} has no help"
+
+
+def test_reproduce_rejects_options_it_does_not_use(cli):
+    proc = cli("reproduce", "--set", "svo.mass_kg=0.2")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
