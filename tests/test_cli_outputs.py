@@ -151,3 +151,47 @@ def test_every_option_has_help():
 def test_reproduce_rejects_options_it_does_not_use(cli):
     proc = cli("reproduce", "--set", "svo.mass_kg=0.2")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+
+
+def _in_a_terminal(*args: str, timeout: float = 120) -> str:
+    """Run ``python -m orchestrator ARGS`` with stdout and stderr on a pseudo-terminal; everything it wrote."""
+    import pty
+    import select
+    import sys
+    import time
+
+    from conftest import ROOT
+
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator", *args],
+        stdout=follower,
+        stderr=follower,
+        stdin=subprocess.DEVNULL,
+        cwd=ROOT,
+        env={**os.environ, "COLUMNS": "120"},
+    )
+    os.close(follower)
+    out, deadline = b"", time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([leader], [], [], 0.2)
+        if ready:
+            try:
+                chunk = os.read(leader, 65536)
+            except OSError:  # the child closed the terminal
+                break
+            if not chunk:
+                break
+            out += chunk
+        elif proc.poll() is not None:
+            break
+    proc.wait(10)
+    os.close(leader)
+    return out.decode(errors="replace")
+
+
+def test_progress_shows_in_a_terminal_and_not_when_piped(cli):
+    args = ("sweep", CFG, "--vary", "svo.mass_kg=0.05:0.3:0.01", "--method", "simulate")
+    assert "sweep (simulate)" in _in_a_terminal(*args)
+    piped = cli(*args)
+    assert piped.returncode == 0 and "sweep (simulate)" not in piped.stderr + piped.stdout
