@@ -195,3 +195,24 @@ def test_progress_shows_in_a_terminal_and_not_when_piped(cli):
     assert "sweep (simulate)" in _in_a_terminal(*args)
     piped = cli(*args)
     assert piped.returncode == 0 and "sweep (simulate)" not in piped.stderr + piped.stdout
+
+
+def test_compare_and_plot_saved_runs(cli, tmp_path):
+    for name, cfg in (("avg", "configs/three_users_avg.yaml"), ("trad", "configs/three_users_trad.yaml")):
+        proc = cli("simulate", cfg, "--set", "duration_s=1", "--out", tmp_path / name, "--quiet")
+        assert proc.returncode == 0, proc.stderr
+    proc = cli("compare", tmp_path / "avg", tmp_path / "trad", "--out", tmp_path / "cmp", "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    by = {r["scheme"]: r for r in result["runs"]}
+    assert [r["run"] for r in result["runs"]] == ["scheme=averaged", "scheme=traditional"]  # what differs
+    # the table's numbers are the runs' own summaries, read back
+    for name, scheme in (("avg", "averaged"), ("trad", "traditional")):
+        s = json.loads((tmp_path / name / "summary.json").read_text())
+        assert by[scheme]["delta_final_m"] == s["delta_final_m"]
+        assert by[scheme]["positions_final_m"] == s["positions_final_m"]
+    assert {p.name for p in (tmp_path / "cmp").iterdir()} == {"compare_positions.png", "compare_delta.png"}
+    proc = cli("plot", tmp_path / "avg", "--out", tmp_path / "again", "--quiet")
+    assert proc.returncode == 0 and {p.name for p in (tmp_path / "again").iterdir()} == {"positions.png", "delta.png"}
+    bad = cli("compare", tmp_path / "avg", tmp_path / "nothing")
+    assert bad.returncode == 2 and "not a run folder" in bad.stderr

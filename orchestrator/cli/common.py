@@ -64,7 +64,11 @@ def print_table(table) -> None:
 def markdown_table(table) -> str:
     """The title (if any), then the header and rows of a rich Table as GitHub Markdown."""
     columns = list(table.columns)
-    cells = [[str(c.header)] + [str(getattr(x, "plain", x)) for x in c.cells] for c in columns]
+
+    def text(value) -> str:
+        return str(getattr(value, "plain", value)).replace("|", "\\|")  # a pipe would end the Markdown cell
+
+    cells = [[text(c.header)] + [text(x) for x in c.cells] for c in columns]
     widths = [max(3, *(len(v) for v in col)) for col in cells]
 
     def line(i: int) -> str:

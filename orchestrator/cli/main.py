@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scale(sub)
     _add_sweep(sub)
     _add_config(sub)
+    _add_plot(sub)
+    _add_compare(sub)
     return parser
 
 
@@ -158,6 +160,24 @@ def _add_config(sub) -> None:
     p.add_argument("--json", action="store_true", help="JSON instead of YAML")
     p.add_argument("--list", action="store_true", help="list the shipped configs")
     p.set_defaults(module="config")
+
+
+def _add_plot(sub) -> None:
+    p = sub.add_parser("plot", help="draw a saved run's figures again (a folder written by run or simulate)")
+    p.add_argument("run", help="the run folder (summary.json, trace.npz)")
+    p.add_argument("--out", help="where to write the figures (default: the run folder)")
+    p.add_argument("--json", action="store_true", help="print the written files as JSON")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(module="plot")
+
+
+def _add_compare(sub) -> None:
+    p = sub.add_parser("compare", help="several saved runs side by side: a table, overlaid x(t) and Δ(t)")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders written by run or simulate")
+    p.add_argument("--out", help="output folder for compare_positions.png and compare_delta.png")
+    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(module="compare")
 
 
 def main(argv: list[str] | None = None) -> int:

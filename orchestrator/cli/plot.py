@@ -1,0 +1,24 @@
+"""`orchestrator plot RUN_DIR [--out DIR]`: a saved run's figures drawn again (positions.png, delta.png)."""
+
+from __future__ import annotations
+
+from orchestrator.cli.common import console, output_dir, print_json, quiet
+from orchestrator.report.compare import read_run
+from orchestrator.report.plots import plot_delta, plot_positions
+
+
+def command(args) -> int:
+    run = read_run(args.run)
+    out = output_dir(args.out, run.path)
+    assert out is not None
+    cfg, s = run.config, run.summary
+    title = (
+        f"{cfg.get('name', 'run')} ({s.get('clock', 'reference')}, {cfg['scheme']}, N = {len(cfg['users'])}, "
+        f"m_O = {cfg['svo']['mass_kg']:g} kg, K_T = {cfg['coordination']['stiffness']:g} N/m)"
+    )
+    files = [plot_positions(run.trace, out / "positions.png", title), plot_delta(run.trace, out / "delta.png", title)]
+    if args.json:
+        print_json({"files": [str(p) for p in files]})
+    elif not quiet(args):
+        console().print("wrote " + ", ".join(str(p) for p in files))
+    return 0
