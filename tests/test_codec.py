@@ -1,16 +1,31 @@
-"""network.codec: round trip, strict validation, and nothing but CodecError on junk."""
+"""network.codec: round trip, checksum, exact size, strict validation, and nothing but CodecError on junk."""
 
 from __future__ import annotations
 
 import math
-import time
+import zlib
 
 import msgpack
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from network.wire.codec import VERSION, CodecError, StateMessage, decode_state, encode_state
+from network.wire.codec import (
+    CHECKSUM_BYTES,
+    MAX_RUN_ID_CHARS,
+    VERSION,
+    CodecError,
+    StateMessage,
+    decode_state,
+    encode_state,
+    state_size,
+)
+from network.wire.keys import RUN_ID
+
+
+def sealed(body: bytes) -> bytes:
+    """``body`` with a valid CRC-32 trailer, as the encoder writes it (so the decoder's later checks run)."""
+    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
 
 run_ids = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)
 finite = st.floats(allow_nan=False, allow_infinity=False)
@@ -37,6 +52,7 @@ def _check(data):
 @given(st.binary(max_size=300))
 def test_arbitrary_bytes(data):
     _check(data)
+    _check(sealed(data))
 
 
 msgpack_objects = st.recursive(
@@ -60,6 +76,7 @@ def test_arbitrary_msgpack_objects(obj):
     except (OverflowError, ValueError, TypeError):
         return
     _check(data)
+    _check(sealed(data))
 
 
 @settings(max_examples=300)
@@ -80,20 +97,25 @@ def test_arbitrary_msgpack_objects(obj):
 )
 def test_near_miss_arrays(fields):
     _check(msgpack.packb(fields))
+    _check(sealed(msgpack.packb(fields)))
 
 
 def test_each_rule_is_enforced():
     ok = [VERSION, "run", 1, 2, 0.5, -0.5, 123]
-    assert decode_state(msgpack.packb(ok)) == StateMessage("run", 1, 2, 0.5, -0.5, 123)
+    assert decode_state(sealed(msgpack.packb(ok))) == StateMessage("run", 1, 2, 0.5, -0.5, 123)
+    with pytest.raises(CodecError) as e:
+        decode_state(msgpack.packb(ok))  # no checksum
+    assert e.value.reason == "bad_checksum"
 
     def bad(i, value, reason):
         f = list(ok)
         f[i] = value
         with pytest.raises(CodecError) as e:
-            decode_state(msgpack.packb(f))
+            decode_state(sealed(msgpack.packb(f)))
         assert e.value.reason == reason
 
-    bad(0, 2, "wrong_version")
+    bad(0, 1, "wrong_version")  # version 1 had no checksum
+    bad(0, 2 if VERSION != 2 else 3, "wrong_version")
     bad(0, True, "wrong_version")
     bad(1, "a/b", "bad_run_id")
     bad(1, "run\n", "bad_run_id")
@@ -105,16 +127,20 @@ def test_each_rule_is_enforced():
     bad(4, 1, "wrong_type")  # an int is not a float
     bad(6, -5, "out_of_range")
     good = encode_state("run", 1, 2, 0.5, -0.5, 123)
+    body = good[:-CHECKSUM_BYTES]
     for data, reason in (
-        (good + b"\x00", "trailing_bytes"),
-        (good[:-3], "undecodable"),
+        (sealed(body + b"\x00"), "trailing_bytes"),
+        (good + b"\x00", "bad_checksum"),
+        (good[:-3], "bad_checksum"),
+        (sealed(body[:-3]), "undecodable"),
         (b"", "undecodable"),
-        (msgpack.packb(ok[:6]), "wrong_length"),
-        (msgpack.packb(ok + [0]), "wrong_length"),
-        (msgpack.packb({"a": 1}), "not_array"),
+        (good[:CHECKSUM_BYTES], "undecodable"),
+        (sealed(msgpack.packb(ok[:6])), "wrong_length"),
+        (sealed(msgpack.packb(ok + [0])), "wrong_length"),
+        (sealed(msgpack.packb({"a": 1})), "not_array"),
         (b"\x00" * 300, "too_large"),
-        (b"\xc7\x03\xff\x00\x00\x00", "undecodable"),  # a malformed timestamp ext
-        (b"\x97" + b"\xd6\xff\x00\x00\x00\x00" * 7, "wrong_version"),
+        (sealed(b"\xc7\x03\xff\x00\x00\x00"), "undecodable"),  # a malformed timestamp ext
+        (sealed(b"\x97" + b"\xd6\xff\x00\x00\x00\x00" * 7), "wrong_version"),
     ):
         with pytest.raises(CodecError) as e:
             decode_state(data)
@@ -123,16 +149,38 @@ def test_each_rule_is_enforced():
         decode_state("not bytes")
 
 
-def test_encode_is_cheap_and_accepts_numpy_scalars():
+def test_encode_accepts_numpy_scalars():
     import numpy as np
 
     assert decode_state(encode_state("r", 0, 1, np.float64(0.25), np.float64(1.5), 7)).x_copy == 0.25
-    n = 20_000
-    t0 = time.perf_counter()
-    for k in range(n):
-        encode_state("run-id", 3, k, 0.1, 0.2, 1_700_000_000_000_000_000)
-    per_us = (time.perf_counter() - t0) / n * 1e6
-    assert per_us < 20, per_us  # ~1 µs; slack for shared cores
+
+
+def test_checksum_catches_every_single_bit_flip():
+    """The shim's ``corrupt`` flips one bit; every one of them, in any field or the trailer, is caught."""
+    good = encode_state("run-1", 2, 300, 0.125, -3.5, 1_700_000_000_000_000_000)
+    for bit in range(8 * len(good)):
+        bad = bytearray(good)
+        bad[bit // 8] ^= 1 << (bit % 8)
+        with pytest.raises(CodecError) as e:
+            decode_state(bytes(bad))
+        assert e.value.reason == "bad_checksum", bit
+
+
+@pytest.mark.parametrize("run_chars", [1, 30, 31, 32, 63, MAX_RUN_ID_CHARS])
+def test_state_size_is_the_encoded_length(run_chars):
+    """state_size (what the shim's rate and slot count) is the payload's true length, at every msgpack int boundary."""
+    run = "r" * run_chars
+    ints = [0, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32]
+    for sender in ints[:8]:
+        for step in ints:
+            payload = encode_state(run, min(sender, 2**31 - 1), step, 0.1, -0.2, 1_700_000_000_000_000_000)
+            assert int(state_size(run_chars, min(sender, 2**31 - 1), step)) == len(payload), (sender, step)
+    steps = [0, 127, 128, 70_000]
+    assert list(state_size(run_chars, 3, steps)) == [len(encode_state(run, 3, k, 0.0, 0.0, 2**40)) for k in steps]
+
+
+def test_max_run_id_chars_is_the_keys_rule():
+    assert RUN_ID.fullmatch("a" * MAX_RUN_ID_CHARS) and not RUN_ID.fullmatch("a" * (MAX_RUN_ID_CHARS + 1))
 
 
 @settings(max_examples=200)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+import zlib
 
 import msgpack
 import numpy as np
@@ -11,7 +12,11 @@ import pytest
 
 from network.shim.inbox import Inbox
 from network.shim.schedule import link_schedule, used_steps
-from network.wire.codec import encode_state
+from network.wire.codec import CHECKSUM_BYTES, VERSION, encode_state
+
+
+def sealed(body: bytes) -> bytes:
+    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
 
 RATE = 1000.0
 N_STEPS = 3000
@@ -133,7 +138,8 @@ def test_bad_input_is_dropped_and_counted():
         encode_state("run", 7, 0, 1.0, 0.0, 0),
         encode_state("run", 0, 0, 1.0, 0.0, 0),
         encode_state("run", 1, 11, 1.0, 0.0, 0),
-        msgpack.packb([1, "run", 1, 0, 1, 0.0, 0]),  # x as an int
+        sealed(msgpack.packb([VERSION, "run", 1, 0, 1, 0.0, 0])),  # x as an int
+        msgpack.packb([VERSION, "run", 1, 0, 1.0, 0.0, 0]),  # valid fields, no checksum
         encode_state("run", True, 0, 1.0, 0.0, 0),
         None,
         12345,
@@ -146,6 +152,7 @@ def test_bad_input_is_dropped_and_counted():
     rej = inbox.rejected()
     assert rej["foreign_run"] == 1 and rej["sender_out_of_range"] == 1 and rej["own_sender"] == 1
     assert rej["step_out_of_range"] == 1 and rej["wrong_type"] >= 2 and rej["repeated"] == 1
+    assert rej["bad_checksum"] >= 1
     assert sum(rej.values()) == len(bad) + 1
     stats = inbox.link_stats()
     assert stats[0]["sent"] == 1 and stats[0]["rejected"] == 2

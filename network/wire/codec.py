@@ -1,34 +1,42 @@
-"""Wire format of a state message: one msgpack array, sent every step by every peer.
+"""Wire format of a state message: one msgpack array and a CRC-32, sent every step by every peer.
 
-    [version, run_id, sender, step, x_copy, v_copy, send_ns]
+    [version, run_id, sender, step, x_copy, v_copy, send_ns] crc32
 
-version   int, :data:`VERSION` (1); a receiver rejects any other
+version   int, :data:`VERSION` (2); a receiver rejects any other
 run_id    str, the run's id (:func:`network.keys.check_run_id` rules: 1-64 of [A-Za-z0-9_-])
 sender    int >= 0, the sending peer's index
 step      int >= 0, k: the message carries the state *after* update k (k = 0: initial state)
 x_copy    float, x_O of the sender's SVO copy [m]
 v_copy    float, ẋ_O [m/s]
 send_ns   int >= 0, the sender's clock when encoded (peer.process.clock.now_ns: monotonic on the Unix epoch) [ns]
+crc32     4 bytes, big-endian: zlib.crc32 of the msgpack bytes before it
 
-About 40 bytes. Decoding is strict, because the receiver must never use a bad message:
-exactly seven fields; ints must be msgpack ints (a bool is not an int, a float is not an
-int); x and v must be msgpack floats (an int is not accepted), any IEEE double: inf and
-NaN are what a diverged model computes, and the reference computes them too, so they
-travel like any state (rejecting them would stall a lockstep run on its first overflow
-and hide the divergence in realtime); no trailing bytes; at most
+About 40-110 bytes (:func:`state_size` gives the exact length). The checksum is there for
+the shim's ``corrupt`` (as UDP and TCP have one): a receiver that flips a bit of a payload
+the shim marked corrupted finds it out here, since a CRC-32 detects every single-bit error.
+Decoding is strict, because the receiver must never use a bad message: the checksum
+first, then exactly seven fields; ints must be msgpack ints (a bool is not an int, a float
+is not an int); x and v must be msgpack floats (an int is not accepted), any IEEE double:
+inf and NaN are what a diverged model computes, and the reference computes them too, so
+they travel like any state (rejecting them would stall a lockstep run on its first
+overflow and hide the divergence in realtime); no trailing bytes; at most
 :data:`MAX_SIZE` bytes. Anything else raises :class:`CodecError`, and only that.
 """
 
 from __future__ import annotations
 
+import zlib
 from typing import NamedTuple
 
 import msgpack
+import numpy as np
 
 from network.wire.keys import RUN_ID
 
-VERSION = 1
+VERSION = 2  # 2: the CRC-32 trailer
 MAX_SIZE = 256  # bytes; a valid message is ~40-110 bytes
+CHECKSUM_BYTES = 4
+MAX_RUN_ID_CHARS = 64  # network.wire.keys.RUN_ID (tests/test_codec.py holds the two together)
 _UINT64_MAX = 2**64 - 1
 
 
@@ -54,7 +62,23 @@ def encode_state(run_id: str, sender: int, step: int, x_copy: float, v_copy: flo
 
     Arguments are not validated (the hot path);
     ``float()`` makes numpy scalars and ints travel as msgpack floats."""
-    return msgpack.packb((VERSION, run_id, sender, step, float(x_copy), float(v_copy), send_ns))
+    body = msgpack.packb((VERSION, run_id, sender, step, float(x_copy), float(v_copy), send_ns))
+    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
+
+
+def _uint_size(v: np.ndarray) -> np.ndarray:
+    """Bytes msgpack takes for non-negative ints: positive fixint, uint8, uint16, uint32, uint64."""
+    return np.select([v < 128, v < 256, v < 65536, v < 2**32], [1, 2, 3, 5], 9)
+
+
+def state_size(run_id_chars: int, sender, step) -> np.ndarray:
+    """Exact length [bytes] of :func:`encode_state`'s payload for a run id of ``run_id_chars``
+    characters, elementwise over ``sender`` and ``step``, with a send_ns on the Unix epoch
+    (>= 2^32 ns, so 9 bytes, like every peer's clock)."""
+    str_header = 1 if run_id_chars < 32 else 2  # fixstr, then str8 (a run id is at most 64 characters)
+    fixed = 1 + 1 + str_header + run_id_chars + 9 + 9 + 9 + CHECKSUM_BYTES  # array, version, id, x, v, ns, crc
+    sender, step = np.asarray(sender, dtype=np.int64), np.asarray(step, dtype=np.int64)
+    return fixed + _uint_size(sender) + _uint_size(step)
 
 
 def _int(value, name: str, hi: int = _UINT64_MAX) -> int:
@@ -77,8 +101,13 @@ def decode_state(data: bytes) -> StateMessage:
         raise CodecError("not_bytes", type(data).__name__)
     if len(data) > MAX_SIZE:
         raise CodecError("too_large", f"{len(data)} bytes")
+    if len(data) <= CHECKSUM_BYTES:
+        raise CodecError("undecodable", f"{len(data)} bytes")
+    body = data[:-CHECKSUM_BYTES]
+    if zlib.crc32(body) != int.from_bytes(data[-CHECKSUM_BYTES:], "big"):
+        raise CodecError("bad_checksum")
     try:
-        obj = msgpack.unpackb(data, raw=False, use_list=True, strict_map_key=True)
+        obj = msgpack.unpackb(body, raw=False, use_list=True, strict_map_key=True)
     except Exception as exc:  # msgpack raises many kinds (ExtraData, ValueError, UnicodeDecodeError, ...)
         reason = "trailing_bytes" if isinstance(exc, msgpack.ExtraData) else "undecodable"
         raise CodecError(reason, type(exc).__name__) from None
