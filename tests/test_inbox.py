@@ -10,13 +10,14 @@ import msgpack
 import numpy as np
 import pytest
 
-from network.shim.inbox import Inbox
+from network.shim.inbox import Inbox, flip_bit
 from network.shim.schedule import link_schedule, used_steps
 from network.wire.codec import CHECKSUM_BYTES, VERSION, encode_state
 
 
 def sealed(body: bytes) -> bytes:
     return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
+
 
 RATE = 1000.0
 N_STEPS = 3000
@@ -46,6 +47,27 @@ ROUGH = {
     ],
 }
 
+NETEM = {
+    "delay_ms": 6.0,
+    "jitter_ms": 3.0,
+    "duplicate": 10.0,
+    "corrupt": 4.0,
+    "reorder": {"percent": 15.0, "correlation": 0.0, "gap": 2},
+    "rate": {"bits_per_s": 1.3e6, "packet_overhead": 0, "cell_size": 0, "cell_overhead": 0},
+    "limit": 10,
+    "seed": 4,
+    "links": [
+        {"src": 3, "dst": 0, "loss_state": {"p13": 3.0, "p31": 30.0, "p32": 10.0, "p23": 40.0, "p14": 1.0}},
+    ],
+    "schedule": [
+        {
+            "start_s": 1.0,
+            "end_s": 2.0,
+            "slot": {"min_delay_ms": 1.0, "max_delay_ms": 3.0, "packets": 2, "bytes": 0, "distribution": None},
+        }
+    ],
+}
+
 
 def _x(src, m):
     return src * 1000.0 + m * 1e-3
@@ -59,7 +81,7 @@ def _feed_in_order(inbox, n_users, receiver, n_steps):
                 inbox.deliver(encode_state("run", s, m, _x(s, m), -_x(s, m), time.time_ns()), 0)
 
 
-@pytest.mark.parametrize("network", [{"delay_ms": 1.0, "seed": 1}, ROUGH], ids=["constant", "rough"])
+@pytest.mark.parametrize("network", [{"delay_ms": 1.0, "seed": 1}, ROUGH, NETEM], ids=["constant", "rough", "netem"])
 def test_lockstep_take_equals_used_steps(network):
     n_users, receiver = 4, 0
     inbox = Inbox("run", receiver, n_users, network, RATE, N_STEPS, initial=(0.25, 0.0))
@@ -84,10 +106,15 @@ def test_lockstep_take_equals_used_steps(network):
         assert d["sent"] == N_STEPS + 1
         assert d["lost"] == int(sched.lost.sum())
         assert d["duplicated"] == int(sched.duplicated.sum())
+        assert d["corrupted"] == int(sched.corrupted.sum()) and d["corrupt_undetected"] == 0
+        assert d["reordered"] == int(sched.reordered.sum()) and d["overlimit"] == int(sched.overlimit.sum())
         assert d["late_by_transport"] == 0
-        assert d["delay_ms_mean"] == pytest.approx(float(sched.delay_ms[~sched.lost].mean()))
+        assert d["delay_ms_mean"] == pytest.approx(float(np.nanmean(sched.delay_ms)))
     if network is ROUGH:
         assert all(d["lost"] > 0 and d["duplicated"] > 0 and d["stale"] > 0 for d in stats)
+    if network is NETEM:
+        for d in stats:
+            assert d["corrupted"] > 0 and d["reordered"] > 0 and d["overlimit"] > 0 and d["duplicated"] > 0, d
 
 
 def test_take_all_at_once_after_bulk_delivery():
@@ -221,3 +248,31 @@ def test_concurrent_deliver_and_take():
     th.join()
     assert not errors
     assert sum(d["sent"] for d in inbox.link_stats()) == len(payloads)
+
+
+def test_flip_bit_flips_one_bit_anywhere():
+    payload = encode_state("run", 1, 7, 0.5, 0.25, 10**18)
+    seen = set()
+    for u in np.linspace(0, 2**32 - 1, 4000).astype(np.int64).tolist():
+        out = flip_bit(payload, u)
+        diff = [i for i, (a, b) in enumerate(zip(payload, out, strict=True)) if a != b]
+        assert len(diff) == 1 and bin(payload[diff[0]] ^ out[diff[0]]).count("1") == 1
+        seen.add((diff[0], payload[diff[0]] ^ out[diff[0]]))
+    assert len(seen) == 8 * len(payload)  # every bit can be hit
+
+
+def test_a_corrupted_copy_is_detected_and_never_used():
+    """The shim marks copies corrupted; the inbox flips the scheduled bit and the checksum rejects it."""
+    net = {"delay_ms": 2.0, "corrupt": 30.0, "seed": 2}
+    inbox = Inbox("run", 0, 2, net, RATE, 400)
+    sched = link_schedule(net, 1, 0, 401, RATE)
+    for m in range(401):
+        inbox.deliver(encode_state("run", 1, m, float(m), 0.0, 0), 0)
+    exp = used_steps(sched, 400)
+    corrupted = set(np.flatnonzero(sched.corrupted > 0).tolist())
+    assert len(corrupted) > 50
+    for k in range(1, 401):
+        step = inbox.take(k)[0][0]
+        assert step == exp[k] and step not in corrupted
+    d = inbox.link_stats()[0]
+    assert d["corrupted"] == len(corrupted) and d["corrupt_undetected"] == 0 and inbox.rejected() == {}

@@ -5,7 +5,9 @@ here, at the receiver, from the same seeded :func:`network.shim.link_schedule` t
 reference simulator uses. :meth:`Inbox.deliver` (the subscriber thread) decodes and
 validates a payload, drops shim-lost messages and keeps the others pending until their
 usable step; :meth:`Inbox.take` (the 1 kHz loop) returns, per neighbour, the newest
-message with usable_step <= k.
+message with usable_step <= k. A copy the shim corrupts is corrupted for real: the
+receiver flips the bit the schedule names in the payload it got and decodes that, and
+the wire format's CRC-32 rejects it (counted ``corrupted``, never used).
 
 Clocks:
 
@@ -21,9 +23,13 @@ Clocks:
   beyond it (a transport faster than the drawn delay is hidden by the shim's wait).
 
 Counters per incoming link (see :meth:`link_stats`): sent (distinct valid messages the
-transport brought), lost (by the shim), delivered = sent − lost, duplicated (the shim's
-second copy reached the receiver: seen and discarded), stale (delivered but never used,
-because a newer one was already usable — reordering through jitter), late_by_transport,
+transport brought), lost (by the shim: no copy arrives, by its loss model or a full queue),
+delivered = sent − lost, duplicated (the shim's second copy reached the receiver: seen
+and discarded), corrupted (copies that arrived with a flipped bit, caught by the
+checksum; corrupt_undetected counts any the checksum let through, dropped all the same:
+a CRC-32 makes it 0), reordered (copies that skipped the delay, netem's reorder), overlimit
+(messages dropped at a full queue, netem's limit; included in lost), stale (delivered but
+never used, because a newer one was already usable — reordering), late_by_transport,
 rejected (bad step, or a transport-level repeat of a message already seen), gone (the
 sender was declared dead: :meth:`mark_gone`), after_gone (its messages dropped after that).
 Payloads that cannot be attributed to a link (undecodable, foreign run, sender out of
@@ -40,8 +46,17 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from network.shim.schedule import link_schedule, used_steps
+from network.shim.schedule import NEVER, link_schedule, used_steps
 from network.wire.codec import CodecError, decode_state
+
+
+def flip_bit(payload: bytes, u32: int) -> bytes:
+    """``payload`` with one bit flipped: bit (u32 · 8·len) >> 32 of it, counting from the first
+    byte's least significant bit (sch_netem.c flips ``1 << below(8)`` of byte ``below(len)``)."""
+    bit = (int(u32) * 8 * len(payload)) >> 32
+    out = bytearray(payload)
+    out[bit >> 3] ^= 1 << (bit & 7)
+    return bytes(out)
 
 
 class _Link:
@@ -50,9 +65,13 @@ class _Link:
     __slots__ = (
         "src",
         "usable",
+        "special",
         "lost",
         "duplicated",
         "delay_ms",
+        "corrupt_bits",
+        "reordered",
+        "overlimit",
         "expected",
         "arrived",
         "pending",
@@ -62,6 +81,10 @@ class _Link:
         "sent",
         "n_lost",
         "n_duplicated",
+        "n_corrupted",
+        "n_undetected",
+        "n_reordered",
+        "n_overlimit",
         "stale",
         "late",
         "rejected",
@@ -73,14 +96,21 @@ class _Link:
     def __init__(self, src: int, sched, n_steps: int, x0: float, v0: float):
         self.src = src
         self.usable = sched.usable_step.tolist()  # plain ints: cheap indexing in deliver()
+        bits = sched.corrupt_bits
+        special = sched.lost | sched.duplicated | (sched.reordered > 0) | (bits >= 0).any(axis=1)
+        self.special = special.tolist()  # one lookup on the hot path; the rest only when True
         self.lost = sched.lost.tolist()
         self.duplicated = sched.duplicated.tolist()
         self.delay_ms = sched.delay_ms.tolist()
+        self.corrupt_bits = bits.tolist()
+        self.reordered = sched.reordered.tolist()
+        self.overlimit = sched.overlimit.tolist()
         self.expected = used_steps(sched, n_steps).tolist()
         self.arrived = bytearray(len(self.usable))
         self.pending: list[tuple] = []  # heap of (usable, m, x, v, arrival_ns)
         self.newest, self.x, self.v = -1, x0, v0
         self.sent = self.n_lost = self.n_duplicated = self.stale = self.late = self.rejected = 0
+        self.n_corrupted = self.n_undetected = self.n_reordered = self.n_overlimit = 0
         self.realised_ms: list[float] = []
         self.gone = False  # the sender died: never waited for again
         self.after_gone = 0  # its messages that came after that (dropped)
@@ -175,11 +205,8 @@ class Inbox:
                 return
             link.arrived[m] = 1
             link.sent += 1
-            if link.lost[m]:
-                link.n_lost += 1
+            if link.special[m] and not self._special(link, m, payload):
                 return
-            if link.duplicated[m]:
-                link.n_duplicated += 1
             usable = link.usable[m]
             drawn = link.delay_ms[m]
             if self.start_ns is None:
@@ -190,6 +217,29 @@ class Inbox:
                     link.late += 1
             heapq.heappush(link.pending, (usable, m, msg.x_copy, msg.v_copy, int(arrival_ns)))
             self._cond.notify_all()
+
+    def _special(self, link: _Link, m: int, payload) -> bool:
+        """Count what the shim did to message m beyond a plain delay; False if no copy is usable.
+
+        Under the inbox lock. A corrupted copy is the payload with the scheduled bit flipped,
+        decoded: the checksum must reject it (CRC-32 catches every single-bit error), and it
+        is dropped whatever the decoder says, as the reference never uses it.
+        """
+        if link.lost[m]:
+            link.n_lost += 1
+            link.n_overlimit += link.overlimit[m]
+            return False
+        link.n_reordered += link.reordered[m]
+        for u32 in link.corrupt_bits[m]:
+            if u32 >= 0:
+                try:
+                    decode_state(flip_bit(bytes(payload), u32))
+                    link.n_undetected += 1
+                except CodecError:
+                    link.n_corrupted += 1
+        if link.duplicated[m]:
+            link.n_duplicated += 1
+        return link.usable[m] != NEVER
 
     # ------------------------------------------------------------ control loop
 
@@ -265,6 +315,10 @@ class Inbox:
                         "delivered": link.sent - link.n_lost,
                         "lost": link.n_lost,
                         "duplicated": link.n_duplicated,
+                        "corrupted": link.n_corrupted,
+                        "corrupt_undetected": link.n_undetected,
+                        "reordered": link.n_reordered,
+                        "overlimit": link.n_overlimit,
                         "stale": link.stale,
                         "loss_rate": link.n_lost / link.sent if link.sent else 0.0,
                         "delay_ms_mean": float(d.mean()) if have else None,

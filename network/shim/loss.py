@@ -1,80 +1,161 @@
-"""Loss models of netem: ``loss random P [correlation C]`` and ``loss gemodel p r 1-h 1-k``.
+"""netem's loss models on arrays: ``loss random P C``, ``loss gemodel p r 1-h 1-k``, ``loss state p13 …``.
 
-Pure functions of per-message u32 draws and per-message parameters (arrays of shape (n,)),
-so a schedule may change the parameters from one message to the next.
+Each model is the kernel's per-packet function (sch_netem.c ``loss_event``, ``loss_gilb_ell``,
+``loss_4state``) written elementwise, in u32 units (tc's get_percent), plus the two ways
+the shim runs a model over a link's messages:
 
-Gilbert–Elliott, as the kernel's ``loss_gilb_ell``: a two-state chain, GOOD at start.
-For message m in state s_m: lost with probability 1−k (GOOD) or 1−h (BAD); then the
-chain moves GOOD→BAD with probability p, BAD→GOOD with probability r. The kernel steps
-it with one draw per packet in a loop; here the chain is computed for all messages at
-once from one transition draw per message (same law, different use of the draws):
+* a Markov model (Gilbert–Elliott, 4-state) is a finite-state chain. Per message, the
+  packets it sends through the model (the original, and its clone when the duplicate
+  draw made one and the original survived) map the state before the message to the state
+  after it; that map is a small table (one entry per state), the tables compose, and a
+  prefix composition (:func:`chain_states`) gives the state before every message at
+  once. Same draws, same decisions as stepping the chain packet by packet.
+* random loss with correlation is get_crandom's recursion, sequential by nature
+  (:func:`random_loss`), a plain loop only when the correlation is non-zero.
 
-  from either state, draw u: go GOOD if u < r·2^32; go BAD if u ≥ (1−p)·2^32.
-
-When p + r ≤ 1 the two events are disjoint and every message either *sets* the next state
-or *holds* it, so the state is the last set value (a running maximum of indices). When
-p + r > 1 both can hold at once, which means "flip"; the parity of the flips since the
-last set is added. Stationary BAD probability p/(p+r); mean BAD sojourn 1/r messages.
+Kernel details kept: random loss draws nothing when P = 0 (``q->loss && …``), so its
+correlation state does not move then; Gilbert–Elliott decides the loss from the state
+*before* the transition (GOOD: u2 < 1−k; BAD: u2 > h, h = UINT32_MAX − (1−h) as tc
+stores it), and starts GOOD; the 4-state model starts in TX_IN_GAP_PERIOD, adds its
+thresholds as u32 (a1 + a4, a2 + a3 wrap like the C), and a packet is lost iff the chain
+moves to a lost state.
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
+from typing import Callable
+
 import numpy as np
 
-from network.shim.netem import UINT32_MAX, crandom, percent_to_u32
+GOOD, BAD = 0, 1  # the kernel's GOOD_STATE, BAD_STATE
+TX_GAP, TX_BURST, LOST_BURST, LOST_GAP = 0, 1, 2, 3  # TX_IN_GAP_PERIOD … LOST_IN_GAP_PERIOD
+GE_START, GI_START = GOOD, TX_GAP
+_U32 = 0xFFFFFFFF
 
-_TWO32 = 1 << 32
+
+def ge_step(state, u1, u2, p, r, h, k1):
+    """loss_gilb_ell, elementwise: (next state, lost). u1 steps the chain, u2 decides the loss."""
+    bad = state == BAD
+    lost = np.where(bad, u2 > h, u2 < k1)
+    nxt = np.where(bad, np.where(u1 < r, GOOD, BAD), np.where(u1 < p, BAD, GOOD))
+    return nxt, lost
 
 
-def below(u: np.ndarray, thr: np.ndarray) -> np.ndarray:
-    """u32 draws ``u`` under u32 thresholds ``thr`` (probability thr/2^32), elementwise bool.
+def gi_step(state, u, a1, a2, a3, a4, a5):
+    """loss_4state, elementwise: (next state, lost). a1..a5 = p13, p31, p32, p14, p23 (the kernel's clg order)."""
+    s14 = (a1 + a4) & _U32
+    s23 = (a2 + a3) & _U32
+    nxt = np.select(
+        [state == TX_GAP, state == TX_BURST, state == LOST_BURST],
+        [
+            np.where(u < a4, LOST_GAP, np.where(u < s14, LOST_BURST, TX_GAP)),
+            np.where(u < a5, LOST_BURST, TX_BURST),
+            np.where(u < a3, TX_BURST, np.where(u < s23, TX_GAP, LOST_BURST)),
+        ],
+        TX_GAP,  # LOST_IN_GAP_PERIOD always returns to TX_IN_GAP_PERIOD
+    )
+    return nxt, (nxt == LOST_BURST) | (nxt == LOST_GAP)
 
-    100 % (UINT32_MAX) would still miss u = 2^32−1, so it is made certain explicitly, like
-    netem's "~0 => all"; 0 % never hits.
+
+@lru_cache(maxsize=None)
+def _maps(n_states: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every map of {0 … S-1} to itself as a code (Σ f(s)·S^s): (maps[code, s] = f(s), compose[g, f] = code of g∘f)."""
+    count = n_states**n_states
+    powers = n_states ** np.arange(n_states)
+    maps = (np.arange(count)[:, None] // powers) % n_states
+    compose = (maps[:, maps] * powers).sum(axis=2).astype(np.uint16)  # [g, f, s] = g(f(s))
+    return maps, compose
+
+
+def _prefix(codes: np.ndarray, compose: np.ndarray) -> np.ndarray:
+    """Inclusive prefix composition out[m] = codes[m] ∘ … ∘ codes[0], pairing up level by level (~2n lookups)."""
+    n = codes.shape[0]
+    if n == 1:
+        return codes.copy()
+    pairs = compose[codes[1::2], codes[0 : n - n % 2 : 2]]
+    up = _prefix(pairs, compose)
+    out = np.empty_like(codes)
+    out[0] = codes[0]
+    out[1::2] = up
+    out[2::2] = compose[codes[2::2], up[: (n - 1) // 2]]
+    return out
+
+
+def chain_states(table: np.ndarray, s0: int) -> np.ndarray:
+    """State before each message of a chain whose message m maps state s to ``table[m, s]``.
+
+    table: (n, S) integer next-state maps, S <= 4. Returns (n,) int64. The maps are coded as
+    integers and composed by a lookup table, pairwise (a work-efficient prefix scan).
     """
-    return (u < thr) | (thr >= UINT32_MAX)
+    n, n_states = table.shape
+    before = np.empty(n, dtype=np.int64)
+    if n == 0:
+        return before
+    maps, compose = _maps(n_states)
+    codes = (table * (n_states ** np.arange(n_states))).sum(axis=1).astype(np.uint16)
+    before[0] = s0
+    before[1:] = maps[_prefix(codes, compose)[:-1], s0]
+    return before
 
 
-def random_loss(rnd: np.ndarray, loss_percent, correlation_percent, last0: int) -> np.ndarray:
-    """netem ``loss random``: lost iff loss_u32 != 0 and loss_u32 >= crandom(rnd). (n,) bool."""
-    rnd = np.asarray(rnd, dtype=np.int64)
-    thr = np.broadcast_to(percent_to_u32(loss_percent), rnd.shape)
-    c = crandom(rnd, correlation_percent, last0)
-    return (thr > 0) & (thr >= c)
-
-
-def gilbert_elliott_states(rnd_transition: np.ndarray, p_percent, r_percent) -> np.ndarray:
-    """State of the chain *at* each message (before its transition): (n,) bool, True = BAD."""
-    u = np.asarray(rnd_transition, dtype=np.int64)
-    n = u.shape[0]
-    p = np.broadcast_to(percent_to_u32(p_percent), (n,))
-    r = np.broadcast_to(percent_to_u32(r_percent), (n,))
-    go_good = u < r
-    go_bad = u >= _TWO32 - p
-    set_good = go_good & ~go_bad
-    set_bad = go_bad & ~go_good
-    flip = go_good & go_bad
-    # next_state[m] = state after message m's transition.
-    idx = np.arange(n)
-    last_set = np.maximum.accumulate(np.where(set_good | set_bad, idx, -1))
-    base = np.where(last_set >= 0, set_bad[np.maximum(last_set, 0)], False)
-    cflip = np.cumsum(flip)
-    flips_since: np.ndarray = cflip - np.where(last_set >= 0, cflip[np.maximum(last_set, 0)], 0)
-    next_state = base ^ (flips_since % 2 == 1)
-    state = np.empty(n, dtype=bool)
-    if n:
-        state[0] = False  # the kernel starts GOOD
-        state[1:] = next_state[:-1]
-    return state
-
-
-def gilbert_elliott_loss(
-    rnd_transition: np.ndarray, rnd_loss: np.ndarray, p_percent, r_percent, one_minus_h_percent, one_minus_k_percent
+def chain_with_clones(
+    step: Callable, n_states: int, s0: int, active: np.ndarray, dup: np.ndarray, orig_args: tuple, clone_args: tuple
 ) -> tuple[np.ndarray, np.ndarray]:
-    """netem ``gemodel``: (lost, bad) per message, both (n,) bool."""
-    bad = gilbert_elliott_states(rnd_transition, p_percent, r_percent)
-    u = np.asarray(rnd_loss, dtype=np.int64)
-    n = u.shape[0]
-    loss_bad = np.broadcast_to(percent_to_u32(one_minus_h_percent), (n,))
-    loss_good = np.broadcast_to(percent_to_u32(one_minus_k_percent), (n,))
-    return below(u, np.where(bad, loss_bad, loss_good)), bad
+    """A Markov loss model over a link: (lost_orig, lost_clone), both (n,) bool.
+
+    step(state, *args) -> (next, lost) is the model's kernel function; orig_args / clone_args
+    its per-message draws and parameters for the original and the clone. On messages where
+    ``active`` is False the model is not in use (the state is held, nothing is lost). The
+    clone passes the model right after its original, iff ``dup`` and the original survived
+    (netem_enqueue: count = 1 + dup − lost > 1).
+    """
+    n = active.shape[0]
+    clones = bool(dup.any())
+    table = np.empty((n, n_states), dtype=np.int64)
+    lost_o = np.empty((n, n_states), dtype=bool)
+    lost_c = np.zeros((n, n_states), dtype=bool)
+    for s in range(n_states):
+        s1, lo = step(np.full(n, s), *orig_args)
+        if clones:
+            s2, lc = step(s1, *clone_args)
+            s1 = np.where(dup & ~lo, s2, s1)
+            lost_c[:, s] = lc
+        table[:, s] = np.where(active, s1, s)
+        lost_o[:, s] = lo
+    state = chain_states(table, s0)
+    rows = np.arange(n)
+    return active & lost_o[rows, state], active & lost_c[rows, state]
+
+
+def random_loss(
+    u_orig: np.ndarray, u_clone: np.ndarray, thr: np.ndarray, rho: np.ndarray, dup: np.ndarray, last0: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """netem ``loss random``: (lost_orig, lost_clone), (n,) bool; lost iff thr != 0 and thr >= get_crandom.
+
+    thr, rho: (n,) u32 loss probability and correlation (thr = 0 where this model is not in use:
+    then nothing is drawn). Uncorrelated, every packet's decision is its own draw's; with a
+    correlation the clone's call sits between its original's and the next message's.
+    """
+    lost_o = (thr != 0) & (thr >= u_orig)
+    lost_c = (thr != 0) & (thr >= u_clone)
+    corr = (thr != 0) & (rho != 0)
+    if not corr.any():
+        return lost_o, lost_c
+    lost_o, lost_c = lost_o.copy(), lost_c.copy()
+    last = int(last0)
+    two32 = 1 << 32
+    uo, uc, th, rh, dp = u_orig.tolist(), u_clone.tolist(), thr.tolist(), rho.tolist(), dup.tolist()
+    for m in np.flatnonzero(thr != 0).tolist():
+        r, t = rh[m], th[m]
+        c = uo[m]
+        if r:  # get_crandom, inline (this loop is the hot one of a correlated loss)
+            c = last = (c * (two32 - r - 1) + last * (r + 1)) >> 32
+        lo = t >= c
+        lost_o[m] = lo
+        if dp[m] and not lo:
+            c = uc[m]
+            if r:
+                c = last = (c * (two32 - r - 1) + last * (r + 1)) >> 32
+            lost_c[m] = t >= c
+    return lost_o, lost_c

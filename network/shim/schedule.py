@@ -1,74 +1,157 @@
 """The netem-like shim: per directed link, the fate of every message as a pure function.
 
-Message m on link src→dst carries the sender's state of step m. Its fate — delay (jitter
-included), lost or not, duplicated or not — is a pure function of (network.seed, src, dst,
-m, the link's conditions), so the reference simulator computes exactly what a receiver's
-:class:`network.inbox.Inbox` does, without any messages, and one seed gives one network.
+Message m on link src→dst carries the sender's state of step m and is sent at m·T. Its
+fate — which copies reach the receiver, when, and whether corrupted — is a pure function
+of (network.seed, src, dst, m, the link's conditions), so the reference simulator computes
+exactly what a receiver's :class:`network.shim.inbox.Inbox` does, without any messages,
+and one seed gives one network. The decisions are those of Linux ``sch_netem.c``: given
+the same u32 draws, the same packets are lost, duplicated, corrupted, reordered, and
+delayed by the same number of ns (tests/test_netem_kernel.py transcribes the kernel).
 
-Randomness is counter-based: each purpose (delay, loss, duplicate, …) of each link has its
-own numpy Philox stream keyed by SeedSequence([seed, src, dst, purpose]); message m uses
-draw m of each stream (word m % 4 of Philox block m // 4). The decisions of message m
-therefore never depend on how many messages are computed, nor on other purposes' draws.
-Correlation and Gilbert–Elliott carry state from message to message; that state is a
-function of the same draws, computed for the whole link at once.
+Randomness. The kernel draws every u32 from one prandom state, per packet, in a fixed
+order; the shim keeps one counter-based stream per *purpose* instead (numpy Philox keyed
+by SeedSequence([seed, src, dst, purpose])), so that a message's draws never depend on
+how many messages are computed nor on other purposes. Message m takes draw m of each of
+its purposes; its clone (netem's duplicate) takes draw m of the clone's purposes:
+
+    kernel call (netem_enqueue order)        original m       its clone
+    duplicate: get_crandom(dup_cor)          _DUPLICATE       (never: a clone is not duplicated)
+    loss random: get_crandom(loss_cor)       _LOSS            _DUP_LOSS
+    loss gemodel: transition, loss draw      _GE_TRANSITION,  _DUP_GE_TRANSITION,
+                                             _GE_LOSS         _DUP_LOSS
+    loss state: one draw                     _LOSS            _DUP_LOSS
+    corrupt: get_crandom(corrupt_cor)        _CORRUPT         _DUP_CORRUPT
+    (the bit to flip; the kernel's           _CORRUPT_BIT     _DUP_CORRUPT_BIT
+     get_random_u32_below)
+    reorder: get_crandom(reorder_cor)        _REORDER         _DUP_REORDER
+    tabledist: get_crandom(delay_cor)        _DELAY           _DUP_DELAY
+    slot: get_slot_next's draw               _SLOT, draw k for the k-th slot of the link
+    init_crandom (each correlation's seed)   _INIT: delay, loss, dup, reorder, corrupt
+
+What follows the kernel is the order of the calls and which calls step which state: per
+message, the duplicate draw, then the original's loss draw (count = 1 + dup − lost: a
+duplicated packet that is "lost" still goes once, and ``loss 100% duplicate 10%``
+passes 10 %); a clone exists iff count = 2; the original's corrupt draw; the queue
+limit; then the clone passes netem_enqueue whole (its own loss draw, stepping the loss
+chain or correlation, its corrupt draw, reorder and delay draws) *before* the original's
+reorder and delay draws. Each correlation state (get_crandom's ``last``) and each loss
+chain advances only on the calls the kernel makes: none for a packet already dropped,
+none for P = 0 (``q->loss && …``, ``if (sigma == 0) return mu``), the delay correlation
+only for packets that go through the delay (survivors and clones, not reordered ones).
+A correlation state is seeded from _INIT, which the kernel's ``seed`` does not do
+(init_crandom uses get_random_u32): here one seed fixes everything, correlations included.
+
+Time. Send times are integer ns, ``rint(m·1e9/rate_hz)``; the kernel's time_to_send is
+send time + tabledist (+ the rate's serialisation, queued behind the last packet of the
+tfifo); a packet leaves at max(time_to_send, the dequeue that finds it due) — at once for
+a negative delay or a reordered packet — and with slots only inside a slot. The queue
+holds every packet not yet gone; a packet due at exactly the instant of an enqueue has
+gone before it (the watchdog fires first). A message's size on the wire is
+:func:`wire_bytes`. Everything that needs the queue's history (slots, a limit that a
+queue actually reaches, rate mixed with other cases) runs in :mod:`network.shim.qdisc`,
+an event-by-event simulation; the rest is vectorised here, with the same results
+(tests/test_netem_kernel.py checks the two against each other).
 
 Conditions (:func:`link_conditions`): network defaults, then every matching
 ``network.links`` entry in order, then, piecewise in time, every ``network.schedule``
 entry covering the interval, in list order (later entries win). Message m falls in the
-interval containing its send time m·T. An override that sets ``loss`` replaces an
-inherited ``gemodel`` and vice versa (one loss model at a time, so ``loss: 100`` is an
-outage on any link).
+interval containing its send time m·T. A mapping (gemodel, loss_state, reorder, rate,
+slot) is replaced as a whole, its unset keys taking their defaults. One loss model at a
+time: an override that sets one of ``loss``, ``gemodel``, ``loss_state`` replaces the
+others. A schedule boundary is not a ``tc qdisc change``: chains, correlation states and
+the reorder counter carry on across it (tc would reset them), except that slots restart
+at a boundary that changes them, as get_slot does.
 
-Semantics, as netem's (see :mod:`network.netem`, :mod:`network.loss`):
-
-* delay: ``tabledist(delay_ms, jitter_ms, correlated draw, distribution)``, clipped at 0
-  (a message cannot arrive before it is sent; netem sends a negative delay at once).
-* duplication: a duplicated, not-lost message gets a second copy that passes the shim again:
-  its own loss decision (uncorrelated, with the current loss probability: the random
-  loss percentage, or the Gilbert–Elliott state's) and its own uncorrelated delay draw.
-  The message is usable at the earliest surviving copy; ``delay_ms`` is that copy's
-  delay; ``duplicated`` means both copies reach the receiver (it sees, and counts, the
-  later one as a duplicate). One deliberate departure from netem: netem counts
-  ``1 + duplicated − lost`` copies, so a duplicated packet that its loss decision drops
-  still goes through once and ``loss 100% duplicate 10%`` passes 10 %. Here a lost
-  message is lost, whatever the duplicate draw, so an outage (``loss: 100``) is one.
-* usable step: ``m + max(1, round(delay/T))`` (:func:`delay_steps`); NEVER if lost.
+Usable step: ``m + max(1, round(delay/T))`` (:func:`delay_steps`) for the earliest copy
+that arrives uncorrupted; NEVER if none does.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, Mapping
 
 import numpy as np
 
-from network.shim.loss import below, gilbert_elliott_loss, random_loss
-from network.shim.netem import crandom, distribution_code, percent_to_u32, tabledist
-
-CONDITION_KEYS = (
-    "delay_ms",
-    "jitter_ms",
-    "jitter_distribution",
-    "jitter_correlation",
-    "loss",
-    "loss_correlation",
-    "gemodel",
-    "duplicate",
+from network.shim.loss import GE_START, GI_START, chain_with_clones, ge_step, gi_step, random_loss
+from network.shim.netem import (
+    INT_MAX,
+    NSEC_PER_SEC,
+    UINT32_MAX,
+    complement_to_u32,
+    crandom,
+    crandom1,
+    distribution_code,
+    ms_to_ns,
+    packet_time_ns,
+    percent_to_u32,
+    tabledist,
 )
+from network.wire.codec import MAX_RUN_ID_CHARS, state_size
+
 DEFAULT_CONDITIONS: dict[str, Any] = {
     "delay_ms": 1.0,
     "jitter_ms": 0.0,
     "jitter_distribution": "uniform",
     "jitter_correlation": 0.0,
+    "jitter_correlation_mode": "netem",
     "loss": 0.0,
     "loss_correlation": 0.0,
     "gemodel": None,
+    "loss_state": None,
     "duplicate": 0.0,
+    "duplicate_correlation": 0.0,
+    "corrupt": 0.0,
+    "corrupt_correlation": 0.0,
+    "reorder": None,
+    "rate": None,
+    "slot": None,
+    "limit": 1000,  # tc's default (opt.limit = 1000)
 }
-GEMODEL_DEFAULTS = {"r": 100.0, "one_minus_h": 100.0, "one_minus_k": 0.0}
+CONDITION_KEYS = tuple(DEFAULT_CONDITIONS)
+LOSS_MODELS = ("loss", "gemodel", "loss_state")
+# Defaults of the mappings' optional keys, as tc/q_netem.c sets them. None where tc derives
+# the value from another: gemodel r = 1 − p and loss_state p31 = 1 − p13 (iproute2 90f0b587);
+# slot max_delay_ms = min_delay_ms; slot packets/bytes 0 = no limit (the kernel's INT_MAX).
+GEMODEL_DEFAULTS: dict[str, Any] = {"r": None, "one_minus_h": 100.0, "one_minus_k": 0.0}
+LOSS_STATE_DEFAULTS: dict[str, Any] = {"p31": None, "p32": 0.0, "p23": 100.0, "p14": 0.0}
+REORDER_DEFAULTS: dict[str, Any] = {"correlation": 0.0, "gap": 1}
+RATE_DEFAULTS: dict[str, Any] = {"packet_overhead": 0, "cell_size": 0, "cell_overhead": 0}
+SLOT_DEFAULTS: dict[str, Any] = {
+    "min_delay_ms": None,
+    "max_delay_ms": None,
+    "distribution": None,
+    "delay_ms": None,
+    "jitter_ms": None,
+    "packets": 0,
+    "bytes": 0,
+}
+MAPPING_DEFAULTS = {
+    "gemodel": GEMODEL_DEFAULTS,
+    "loss_state": LOSS_STATE_DEFAULTS,
+    "reorder": REORDER_DEFAULTS,
+    "rate": RATE_DEFAULTS,
+    "slot": SLOT_DEFAULTS,
+}
+
+# What netem counts as a packet's length (qdisc_pkt_len on an Ethernet interface) beyond the
+# state message: Zenoh's framing of one express put on a declared key (18 bytes, measured:
+# benchmarks/bench_wire_overhead.py), TCP with the timestamp option (32), IPv4 (20), the
+# Ethernet header (14). The shim cannot know the run id (the reference computes schedules
+# from the config alone), so it counts the longest one allowed.
+ZENOH_FRAMING_BYTES = 18
+WIRE_OVERHEAD_BYTES = ZENOH_FRAMING_BYTES + 32 + 20 + 14
 
 # Purposes of the per-link random streams; never renumber (it would change every network).
 _DELAY, _LOSS, _DUPLICATE, _GE_TRANSITION, _GE_LOSS, _DUP_DELAY, _DUP_LOSS, _INIT = range(8)
+(_DUP_GE_TRANSITION, _CORRUPT, _DUP_CORRUPT, _CORRUPT_BIT, _DUP_CORRUPT_BIT, _REORDER, _DUP_REORDER, _SLOT) = range(
+    8, 16
+)
+_INIT_DELAY, _INIT_LOSS, _INIT_DUP, _INIT_REORDER, _INIT_CORRUPT = range(5)
+RANDOM, GEMODEL, LOSS_STATE = range(3)  # loss model codes per message
+
+NEVER = np.iinfo(np.int64).max
 
 
 def delay_steps(delay_ms, rate_hz: float):
@@ -79,16 +162,26 @@ def delay_steps(delay_ms, rate_hz: float):
     return np.maximum(1, np.rint(np.asarray(delay_ms, dtype=float) * rate_hz / 1000.0)).astype(np.int64)
 
 
+def wire_bytes(sender: int, steps) -> np.ndarray:
+    """Length [bytes] netem counts for sender's messages of ``steps``: the encoded state (for a
+    64-character run id) plus :data:`WIRE_OVERHEAD_BYTES`. Elementwise int64."""
+    return state_size(MAX_RUN_ID_CHARS, sender, steps) + WIRE_OVERHEAD_BYTES
+
+
 @dataclass(frozen=True)
 class LinkSchedule:
     """Fate of messages 0 … n-1 on link src→dst (message m carries the sender's state of step m).
 
-    delay_ms:     (n,) float, the drawn one-way delay (jitter included) of the earliest
-                  surviving copy [ms]; for a lost message, the first copy's draw
-    lost:         (n,) bool, no copy reaches the receiver
+    delay_ms:     (n,) float, one-way delay of the earliest copy that arrives uncorrupted
+                  (jitter, serialisation, queueing and slots included) [ms]; NaN if none does
+    lost:         (n,) bool, no copy reaches the receiver (dropped by the loss model or a full queue)
     duplicated:   (n,) bool, two copies reach the receiver
     usable_step:  (n,) int64, first update that may use message m: m + max(1, round(d/T));
-                  NEVER (past every step) for a lost message.
+                  NEVER (past every step) when no copy arrives uncorrupted
+    corrupt_bits: (n, 2) int64, per copy (original, clone): -1 if that copy does not arrive
+                  corrupted, else the u32 that picks the bit the receiver flips
+    reordered:    (n,) int8, copies that skipped the delay (netem reorder)
+    overlimit:    (n,) bool, the message met a full queue (netem limit) and was dropped with its clone
     """
 
     src: int
@@ -97,19 +190,23 @@ class LinkSchedule:
     lost: np.ndarray
     duplicated: np.ndarray
     usable_step: np.ndarray
+    corrupt_bits: np.ndarray
+    reordered: np.ndarray
+    overlimit: np.ndarray
 
-
-NEVER = np.iinfo(np.int64).max
+    @property
+    def corrupted(self) -> np.ndarray:
+        """(n,) int8, copies that arrive corrupted (the receiver detects and drops them)."""
+        return (self.corrupt_bits >= 0).sum(axis=1).astype(np.int8)
 
 
 # ---------------------------------------------------------------- conditions
 
 
-def _gemodel(ge: Mapping[str, Any] | None) -> dict | None:
-    if ge is None:
-        return None
-    out = dict(GEMODEL_DEFAULTS)
-    out.update({k: float(v) for k, v in ge.items() if v is not None})
+def _filled(key: str, value: Mapping[str, Any]) -> dict:
+    """A mapping condition with its unset keys at their defaults (floats kept as given)."""
+    out = dict(MAPPING_DEFAULTS[key])
+    out.update({k: v for k, v in value.items() if v is not None})
     return out
 
 
@@ -119,12 +216,13 @@ def _apply(base: dict, override: Mapping[str, Any]) -> dict:
     for key in CONDITION_KEYS:
         value = override.get(key)
         if value is not None:
-            out[key] = _gemodel(value) if key == "gemodel" else value
-    # One loss model at a time: the override's replaces the inherited one.
-    if override.get("loss") is not None and override.get("gemodel") is None:
-        out["gemodel"] = None
-    if override.get("gemodel") is not None and override.get("loss") is None:
-        out["loss"] = 0.0
+            out[key] = _filled(key, value) if key in MAPPING_DEFAULTS else value
+    # One loss model at a time: the ones the override sets replace the inherited ones.
+    models = [k for k in LOSS_MODELS if override.get(k) is not None]
+    if models:
+        for key in LOSS_MODELS:
+            if key not in models:
+                out[key] = DEFAULT_CONDITIONS[key]
     return out
 
 
@@ -136,10 +234,9 @@ def link_conditions(network: Mapping[str, Any], src: int, dst: int) -> list[tupl
     """The conditions of link src→dst over time: [(start_s, end_s, conditions), …].
 
     Intervals are [start_s, end_s), contiguous from 0 to inf, adjacent equal ones merged;
-    ``conditions`` has every key of :data:`CONDITION_KEYS` (``gemodel`` a full dict or None).
+    ``conditions`` has every key of :data:`CONDITION_KEYS` (a mapping condition a full dict or None).
     """
-    base = dict(DEFAULT_CONDITIONS)
-    base = _apply(base, {k: network.get(k) for k in CONDITION_KEYS})
+    base = _apply(dict(DEFAULT_CONDITIONS), {k: network.get(k) for k in CONDITION_KEYS})
     for link in network.get("links") or ():
         if link.get("src") == src and link.get("dst") == dst:
             base = _apply(base, link)
@@ -173,39 +270,197 @@ def _first_step(t_s: float, rate_hz: float) -> int:
     return int(np.ceil(t_s * rate_hz - 1e-9))
 
 
-def _per_message(segments, n: int, rate_hz: float) -> dict[str, np.ndarray]:
-    """Condition arrays, shape (n,) each, message m taking the segment containing m·T."""
-    p = {
-        k: np.zeros(n)
-        for k in (
-            "delay_ms",
-            "jitter_ms",
-            "jitter_correlation",
-            "loss",
-            "loss_correlation",
-            "duplicate",
-            "ge_p",
-            "ge_r",
-            "ge_1h",
-            "ge_1k",
-        )
+def _u32(percent) -> int:
+    return int(percent_to_u32(percent))
+
+
+def _kernel_units(c: Mapping[str, Any]) -> dict[str, int]:
+    """One interval's conditions as netem holds them: u32 probabilities, ns, bytes/s (see tc/q_netem.c)."""
+    k = {
+        "mu": int(ms_to_ns(c["delay_ms"])),
+        "sigma": min(int(ms_to_ns(c["jitter_ms"])), INT_MAX),  # netem_change caps jitter at INT_MAX
+        "dist": distribution_code(c["jitter_distribution"]),
+        "delay_rho": _u32(c["jitter_correlation"]),
+        "high_bits": int(c["jitter_correlation_mode"] == "high_bits"),
+        "kind": RANDOM,
+        "loss_thr": _u32(c["loss"]),
+        "loss_rho": _u32(c["loss_correlation"]),
+        "dup_thr": _u32(c["duplicate"]),
+        "dup_rho": _u32(c["duplicate_correlation"]),
+        "corrupt_thr": _u32(c["corrupt"]),
+        "corrupt_rho": _u32(c["corrupt_correlation"]),
+        "limit": int(c["limit"]),
     }
-    p["dist"] = np.zeros(n, dtype=np.int8)
-    p["ge"] = np.zeros(n, dtype=bool)
-    for a, b, c in segments:
-        lo, hi = min(_first_step(a, rate_hz), n), min(_first_step(b, rate_hz), n)
-        if lo >= hi:
+    ge = c["gemodel"]
+    if ge is not None:
+        p = float(ge["p"])
+        k["kind"], k["loss_thr"] = GEMODEL, 0
+        k["ge_p"] = _u32(p)
+        k["ge_r"] = int(complement_to_u32(p)) if ge["r"] is None else _u32(ge["r"])
+        k["ge_h"] = UINT32_MAX - _u32(ge["one_minus_h"])  # tc: "netem option is 1-h but kernel expects h"
+        k["ge_k1"] = _u32(ge["one_minus_k"])
+    gi = c["loss_state"]
+    if gi is not None:
+        p13 = float(gi["p13"])
+        k["kind"], k["loss_thr"] = LOSS_STATE, 0
+        k["gi_a1"] = _u32(p13)
+        k["gi_a2"] = int(complement_to_u32(p13)) if gi["p31"] is None else _u32(gi["p31"])
+        k["gi_a3"], k["gi_a4"], k["gi_a5"] = _u32(gi["p32"]), _u32(gi["p14"]), _u32(gi["p23"])
+    ro = c["reorder"]
+    if ro is not None and float(ro["percent"]) > 0:
+        # tc: a reorder probability with gap 0 means gap 1; without one there is no reordering
+        k["reorder_thr"], k["reorder_rho"], k["gap"] = _u32(ro["percent"]), _u32(ro["correlation"]), max(1, ro["gap"])
+    rate = c["rate"]
+    if rate is not None:
+        k["rate"] = int(float(rate["bits_per_s"]) / 8)  # tc's get_rate64: bits/s → bytes/s, truncated
+        k["packet_overhead"], k["cell_size"] = int(rate["packet_overhead"]), int(rate["cell_size"])
+        k["cell_overhead"] = int(rate["cell_overhead"])
+    return k
+
+
+_PER_MESSAGE = (
+    ("mu", 0),
+    ("sigma", 0),
+    ("dist", 0),
+    ("delay_rho", 0),
+    ("high_bits", 0),
+    ("kind", RANDOM),
+    ("loss_thr", 0),
+    ("loss_rho", 0),
+    ("ge_p", 0),
+    ("ge_r", 0),
+    ("ge_h", 0),
+    ("ge_k1", 0),
+    ("gi_a1", 0),
+    ("gi_a2", 0),
+    ("gi_a3", 0),
+    ("gi_a4", 0),
+    ("gi_a5", 0),
+    ("dup_thr", 0),
+    ("dup_rho", 0),
+    ("corrupt_thr", 0),
+    ("corrupt_rho", 0),
+    ("reorder_thr", 0),
+    ("reorder_rho", 0),
+    ("gap", 0),
+    ("rate", 0),
+    ("packet_overhead", 0),
+    ("cell_size", 0),
+    ("cell_overhead", 0),
+    ("limit", 0),
+)
+
+
+@dataclass
+class Link:
+    """One link's per-message conditions in kernel units, its slot changes and its random streams.
+
+    Every array is (n,) int64, message m taking the interval containing m·T (see
+    :data:`_PER_MESSAGE` for the names). ``slots``: [(t_ns, SlotConfig or None), …], the
+    slot configuration from t_ns on, in time order, starting at 0. ``now``: (n,) send
+    times [ns]; ``size``: (n,) bytes on the wire.
+    """
+
+    seed: int
+    src: int
+    dst: int
+    n: int
+    now: np.ndarray
+    size: np.ndarray
+    slots: list[tuple[int, SlotConfig | None]]
+    a: dict[str, np.ndarray]
+    _cache: dict
+
+    def draws(self, purpose: int, n: int | None = None) -> np.ndarray:
+        """Draws 0 … n-1 of ``purpose`` on this link (n defaults to the message count); cached."""
+        n = self.n if n is None else n
+        got = self._cache.get(purpose)
+        if got is None or got.shape[0] < n:
+            got = draws(self.seed, self.src, self.dst, purpose, n)
+            self._cache[purpose] = got
+        return got[:n]
+
+    def init(self, which: int, rho: np.ndarray | None = None) -> int:
+        """The seeded initial state of one correlation (init_crandom's get_random_u32); 0,
+        without drawing, when ``rho`` (the correlation of every call) is all zero."""
+        if rho is not None and not rho.any():
+            return 0
+        return int(self.draws(_INIT, 5)[which])
+
+
+@dataclass(frozen=True)
+class SlotConfig:
+    """get_slot's configuration in kernel units: ns, packets, bytes (0 packets/bytes is INT_MAX there)."""
+
+    min_delay: int
+    max_delay: int
+    dist: int | None  # a table's distribution code for the distribution form, None for min/max
+    dist_delay: int
+    dist_jitter: int
+    max_packets: int
+    max_bytes: int
+
+
+def _slot_units(slot: Mapping[str, Any] | None) -> SlotConfig | None:
+    """A slot configuration as get_slot stores it, or None when slots are off (no delay at all)."""
+    if slot is None:
+        return None
+    packets = int(slot["packets"]) or INT_MAX
+    nbytes = int(slot["bytes"]) or INT_MAX
+    if slot["distribution"] is not None:
+        jitter = min(int(ms_to_ns(slot["jitter_ms"])), INT_MAX)
+        delay = int(ms_to_ns(slot["delay_ms"]))
+        cfg = SlotConfig(0, 0, distribution_code(slot["distribution"]), delay, jitter, packets, nbytes)
+    else:
+        lo = int(ms_to_ns(slot["min_delay_ms"]))
+        hi = lo if slot["max_delay_ms"] is None else int(ms_to_ns(slot["max_delay_ms"]))
+        cfg = SlotConfig(lo, hi, None, 0, 0, packets, nbytes)
+    return cfg if (cfg.min_delay | cfg.max_delay | cfg.dist_jitter) else None
+
+
+def _link(network: Mapping[str, Any], src: int, dst: int, n: int, rate_hz: float) -> Link:
+    segments = link_conditions(network, src, dst)
+    slots: list[tuple[int, SlotConfig | None]] = []
+    spans = []
+    for start, end, c in segments:
+        s = _slot_units(c["slot"])
+        if not slots or slots[-1][1] != s:
+            slots.append((int(round(start * NSEC_PER_SEC)), s))
+        lo, hi = min(_first_step(start, rate_hz), n), min(_first_step(end, rate_hz), n)
+        if lo < hi:
+            spans.append((lo, hi, _kernel_units(c)))
+    zeros = _constant(n, 0)
+    a: dict[str, np.ndarray] = {}
+    for name, fill in _PER_MESSAGE:
+        values = [u.get(name, fill) for _, _, u in spans]
+        if all(v == values[0] for v in values):  # the common case: one value on the whole link
+            v = values[0] if values else fill
+            a[name] = zeros if v == 0 else np.full(n, v, dtype=np.int64)
             continue
-        sl = slice(lo, hi)
-        for key in ("delay_ms", "jitter_ms", "jitter_correlation", "loss", "loss_correlation", "duplicate"):
-            p[key][sl] = float(c[key])
-        p["dist"][sl] = distribution_code(c["jitter_distribution"])
-        ge = c["gemodel"]
-        if ge is not None:
-            p["ge"][sl] = True
-            p["ge_p"][sl], p["ge_r"][sl] = ge["p"], ge["r"]
-            p["ge_1h"][sl], p["ge_1k"][sl] = ge["one_minus_h"], ge["one_minus_k"]
-    return p
+        arr = np.full(n, fill, dtype=np.int64)
+        for (lo, hi, _), v in zip(spans, values, strict=True):
+            arr[lo:hi] = v
+        a[name] = arr
+    needs_size = a["rate"].any() or any(s is not None for _, s in slots)
+    size = wire_bytes(src, np.arange(n)) if needs_size else zeros
+    seed = int(network.get("seed", 0) or 0)
+    return Link(seed, int(src), int(dst), n, _send_times(n, float(rate_hz)), size, slots, a, {})
+
+
+@lru_cache(maxsize=8)
+def _constant(n: int, value: int) -> np.ndarray:
+    """A read-only (n,) int64 of one value (shared between links)."""
+    out = np.full(n, value, dtype=np.int64)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=8)
+def _send_times(n: int, rate_hz: float) -> np.ndarray:
+    """Send times of messages 0 … n-1 [ns]: rint(m·1e9/rate_hz), read-only (shared between links)."""
+    out = np.rint(np.arange(n) * (NSEC_PER_SEC / rate_hz)).astype(np.int64)
+    out.setflags(write=False)
+    return out
 
 
 # ---------------------------------------------------------------- draws
@@ -218,54 +473,280 @@ def draws(seed: int, src: int, dst: int, purpose: int, n: int) -> np.ndarray:
     return (np.asarray(raw, dtype=np.uint64) >> np.uint64(32)).astype(np.int64)
 
 
+# ---------------------------------------------------------------- the fate of every copy
+
+
+@dataclass
+class Fates:
+    """What happened to each copy, per message (n,) each: ``o_*`` the original, ``c_*`` the clone.
+
+    *_out: the copy leaves the queue for the receiver; *_dep: when [ns, valid where *_out];
+    *_bit: -1, or the u32 picking the bit to flip where the copy leaves corrupted;
+    *_reordered: the copy skipped the delay; overlimit: the message met a full queue.
+    """
+
+    o_out: np.ndarray
+    c_out: np.ndarray
+    o_dep: np.ndarray
+    c_dep: np.ndarray
+    o_bit: np.ndarray
+    c_bit: np.ndarray
+    o_reordered: np.ndarray
+    c_reordered: np.ndarray
+    overlimit: np.ndarray
+
+
+def _zip2(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """(2n,) with first[m] at 2m and second[m] at 2m+1: two packets of message m in call order."""
+    out = np.empty(2 * first.shape[0], dtype=np.result_type(first, second))
+    out[0::2], out[1::2] = first, second
+    return out
+
+
+def _duplicates(k: Link) -> np.ndarray:
+    thr = k.a["dup_thr"]
+    if not thr.any():
+        return np.zeros(k.n, dtype=bool)
+    rho = np.where(thr != 0, k.a["dup_rho"], 0)
+    u = crandom(k.draws(_DUPLICATE), rho, k.init(_INIT_DUP, rho))
+    return (thr != 0) & (thr >= u)
+
+
+def _losses(k: Link, dup: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Loss decisions of every original and of every clone that comes to exist (no full queue)."""
+    a, n, zeros = k.a, k.n, np.zeros(k.n, dtype=np.int64)
+    clones = bool(dup.any())
+    lost_o, lost_c = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    kind = a["kind"]
+    thr = np.where(kind == RANDOM, a["loss_thr"], 0)
+    if thr.any():
+        rho = np.where(thr != 0, a["loss_rho"], 0)
+        lo, lc = random_loss(
+            k.draws(_LOSS), k.draws(_DUP_LOSS) if clones else zeros, thr, rho, dup, k.init(_INIT_LOSS, rho)
+        )
+        lost_o |= lo
+        lost_c |= lc
+    ge = kind == GEMODEL
+    if ge.any():
+        ge_prm = (a["ge_p"], a["ge_r"], a["ge_h"], a["ge_k1"])
+        ge_cl = (k.draws(_DUP_GE_TRANSITION), k.draws(_DUP_LOSS)) if clones else (zeros, zeros)
+        lo, lc = chain_with_clones(
+            ge_step, 2, GE_START, ge, dup, (k.draws(_GE_TRANSITION), k.draws(_GE_LOSS), *ge_prm), (*ge_cl, *ge_prm)
+        )
+        lost_o |= lo
+        lost_c |= lc
+    gi = kind == LOSS_STATE
+    if gi.any():
+        gi_prm = (a["gi_a1"], a["gi_a2"], a["gi_a3"], a["gi_a4"], a["gi_a5"])
+        gi_cl = k.draws(_DUP_LOSS) if clones else zeros
+        lo, lc = chain_with_clones(gi_step, 4, GI_START, gi, dup, (k.draws(_LOSS), *gi_prm), (gi_cl, *gi_prm))
+        lost_o |= lo
+        lost_c |= lc
+    return lost_o, lost_c
+
+
+def _corrupts(k: Link, o_on: np.ndarray, c_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Corrupt decisions, original before clone (the clone is enqueued after its original's draw)."""
+    thr, rho = k.a["corrupt_thr"], k.a["corrupt_rho"]
+    if not thr.any():
+        return np.zeros(k.n, dtype=bool), np.zeros(k.n, dtype=bool)
+    clones = bool(c_on.any())
+    uo = k.draws(_CORRUPT)
+    uc = k.draws(_DUP_CORRUPT) if clones else np.zeros(k.n, dtype=np.int64)
+    on_o, on_c = o_on & (thr != 0), c_on & (thr != 0)
+    if (rho[on_o | on_c] != 0).any():
+        calls = _zip2(on_o, on_c)
+        c = crandom(_zip2(uo, uc), np.where(calls, _zip2(rho, rho), 0), k.init(_INIT_CORRUPT))
+        uo, uc = c[0::2], c[1::2]
+    return on_o & (thr >= uo), on_c & (thr >= uc)
+
+
+def _reorders(k: Link, o_on: np.ndarray, c_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which packets skip the delay, in the kernel's enqueue order (a clone before its original).
+
+    netem_enqueue: delayed iff gap == 0, or counter < gap − 1, or reorder < get_crandom;
+    counter counts delayed packets and restarts at 0 with each reordered one.
+    """
+    gap = k.a["gap"]
+    if not gap.any():
+        return np.zeros(k.n, dtype=bool), np.zeros(k.n, dtype=bool)
+    exists = _zip2(c_on, o_on)
+    events = np.flatnonzero(exists)
+    msg = events // 2
+    g, thr, rho = gap[msg], k.a["reorder_thr"][msg], k.a["reorder_rho"][msg]
+    u = np.where(events % 2 == 0, k.draws(_DUP_REORDER)[msg], k.draws(_REORDER)[msg])
+    out = np.zeros(events.shape[0], dtype=bool)
+    if not (rho[g != 0] != 0).any():
+        # Uncorrelated: a candidate (u <= thr) is reordered iff gap − 1 delayed packets came
+        # since the last reordered one; only candidates need looking at.
+        last = -1
+        gl = g.tolist()
+        for e in np.flatnonzero((g != 0) & (u <= thr)).tolist():
+            if e - last >= gl[e]:
+                out[e] = True
+                last = e
+    else:
+        state, counter = k.init(_INIT_REORDER), 0
+        for e, (ge, te, re, ue) in enumerate(zip(g.tolist(), thr.tolist(), rho.tolist(), u.tolist(), strict=True)):
+            if ge == 0 or counter < ge - 1:
+                counter += 1
+                continue
+            c, state = crandom1(ue, re, state)
+            if te < c:
+                counter += 1
+            else:
+                out[e], counter = True, 0
+    flat = np.zeros(2 * k.n, dtype=bool)
+    flat[events] = out
+    return flat[1::2], flat[0::2]
+
+
+def _delays(k: Link, o_del: np.ndarray, c_del: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """tabledist of every delayed packet [ns], a clone's call before its original's."""
+    a = k.a
+    mu, sigma, dist, rho = a["mu"], a["sigma"], a["dist"], a["delay_rho"]
+    if not sigma.any():
+        return mu, mu
+    clones = bool(c_del.any())
+    uo = k.draws(_DELAY)
+    uc = k.draws(_DUP_DELAY) if clones else np.zeros(k.n, dtype=np.int64)
+    on_o, on_c = o_del & (sigma != 0), c_del & (sigma != 0)
+    if (rho[on_o | on_c] != 0).any():
+        calls = _zip2(on_c, on_o)
+        c = crandom(_zip2(uc, uo), np.where(calls, _zip2(rho, rho), 0), k.init(_INIT_DELAY))
+        uc, uo = c[0::2], c[1::2]
+    high = a["high_bits"] != 0
+    return tabledist(mu, sigma, uo, dist, high), (tabledist(mu, sigma, uc, dist, high) if clones else mu)
+
+
+def _departures(k: Link, o_del, c_del, o_d, c_d) -> tuple[np.ndarray, np.ndarray] | None:
+    """When each packet leaves [ns], or None when only the queue simulation can tell."""
+    now, a = k.now, k.a
+    rate = a["rate"]
+    o_dep = now + np.maximum(o_d, 0)  # a negative delay: at once
+    if not o_del.all():
+        o_dep = np.where(o_del, o_dep, now)  # reordered (or gone): at once
+    c_dep = np.where(c_del, now + np.maximum(c_d, 0), now) if c_del.any() else now
+    if not rate.any():
+        return o_dep, c_dep
+    # Rate: time_to_send = max(the tfifo's last time_to_send, now + delay) + packet_time. That
+    # is a max-plus recursion over the delayed packets in enqueue order, solved with a running
+    # maximum, provided every delayed packet is under a rate and no delay is negative (else
+    # the kernel's "last" may be gone or the clip differs: the simulation handles it).
+    delayed = _zip2(c_del, o_del)
+    events = np.flatnonzero(delayed)
+    msg = events // 2
+    d = np.where(events % 2 == 0, c_d[msg], o_d[msg])
+    if not (rate[msg] > 0).all() or (d < 0).any():
+        return None
+    pt = packet_time_ns(k.size[msg], rate[msg], a["packet_overhead"][msg], a["cell_size"][msg], a["cell_overhead"][msg])
+    cum = np.cumsum(pt)
+    tts = cum + np.maximum.accumulate(now[msg] + d - (cum - pt))
+    flat = np.zeros(2 * k.n, dtype=np.int64)
+    flat[events] = tts
+    return np.where(o_del, flat[1::2], o_dep), np.where(c_del, flat[0::2], c_dep)
+
+
+def _queue_fits(k: Link, o_on, c_on, o_dep, c_dep) -> bool:
+    """True iff no message met a full queue: at each enqueue, the copies of earlier messages
+    not yet gone (departure > now) number fewer than the limit."""
+    now, limit = k.now, k.a["limit"]
+    # Cheap bound first: a copy still queued at now_m was sent less than the longest delay
+    # before, so at most (copies per message) · (messages in that window) are queued.
+    longest = int(np.max(o_dep - now, where=o_on, initial=0))
+    if c_on.any():
+        longest = max(longest, int(np.max(c_dep - now, where=c_on, initial=0)))
+    spacing = int(np.diff(now).min()) if k.n > 1 else 1
+    if (1 + int(c_on.any())) * (longest // max(spacing, 1) + 1) < int(limit.min()):
+        return True
+    deps = np.sort(np.concatenate([o_dep[o_on], c_dep[c_on]]))
+    gone_by = np.searchsorted(deps, now, side="right")  # copies of any message gone by now_m
+    own = (o_on & (o_dep == now)).astype(np.int64) + (c_on & (c_dep == now))  # message m's, gone at once
+    copies = o_on.astype(np.int64) + c_on
+    before = np.cumsum(copies) - copies
+    qlen = before - (gone_by - own)
+    return not (o_on & (qlen >= limit)).any()
+
+
+def _vector_fates(k: Link) -> Fates | None:
+    """Every copy's fate, vectorised stage by stage in netem_enqueue's order; None if the
+    link needs the queue simulation (slots, a full queue, rate beyond the max-plus case)."""
+    if any(s is not None for _, s in k.slots):
+        return None
+    dup = _duplicates(k)
+    lost_o, lost_c = _losses(k, dup)
+    o_on = ~lost_o | dup  # count = 1 + dup − lost >= 1: the original goes on
+    c_on = dup & ~lost_o & ~lost_c  # count = 2 made a clone, and it survived its own loss draw
+    o_cor, c_cor = _corrupts(k, o_on, c_on)
+    o_re, c_re = _reorders(k, o_on, c_on)
+    o_del, c_del = o_on & ~o_re, c_on & ~c_re
+    o_d, c_d = _delays(k, o_del, c_del)
+    deps = _departures(k, o_del, c_del, o_d, c_d)
+    if deps is None or not _queue_fits(k, o_on, c_on, *deps):
+        return None
+    o_bit = np.where(o_cor, k.draws(_CORRUPT_BIT), -1) if o_cor.any() else np.full(k.n, -1, dtype=np.int64)
+    c_bit = np.where(c_cor, k.draws(_DUP_CORRUPT_BIT), -1) if c_cor.any() else np.full(k.n, -1, dtype=np.int64)
+    return Fates(o_on, c_on, deps[0], deps[1], o_bit, c_bit, o_re, c_re, np.zeros(k.n, dtype=bool))
+
+
+def link_fates(network: Mapping[str, Any], src: int, dst: int, n_messages: int, rate_hz: float, exact: bool = False):
+    """(Link, Fates) of link src→dst; ``exact`` forces the event-by-event queue simulation."""
+    from network.shim.qdisc import simulate
+
+    k = _link(network, src, dst, int(n_messages), rate_hz)
+    fates = None if exact else _vector_fates(k)
+    return k, (simulate(k) if fates is None else fates)
+
+
 def link_schedule(network: Mapping[str, Any], src: int, dst: int, n_messages: int, rate_hz: float) -> LinkSchedule:
     """Every decision for link src→dst over ``n_messages`` messages, from the resolved ``network`` config."""
-    n = int(n_messages)
-    p = _per_message(link_conditions(network, src, dst), n, rate_hz)
-    seed = int(network.get("seed", 0) or 0)
-    init = draws(seed, src, dst, _INIT, 2)  # the kernel seeds each correlation state at random
+    k, f = link_fates(network, src, dst, n_messages, rate_hz)
+    return schedule_of(k, f, rate_hz)
 
-    delay = p["delay_ms"].copy()
-    if p["jitter_ms"].any():
-        rnd = crandom(draws(seed, src, dst, _DELAY, n), p["jitter_correlation"], int(init[0]))
-        delay = np.maximum(0.0, tabledist(p["delay_ms"], p["jitter_ms"], rnd, p["dist"]))
 
-    ge = p["ge"]
-    lost1 = np.zeros(n, dtype=bool)
-    loss_thr = np.zeros(n, dtype=np.int64)  # a second copy's loss probability, u32 units
-    if (p["loss"] > 0).any():
-        lost1 = random_loss(draws(seed, src, dst, _LOSS, n), p["loss"], p["loss_correlation"], int(init[1]))
-        loss_thr = percent_to_u32(p["loss"])
-    if ge.any():
-        ge_lost, bad = gilbert_elliott_loss(
-            draws(seed, src, dst, _GE_TRANSITION, n),
-            draws(seed, src, dst, _GE_LOSS, n),
-            p["ge_p"],
-            p["ge_r"],
-            p["ge_1h"],
-            p["ge_1k"],
-        )
-        lost1 = np.where(ge, ge_lost, lost1)
-        loss_thr = np.where(ge, percent_to_u32(np.where(bad, p["ge_1h"], p["ge_1k"])), loss_thr)
+def schedule_of(k: Link, f: Fates, rate_hz: float) -> LinkSchedule:
+    """The receiver's view of a link's fates: the earliest uncorrupted copy decides."""
+    n = k.n
+    clones, corrupt = bool(f.c_out.any()), bool((f.o_bit >= 0).any() or (f.c_bit >= 0).any())
+    if clones or corrupt:
+        ok_o = f.o_out & (f.o_bit < 0)
+        ok_c = f.c_out & (f.c_bit < 0)
+        usable = ok_o | ok_c
+        arrive = np.minimum(np.where(ok_o, f.o_dep, NEVER), np.where(ok_c, f.c_dep, NEVER))
+        arrive = np.where(usable, arrive, k.now)
+        bits = np.stack([np.where(f.o_out, f.o_bit, -1), np.where(f.c_out, f.c_bit, -1)], axis=1)
+    else:
+        usable, arrive = f.o_out, f.o_dep
+        bits = _no_bits(n)
+    delay_ms = (arrive - k.now) / 1e6
+    usable_step = np.arange(n, dtype=np.int64) + delay_steps(delay_ms, rate_hz)
+    everywhere = bool(usable.all())
+    if not everywhere:
+        delay_ms[~usable] = np.nan
+        usable_step[~usable] = NEVER
+    if f.o_reordered.any() or f.c_reordered.any():
+        reordered = ((f.o_out & f.o_reordered).astype(np.int8) + (f.c_out & f.c_reordered)).astype(np.int8)
+    else:
+        reordered = np.zeros(n, dtype=np.int8)
+    return LinkSchedule(
+        k.src,
+        k.dst,
+        delay_ms,
+        ~f.o_out & ~f.c_out,
+        f.o_out & f.c_out,
+        usable_step,
+        bits,
+        reordered,
+        f.overlimit,
+    )
 
-    dup_thr = percent_to_u32(p["duplicate"])
-    duplicated = np.zeros(n, dtype=bool)
-    lost = lost1
-    if dup_thr.any():
-        dup = (dup_thr > 0) & (dup_thr >= draws(seed, src, dst, _DUPLICATE, n))
-        lost2 = below(draws(seed, src, dst, _DUP_LOSS, n), loss_thr)
-        copy2 = dup & ~lost1 & ~lost2  # the clone passes the shim again
-        delay2 = delay
-        if p["jitter_ms"].any():
-            delay2 = np.maximum(
-                0.0, tabledist(p["delay_ms"], p["jitter_ms"], draws(seed, src, dst, _DUP_DELAY, n), p["dist"])
-            )
-        delay = np.where(copy2 & (delay2 < delay), delay2, delay)
-        duplicated = copy2
 
-    usable = np.arange(n, dtype=np.int64) + delay_steps(delay, rate_hz)
-    usable[lost] = NEVER
-    return LinkSchedule(src, dst, delay, lost, duplicated, usable)
+@lru_cache(maxsize=8)
+def _no_bits(n: int) -> np.ndarray:
+    """A read-only (n, 2) of -1: no copy corrupted (shared, as most links have none)."""
+    out = np.full((n, 2), -1, dtype=np.int64)
+    out.setflags(write=False)
+    return out
 
 
 def used_steps(schedule: LinkSchedule, n_steps: int) -> np.ndarray:
