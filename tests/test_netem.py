@@ -157,7 +157,7 @@ def test_delay_moments_match_netem(dist):
 @pytest.mark.parametrize("rho", [50.0, 90.0])
 def test_uniform_jitter_correlation_barely_changes_anything_as_in_the_kernel(rho):
     """``delay 100ms 10ms 50%``: the kernel's (rnd % 2σ) keeps the low bits of get_crandom's output,
-    so the delays keep std σ/√3 = 5.77 ms and almost no autocorrelation (the issue's figures)."""
+    so the delays keep std σ/√3 = 5.77 ms and almost no autocorrelation."""
     s = _sched({"delay_ms": 100.0, "jitter_ms": 10.0, "jitter_correlation": rho, "seed": 3})
     assert s.delay_ms.std() == pytest.approx(10 / math.sqrt(3), rel=0.02)
     assert abs(_lag1(s.delay_ms)) < 0.02

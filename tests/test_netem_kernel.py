@@ -577,7 +577,7 @@ def test_shim_decides_as_the_kernel(name):
 
 
 def test_loss_100_duplicate_10_passes_ten_percent():
-    """count = 1 + dup − lost: a duplicated packet the loss draw drops still goes, once (the issue's example)."""
+    """count = 1 + dup − lost: a duplicated packet the loss draw drops still goes, once."""
     network = _resolved(net(loss=100.0, duplicate=10.0))
     s = S.link_schedule(network, 0, 1, 100_000, RATE_HZ)
     assert (~s.lost).mean() == pytest.approx(0.10, abs=0.004)
