@@ -25,7 +25,7 @@ from network.wire.keys import RUN_ID
 
 def sealed(body: bytes) -> bytes:
     """``body`` with a valid CRC-32 trailer, as the encoder writes it (so the decoder's later checks run)."""
-    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
+    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "little")
 
 
 run_ids = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)

@@ -16,7 +16,7 @@ from network.wire.codec import CHECKSUM_BYTES, VERSION, encode_state
 
 
 def sealed(body: bytes) -> bytes:
-    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
+    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "little")
 
 
 RATE = 1000.0

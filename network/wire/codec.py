@@ -9,7 +9,8 @@ step      int >= 0, k: the message carries the state *after* update k (k = 0: in
 x_copy    float, x_O of the sender's SVO copy [m]
 v_copy    float, ẋ_O [m/s]
 send_ns   int >= 0, the sender's clock when encoded (peer.process.clock.now_ns: monotonic on the Unix epoch) [ns]
-crc32     4 bytes, big-endian: zlib.crc32 of the msgpack bytes before it
+crc32     4 bytes, little-endian: zlib.crc32 of the msgpack bytes before it (so the CRC-32 of
+          the whole message is the constant residue 0x2144DF1C: one call checks it)
 
 About 40-110 bytes (:func:`state_size` gives the exact length). The checksum is there for
 the shim's ``corrupt`` (as UDP and TCP have one): a receiver that flips a bit of a payload
@@ -25,6 +26,7 @@ overflow and hide the divergence in realtime); no trailing bytes; at most
 
 from __future__ import annotations
 
+import struct
 import zlib
 from typing import NamedTuple
 
@@ -36,6 +38,8 @@ from network.wire.keys import RUN_ID
 VERSION = 2  # 2: the CRC-32 trailer
 MAX_SIZE = 256  # bytes; a valid message is ~40-110 bytes
 CHECKSUM_BYTES = 4
+_CRC_RESIDUE = 0x2144DF1C  # zlib.crc32(body + crc32(body) little-endian), for every body
+_crc_bytes = struct.Struct("<I").pack
 MAX_RUN_ID_CHARS = 64  # network.wire.keys.RUN_ID (tests/test_codec.py holds the two together)
 _UINT64_MAX = 2**64 - 1
 
@@ -63,7 +67,7 @@ def encode_state(run_id: str, sender: int, step: int, x_copy: float, v_copy: flo
     Arguments are not validated (the hot path);
     ``float()`` makes numpy scalars and ints travel as msgpack floats."""
     body = msgpack.packb((VERSION, run_id, sender, step, float(x_copy), float(v_copy), send_ns))
-    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
+    return body + _crc_bytes(zlib.crc32(body))
 
 
 def _uint_size(v: np.ndarray) -> np.ndarray:
@@ -103,11 +107,10 @@ def decode_state(data: bytes) -> StateMessage:
         raise CodecError("too_large", f"{len(data)} bytes")
     if len(data) <= CHECKSUM_BYTES:
         raise CodecError("undecodable", f"{len(data)} bytes")
-    body = data[:-CHECKSUM_BYTES]
-    if zlib.crc32(body) != int.from_bytes(data[-CHECKSUM_BYTES:], "big"):
+    if zlib.crc32(data) != _CRC_RESIDUE:
         raise CodecError("bad_checksum")
     try:
-        obj = msgpack.unpackb(body, raw=False, use_list=True, strict_map_key=True)
+        obj = msgpack.unpackb(data[:-CHECKSUM_BYTES], raw=False, use_list=True, strict_map_key=True)
     except Exception as exc:  # msgpack raises many kinds (ExtraData, ValueError, UnicodeDecodeError, ...)
         reason = "trailing_bytes" if isinstance(exc, msgpack.ExtraData) else "undecodable"
         raise CodecError(reason, type(exc).__name__) from None
