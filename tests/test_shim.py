@@ -224,3 +224,28 @@ def test_new_features_reach_the_reference():
         s = link_schedule(cfg["network"], src, dst, 501, cfg["rate_hz"])
         assert s.reordered.any() and (s.corrupt_bits >= 0).any() and s.overlimit.any()
         assert np.array_equal(table[:, dst, src], used_steps(s, 500))
+
+
+def test_a_shorter_reference_table_is_the_runs_prefix():
+    """An interrupted run is compared over fewer steps; with slots, later messages change when earlier
+    ones leave, so the reference schedules the whole run (as the peers do) and cuts the table."""
+    from orchestrator.analysis.reference import scheduled_used_steps
+
+    cfg = resolved(
+        validate(
+            {
+                "users": {"count": 2},
+                "duration_s": 1.0,
+                "network": {
+                    "delay_ms": 3.0,
+                    "jitter_ms": 3.0,
+                    "slot": {"min_delay_ms": 1.0, "max_delay_ms": 4.0, "packets": 2},
+                },
+            }
+        )
+    )
+    full = scheduled_used_steps(cfg)
+    assert np.array_equal(scheduled_used_steps(cfg, 400), full[:401])
+    short = link_schedule(cfg["network"], 0, 1, 401, cfg["rate_hz"])
+    long = link_schedule(cfg["network"], 0, 1, 1001, cfg["rate_hz"])
+    assert not np.array_equal(short.delay_ms[380:], long.delay_ms[380:401], equal_nan=True)  # why it matters

@@ -11,8 +11,11 @@ delayed by the same number of ns (tests/test_netem_kernel.py transcribes the ker
 Randomness. The kernel draws every u32 from one prandom state, per packet, in a fixed
 order; the shim keeps one counter-based stream per *purpose* instead (numpy Philox keyed
 by SeedSequence([seed, src, dst, purpose])), so that a message's draws never depend on
-how many messages are computed nor on other purposes. Message m takes draw m of each of
-its purposes; its clone (netem's duplicate) takes draw m of the clone's purposes:
+how many messages are computed nor on other purposes. (Its fate does not either, except
+with slots: messages queued together share slots, so a later one can change when an
+earlier one leaves; schedule a link over the whole run, as the peers and the reference do.)
+Message m takes draw m of each of its purposes; its clone (netem's duplicate) takes draw
+m of the clone's purposes:
 
     kernel call (netem_enqueue order)        original m       its clone
     duplicate: get_crandom(dup_cor)          _DUPLICATE       (never: a clone is not duplicated)

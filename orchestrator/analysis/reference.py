@@ -56,14 +56,19 @@ class Trace:
 
 
 def scheduled_used_steps(cfg: Mapping[str, Any], n_steps: int | None = None) -> np.ndarray:
-    """The (n_steps+1, N, N) table of neighbour steps the seeded shim makes usable."""
+    """The (n_steps+1, N, N) table of neighbour steps the seeded shim makes usable.
+
+    The links are scheduled over the whole run, as the peers schedule them, even for a
+    shorter table: with netem's slots a message's departure depends on the messages after
+    it (they share slots), so a shorter schedule could end differently."""
     n = len(users_of(cfg))
     n_steps = config_steps(cfg) if n_steps is None else n_steps
+    horizon = max(config_steps(cfg), n_steps)
     table = np.full((n_steps + 1, n, n), -1, dtype=np.int64)
     for dst in range(n):
         for src in range(n):
             if src != dst:
-                sched = link_schedule(cfg["network"], src, dst, n_steps + 1, cfg["rate_hz"])
+                sched = link_schedule(cfg["network"], src, dst, horizon + 1, cfg["rate_hz"])
                 table[:, dst, src] = used_steps(sched, n_steps)
     return table
 
