@@ -9,6 +9,7 @@ import random
 import subprocess
 import sys
 import threading
+import zlib
 
 import msgpack
 import numpy as np
@@ -18,7 +19,7 @@ from _runhelp import CONFIGS, assert_no_peer_left, config
 
 from network.transport import open_session, session_config
 from network.wire import keys
-from network.wire.codec import encode_state
+from network.wire.codec import CHECKSUM_BYTES, VERSION, encode_state
 from orchestrator.analysis.reference import simulate
 from orchestrator.engine.run import execute, orchestrator_listen
 
@@ -27,19 +28,26 @@ pytestmark = pytest.mark.processes
 ROOT = os.path.dirname(CONFIGS)
 
 
+def _sealed(fields) -> bytes:
+    """msgpack with a valid checksum trailer, so the codec's field checks are what rejects it."""
+    body = msgpack.packb(fields)
+    return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "little")
+
+
 def _garbage(run_id: str, rnd: random.Random) -> list[tuple[str, bytes]]:
     good = encode_state(run_id, 0, 5, 0.01, 0.0, 123)
     # A NaN state past the run's last step: well-formed, but no step it could be used at.
-    nan = msgpack.packb([1, run_id, 0, 10**9, float("nan"), 0.0, 1])
+    nan = _sealed([VERSION, run_id, 0, 10**9, float("nan"), 0.0, 1])
     out = []
     for i in (0, 1, 2, 9):
         k = keys.svo_state(run_id, i)
         out += [
             (k, rnd.randbytes(rnd.randrange(0, 300))),
-            (k, good[: rnd.randrange(1, len(good))]),  # truncated msgpack
-            (k, msgpack.packb([1, run_id, "0", 5, 0.01, 0.0, 1])),  # wrong types
-            (k, msgpack.packb([1, run_id, 0, 5, 1, 0, 1])),
-            (k, msgpack.packb([True, run_id, 0, 5, 0.01, 0.0, 1])),
+            (k, good[: rnd.randrange(1, len(good))]),  # truncated
+            (k, msgpack.packb([VERSION, run_id, 0, 5, 0.01, 0.0, 1])),  # no checksum
+            (k, _sealed([VERSION, run_id, "0", 5, 0.01, 0.0, 1])),  # wrong types
+            (k, _sealed([VERSION, run_id, 0, 5, 1, 0, 1])),
+            (k, _sealed([True, run_id, 0, 5, 0.01, 0.0, 1])),
             (k, msgpack.packb({"x": 1})),
             (k, nan),
             (k, good + b"\x00"),
@@ -116,7 +124,7 @@ def test_garbage_on_the_run_keys_is_counted_and_never_used():
     for i in range(3):
         rej = s["rejected"].get(str(i), {})
         assert sum(rej.values()) > 0, s["rejected"]
-        assert {"foreign_run", "wrong_type"} <= set(rej), rej
+        assert {"foreign_run", "wrong_type", "bad_checksum"} <= set(rej), rej
     assert sum(s.get("orchestrator_rejected", {}).values()) > 0
     assert_no_peer_left(s)
 
