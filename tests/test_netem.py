@@ -339,3 +339,19 @@ def test_default_limit_drops_a_long_delay_as_netem_does():
     assert not s.lost[:1000].any() and s.lost[1000:1500].all()
     assert not s.lost[1500:2500].any() and s.lost[2500:3000].all() and s.overlimit[s.lost].all()
     assert not _sched({"delay_ms": 1500.0, "limit": 2000}, 4000).lost.any()
+
+
+def test_slots_carry_at_most_their_packet_budget():
+    """slot 1–3 ms, packets 4: netem_dequeue draws the next slot when a slot's 4 packets are out, so no
+    instant releases more than 4, and packets leave in bursts; the link carries up to 4 per ~2 ms, more
+    than the one per ms offered, so nothing queues up to the limit."""
+    net = {"delay_ms": 1.0, "jitter_ms": 3.0, "slot": {"min_delay_ms": 1.0, "max_delay_ms": 3.0, "packets": 4}}
+    s = _sched(net, 20_000)
+    assert not s.lost.any()
+    leave = np.rint((np.arange(20_000) + s.delay_ms) * 1e6).astype(np.int64)
+    _, per_instant = np.unique(leave, return_counts=True)
+    assert per_instant.max() == 4 and (per_instant > 1).mean() > 0.3
+    assert s.delay_ms.mean() > 1.0 + 0.5  # waiting for slots
+    # with too small a budget (3 per 2–5 ms) the link is slower than the load: the queue fills to the limit
+    slow = _sched({**net, "slot": {"min_delay_ms": 2.0, "max_delay_ms": 5.0, "packets": 3}}, 20_000)
+    assert slow.overlimit.sum() > 1000
