@@ -115,8 +115,8 @@ DEFAULT_CONDITIONS: dict[str, Any] = {
 CONDITION_KEYS = tuple(DEFAULT_CONDITIONS)
 LOSS_MODELS = ("loss", "gemodel", "loss_state")
 # Defaults of the mappings' optional keys, as tc/q_netem.c sets them. None where tc derives
-# the value from another: gemodel r = 1 − p and loss_state p31 = 1 − p13 (iproute2 90f0b587);
-# slot max_delay_ms = min_delay_ms; slot packets/bytes 0 = no limit (the kernel's INT_MAX).
+# the value from another: gemodel r = 1 − p (since iproute2 90f0b587), loss_state p31 =
+# 1 − p13, slot max_delay_ms = min_delay_ms; slot packets/bytes 0 = no limit (INT_MAX).
 GEMODEL_DEFAULTS: dict[str, Any] = {"r": None, "one_minus_h": 100.0, "one_minus_k": 0.0}
 LOSS_STATE_DEFAULTS: dict[str, Any] = {"p31": None, "p32": 0.0, "p23": 100.0, "p14": 0.0}
 REORDER_DEFAULTS: dict[str, Any] = {"correlation": 0.0, "gap": 1}
