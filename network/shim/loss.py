@@ -28,6 +28,8 @@ from typing import Callable
 
 import numpy as np
 
+from network.shim.netem import crandom
+
 GOOD, BAD = 0, 1  # the kernel's GOOD_STATE, BAD_STATE
 TX_GAP, TX_BURST, LOST_BURST, LOST_GAP = 0, 1, 2, 3  # TX_IN_GAP_PERIOD … LOST_IN_GAP_PERIOD
 GE_START, GI_START = GOOD, TX_GAP
@@ -129,33 +131,39 @@ def chain_with_clones(
 
 
 def random_loss(
-    u_orig: np.ndarray, u_clone: np.ndarray, thr: np.ndarray, rho: np.ndarray, dup: np.ndarray, last0: int
+    u_orig: np.ndarray, u_clone: np.ndarray | None, thr: np.ndarray, rho: np.ndarray, dup: np.ndarray, last0: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """netem ``loss random``: (lost_orig, lost_clone), (n,) bool; lost iff thr != 0 and thr >= get_crandom.
 
     thr, rho: (n,) u32 loss probability and correlation (thr = 0 where this model is not in use:
-    then nothing is drawn). Uncorrelated, every packet's decision is its own draw's; with a
-    correlation the clone's call sits between its original's and the next message's.
+    then nothing is drawn). u_clone: None when no message is duplicated (lost_clone is then all
+    False). Uncorrelated, every packet's decision is its own draw's; with a correlation the
+    clone's call sits between its original's and the next message's.
     """
     lost_o = (thr != 0) & (thr >= u_orig)
-    lost_c = (thr != 0) & (thr >= u_clone)
-    corr = (thr != 0) & (rho != 0)
-    if not corr.any():
+    if u_clone is None:
+        u_clone = np.zeros_like(u_orig)
+        lost_c = np.zeros(u_orig.shape[0], dtype=bool)
+    else:
+        lost_c = (thr != 0) & (thr >= u_clone)
+    if not rho.any() or not ((thr != 0) & (rho != 0)).any():
         return lost_o, lost_c
-    lost_o, lost_c = lost_o.copy(), lost_c.copy()
+    if not dup.any():  # no clone to interleave: get_crandom over the calls (thr != 0) alone
+        c = crandom(u_orig, np.where(thr != 0, rho, 0), last0)
+        return (thr != 0) & (thr >= c), lost_c
     last = int(last0)
     two32 = 1 << 32
     uo, uc, th, rh, dp = u_orig.tolist(), u_clone.tolist(), thr.tolist(), rho.tolist(), dup.tolist()
+    lo_l, lc_l = lost_o.tolist(), lost_c.tolist()
     for m in np.flatnonzero(thr != 0).tolist():
         r, t = rh[m], th[m]
         c = uo[m]
         if r:  # get_crandom, inline (this loop is the hot one of a correlated loss)
             c = last = (c * (two32 - r - 1) + last * (r + 1)) >> 32
-        lo = t >= c
-        lost_o[m] = lo
+        lo = lo_l[m] = t >= c
         if dp[m] and not lo:
             c = uc[m]
             if r:
                 c = last = (c * (two32 - r - 1) + last * (r + 1)) >> 32
-            lost_c[m] = t >= c
-    return lost_o, lost_c
+            lc_l[m] = t >= c
+    return np.array(lo_l, dtype=bool), np.array(lc_l, dtype=bool)

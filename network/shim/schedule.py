@@ -372,7 +372,12 @@ class Link:
     size: np.ndarray
     slots: list[tuple[int, SlotConfig | None]]
     a: dict[str, np.ndarray]
+    const: dict[str, int | None]  # per name, the value when the whole link has one, else None
     _cache: dict
+
+    def off(self, name: str) -> bool:
+        """True if ``a[name]`` is 0 on every message (known without looking at the array)."""
+        return self.const[name] == 0
 
     def draws(self, purpose: int, n: int | None = None) -> np.ndarray:
         """Draws 0 … n-1 of ``purpose`` on this link (n defaults to the message count); cached."""
@@ -432,25 +437,25 @@ def _link(network: Mapping[str, Any], src: int, dst: int, n: int, rate_hz: float
         lo, hi = min(_first_step(start, rate_hz), n), min(_first_step(end, rate_hz), n)
         if lo < hi:
             spans.append((lo, hi, _kernel_units(c)))
-    zeros = _constant(n, 0)
     a: dict[str, np.ndarray] = {}
+    const: dict[str, int | None] = {}
     for name, fill in _PER_MESSAGE:
         values = [u.get(name, fill) for _, _, u in spans]
         if all(v == values[0] for v in values):  # the common case: one value on the whole link
-            v = values[0] if values else fill
-            a[name] = zeros if v == 0 else np.full(n, v, dtype=np.int64)
+            const[name] = v = values[0] if values else fill
+            a[name] = _constant(n, v)
             continue
         arr = np.full(n, fill, dtype=np.int64)
         for (lo, hi, _), v in zip(spans, values, strict=True):
             arr[lo:hi] = v
-        a[name] = arr
-    needs_size = a["rate"].any() or any(s is not None for _, s in slots)
-    size = wire_bytes(src, np.arange(n)) if needs_size else zeros
+        a[name], const[name] = arr, None
+    needs_size = const["rate"] != 0 or any(s is not None for _, s in slots)
+    size = wire_bytes(src, np.arange(n)) if needs_size else _constant(n, 0)
     seed = int(network.get("seed", 0) or 0)
-    return Link(seed, int(src), int(dst), n, _send_times(n, float(rate_hz)), size, slots, a, {})
+    return Link(seed, int(src), int(dst), n, _send_times(n, float(rate_hz)), size, slots, a, const, {})
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=64)
 def _constant(n: int, value: int) -> np.ndarray:
     """A read-only (n,) int64 of one value (shared between links)."""
     out = np.full(n, value, dtype=np.int64)
@@ -508,9 +513,9 @@ def _zip2(first: np.ndarray, second: np.ndarray) -> np.ndarray:
 
 def _duplicates(k: Link) -> np.ndarray:
     thr = k.a["dup_thr"]
-    if not thr.any():
+    if k.off("dup_thr") or not thr.any():
         return np.zeros(k.n, dtype=bool)
-    rho = np.where(thr != 0, k.a["dup_rho"], 0)
+    rho = k.a["dup_rho"] if k.off("dup_rho") else np.where(thr != 0, k.a["dup_rho"], 0)
     u = crandom(k.draws(_DUPLICATE), rho, k.init(_INIT_DUP, rho))
     return (thr != 0) & (thr >= u)
 
@@ -521,14 +526,14 @@ def _losses(k: Link, dup: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     clones = bool(dup.any())
     lost_o, lost_c = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     kind = a["kind"]
-    thr = np.where(kind == RANDOM, a["loss_thr"], 0)
-    if thr.any():
-        rho = np.where(thr != 0, a["loss_rho"], 0)
-        lo, lc = random_loss(
-            k.draws(_LOSS), k.draws(_DUP_LOSS) if clones else zeros, thr, rho, dup, k.init(_INIT_LOSS, rho)
+    thr = a["loss_thr"] if k.const["kind"] == RANDOM else np.where(kind == RANDOM, a["loss_thr"], 0)
+    if not k.off("loss_thr") and thr.any():
+        rho = a["loss_rho"] if k.off("loss_rho") else np.where(thr != 0, a["loss_rho"], 0)
+        lost_o, lost_c = random_loss(
+            k.draws(_LOSS), k.draws(_DUP_LOSS) if clones else None, thr, rho, dup, k.init(_INIT_LOSS, rho)
         )
-        lost_o |= lo
-        lost_c |= lc
+    if k.const["kind"] == RANDOM:
+        return lost_o, lost_c
     ge = kind == GEMODEL
     if ge.any():
         ge_prm = (a["ge_p"], a["ge_r"], a["ge_h"], a["ge_k1"])
@@ -551,13 +556,13 @@ def _losses(k: Link, dup: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _corrupts(k: Link, o_on: np.ndarray, c_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Corrupt decisions, original before clone (the clone is enqueued after its original's draw)."""
     thr, rho = k.a["corrupt_thr"], k.a["corrupt_rho"]
-    if not thr.any():
+    if k.off("corrupt_thr") or not thr.any():
         return np.zeros(k.n, dtype=bool), np.zeros(k.n, dtype=bool)
     clones = bool(c_on.any())
     uo = k.draws(_CORRUPT)
     uc = k.draws(_DUP_CORRUPT) if clones else np.zeros(k.n, dtype=np.int64)
     on_o, on_c = o_on & (thr != 0), c_on & (thr != 0)
-    if (rho[on_o | on_c] != 0).any():
+    if not k.off("corrupt_rho") and (rho[on_o | on_c] != 0).any():
         calls = _zip2(on_o, on_c)
         c = crandom(_zip2(uo, uc), np.where(calls, _zip2(rho, rho), 0), k.init(_INIT_CORRUPT))
         uo, uc = c[0::2], c[1::2]
@@ -571,7 +576,7 @@ def _reorders(k: Link, o_on: np.ndarray, c_on: np.ndarray) -> tuple[np.ndarray, 
     counter counts delayed packets and restarts at 0 with each reordered one.
     """
     gap = k.a["gap"]
-    if not gap.any():
+    if k.off("gap") or not gap.any():
         return np.zeros(k.n, dtype=bool), np.zeros(k.n, dtype=bool)
     exists = _zip2(c_on, o_on)
     events = np.flatnonzero(exists)
@@ -608,17 +613,17 @@ def _delays(k: Link, o_del: np.ndarray, c_del: np.ndarray) -> tuple[np.ndarray, 
     """tabledist of every delayed packet [ns], a clone's call before its original's."""
     a = k.a
     mu, sigma, dist, rho = a["mu"], a["sigma"], a["dist"], a["delay_rho"]
-    if not sigma.any():
+    if k.off("sigma") or not sigma.any():
         return mu, mu
     clones = bool(c_del.any())
     uo = k.draws(_DELAY)
     uc = k.draws(_DUP_DELAY) if clones else np.zeros(k.n, dtype=np.int64)
     on_o, on_c = o_del & (sigma != 0), c_del & (sigma != 0)
-    if (rho[on_o | on_c] != 0).any():
+    if not k.off("delay_rho") and (rho[on_o | on_c] != 0).any():
         calls = _zip2(on_c, on_o)
         c = crandom(_zip2(uc, uo), np.where(calls, _zip2(rho, rho), 0), k.init(_INIT_DELAY))
         uc, uo = c[0::2], c[1::2]
-    high = a["high_bits"] != 0
+    high = False if k.off("high_bits") else a["high_bits"] != 0
     return tabledist(mu, sigma, uo, dist, high), (tabledist(mu, sigma, uc, dist, high) if clones else mu)
 
 
@@ -630,7 +635,7 @@ def _departures(k: Link, o_del, c_del, o_d, c_d) -> tuple[np.ndarray, np.ndarray
     if not o_del.all():
         o_dep = np.where(o_del, o_dep, now)  # reordered (or gone): at once
     c_dep = np.where(c_del, now + np.maximum(c_d, 0), now) if c_del.any() else now
-    if not rate.any():
+    if k.off("rate") or not rate.any():
         return o_dep, c_dep
     # Rate: time_to_send = max(the tfifo's last time_to_send, now + delay) + packet_time. That
     # is a max-plus recursion over the delayed packets in enqueue order, solved with a running
@@ -656,11 +661,13 @@ def _queue_fits(k: Link, o_on, c_on, o_dep, c_dep) -> bool:
     now, limit = k.now, k.a["limit"]
     # Cheap bound first: a copy still queued at now_m was sent less than the longest delay
     # before, so at most (copies per message) · (messages in that window) are queued.
-    longest = int(np.max(o_dep - now, where=o_on, initial=0))
-    if c_on.any():
-        longest = max(longest, int(np.max(c_dep - now, where=c_on, initial=0)))
-    spacing = int(np.diff(now).min()) if k.n > 1 else 1
-    if (1 + int(c_on.any())) * (longest // max(spacing, 1) + 1) < int(limit.min()):
+    clones = bool(c_on.any())
+    longest = int((o_dep - now).max(initial=0))  # over every message, gone or not: still a bound
+    if clones:
+        longest = max(longest, int((c_dep - now).max(initial=0)))
+    spacing = max(int(now[1] - now[0]) - 1, 1) if k.n > 1 else 1  # rint(m·T): neighbours differ by >= T − 1
+    least = int(limit.min()) if k.const["limit"] is None else k.const["limit"]
+    if (1 + clones) * (longest // spacing + 1) < least:
         return True
     deps = np.sort(np.concatenate([o_dep[o_on], c_dep[c_on]]))
     gone_by = np.searchsorted(deps, now, side="right")  # copies of any message gone by now_m
@@ -722,26 +729,25 @@ def schedule_of(k: Link, f: Fates, rate_hz: float) -> LinkSchedule:
         usable, arrive = f.o_out, f.o_dep
         bits = _no_bits(n)
     delay_ms = (arrive - k.now) / 1e6
-    usable_step = np.arange(n, dtype=np.int64) + delay_steps(delay_ms, rate_hz)
-    everywhere = bool(usable.all())
-    if not everywhere:
+    usable_step = _steps(n) + delay_steps(delay_ms, rate_hz)
+    if not usable.all():
         delay_ms[~usable] = np.nan
         usable_step[~usable] = NEVER
-    if f.o_reordered.any() or f.c_reordered.any():
-        reordered = ((f.o_out & f.o_reordered).astype(np.int8) + (f.c_out & f.c_reordered)).astype(np.int8)
-    else:
+    if k.off("gap"):
         reordered = np.zeros(n, dtype=np.int8)
-    return LinkSchedule(
-        k.src,
-        k.dst,
-        delay_ms,
-        ~f.o_out & ~f.c_out,
-        f.o_out & f.c_out,
-        usable_step,
-        bits,
-        reordered,
-        f.overlimit,
-    )
+    else:
+        reordered = ((f.o_out & f.o_reordered).astype(np.int8) + (f.c_out & f.c_reordered)).astype(np.int8)
+    lost = (~f.o_out & ~f.c_out) if clones else ~f.o_out
+    duplicated = (f.o_out & f.c_out) if clones else np.zeros(n, dtype=bool)
+    return LinkSchedule(k.src, k.dst, delay_ms, lost, duplicated, usable_step, bits, reordered, f.overlimit)
+
+
+@lru_cache(maxsize=8)
+def _steps(n: int) -> np.ndarray:
+    """0 … n-1, int64, read-only (shared between links)."""
+    out = np.arange(n, dtype=np.int64)
+    out.setflags(write=False)
+    return out
 
 
 @lru_cache(maxsize=8)
