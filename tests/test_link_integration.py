@@ -107,7 +107,7 @@ def test_lockstep_gemodel_and_rate_as_netem():
         "network.delay_ms=2", "network.gemodel={p: 10}", "network.rate={bits_per_s: 2000000}", "network.seed=8"
     )
     n = t["sent"]
-    assert t["lost"] / n == pytest.approx(0.10, abs=_tol(0.10, n) * 2)  # bursty: fewer independent samples
+    assert t["lost"] / n == pytest.approx(0.10, abs=_tol(0.10, n))  # r = 1 − p: the chain has no memory
     pt_ms = wire_bytes(0, np.arange(2001)) * 8 / 2e6 * 1e3
     for link in s["links"]:
         assert link["delay_ms_mean"] == pytest.approx(2.0 + pt_ms.mean(), abs=0.01), link
