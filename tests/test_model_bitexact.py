@@ -8,6 +8,7 @@ from orchestrator.config import load, resolved
 from peer.model.couplers import neighbour_mean
 from peer.model.dynamics import SiteState, step
 from peer.model.params import initial_state, site_params
+from peer.model.profiles import drive
 
 
 def peer_by_peer(cfg, used_step):
@@ -15,6 +16,7 @@ def peer_by_peer(cfg, used_step):
     n = len(cfg["users"])
     rows = used_step.shape[0]
     params = [site_params(cfg, i) for i in range(n)]
+    drives = [drive(u, cfg["rate_hz"])[0] for u in cfg["users"]]
     states = [[SiteState(*initial_state(cfg, i)) for i in range(n)]]
     for k in range(1, rows):
         new = []
@@ -23,7 +25,7 @@ def peer_by_peer(cfg, used_step):
             used = [max(int(used_step[k, i, j]), 0) for j in others]
             x_ref = neighbour_mean([states[u][j].x_copy for u, j in zip(used, others, strict=False)])
             v_ref = neighbour_mean([states[u][j].v_copy for u, j in zip(used, others, strict=False)])
-            s, _ = step(params[i], states[k - 1][i], x_ref, v_ref, cfg["integrator"])
+            s, _ = step(params[i], states[k - 1][i], x_ref, v_ref, drives[i].value(k), cfg["integrator"])
             new.append(s)
         states.append(new)
     return np.array([[tuple(s) for s in row] for row in states])  # (rows, N, 4)

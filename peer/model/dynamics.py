@@ -2,6 +2,8 @@
 
 Device (eqs. 1-3):  F_h - F_VC = m_HD ẍ + b_HD ẋ
 Copy   (eqs. 4-6):  F_VC - F_T = m_Oi ẍ_O + b_O ẋ_O
+Hand (a user modelled as a spring-damper pulling the device toward a target x_t):
+                    F_h = K_h (x_t - x_HD) - B_h ẋ_HD
 
 Arguments are floats (one site) or arrays of shape (N,) (all sites); see peer.couplers.
 """
@@ -9,6 +11,8 @@ Arguments are floats (one site) or arrays of shape (N,) (all sites); see peer.co
 from __future__ import annotations
 
 from typing import NamedTuple
+
+import numpy as np
 
 from peer.model.couplers import coordination_force, virtual_coupler_force
 from peer.model.params import SiteParams
@@ -30,15 +34,30 @@ class StepForces(NamedTuple):
 
     coupling: float  # F_VC
     coordination: float  # F_T
+    human: float  # F_h, the user's force on the device (a hand's spring-damper force, or the profile's)
+
+
+def human_force(p: SiteParams, s: SiteState, drive):
+    """F_h [N]: ``drive`` itself for a force user; K_h (x_t − x_HD) − B_h ẋ_HD for a hand (``drive`` = x_t [m])."""
+    hand = p.hand
+    if hand is False:
+        return drive
+    f_hand = p.hand_stiffness * (drive - s.x_device) - p.hand_damping * s.v_device
+    if hand is True:
+        return f_hand
+    # Stacked sites, some hands and some not: pick per site (a selection, so bit for bit each site's own value).
+    return np.where(hand, f_hand, drive)
 
 
 def step(
-    p: SiteParams, s: SiteState, x_reference, v_reference, integrator: str = "forward_euler"
+    p: SiteParams, s: SiteState, x_reference, v_reference, drive, integrator: str = "forward_euler"
 ) -> tuple[SiteState, StepForces]:
     """Advance one site by T = p.timestep.
 
     ``x_reference``, ``v_reference``: mean of the peer copies usable at this update
     (x_Od, ẋ_Od of eqs. 13-15, from :func:`peer.couplers.neighbour_mean`).
+    ``drive``: the user's input at this update's time (peer.model.profiles): the force F_h [N],
+    or for a hand (``p.hand``) its target x_t [m].
     Returns the new state and the forces that produced it.
 
     forward_euler (default, reproduces the paper): positions and velocities both advance
@@ -49,7 +68,8 @@ def step(
     f_t = coordination_force(
         p.coordination_stiffness, p.coordination_damping, s.x_copy, s.v_copy, x_reference, v_reference
     )
-    a_device = (p.force - f_vc - p.device_damping * s.v_device) / p.device_mass
+    f_h = drive if p.hand is False else human_force(p, s, drive)
+    a_device = (f_h - f_vc - p.device_damping * s.v_device) / p.device_mass
     a_copy = (f_vc - f_t - p.svo_damping * s.v_copy) / p.copy_mass
     v_device = s.v_device + p.timestep * a_device
     v_copy = s.v_copy + p.timestep * a_copy
@@ -61,4 +81,4 @@ def step(
         x_copy = s.x_copy + p.timestep * v_copy
     else:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
-    return SiteState(x_device, v_device, x_copy, v_copy), StepForces(f_vc, f_t)
+    return SiteState(x_device, v_device, x_copy, v_copy), StepForces(f_vc, f_t, f_h)

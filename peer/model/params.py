@@ -22,7 +22,10 @@ class SiteParams:
     """Everything one site's step needs; fields are floats, or arrays of shape (N,) when stacked.
 
     The coordination gains are already scaled by the scheme (see :func:`coordination_gain`),
-    so the step code has one coupler law for both schemes.
+    so the step code has one coupler law for both schemes. What drives the device each
+    update (a force, or a hand's target) is not here but an argument of the step
+    (peer.model.profiles). Stacked, ``hand`` is True or False when every site agrees and a
+    bool array of shape (N,) otherwise.
     """
 
     device_mass: float  # m_HD   [kg]
@@ -33,22 +36,31 @@ class SiteParams:
     coupling_damping: float  # B_VC   [N·s/m]
     coordination_stiffness: float  # g·K_T  [N/m], g from the scheme
     coordination_damping: float  # g·B_T  [N·s/m]
-    force: float  # F_h, the user's constant push   [N]
+    hand_stiffness: float  # K_h [N/m]: the hand's spring toward its target (0 for a force user)
+    hand_damping: float  # B_h [N·s/m]: the hand's damper (0 for a force user)
+    hand: Any  # True: the drive is a hand target x_t (F_h = K_h (x_t − x_HD) − B_h ẋ_HD); False: the drive is F_h
     timestep: float  # T = 1 / rate_hz   [s]
 
 
 def coordination_gain(scheme: str, n_users: int) -> float:
-    """Gain multiplier g of the coordination coupler at one site.
+    """Gain multiplier g of the coordination coupler at one site of N coupled users.
 
     traditional (S_1N): N-1 couplers, F_T = Σ_j [K_T (x_i - x_j) + B_T (v_i - v_j)]
         = (N-1) [K_T (x_i - x̄_others) + B_T (v_i - v̄_others)], so g = N - 1;
     averaged (S_2N): one coupler to the mean of the others, g = 1, whatever N.
     """
-    if scheme not in SCHEMES:
-        raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
     if n_users < 2:
         raise ValueError(f"need at least 2 users, got {n_users}")
-    return float(n_users - 1) if scheme == "traditional" else 1.0
+    return gain_for(scheme, n_users - 1)
+
+
+def gain_for(scheme: str, n_coupled: int) -> float:
+    """g for a site coupled to ``n_coupled`` other copies: traditional n_coupled, averaged 1; 0 when alone."""
+    if scheme not in SCHEMES:
+        raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+    if n_coupled <= 0:
+        return 0.0  # nobody to coordinate with: no coordination force
+    return float(n_coupled) if scheme == "traditional" else 1.0
 
 
 def n_steps(cfg: Mapping[str, Any]) -> int:
@@ -61,17 +73,24 @@ def users_of(cfg: Mapping[str, Any]) -> list[dict]:
     return list(cfg["users"])
 
 
-def site_params(cfg: Mapping[str, Any], index: int) -> SiteParams:
+def site_params(
+    cfg: Mapping[str, Any], index: int, n_live: int | None = None, n_coupled: int | None = None
+) -> SiteParams:
     """Parameters of site ``index`` (0-based) from a resolved config dict.
 
     Per-user ``device`` / ``coupling`` entries override the config-wide defaults.
+    ``n_live``: the live copies the SVO mass is split over (m_Oi = m_O / n_live; default:
+    every user); ``n_coupled``: the other copies this site coordinates with (default
+    n_live − 1), which sets the traditional scheme's gain (see :func:`gain_for`).
     """
     users = users_of(cfg)
-    n = len(users)
+    n = len(users) if n_live is None else int(n_live)
+    coupled = n - 1 if n_coupled is None else int(n_coupled)
     user = users[index]
     device = {**cfg["device"], **(user.get("device") or {})}
     coupling = {**cfg["coupling"], **(user.get("coupling") or {})}
-    g = coordination_gain(cfg["scheme"], n)
+    hand = user.get("hand")
+    g = gain_for(cfg["scheme"], coupled)
     return SiteParams(
         device_mass=float(device["mass_kg"]),
         device_damping=float(device["damping"]),
@@ -81,19 +100,27 @@ def site_params(cfg: Mapping[str, Any], index: int) -> SiteParams:
         coupling_damping=float(coupling["damping"]),
         coordination_stiffness=g * float(cfg["coordination"]["stiffness"]),
         coordination_damping=g * float(cfg["coordination"]["damping"]),
-        force=float(user["force_n"]),
+        hand_stiffness=float(hand["stiffness"]) if hand else 0.0,
+        hand_damping=float(hand["damping"]) if hand else 0.0,
+        hand=hand is not None,
         timestep=1.0 / float(cfg["rate_hz"]),
     )
 
 
-def stacked_params(cfg: Mapping[str, Any]) -> SiteParams:
-    """All sites' parameters at once: every field an array of shape (N,)."""
-    sites = [site_params(cfg, i) for i in range(len(users_of(cfg)))]
-    arrays = {f.name: np.array([getattr(s, f.name) for s in sites]) for f in fields(SiteParams)}
-    return SiteParams(**arrays)  # type: ignore[arg-type]  # the fields are arrays when stacked (class docstring)
+def stacked_params(cfg: Mapping[str, Any], sites: list[SiteParams] | None = None) -> SiteParams:
+    """All sites' parameters at once (``sites``, default every site's :func:`site_params`): every
+    field an array of shape (N,), but ``hand`` a plain bool when all sites agree (class docstring)."""
+    sites = [site_params(cfg, i) for i in range(len(users_of(cfg)))] if sites is None else sites
+    arrays: dict[str, Any] = {f.name: np.array([getattr(s, f.name) for s in sites]) for f in fields(SiteParams)}
+    hands = arrays["hand"]
+    arrays["hand"] = bool(hands[0]) if bool(hands.all()) or not bool(hands.any()) else hands
+    return SiteParams(**arrays)
 
 
 def initial_state(cfg: Mapping[str, Any], index: int) -> tuple[float, float, float, float]:
-    """(x_HD, ẋ_HD, x_O, ẋ_O) of site ``index`` at step 0: device at the user's x0_m, copy at svo.x0_m, all at rest."""
+    """(x_HD, ẋ_HD, x_O, ẋ_O) of site ``index`` at step 0: device at the user's x0_m, copy at svo.x0_m, all at rest.
+
+    A user who joins later starts its copy from the others' (peer.model.membership.join_state).
+    """
     user = users_of(cfg)[index]
     return float(user["x0_m"]), 0.0, float(cfg["svo"].get("x0_m", 0.0)), 0.0
