@@ -43,9 +43,12 @@ MAX_USERS = 256
 
 
 def pattern_of(cfg: Mapping[str, Any]) -> tuple[float, float]:
-    """(force_n [N], x0_m [m]) of the paper's pattern read off a config's first user (+F at -X)."""
+    """(force_n [N], x0_m [m]) of the paper's pattern read off a config's first user (+F at -X).
+
+    A first user without a constant force (a profile, a hand) gives the pattern's default push."""
     first = cfg["users"][0]
-    return float(first["force_n"]), -float(first["x0_m"])
+    force = first.get("force_n")
+    return float(UserPattern.model_fields["force_n"].default if force is None else force), -float(first["x0_m"])
 
 
 def config_for(

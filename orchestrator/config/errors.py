@@ -6,6 +6,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from peer.model.profiles import KINDS
+
 
 class ConfigError(ValueError):
     """A config that cannot be used; ``str(err)`` is one line: ``key.path: problem``."""
@@ -14,9 +16,18 @@ class ConfigError(ValueError):
 # ---------------------------------------------------------------- errors, one line each
 
 
+# The tags of a profile's discriminated union, which pydantic puts into an error's location.
+_PROFILE_KINDS = set(KINDS)
+_PROFILE_KEYS = ("force", "target")
+
+
 def _path(loc: tuple) -> str:
     out = ""
+    previous = None
     for part in loc:
+        part_was, previous = previous, part
+        if part_was in _PROFILE_KEYS and part in _PROFILE_KINDS:
+            continue  # users[0].force.csv.path is users[0].force.path
         if isinstance(part, int):
             out += f"[{part}]"
         elif (
@@ -68,6 +79,10 @@ def _message(err: dict) -> str:
         return f"keys must be strings, got {_short(got)}"
     if kind == "recursion_loop":
         return "the value refers to itself (a YAML anchor loop)"
+    if kind == "union_tag_invalid":
+        return f"kind: must be one of ({ctx.get('expected_tags')}), got {_short(ctx.get('tag'))}"
+    if kind == "union_tag_not_found":
+        return f"missing key 'kind' (one of {', '.join(KINDS)})"
     msg = err["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]

@@ -15,15 +15,22 @@ import yaml
 from pydantic import ValidationError
 
 from orchestrator.config.errors import ConfigError, first_error
+from orchestrator.config.scenario import load_csv_samples
 from orchestrator.config.schema import Config
 
 
-def validate(raw: Any) -> Config:
-    """Validate a mapping (as loaded from YAML, overrides applied). Raises ConfigError."""
+def validate(raw: Any, base_dir: Path | None = None) -> Config:
+    """Validate a mapping (as loaded from YAML, overrides applied). Raises ConfigError.
+
+    ``base_dir``: the folder a csv profile's relative ``path`` is relative to (the config
+    file's; None: the working folder). Its samples are read here, once, into the config.
+    """
     if not isinstance(raw, dict):
         raise ConfigError(f"(top level): a config must be a mapping of keys, got {type(raw).__name__}")
     try:
-        return Config.model_validate(raw)
+        cfg = Config.model_validate(raw)
+        load_csv_samples(cfg, base_dir)
+        return cfg
     except ValidationError as exc:
         raise ConfigError(first_error(exc)) from None
     except ConfigError:
@@ -135,11 +142,13 @@ def load_raw(path: str | Path) -> dict:
 
 
 def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Config:
-    """Load a YAML config, apply ``--set`` overrides in order, validate. Raises ConfigError."""
+    """Load a YAML config, apply ``--set`` overrides in order, validate. Raises ConfigError.
+
+    A csv profile's ``path`` is relative to the config file's folder."""
     raw = load_raw(path)
     for text in overrides:
         apply_override(raw, text)
-    return validate(raw)
+    return validate(raw, base_dir=find_config(path).resolve().parent)
 
 
 def resolved(cfg: Config) -> dict:

@@ -13,6 +13,7 @@ from pydantic import Field, field_validator, model_validator
 from orchestrator.config.errors import ConfigError
 from orchestrator.config.fields import Finite, NonNegative, Positive, _NoBool, _Strict
 from orchestrator.config.network import NetworkConfig
+from orchestrator.config.scenario import ForceProfile, HandConfig, check_users
 from peer.model.dynamics import INTEGRATORS
 from peer.model.params import CLOCKS, SCHEMES
 
@@ -49,10 +50,24 @@ class CouplingOverride(_Strict):
 
 
 class UserConfig(_Strict):
-    force_n: Finite  # F_h [N], constant push of this user
-    x0_m: Finite = 0.0  # initial device position x_HD(0) [m]
+    """One user: what drives the device (exactly one of ``force_n``, ``force``, ``hand``), when it takes part."""
+
+    force_n: Finite | None = None  # F_h [N], a constant push
+    force: ForceProfile | None = None  # F_h(t) [N], a force profile (peer.model.profiles)
+    hand: HandConfig | None = None  # the user as a spring-damper toward a target x_t(t)
+    x0_m: Finite = 0.0  # initial device position x_HD(0) [m] (a joiner's device starts there too)
+    join_s: NonNegative = 0.0  # t_join [s]: when the user joins (0: from the start)
+    leave_s: Positive | None = None  # t_leave [s]: when the user leaves (none: stays)
     device: DeviceOverride | None = None
     coupling: CouplingOverride | None = None
+
+    @model_validator(mode="after")
+    def _one_drive(self):
+        given = [k for k in ("force_n", "force", "hand") if getattr(self, k) is not None]
+        if len(given) != 1:
+            got = " and ".join(given) if given else "none"
+            raise ValueError(f"needs exactly one of force_n (constant), force (a profile) or hand, got {got}")
+        return self
 
 
 class UserPattern(_Strict):
@@ -127,4 +142,5 @@ class Config(_Strict):
             raise ConfigError(
                 f"duration_s: must give at least one step at rate_hz={self.rate_hz}, got {self.duration_s}"
             )
+        check_users(self.users, self.duration_s, self.rate_hz)
         return self
