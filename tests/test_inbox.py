@@ -276,3 +276,40 @@ def test_a_corrupted_copy_is_detected_and_never_used():
         assert step == exp[k] and step not in corrupted
     d = inbox.link_stats()[0]
     assert d["corrupted"] == len(corrupted) and d["corrupt_undetected"] == 0 and inbox.rejected() == {}
+
+
+# ---------------------------------------------------------------- membership: live senders, joiners, the dead
+
+
+def test_take_and_missing_cover_the_live_senders_only():
+    inbox = Inbox("run", 0, 4, {"delay_ms": 1.0}, RATE, 50)
+    for m in range(11):
+        for s in (1, 2, 3):
+            inbox.deliver(encode_state("run", s, m, _x(s, m), 0.0, 0), 0)
+    inbox.set_live((1, 3))
+    assert inbox.missing(12) == [1, 3]  # state 11 of each live sender is due at 12; sender 2 is not waited for
+    steps, xs, _ = inbox.take(11)
+    assert steps == [10, 10] and xs == [_x(1, 10), _x(3, 10)]
+    assert [d["src"] for d in inbox.link_stats()] == [1, 2, 3]  # statistics still cover every link
+
+
+def test_a_late_joiner_is_not_waited_for_before_its_first_state():
+    inbox = Inbox("run", 0, 2, {"delay_ms": 2.0}, RATE, 100, first_steps={1: 40})
+    assert inbox.missing(30) == [] and inbox.missing(41) == []  # nothing of it before step 40 exists
+    assert inbox.missing(42) == [1]  # its state 40 is usable at 42
+    assert inbox.take(41) == ([-1], [0.0], [0.0])
+    inbox.deliver(encode_state("run", 1, 40, 0.5, 0.1, 0), 0)
+    assert inbox.missing(42) == [] and inbox.take(42) == ([40], [0.5], [0.1])
+
+
+def test_first_missing_is_where_a_dead_senders_states_end():
+    net = {"delay_ms": 1.0, "schedule": [{"start_s": 0.010, "end_s": 0.013, "loss": 100.0}]}
+    inbox = Inbox("run", 0, 2, net, RATE, 100)
+    for m in range(16):  # states 0 … 15 sent; 10, 11, 12 lost by the shim
+        inbox.deliver(encode_state("run", 1, m, float(m), 0.0, 0), 0)
+    inbox.mark_gone(1)
+    inbox.deliver(encode_state("run", 1, 16, 16.0, 0.0, 0), 0)  # after the notice: dropped
+    assert inbox.gone() == [1] and inbox.rejected()["after_gone"] == 1
+    assert inbox.first_missing(1, 1) == 17  # update 17 needs state 16, which never came
+    assert inbox.missing(16) == [] and inbox.missing(17) == [1]  # still waited for until the peer drops it
+    assert inbox.first_missing(1, 20) == 20

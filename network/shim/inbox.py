@@ -32,6 +32,12 @@ a CRC-32 makes it 0), reordered (copies that skipped the delay, netem's reorder)
 never used, because a newer one was already usable — reordering), late_by_transport,
 rejected (bad step, or a transport-level repeat of a message already seen), gone (the
 sender was declared dead: :meth:`mark_gone`), after_gone (its messages dropped after that).
+
+Membership (peer.model.membership): :meth:`take` and :meth:`missing` cover the *live*
+senders only (:meth:`set_live`, all by default); a sender that joins late sends nothing
+before its join step (``first_steps``, :func:`sent_from`), so nothing earlier is waited for;
+a dead sender is dropped by the peer from a step it chooses (:meth:`first_missing`: the
+first step that needs a state of it that never came).
 Payloads that cannot be attributed to a link (undecodable, foreign run, sender out of
 range or equal to the receiver) go to :meth:`rejected` by reason; link-attributable
 rejections are counted there too. Nothing rejected is ever used, and nothing raises.
@@ -42,11 +48,12 @@ from __future__ import annotations
 import heapq
 import threading
 from collections import Counter
+from dataclasses import replace
 from typing import Any, Mapping
 
 import numpy as np
 
-from network.shim.schedule import NEVER, link_schedule, used_steps
+from network.shim.schedule import NEVER, LinkSchedule, link_schedule, used_steps
 from network.wire.codec import CodecError, decode_state
 
 
@@ -57,6 +64,16 @@ def flip_bit(payload: bytes, u32: int) -> bytes:
     out = bytearray(payload)
     out[bit >> 3] ^= 1 << (bit & 7)
     return bytes(out)
+
+
+def sent_from(sched: LinkSchedule, first_step: int) -> LinkSchedule:
+    """``sched`` for a sender whose first state is step ``first_step`` (a late joiner): earlier
+    messages are never sent, so never usable. Unchanged for ``first_step`` <= 0."""
+    if first_step <= 0:
+        return sched
+    usable = sched.usable_step.copy()
+    usable[: min(first_step, len(usable))] = NEVER
+    return replace(sched, usable_step=usable)
 
 
 class _Link:
@@ -132,6 +149,7 @@ class Inbox:
     start_ns:     step 0 on the peer clock (peer.process.clock.now_ns: monotonic, on the Unix epoch)
                   in realtime; None for lockstep
     initial:      (x_O0, v_O0) [m, m/s] used for a neighbour not heard from yet (step -1)
+    first_steps:  {sender: its first step} for senders that join late (none before it is sent)
     """
 
     def __init__(
@@ -144,6 +162,7 @@ class Inbox:
         n_steps: int,
         start_ns: int | None = None,
         initial: tuple[float, float] = (0.0, 0.0),
+        first_steps: Mapping[int, int] | None = None,
     ):
         if not 0 <= receiver < n_users:
             raise ValueError(f"receiver must be in 0 … {n_users - 1}, got {receiver}")
@@ -158,6 +177,7 @@ class Inbox:
         self._links: dict[int, _Link] = {}
         for s in self.senders:
             sched = link_schedule(network_cfg, s, receiver, self.n_steps + 1, self.rate_hz)
+            sched = sent_from(sched, int((first_steps or {}).get(s, 0)))
             self._links[s] = _Link(s, sched, self.n_steps, x0, v0)
         self._order = [self._links[s] for s in self.senders]
         self._rejected: Counter[str] = Counter()
@@ -276,19 +296,46 @@ class Inbox:
         out = []
         for link in self._order:
             e = link.expected[kk]
-            if e >= 0 and not link.arrived[e] and not link.gone:
+            if e >= 0 and not link.arrived[e]:
                 out.append(link.src)
         return out
 
     def missing(self, k: int) -> list[int]:
-        """Lockstep: senders whose newest non-lost message with usable_step <= k has not arrived."""
+        """Lockstep: live senders whose newest non-lost message with usable_step <= k has not arrived.
+
+        A dead sender is still waited for while it is live: the peer drops it (:meth:`set_live`)
+        from the first step that needs a state of it that never came (:meth:`first_missing`)."""
         with self._cond:
             return self._missing(k)
 
+    def set_live(self, senders) -> None:
+        """The senders :meth:`take` and :meth:`missing` cover from now on (ascending; the loop thread)."""
+        with self._cond:
+            self._order = [self._links[s] for s in senders]
+
+    def gone(self) -> list[int]:
+        """The senders declared dead so far (:meth:`mark_gone`), ascending."""
+        with self._cond:
+            return [s for s in self.senders if self._links[s].gone]
+
+    def first_missing(self, sender: int, k: int) -> int:
+        """The first step >= k whose newest usable state of ``sender`` has not arrived (n_steps + 1 if none).
+
+        For a dead sender this is the first step that needs a state it never sent to this
+        receiver: a lockstep peer can run every step before it and none from it on."""
+        with self._cond:
+            link = self._links[sender]
+            for step in range(max(int(k), 1), self.n_steps + 1):
+                e = link.expected[step]
+                if e >= 0 and not link.arrived[e]:
+                    return step
+            return self.n_steps + 1
+
     def mark_gone(self, sender: int) -> bool:
         """The sender died (the orchestrator's ``ctl/gone``, or its liveliness token went):
-        from now on it is never waited for, what already arrived stays usable (its state is
-        held at the newest one), and anything it still sends is dropped (``after_gone``).
+        anything it still sends is dropped (``after_gone``), so what has arrived is all there
+        will be; the peer then drops the sender from a step of its choosing (:meth:`set_live`,
+        :meth:`first_missing`), so nobody is ever coupled to its frozen last state.
         Returns True if this changed anything."""
         with self._cond:
             link = self._links.get(int(sender)) if isinstance(sender, int) else None
@@ -304,7 +351,7 @@ class Inbox:
         """One dict per incoming link src→receiver, ascending src (delays in ms; None if no data)."""
         out = []
         with self._cond:
-            for link in self._order:
+            for link in (self._links[s] for s in self.senders):
                 d = np.asarray(link.realised_ms, dtype=float)
                 have = d.size > 0
                 out.append(

@@ -13,3 +13,17 @@ def delta(x_copy: np.ndarray) -> np.ndarray:
     """
     x = np.asarray(x_copy, dtype=float)
     return np.sqrt(np.mean((x - x.mean(axis=-1, keepdims=True)) ** 2, axis=-1))
+
+
+def delta_live(x_copy: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """Δ over the live copies only (``live``: bool, the shape of ``x_copy``) [m]; NaN where none is live.
+
+    With users joining and leaving, eq. (16) is taken over the copies that exist at each row.
+    """
+    x = np.asarray(x_copy, dtype=float)
+    live = np.asarray(live, dtype=bool)
+    count = live.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(live, x, 0.0).sum(axis=-1, keepdims=True) / count[..., None]
+        var = np.where(live, (x - mean) ** 2, 0.0).sum(axis=-1) / count
+    return np.where(count > 0, np.sqrt(var), np.nan)
