@@ -1,21 +1,29 @@
 """Exact stability of the closed loop, and the time-domain check of it.
 
 With a constant delay the N sites form one linear time-invariant discrete-time system
-s[k+1] = A s[k] + u (u: the users' constant pushes, irrelevant to stability). Its state
-per site is (x_HD, ẋ_HD, x_O, ẋ_O), followed by a delay line holding the copy states of
-the last D-1 steps, D the longest link delay in steps (network.shim.delay_steps). The
-update producing state k+1 uses a neighbour's copy state of step k+1-d (d = 1: step k).
+s[k+1] = A s[k] + B u[k] (u: the users' drives, forces or hand targets, irrelevant to
+stability). Its state per site is (x_HD, ẋ_HD, x_O, ẋ_O), followed by a delay line holding
+the copy states of the last D-1 steps, D the longest link delay in steps
+(network.shim.delay_steps). The update producing state k+1 uses a neighbour's copy state
+of step k+1-d (d = 1: step k). A hand (F_h = K_h (x_t − x_HD) − B_h ẋ_HD) adds its spring
+and damper to the device's row.
 
-Uniform translation of every position is an equilibrium direction (no coupler feels it),
-so A always has the eigenvalue 1 with eigenvector "all positions 1, all velocities 0";
-it is deflated exactly before the spectral radius is taken.
+Uniform translation of every position is an equilibrium direction when no hand pins a
+device (no coupler feels it), so A then has the eigenvalue 1 with eigenvector "all
+positions 1, all velocities 0"; it is deflated exactly before the spectral radius is
+taken. With a hand stiffness K_h > 0 that mode is gone (the hand holds the position) and
+the whole spectrum counts.
+
+Membership changes (peer.model.membership) make the loop piecewise LTI: one matrix per
+phase of live sites (copy mass m_O / N_live, gains of N_live); a config is stable iff every
+phase is (:func:`phase_verdicts`).
 
 Public API:
-    state_matrix(cfg) -> (n, n) array
-    translation_mode(cfg) -> (n,) array
-    spectral_radius(cfg) -> float
+    state_matrix(cfg, live) -> (n, n) array, input_vector(cfg, user, live) -> (n,) array
+    translation_mode(cfg, live) -> (n,) array
+    spectral_radius(cfg) -> float (the worst phase), phase_verdicts(cfg) -> list of dicts
     is_stable(cfg) -> bool
-    diverges(trace) -> bool, simulate_stable(cfg) -> bool
+    diverges(trace) -> bool, simulate_stable(cfg) -> bool, trace_verdict(cfg, trace) -> (bool, str)
     boundary(cfg, vary, method, resolution) -> Boundary
     grid_search(cfg, vary, step) -> GridResult
 
@@ -35,7 +43,9 @@ from network.shim.schedule import delay_steps, link_conditions
 from orchestrator.analysis.bisection import bisect_geometric
 from orchestrator.config import ConfigError
 from orchestrator.config.variant import variant
-from peer.model.params import site_params, users_of
+from peer.model.membership import Phase, constant, membership
+from peer.model.params import n_steps, site_params, users_of
+from peer.model.profiles import drive
 
 VARIABLES = ("svo.mass_kg", "coordination.stiffness")
 METHODS = ("eigen", "simulate")
@@ -83,29 +93,48 @@ def _layout(n_users: int, max_delay: int):
     return size, xd, vd, xo, vo, copy_lagged
 
 
-def state_matrix(cfg: Mapping[str, Any]) -> np.ndarray:
+def _live(cfg: Mapping[str, Any], live) -> list[int]:
+    return list(range(len(users_of(cfg)))) if live is None else sorted(int(i) for i in live)
+
+
+def _live_delays(cfg: Mapping[str, Any], live: list[int]) -> np.ndarray:
+    """Link delays in steps among the ``live`` sites, (N_live, N_live); the delay line is at least 1 long."""
+    return link_delay_steps(cfg)[np.ix_(live, live)]
+
+
+def _max_delay(d: np.ndarray) -> int:
+    return max(1, int(d.max()) if d.size else 1)
+
+
+def state_matrix(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     """The discrete-time state matrix A of the whole closed loop, shape (n, n), n = 4N + 2N(D-1).
 
-    Row blocks (each N long, site order): x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], then for
-    lag l = 1 … D-1 the copy position and velocity of step k-l. Per-user device and
-    coupling overrides, both schemes (through the coordination gain in SiteParams), both
+    ``live``: the sites taking part (a membership phase; default every user): N = their
+    count, in ascending order, each copy m_O / N, gains of N (site_params). Row blocks (each N
+    long, site order): x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], then for lag l = 1 … D-1
+    the copy position and velocity of step k-l. Per-user device and coupling overrides,
+    hands (K_h, B_h), both schemes (through the coordination gain in SiteParams), both
     integrators (config key ``integrator``) and per-link delays (``network.links``) are
     honoured. Jitter, loss and schedules are not LTI and are ignored (nominal delays).
     """
-    n = len(users_of(cfg))
-    sites = [site_params(cfg, i) for i in range(n)]
-    d = link_delay_steps(cfg)
-    size, xd, vd, xo, vo, lagged = _layout(n, int(d.max()))
+    live = _live(cfg, live)
+    n = len(live)
+    sites = [site_params(cfg, i, n, n - 1) for i in live]
+    d = _live_delays(cfg, live)
+    size, xd, vd, xo, vo, lagged = _layout(n, _max_delay(d))
     integrator = cfg.get("integrator", "forward_euler")
 
     # Each force / acceleration is a linear form of the state: one row vector per site.
     f_vc = np.zeros((n, size))  # F_VC [N]
     f_t = np.zeros((n, size))  # F_T  [N]
+    f_h = np.zeros((n, size))  # F_h of a hand, its state-dependent part −K_h x_HD − B_h ẋ_HD [N]
     for i, p in enumerate(sites):
         f_vc[i, xd[i]] += p.coupling_stiffness
         f_vc[i, xo[i]] -= p.coupling_stiffness
         f_vc[i, vd[i]] += p.coupling_damping
         f_vc[i, vo[i]] -= p.coupling_damping
+        f_h[i, xd[i]] -= p.hand_stiffness
+        f_h[i, vd[i]] -= p.hand_damping
         f_t[i, xo[i]] += p.coordination_stiffness
         f_t[i, vo[i]] += p.coordination_damping
         for j in range(n):
@@ -118,7 +147,7 @@ def state_matrix(cfg: Mapping[str, Any]) -> np.ndarray:
     eye = np.eye(size)
     a = np.zeros((size, size))
     for i, p in enumerate(sites):
-        a_device = (-f_vc[i] - p.device_damping * eye[vd[i]]) / p.device_mass
+        a_device = (f_h[i] - f_vc[i] - p.device_damping * eye[vd[i]]) / p.device_mass
         a_copy = (f_vc[i] - f_t[i] - p.svo_damping * eye[vo[i]]) / p.copy_mass
         a[vd[i]] = eye[vd[i]] + p.timestep * a_device
         a[vo[i]] = eye[vo[i]] + p.timestep * a_copy
@@ -128,7 +157,7 @@ def state_matrix(cfg: Mapping[str, Any]) -> np.ndarray:
         else:
             a[xd[i]] = eye[xd[i]] + p.timestep * eye[vd[i]]
             a[xo[i]] = eye[xo[i]] + p.timestep * eye[vo[i]]
-    for lag in range(1, int(d.max())):
+    for lag in range(1, _max_delay(d)):
         src_x, src_v = lagged(lag - 1)
         dst_x, dst_v = lagged(lag)
         a[dst_x, src_x] = 1.0
@@ -136,10 +165,42 @@ def state_matrix(cfg: Mapping[str, Any]) -> np.ndarray:
     return a
 
 
-def translation_mode(cfg: Mapping[str, Any]) -> np.ndarray:
+def input_vector(cfg: Mapping[str, Any], user: int, live=None) -> np.ndarray:
+    """B: the change of the next state per unit of ``user``'s drive, (n,), so s[k+1] = A s[k] + B u[k].
+
+    The drive is the user's force F_h [N], or for a hand its target x_t [m] (entering as
+    K_h x_t). Its device velocity row gets T/m_HD (times K_h for a hand); with the
+    semi-implicit integrator the position row too, T²/m_HD.
+    """
+    live = _live(cfg, live)
+    n = len(live)
+    size, xd, vd, _, _, _ = _layout(n, _max_delay(_live_delays(cfg, live)))
+    p = site_params(cfg, user, n, n - 1)
+    gain = p.hand_stiffness if p.hand else 1.0
+    b = np.zeros(size)
+    at = live.index(user)
+    b[vd[at]] = p.timestep * gain / p.device_mass
+    if cfg.get("integrator", "forward_euler") == "semi_implicit_euler":
+        b[xd[at]] = p.timestep * b[vd[at]]
+    return b
+
+
+def frequency_response(cfg: Mapping[str, Any], user: int, output: np.ndarray, frequency_hz: float, live=None):
+    """H(e^{jωT}) = C (e^{jωT} I − A)^{-1} B: the complex gain from ``user``'s drive to the output row C.
+
+    ``output``: (n,) row selecting what is observed (e.g. one site's x_O). A steady sinusoidal
+    drive of amplitude a gives a steady output of amplitude a·|H| (the system being stable).
+    """
+    a = state_matrix(cfg, live)
+    z = np.exp(1j * 2.0 * np.pi * float(frequency_hz) / float(cfg["rate_hz"]))
+    return complex(output @ np.linalg.solve(z * np.eye(len(a)) - a, input_vector(cfg, user, live)))
+
+
+def translation_mode(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     """Unit vector (n,) of uniform translation: every position (delay line included) equal, velocities 0."""
-    max_delay = int(link_delay_steps(cfg).max())
-    size, xd, _, xo, _, lagged = _layout(len(users_of(cfg)), max_delay)
+    live = _live(cfg, live)
+    max_delay = _max_delay(_live_delays(cfg, live))
+    size, xd, _, xo, _, lagged = _layout(len(live), max_delay)
     t = np.zeros(size)
     t[xd] = t[xo] = 1.0
     for lag in range(1, max_delay):
@@ -147,21 +208,30 @@ def translation_mode(cfg: Mapping[str, Any]) -> np.ndarray:
     return t / np.linalg.norm(t)
 
 
-def deflated_eigenvalues(cfg: Mapping[str, Any]) -> np.ndarray:
-    """Eigenvalues of A with the translation eigenvalue 1 removed, shape (n-1,), complex.
+def translation_is_a_mode(cfg: Mapping[str, Any], live=None) -> bool:
+    """Uniform translation is an exact eigenvector (eigenvalue 1) iff no live hand has a stiffness K_h > 0."""
+    return all(site_params(cfg, i).hand_stiffness == 0.0 for i in _live(cfg, live))
 
-    Exact deflation: a Householder reflection H maps the translation vector t to e_1;
-    since A t = t, H A H is block upper triangular with 1 in the corner, and the rest of
-    the spectrum is that of its trailing (n-1, n-1) block. Raises if A t ≠ t (a model bug).
+
+def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
+    """The eigenvalues of A that decide stability, complex: every one but the translation eigenvalue 1.
+
+    Exact deflation (when :func:`translation_is_a_mode`): a Householder reflection H maps the
+    translation vector t to e_1; since A t = t, H A H is block upper triangular with 1 in
+    the corner, and the rest of the spectrum is that of its trailing (n-1, n-1) block.
+    Raises if A t ≠ t then (a model bug). With a hand stiffness the full spectrum, shape (n,).
     """
-    n_states = _layout(len(users_of(cfg)), int(link_delay_steps(cfg).max()))[0]
+    live = _live(cfg, live)
+    n_states = _layout(len(live), _max_delay(_live_delays(cfg, live)))[0]
     if n_states > MAX_STATES:
         raise ConfigError(
             f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
             f"analysis (at most {MAX_STATES}); use --method simulate"
         )
-    a = state_matrix(cfg)
-    t = translation_mode(cfg)
+    a = state_matrix(cfg, live)
+    if not translation_is_a_mode(cfg, live):
+        return np.linalg.eigvals(a)
+    t = translation_mode(cfg, live)
     residual = np.linalg.norm(a @ t - t)
     if residual > _TRANSLATION_TOL:
         raise AssertionError(f"uniform translation is not an eigenvector with eigenvalue 1 (|At - t| = {residual:.3g})")
@@ -171,13 +241,48 @@ def deflated_eigenvalues(cfg: Mapping[str, Any]) -> np.ndarray:
     return np.linalg.eigvals((h @ a @ h)[1:, 1:])
 
 
+def phases(cfg: Mapping[str, Any]) -> list[Phase]:
+    """The config's membership phases (peer.model.membership), over its whole duration."""
+    return membership(cfg).phases(n_steps(cfg))
+
+
+def phase_verdicts(cfg: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Per membership phase: its updates and times, the live users, N_live, the copy mass, ρ and the verdict.
+
+    A phase with no live user has no matrix (ρ None, stable). ``start_s`` is the time of the
+    phase's first update, (start − 1) / rate_hz.
+    """
+    rate = float(cfg["rate_hz"])
+    out = []
+    for ph in phases(cfg):
+        rho = float(np.max(np.abs(deflated_eigenvalues(cfg, ph.live)))) if ph.live else None
+        out.append(
+            {
+                "start_step": ph.start,
+                "end_step": ph.end - 1,
+                "start_s": (ph.start - 1) / rate,
+                "end_s": (ph.end - 1) / rate,
+                "live": list(ph.live),
+                "n_live": len(ph.live),
+                "copy_mass_kg": float(cfg["svo"]["mass_kg"]) / len(ph.live) if ph.live else None,
+                "spectral_radius": rho,
+                "stable": rho is None or rho < 1.0,
+                "coordinated": len(ph.live) >= 2,
+            }
+        )
+    return out
+
+
 def spectral_radius(cfg: Mapping[str, Any]) -> float:
-    """max |λ| over the eigenvalues of A other than the translation mode; < 1 iff stable."""
-    return float(np.max(np.abs(deflated_eigenvalues(cfg))))
+    """max |λ| over the stability-deciding eigenvalues of A (:func:`deflated_eigenvalues`), in the
+    worst membership phase; < 1 iff stable. (One phase, every user, without membership changes.)"""
+    radii = [v["spectral_radius"] for v in phase_verdicts(cfg) if v["spectral_radius"] is not None]
+    return max(radii) if radii else 0.0
 
 
 def is_stable(cfg: Mapping[str, Any]) -> bool:
-    """Exact verdict: every mode but uniform translation decays (marginal counts as unstable)."""
+    """Exact verdict: in every membership phase every mode but uniform translation decays
+    (marginal counts as unstable)."""
     return spectral_radius(cfg) < 1.0
 
 
@@ -188,10 +293,14 @@ def diverges(trace, windows: int = 10, against: str = "middle") -> bool:
     """Divergence detector on a Trace (orchestrator.reference.Trace).
 
     With constant inputs the step-to-step change of the state, e[k] = s[k] - s[k-1], obeys
-    the homogeneous dynamics e[k+1] = A e[k] exactly, and the translation mode drops out
-    of it. So the run diverges iff the envelope of |e| grows: the maximum of |Δx_O|, |Δx_HD|
-    over the last of ``windows`` equal windows is compared with that over the middle one
-    (the second half, where the slowest mode dominates). The unstable mode oscillates at
+    the homogeneous dynamics e[k+1] = A e[k] exactly, and so does its change
+    e[k] - e[k-1], the second difference of the state. That one is read: a uniform
+    translation drops out of the first difference already, and a uniform drift (users'
+    forces that do not sum to zero: every body moving at one velocity, e constant along
+    the translation mode, eigenvalue 1) drops out of the second. So the run diverges iff
+    the envelope of the second difference grows: its maximum over x_O, x_HD in the last of
+    ``windows`` equal windows is compared with that over the middle one (the second half,
+    where the slowest mode dominates). The unstable mode oscillates at
     the Nyquist frequency (e alternates sign) and near the boundary grows slowly, so the
     run must be long: about 1/|ρ-1| steps resolve ρ. A run that has settled to rounding
     noise, or never moved, is stable; a non-finite state diverges.
@@ -205,7 +314,7 @@ def diverges(trace, windows: int = 10, against: str = "middle") -> bool:
     x = np.concatenate([trace.x_copy, trace.x_device], axis=1)
     if not np.all(np.isfinite(x)):
         return True
-    change = np.max(np.abs(np.diff(x, axis=0)), axis=1)  # (n_steps,)
+    change = np.max(np.abs(np.diff(x, n=2, axis=0)), axis=1) if len(x) > 2 else np.zeros(0)  # (n_steps - 1,)
     if len(change) < 4:
         return False  # too short to see growth; finite so far
     windows = min(windows, len(change) // 2)
@@ -237,16 +346,110 @@ def excited(cfg: Mapping[str, Any], size_m: float = 1e-4) -> dict:
     return variant(cfg, {"users": users}, validate_result=False)
 
 
+def constant_inputs(cfg: Mapping[str, Any]) -> dict:
+    """A copy of ``cfg`` whose every drive is held at its first update's value (forces and hand
+    targets alike): stability does not depend on the input, and with constant inputs the
+    step-to-step change obeys the homogeneous dynamics that :func:`diverges` reads."""
+    rate = float(cfg["rate_hz"])
+    users = []
+    for u in users_of(cfg):
+        value = drive(u, rate)[0].value(1)
+        if u.get("hand") is not None:
+            users.append({**u, "hand": {**u["hand"], "target": {"kind": "constant", "position_m": value}}})
+        else:
+            users.append({**u, "force_n": value, "force": None})
+    return variant(cfg, {"users": users}, validate_result=False)
+
+
 def simulate_stable(cfg: Mapping[str, Any], duration_s: float = 10.0) -> bool:
     """Time-domain verdict: simulate :func:`excited` ``cfg`` for ``duration_s`` [s], apply :func:`diverges`.
 
+    Inputs held constant (:func:`constant_inputs`); with membership changes, each phase's
+    live sites are simulated on their own for ``duration_s`` and every one must be stable.
     Resolves |ρ - 1| down to a few times 1/(duration_s · rate_hz).
     """
     from orchestrator.analysis.reference import simulate  # late: the reference imports nothing from here
 
-    run = variant(excited(cfg), {"duration_s": float(duration_s)}, validate_result=False)
-    with np.errstate(over="ignore", invalid="ignore"):
-        return not diverges(simulate(run))
+    run = variant(excited(constant_inputs(cfg)), {"duration_s": float(duration_s)}, validate_result=False)
+    mem = membership(cfg)
+    if mem.trivial:
+        with np.errstate(over="ignore", invalid="ignore"):
+            return not diverges(simulate(run))
+    n = len(users_of(cfg))
+    for ph in phases(cfg):
+        if len(ph.live) < 1:
+            continue
+        with np.errstate(over="ignore", invalid="ignore"):
+            trace = simulate(run, members=constant(n, ph.live))
+            if diverges(_columns(trace, list(ph.live))):
+                return False
+    return True
+
+
+def _columns(trace, sites: list[int]):
+    """The Trace of ``sites`` only (their columns)."""
+    from orchestrator.analysis.reference import Trace
+
+    per_site = {k: v[:, sites] for k, v in trace.arrays().items() if k not in ("t_s", "used_step")}
+    return Trace(t_s=trace.t_s, used_step=trace.used_step[:, sites][:, :, sites], **per_site)
+
+
+def constant_delays(cfg: Mapping[str, Any]) -> bool:
+    """Every link has one constant delay for the whole run (no jitter, loss, duplication or
+    schedule): the loop is LTI between membership events, and a lockstep trace obeys the
+    homogeneous dynamics exactly (so :func:`diverges` may use its sharp test)."""
+    n = len(users_of(cfg))
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                segments = link_conditions(cfg["network"], j, i)
+                c = segments[0][2]
+                if len(segments) > 1 or c["jitter_ms"] or c["loss"] or c["gemodel"] or c["duplicate"]:
+                    return False
+    return True
+
+
+# A tail shorter than this many steps is no basis for a verdict from the trace.
+MIN_QUIET_STEPS = 20
+
+
+def quiet_from(cfg: Mapping[str, Any], drops: Mapping[tuple[int, int], int] | None = None) -> int | None:
+    """The first update from which every drive is constant and nobody joins or leaves (None: a drive
+    varies to the end, a sine or a chirp). From there the trace obeys the homogeneous dynamics."""
+    rate = float(cfg["rate_hz"])
+    starts = [1]
+    for u in users_of(cfg):
+        settles = drive(u, rate)[0].settles_at
+        if settles is None:
+            return None
+        starts.append(settles)
+    mem = membership(cfg, drops)
+    events = [c for c in [*mem.changes(), *mem.drops.values()] if c <= n_steps(cfg)]
+    if events:  # a joiner is coupled once its first state arrives: a link delay later
+        starts.append(max(events) + int(link_delay_steps(cfg).max()))
+    return max(starts)
+
+
+def trace_verdict(cfg: Mapping[str, Any], trace, against: str = "middle", drops=None) -> tuple[bool, str]:
+    """(stable, basis) of a run's or a simulation's own trace.
+
+    :func:`diverges` needs constant inputs and a fixed set of sites, so it reads the trace
+    from :func:`quiet_from` on, over the sites live in its last row. Where the inputs vary to
+    the end, or the quiet tail is shorter than MIN_QUIET_STEPS, the verdict is the exact one
+    (:func:`is_stable` over the membership phases) and ``basis`` says so.
+    """
+    start = quiet_from(cfg, drops)
+    rows = trace.x_copy.shape[0]
+    if start is None or rows - start < MIN_QUIET_STEPS:
+        why = "a drive varies to the end" if start is None else "the inputs settle too late"
+        return is_stable(cfg), f"eigenvalues ({why})"
+    sites = [i for i in range(trace.n_users) if trace.live[-1, i]]
+    if not sites:
+        return True, "no user live at the end"
+    tail = _columns(trace, sites)
+    tail = type(tail)(**{k: v[start - 1 :] for k, v in tail.arrays().items()})
+    basis = "trace" if start == 1 else f"trace from update {start} (inputs constant from there)"
+    return not diverges(tail, against=against), basis
 
 
 # ---------------------------------------------------------------- boundaries
@@ -406,14 +609,22 @@ __all__ = [
     "STABLE_SIDE",
     "VARIABLES",
     "boundary",
+    "constant_inputs",
     "deflated_eigenvalues",
     "diverges",
     "excited",
+    "frequency_response",
     "grid_search",
+    "input_vector",
     "is_stable",
     "link_delay_steps",
+    "phase_verdicts",
+    "phases",
+    "quiet_from",
     "simulate_stable",
     "spectral_radius",
     "state_matrix",
+    "trace_verdict",
+    "translation_is_a_mode",
     "translation_mode",
 ]

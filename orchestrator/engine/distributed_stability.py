@@ -84,7 +84,8 @@ def safe_steps(cfg: Mapping[str, Any], n_steps: int) -> int:
 
 def run_config(cfg: Mapping[str, Any], vary: str, value: float, duration_s: float) -> dict:
     """The config of one verdict run: ``vary`` = ``value``, excited, lockstep, ``duration_s`` [s] (overflow-guarded)."""
-    c = stability.excited(variant(cfg, {vary: float(value)}, validate_result=False))
+    # inputs held constant: stability does not depend on them, and the trace's test needs them constant
+    c = stability.excited(stability.constant_inputs(variant(cfg, {vary: float(value)}, validate_result=False)))
     rate = float(c["rate_hz"])
     steps = safe_steps(c, max(MIN_STEPS, int(round(duration_s * rate))))
     return variant(c, {"clock": "lockstep", "duration_s": steps / rate})
@@ -111,7 +112,7 @@ def verdict(
     import numpy as np
 
     with np.errstate(over="ignore", invalid="ignore"):
-        stable = not stability.diverges(res.trace)
+        stable, _ = stability.trace_verdict(c, res.trace)  # from the last membership change on
     return RunVerdict(
         value=float(value),
         stable=stable,
