@@ -14,7 +14,9 @@ key                direction                   body
 ``ctl/start``      orchestrator → peers         ``{"start_ns": t}``: step 0 at t (peer clock, ns)
 ``ctl/stop``       orchestrator → peers         ``{}``: end the loop now, keep the trace
 ``ctl/exit``       orchestrator → peers         ``{}``: end the process
-``ctl/gone``       orchestrator → peers         ``{"peer": j, "last_step": s}``: peer j died
+``ctl/gone``       orchestrator → peers         ``{"peer": j, "last_step": s}``: peer j died; every
+                                               survivor drops it from a step of its own choosing
+                                               (docs/scenarios.md) and reports it as ``dropped``
 ``status/<i>``     peer → orchestrator          :func:`status_message`, ~10 Hz
 ``rows/<i>``       peer → orchestrator          msgpack :func:`rows_message`: recorded rows
 ``trace/<i>``      peer → orchestrator (query)  msgpack :func:`trace_message`: the whole result
@@ -25,7 +27,7 @@ from __future__ import annotations
 
 import json
 from enum import IntEnum
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Iterable, Mapping, NamedTuple
 
 import msgpack
 import numpy as np
@@ -44,6 +46,7 @@ STREAM_COLUMNS = (
     ("v_copy", "f8", "m/s"),  # ẋ_O
     ("f_coupling", "f8", "N"),  # F_VC
     ("f_coordination", "f8", "N"),  # F_T
+    ("f_human", "f8", "N"),  # F_h (a profile's force, or a hand's spring-damper force)
     ("used_step", "i8", "step"),  # (rows, N): step of each site's state used; -1 none yet / own column
     ("t_ns", "i8", "ns"),  # when the row's work started (peer clock)
     ("work_ns", "i8", "ns"),  # take + step + publish
@@ -51,7 +54,7 @@ STREAM_COLUMNS = (
 STREAM_FIELDS = tuple(name for name, _, _ in STREAM_COLUMNS)
 UNITS = {name: unit for name, _, unit in STREAM_COLUMNS}
 # The physical columns, one per user in a run's Trace, trace.npz and trace.csv.
-SITE_COLUMNS = STREAM_FIELDS[:6]
+SITE_COLUMNS = STREAM_FIELDS[:7]
 # A start time further than this from the receiver's clock is not believed [ns].
 START_SKEW_LIMIT_NS = 60_000_000_000
 
@@ -290,6 +293,18 @@ def parse_trace(payload: bytes) -> TraceReply:
     )
 
 
+def drops_of(stats: Iterable[Mapping[str, Any]]) -> dict[tuple[int, int], int]:
+    """The unplanned leaves in the peers' result ``stats`` (their ``index`` and ``dropped``):
+    {(survivor, dead peer): the first update the survivor ran without it}; malformed entries
+    are ignored."""
+    out = {}
+    for st in stats:
+        for j, f in (st.get("dropped") or {}).items():
+            if str(j).isdigit() and type(f) is int and type(st.get("index")) is int:
+                out[(st["index"], int(j))] = f
+    return out
+
+
 def _plain(obj):
     """msgpack ``default=``: numpy scalars and arrays as plain values."""
     if isinstance(obj, np.generic):
@@ -312,6 +327,7 @@ __all__ = [
     "Rows",
     "TraceReply",
     "config_message",
+    "drops_of",
     "exit_message",
     "gone_message",
     "key_leaf",

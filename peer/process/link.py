@@ -185,6 +185,14 @@ class PeerLink:
         except Exception:  # noqa: BLE001 — the session may be closing
             pass
 
+    def stop_listening(self) -> None:
+        """No more neighbour states (this site has left): undeclare the state subscriber, so no
+        queue fills up on this side while the others run on (the state publisher blocks)."""
+        try:
+            self.state_sub.undeclare()
+        except Exception:  # noqa: BLE001 — the session may be closing
+            pass
+
     def peers_seen(self) -> list[int]:
         return sorted(int(p) for p in self.signals.present() if p.isdigit() and int(p) != self.index)
 

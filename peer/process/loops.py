@@ -6,6 +6,12 @@ is the same in both loops; the loops differ only in when an update may run:
 
 * realtime: update k at ``start_ns + k·T`` on the peer clock; whatever arrived by then is used;
 * lockstep: as soon as every neighbour state the seeded shim makes usable at k has arrived.
+
+Membership (peer.model.membership) and everything else that is not the plain update goes
+through :meth:`Site.prepare` and :meth:`Site.slow_update`, taken only when the step reaches
+``site.next_event`` (one integer comparison per update): a join, a leave, a peer declared
+dead, a joiner not yet heard from, an injected fault. Between events :meth:`Site.update` is
+the lean path: take, step, publish, record.
 """
 
 from __future__ import annotations
@@ -21,7 +27,9 @@ from network.wire.codec import encode_state
 from network.wire.timebase import now_ns
 from peer.model.couplers import neighbour_mean
 from peer.model.dynamics import SiteState, step
-from peer.model.params import SiteParams
+from peer.model.membership import IDLE, JOIN, UPDATE, View, held, join_state, membership
+from peer.model.params import SiteParams, initial_state, site_params, users_of
+from peer.model.profiles import drive
 from peer.process.clock import RealtimeClock
 from peer.process.link import PeerLink
 from peer.process.recorder import ROWS_EVERY, Recorder, RowStreamer
@@ -32,32 +40,59 @@ TAIL_S = 0.1
 
 
 class Site:
-    """One site's update: newest usable neighbour states, one model step, publish, record."""
+    """One site's update: newest usable neighbour states, one model step, publish, record.
+
+    ``cfg``: the resolved config; ``lockstep``: the clock (it decides the step from which a
+    dead peer is dropped: lockstep, the first step needing a state it never sent; realtime,
+    the first update after the notice). ``dropped``: {peer: first update without it}, the
+    unplanned leaves this site applied (reported in its result: the replay follows them).
+    """
 
     def __init__(
         self,
         *,
         run_id: str,
         index: int,
-        params: SiteParams,
-        init: tuple[float, float, float, float],
-        integrator: str,
+        cfg: dict,
         inbox: Inbox,
         recorder: Recorder,
         publish: Callable[[bytes], Any],
+        lockstep: bool,
         raise_at: int | None = None,
     ):
         self.run_id = run_id
         self.index = index
-        self.params = params
-        self.state = SiteState(*init)
-        self.integrator = integrator
+        self.cfg = cfg
+        self.membership = membership(cfg)
+        n = len(users_of(cfg))
+        init = initial_state(cfg, index)
+        self.x0_device, self.x0_copy = init[0], init[2]
+        nan = float("nan")
+        self.state = SiteState(*init) if self.membership.has_state(index, 0) else SiteState(nan, nan, nan, nan)
+        self._drive = drive(users_of(cfg)[index], float(cfg["rate_hz"]))[0].value
+        self.integrator = cfg.get("integrator", "forward_euler")
+        self._params: dict[tuple[int, int], SiteParams] = {}
+        self.params = self.params_for(n, n - 1)
         self.inbox = inbox
         self.rec = recorder
         self._publish = publish
+        self.lockstep = lockstep
+        self._late = [self.membership.late(s) for s in range(n)]
+        self._senders: tuple[int, ...] = tuple(s for s in range(n) if s != index)
+        self.view = View(UPDATE, self._senders, n)
+        self.next_event = 1  # the first update goes through prepare()
+        self._gone_flag = False
+        self.dropped: dict[int, int] = {}
+        self.finished = False  # this site has left: the loop ends
         self._raise_at = raise_at  # fault injection (tests): an exception at this update
         self.sent = 0
         self.received = 0
+
+    def params_for(self, n_live: int, n_coupled: int) -> SiteParams:
+        key = (n_live, n_coupled)
+        if key not in self._params:
+            self._params[key] = site_params(self.cfg, self.index, n_live, n_coupled)
+        return self._params[key]
 
     def publish(self, k: int, t: int) -> None:
         self._publish(encode_state(self.run_id, self.index, k, self.state.x_copy, self.state.v_copy, t))
@@ -77,22 +112,114 @@ class Site:
             self.accept(sample, arrival_ns)
             sample = try_recv()
 
+    # ------------------------------------------------------------ the lean path
+
     def update(self, k: int, t: int) -> None:
-        """The update producing state k, started at ``t`` (peer clock, ns)."""
-        if k == self._raise_at:
-            raise RuntimeError(f"injected fault at step {k}")
+        """The update producing state k, started at ``t`` (peer clock, ns), between events."""
         rec = self.rec
         steps, xs, vs = self.inbox.take(k)
-        s, f = step(self.params, self.state, neighbour_mean(xs), neighbour_mean(vs), self.integrator)
+        s, f = step(self.params, self.state, neighbour_mean(xs), neighbour_mean(vs), self._drive(k), self.integrator)
         self.state = s
         self.publish(k, t)
         rec.x_device[k], rec.v_device[k], rec.x_copy[k], rec.v_copy[k] = s
-        rec.f_coupling[k], rec.f_coordination[k] = f
+        rec.f_coupling[k], rec.f_coordination[k], rec.f_human[k] = f
         row = rec.used_step[k]
         for j, used in zip(rec.others, steps, strict=True):
             row[j] = used
         rec.t_ns[k] = t
         rec.steps_done = k
+
+    # ------------------------------------------------------------ events
+
+    def on_gone(self, peer: int) -> None:
+        """A Zenoh callback thread: ``peer`` died. The inbox stops taking its messages first, then
+        the loop is sent through :meth:`prepare` (which drops it) at its next update or wait."""
+        self.inbox.mark_gone(peer)
+        self._gone_flag = True
+        self.next_event = 0
+
+    def _set_next(self, k: int) -> None:
+        # A notice that came while prepare() ran must not be overwritten (on_gone sets the flag first).
+        self.next_event = k
+        if self._gone_flag:
+            self.next_event = 0
+
+    def prepare(self, k: int) -> None:
+        """Before update k (and again if a peer is declared dead while k waits): apply dead peers,
+        the membership view of step k (whom to take states from), and when to come back."""
+        self._gone_flag = False
+        for j in self.inbox.gone():
+            if j not in self.dropped:
+                # lockstep: run every step that has the dead peer's states; realtime: drop it now
+                self.dropped[j] = self.inbox.first_missing(j, k) if self.lockstep else k
+                self.membership = self.membership.with_drops({(self.index, j): self.dropped[j]})
+        mem = self.membership
+        if mem.finished(self.index, k):
+            self.finished = True
+            return
+        view = self.view = mem.view(self.index, k)
+        # Idle in lockstep: wait for nothing; in realtime: keep taking what comes (the inbox stays short).
+        senders = () if view.kind == IDLE and self.lockstep else view.senders
+        if senders != self._senders:
+            self.inbox.set_live(senders)
+            self.rec.others = list(senders)
+            self._senders = senders
+        nxt = mem.next_change(self.index, k)
+        if self._raise_at is not None and self._raise_at > k:
+            nxt = min(nxt, self._raise_at)
+        self._set_next(nxt if view.kind == UPDATE and senders else k + 1)
+
+    def slow_update(self, k: int, t: int) -> None:
+        """Update k as :meth:`prepare` set it up: idle, a join (the initial state from the held
+        states), or an update with only the held senders (a joiner not heard from yet) or none."""
+        if k == self._raise_at:
+            raise RuntimeError(f"injected fault at step {k}")
+        view, rec = self.view, self.rec
+        if view.kind == IDLE:
+            if view.senders:
+                self.inbox.take(k)
+            rec.steps_done = k
+            return
+        steps, xs, vs = self.inbox.take(k)
+        if any(self._late[s] for s in view.senders):
+            keep = [c for c, s in enumerate(view.senders) if held(self._late[s], steps[c])]
+            xs, vs = [xs[c] for c in keep], [vs[c] for c in keep]
+        if view.kind == JOIN:
+            self.state = SiteState(*join_state(self.x0_device, xs, vs, self.x0_copy))
+            self.publish(k, t)
+            rec.first_row(k, self.state)
+            self._record(k, t, steps)
+            return
+        p = self.params_for(view.n_live, len(xs))
+        old = self.state
+        x_ref, v_ref = (neighbour_mean(xs), neighbour_mean(vs)) if xs else (old.x_copy, old.v_copy)
+        s, f = step(p, old, x_ref, v_ref, self._drive(k), self.integrator)
+        self.state = s
+        self.publish(k, t)
+        rec.x_device[k], rec.v_device[k], rec.x_copy[k], rec.v_copy[k] = s
+        rec.f_coupling[k], rec.f_coordination[k], rec.f_human[k] = f
+        self._record(k, t, steps)
+        if xs and len(xs) == len(view.senders):
+            self.params = p  # every sender held: the lean path takes over until the next event
+        else:
+            self._set_next(k + 1)
+
+    def drops_in_run(self) -> dict[str, int]:
+        """``dropped`` as reported (status, trace stats): {peer: first update without it}, inside the run only
+        (a dead peer whose states lasted to the end was never dropped)."""
+        return {str(j): f for j, f in self.dropped.items() if f <= self.rec.n_steps}
+
+    def _record(self, k: int, t: int, steps: list[int]) -> None:
+        rec = self.rec
+        row = rec.used_step[k]
+        for j, used in zip(rec.others, steps, strict=True):
+            row[j] = used
+        rec.t_ns[k] = t
+        rec.steps_done = k
+
+    def leave(self, n_steps: int) -> None:
+        """This site has left: its remaining rows stay NaN (no state) and count as done."""
+        self.rec.steps_done = n_steps
 
 
 def run_realtime(
@@ -109,12 +236,21 @@ def run_realtime(
     sig, rec, try_recv = link.signals, site.rec, link.try_recv
     t0 = clock.wait(0)
     rec.t_ns[0] = t0
-    site.publish(0, t0)
+    if site.membership.has_state(site.index, 0):
+        site.publish(0, t0)
     start, period = clock.start_ns, clock.period_ns
+    waited = 0
     for k in range(1, n_steps + 1):
         t = clock.wait(k)  # never before the deadline
+        waited = k
         site.drain(try_recv, start + k * period)  # arrived by this update's deadline (integer ns, as the Inbox's)
-        site.update(k, t)
+        if k >= site.next_event:
+            site.prepare(k)
+            if site.finished:
+                break
+            site.slow_update(k, t)
+        else:
+            site.update(k, t)
         rec.work_ns[k] = now_ns() - t
         if k % status_every == 0:
             if sig.stop_requested or orphaned():
@@ -125,6 +261,10 @@ def run_realtime(
             break
         if k % ROWS_EVERY == 0:
             streamer.stream()
+    if site.finished:
+        link.stop_listening()  # left: nothing more to hear (an unread queue would hold the senders back)
+        site.leave(n_steps)
+        return clock.lateness_ns[1 : waited + 1]
     time.sleep(TAIL_S)
     site.drain(try_recv, min(now_ns(), start + (rec.steps_done + 1) * period))  # as arrived by the next tick
     return clock.lateness_ns[1 : rec.steps_done + 1]
@@ -137,23 +277,39 @@ def run_lockstep(
     sig, rec = link.signals, site.rec
     try_recv, recv, missing = link.try_recv, link.recv, site.inbox.missing
     t_status = time.monotonic()
-    site.publish(0, now_ns())
+    if site.membership.has_state(site.index, 0):
+        site.publish(0, now_ns())
     for k in range(1, n_steps + 1):
-        site.drain(try_recv, 0)  # everything queued, without blocking
-        while missing(k):  # a needed state is still on its way: block for it
-            if sig.stop_requested or orphaned():
+        slow = False
+        while True:  # until every input of k is in and no notice came meanwhile
+            if k >= site.next_event:
+                slow = True
+                site.prepare(k)
+                if site.finished:
+                    break
+            site.drain(try_recv, 0)  # everything queued, without blocking
+            while missing(k) and k < site.next_event:  # a needed state is still on its way: block for it
+                if sig.stop_requested or orphaned():
+                    break
+                site.accept(recv(), 0)  # woken by a state, a WAKE poke, or a signal
+            if k < site.next_event or sig.stop_requested or orphaned():
                 break
-            site.accept(recv(), 0)  # woken by a state, a WAKE poke, or a signal
-        if sig.stop_requested or orphaned():
+        if site.finished or sig.stop_requested or orphaned():
             break
         t = now_ns()
-        site.update(k, t)
+        if slow:
+            site.slow_update(k, t)
+        else:
+            site.update(k, t)
         rec.work_ns[k] = now_ns() - t
         if k % ROWS_EVERY == 0:
             streamer.stream()
         if (k & 63) == 0 and time.monotonic() - t_status > 1.0 / STATUS_HZ:
             t_status = time.monotonic()
             link.status(**progress(site, link, 0))
+    if site.finished:
+        link.stop_listening()
+        site.leave(n_steps)
     return np.zeros(0, dtype=np.int64)
 
 
@@ -167,4 +323,5 @@ def progress(site: Site, link: PeerLink, misses: int) -> dict[str, Any]:
         "received": site.received,
         "seen": link.peers_seen(),
         "gone": link.signals.gone(),
+        "dropped": site.drops_in_run(),
     }

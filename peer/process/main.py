@@ -42,7 +42,8 @@ from network.shim.inbox import Inbox, period_ns
 from network.transport import free_port, loopback_endpoint
 from network.wire import control as proto
 from network.wire import keys
-from peer.model.params import initial_state, site_params, users_of
+from peer.model.membership import membership
+from peer.model.params import initial_state, users_of
 from peer.model.params import n_steps as config_steps
 from peer.process.clock import RealtimeClock, tune_for_realtime
 from peer.process.link import PeerLink
@@ -112,24 +113,31 @@ class PeerProcess:
         self.n_steps = config_steps(cfg)
         self.clock_kind = cfg.get("clock", "realtime")
         init = initial_state(cfg, self.index)
+        members = membership(cfg)
         inbox = Inbox(
-            self.run_id, self.index, n, cfg["network"], float(cfg["rate_hz"]), self.n_steps, initial=(init[2], init[3])
+            self.run_id,
+            self.index,
+            n,
+            cfg["network"],
+            float(cfg["rate_hz"]),
+            self.n_steps,
+            initial=(init[2], init[3]),
+            first_steps={s: members.joins[s] for s in range(n) if members.late(s)},
         )
-        link.on_gone = inbox.mark_gone
-        for j in link.signals.gone():  # declared dead before the inbox existed
-            inbox.mark_gone(j)
-        rec = Recorder(self.n_steps, n, self.index, init)
-        self.site = Site(
+        rec = Recorder(self.n_steps, n, self.index, init if members.has_state(self.index, 0) else None)
+        site = self.site = Site(
             run_id=self.run_id,
             index=self.index,
-            params=site_params(cfg, self.index),
-            init=init,
-            integrator=cfg.get("integrator", "forward_euler"),
+            cfg=cfg,
             inbox=inbox,
             recorder=rec,
             publish=link.state_pub.put,
+            lockstep=self.clock_kind == "lockstep",
             raise_at=self.fault.get("raise_at"),
         )
+        link.on_gone = site.on_gone
+        for j in link.signals.gone():  # declared dead before the site existed
+            site.on_gone(j)
         self.streamer = RowStreamer(rec, link.rows_pub.put)
         link.announce()
         return link
@@ -243,6 +251,7 @@ class PeerProcess:
             "orphaned": link.signals.orchestrator_gone,
             "error": self.error,
             "gone": link.signals.gone(),
+            "dropped": site.drops_in_run(),  # peer -> first update without it
             "ctl_rejected": sum(link.signals.rejected().values()),
         }
         try:

@@ -19,26 +19,37 @@ ROWS_CHUNK = 64
 class Recorder:
     """Preallocated per-step columns of one site (:data:`network.wire.control.STREAM_COLUMNS`).
 
-    Rows 0 … n_steps; row 0 is the initial state. ``used_step`` has shape (rows, N): the
-    step of each other site's state used in the update producing the row (-1: none yet,
-    and the site's own column).
+    Rows 0 … n_steps; row 0 is the initial state (``init``; None for a user who joins later:
+    its first row is set when it joins). The physical columns are NaN where the site has no
+    state (before it joined, after it left). ``used_step`` has shape (rows, N): the step of
+    each other site's state used in the update producing the row (-1: none yet, not taken,
+    and the site's own column). ``others``: the senders of the current update, in the order
+    the inbox returns them (peer.process.loops.Site sets it at every membership change).
     """
 
-    def __init__(self, n_steps: int, n_users: int, index: int, init: tuple[float, float, float, float]):
+    def __init__(self, n_steps: int, n_users: int, index: int, init: tuple[float, float, float, float] | None):
         rows = n_steps + 1
         self.index = index
         self.n_steps = n_steps
         self.columns: dict[str, np.ndarray] = {
-            name: np.zeros(rows, dtype=dtype) for name, dtype, _ in STREAM_COLUMNS if name != "used_step"
+            name: np.full(rows, np.nan) if dtype == "f8" else np.zeros(rows, dtype=dtype)
+            for name, dtype, _ in STREAM_COLUMNS
+            if name != "used_step"
         }
         self.columns["used_step"] = np.full((rows, n_users), -1, dtype=np.int64)
         c = self.columns
         self.x_device, self.v_device, self.x_copy, self.v_copy = c["x_device"], c["v_device"], c["x_copy"], c["v_copy"]
-        self.f_coupling, self.f_coordination = c["f_coupling"], c["f_coordination"]
+        self.f_coupling, self.f_coordination, self.f_human = c["f_coupling"], c["f_coordination"], c["f_human"]
         self.used_step, self.t_ns, self.work_ns = c["used_step"], c["t_ns"], c["work_ns"]
         self.others = [j for j in range(n_users) if j != index]
-        self.x_device[0], self.v_device[0], self.x_copy[0], self.v_copy[0] = init
+        if init is not None:
+            self.first_row(0, init)
         self.steps_done = 0
+
+    def first_row(self, k: int, state) -> None:
+        """Row k is the site's initial state (step 0, or its join): the state, no forces."""
+        self.x_device[k], self.v_device[k], self.x_copy[k], self.v_copy[k] = state
+        self.f_coupling[k] = self.f_coordination[k] = self.f_human[k] = 0.0
 
     def rows(self, start: int, stop: int) -> dict[str, np.ndarray]:
         """Rows start … stop-1 of every column, in :data:`STREAM_FIELDS` order (views)."""
