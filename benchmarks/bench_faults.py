@@ -95,6 +95,8 @@ def one(k: int, clock: str, duration: float, rnd: random.Random) -> dict:
         "survivors_stable": bool(s.get("stable")),
         "detect_ms": detect_ms,
         "replay_max_error_m": s.get("replay_max_error_m"),
+        "reference_max_error_m": s.get("reference_max_error_m"),
+        "leaves": s.get("leaves"),
         "processes_left": len(left),
         "wall_s": wall,
         "error": s.get("error"),
@@ -120,7 +122,10 @@ def main() -> int:
                 f"run {k:2d} {clock:8s} kill peer {r['victim']} at step {r['kill_at_step']:5d}: last step "
                 f"{r['last_step']}, collected {r['steps_collected']}, exit {r['exit_status']}, detected in "
                 f"{r['detect_ms'] if r['detect_ms'] is None else round(r['detect_ms'], 1)} ms, "
-                f"stable {r['survivors_stable']}, replay err {r['replay_max_error_m']}, left {r['processes_left']}",
+                f"stable {r['survivors_stable']}, replay err {r['replay_max_error_m']}, reference err "
+                f"{r['reference_max_error_m']}, dropped from {[x['from_step_by_survivor'] for x in r['leaves'] or []]}"
+                ", "
+                f"left {r['processes_left']}",
                 flush=True,
             )
     total = {
@@ -130,6 +135,10 @@ def main() -> int:
         "processes_left": sum(r["processes_left"] for r in rows),
         "detect_ms_max": max((r["detect_ms"] for r in rows if r["detect_ms"] is not None), default=None),
         "lockstep_replay_exact": sum(r["replay_max_error_m"] == 0.0 for r in rows if r["clock"] == "lockstep"),
+        "lockstep_reference_exact": sum(r["reference_max_error_m"] == 0.0 for r in rows if r["clock"] == "lockstep"),
+        "realtime_replay_max_error_m": max(
+            (r["replay_max_error_m"] or 0.0 for r in rows if r["clock"] == "realtime"), default=None
+        ),
         "load_avg_1min": os.getloadavg()[0],
     }
     if a.json:

@@ -127,11 +127,26 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
         if p["index"] != victim:
             assert p["failed"] is False and p["steps"] == steps and p["exit"] == 0
     assert s["steps"] == steps and s["stable"] is True
-    assert s["reference_max_error_m"] is None and "failed" in s["reference_note"]
-    if clock == "lockstep":
-        assert s["replay_max_error_m"] == 0.0
-    # the traces of all peers: the dead one's up to what was collected, NaN after
+    assert "failed" in s["reference_note"]
+    # the survivors re-formed without it: each dropped it from one update (recorded), never coupled to it again
+    (leave,) = s["leaves"]
+    by = {int(r): f for r, f in leave["from_step_by_survivor"].items()}
+    assert leave["peer"] == victim and sorted(by) == [i for i in range(3) if i != victim]
+    assert all(dead["steps_collected"] < f <= steps for f in by.values())
+    if len(set(by.values())) == 1:
+        assert leave["from_step"] == next(iter(by.values()))
     tr = np.load(out / "trace.npz")
+    for r, f in by.items():
+        assert np.all(tr["used_step"][f:, r, victim] == -1)  # no ghost: nobody coupled to its frozen state
+    if clock == "lockstep":
+        # the survivors' trace is the reference with that leave, bit for bit
+        assert s["reference_max_error_m"] == 0.0 and s["replay_max_error_m"] == 0.0
+        from orchestrator.analysis.reference import simulate
+
+        ref = simulate(s["config"], drops={(r, victim): f for r, f in by.items()})
+        survivors = [i for i in range(3) if i != victim]
+        assert np.array_equal(tr["x_copy"][:, survivors], ref.x_copy[:, survivors])
+    # the traces of all peers: the dead one's up to what was collected, NaN after
     x = tr["x_copy"]
     assert x.shape == (steps + 1, 3)
     assert np.isfinite(x[: dead["steps_collected"] + 1, victim]).all()
@@ -151,12 +166,14 @@ def test_exception_in_a_peer_loop(tmp_path):
     assert p["exit"] == 1 and "injected fault at step 400" in p["exit_how"]
     assert p["last_step"] == 399 and p["steps_collected"] == 399  # every row it made was collected
     assert [q["steps"] for q in s["peers"][:2]] == [1000, 1000]
-    assert s["replay_max_error_m"] == 0.0 and s["stable"] is True
-    # up to the failure, the run is the reference's
+    assert s["replay_max_error_m"] == 0.0 and s["reference_max_error_m"] == 0.0 and s["stable"] is True
+    # it published its states up to 399: both survivors drop it from 401, the first update needing its state 400
+    assert s["leaves"] == [{"peer": 2, "from_step": 401, "from_step_by_survivor": {"0": 401, "1": 401}}]
     from orchestrator.analysis.reference import simulate
 
-    ref = simulate(cfg)
+    ref = simulate(cfg, drops={(0, 2): 401, (1, 2): 401})
     assert np.array_equal(res.trace.x_copy[:400, 2], ref.x_copy[:400, 2])
+    assert np.array_equal(res.trace.x_copy[:, :2], ref.x_copy[:, :2])
     assert_no_peer_left(s)
 
 

@@ -114,6 +114,14 @@ def print_summary(s: dict, out: Path | None) -> None:
         con.print(s["reference_note"])
     for note in rounding_notes(s["config"]):
         con.print(note)
+    for e in (s.get("membership") or {}).get("events", []):
+        if e["what"] in ("join", "leave"):
+            con.print(f"user {e['user']} {e['what']}s at step {e['step']} ({e['t_s']:g} s)")
+    for note in (s.get("membership") or {}).get("notes", []):
+        con.print(f"note: {note}")
+    for leave in s.get("leaves") or []:
+        by = ", ".join(f"peer {r} from {f}" for r, f in leave["from_step_by_survivor"].items())
+        con.print(f"peer {leave['peer']} dropped by the survivors: {by}")
     if s.get("interrupted"):
         con.print("interrupted: a partial run, what was collected is written")
     if s.get("error"):

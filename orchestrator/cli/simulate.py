@@ -9,23 +9,29 @@ from pathlib import Path
 import numpy as np
 
 from orchestrator.analysis import stability
-from orchestrator.analysis.metrics import delta
+from orchestrator.analysis.metrics import delta_live
 from orchestrator.analysis.reference import simulate
 from orchestrator.cli.common import ConfigError, console, load_config, output_dir, print_json, print_table, quiet
 from orchestrator.cli.run import rounding_notes
 from orchestrator.engine.run import new_run_id
 from orchestrator.report.plots import plot_delta, plot_positions
+from orchestrator.report.summary import membership_summary
 from orchestrator.report.traces import write_traces
 
 
 def summarise(cfg: dict, trace, wall_s: float) -> dict:
-    """The run's summary: final positions [m], Δ final [m], both stability verdicts, wall time [s]."""
+    """The run's summary: final positions [m] (None: a user not live at the end), Δ final over
+    the live ones [m], both stability verdicts (the trace's with its basis), the membership
+    phases and events, wall time [s]."""
     try:
         rho = stability.spectral_radius(cfg)
     except ConfigError:  # too long a delay line for a dense eigenvalue solve: no exact verdict
         rho = None
+    members = membership_summary(cfg, {})
+    live = trace.live[-1]
     with np.errstate(all="ignore"):
-        final_delta = float(delta(trace.x_copy[-1]))
+        final_delta = float(delta_live(trace.x_copy[-1], live))
+        stable, basis = stability.trace_verdict(cfg, trace) if rho is not None else (not stability.diverges(trace), "")
         return {
             "name": cfg["name"],
             "scheme": cfg["scheme"],
@@ -33,12 +39,16 @@ def summarise(cfg: dict, trace, wall_s: float) -> dict:
             "steps": trace.n_steps,
             "duration_s": float(trace.t_s[-1]),
             "delay_steps": int(stability.link_delay_steps(cfg).max()),
-            "positions_final_m": trace.x_copy[-1].tolist(),
-            "device_positions_final_m": trace.x_device[-1].tolist(),
+            "positions_final_m": [float(x) if on else None for x, on in zip(trace.x_copy[-1], live, strict=True)],
+            "device_positions_final_m": [
+                float(x) if on else None for x, on in zip(trace.x_device[-1], live, strict=True)
+            ],
             "delta_final_m": final_delta if np.isfinite(final_delta) else None,
             "spectral_radius": rho,
             "stable_eigen": None if rho is None else rho < 1.0,
-            "stable": not stability.diverges(trace),
+            "stable": stable,
+            "stable_basis": basis,
+            "membership": members,
             "wall_s": wall_s,
         }
 
@@ -58,7 +68,11 @@ def command(args) -> int:
             f"{cfg['name']}: {cfg['scheme']}, N={trace.n_users}, m_O={cfg['svo']['mass_kg']:g} kg, "
             f"K_T={cfg['coordination']['stiffness']:g} N/m"
         )
-        files += [plot_positions(trace, out / "positions.png", label), plot_delta(trace, out / "delta.png", label)]
+        events = summary["membership"]["events"]
+        files += [
+            plot_positions(trace, out / "positions.png", label, events),
+            plot_delta(trace, out / "delta.png", label, events),
+        ]
     summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
     (out / "summary.json").write_text(json.dumps({**summary, "config": cfg}, indent=2) + "\n")
     if args.json:
@@ -79,14 +93,19 @@ def _print(s: dict, cfg: dict, out: Path) -> None:
     for col in ("user", "device x_HD final [m]", "copy x_O final [m]"):
         table.add_column(col, justify="right")
     for i, (xd, xo) in enumerate(zip(s["device_positions_final_m"], s["positions_final_m"], strict=True)):
-        table.add_row(str(i), f"{xd:.5f}", f"{xo:.5f}")
+        table.add_row(str(i), "left" if xd is None else f"{xd:.5f}", "left" if xo is None else f"{xo:.5f}")
     print_table(table)
+    for e in s["membership"]["events"]:
+        con.print(f"user {e['user']} {e['what']}s at step {e['step']} ({e['t_s']:g} s)")
+    for note in s["membership"]["notes"]:
+        con.print(f"note: {note}")
     d = s["delta_final_m"]
     con.print(f"Δ final: {d:.4g} m" if d is not None else "Δ final: none (diverged)")
     rho = "n/a (too many states)" if s["spectral_radius"] is None else f"{s['spectral_radius']:.6f}"
     verdict = {True: "yes", False: "no", None: "n/a"}
     con.print(
         f"stable: eigenvalues {verdict[s['stable_eigen']]} (ρ = {rho}), divergence detector {verdict[s['stable']]}"
+        + (f" ({s['stable_basis']})" if s["stable_basis"] not in ("", "trace") else "")
     )
     for note in rounding_notes(cfg):
         con.print(note)

@@ -45,6 +45,7 @@ def command(args) -> int:
         "scheme": cfg["scheme"],
         "integrator": cfg["integrator"],
         "delay_steps": int(stability.link_delay_steps(cfg).max()),
+        "phases": stability.phase_verdicts(cfg),
         "wall_s": wall,
     }
     if args.json:
@@ -71,8 +72,32 @@ def _print(r: dict) -> None:
     table.add_row("integrator, delay", f"{r['integrator']}, {r['delay_steps']} step(s)")
     table.add_row("verdicts, wall time", f"{r['evaluations']}, {r['wall_s'] * 1000:.0f} ms")
     print_table(table)
+    if len(r["phases"]) > 1:
+        print_table(_phase_table(r["phases"]))
     if r["note"]:
         console().print(r["note"])
+
+
+def _phase_table(phases: list[dict]):
+    """One row per membership phase: when, who, N_live, copy mass, ρ, verdict (the overall one is the worst)."""
+    from rich.table import Table
+
+    t = Table(title="membership phases (the config is stable iff every phase is)")
+    for col in ("updates", "time [s]", "live users", "N_live", "m_O/N [kg]", "ρ", "stable"):
+        t.add_column(col, justify="right")
+    for p in phases:
+        rho = "-" if p["spectral_radius"] is None else f"{p['spectral_radius']:.6f}"
+        mass = "-" if p["copy_mass_kg"] is None else f"{p['copy_mass_kg']:.4g}"
+        t.add_row(
+            f"{p['start_step']}–{p['end_step']}",
+            f"{p['start_s']:g}–{p['end_s']:g}",
+            ", ".join(str(i) for i in p["live"]) or "none",
+            str(p["n_live"]),
+            mass,
+            rho,
+            ("yes" if p["stable"] else "no") + ("" if p["coordinated"] else " (not coordinated)"),
+        )
+    return t
 
 
 def distributed_command(args) -> int:

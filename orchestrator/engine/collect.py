@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from network.wire.control import SITE_COLUMNS
-from orchestrator.analysis.reference import Trace
+from network.wire.control import SITE_COLUMNS, drops_of
+from orchestrator.analysis.reference import Trace, live_rows
+from peer.model.membership import membership
 
 
 @dataclass
@@ -29,7 +30,8 @@ def assemble(
     """The N peers' recorded columns as one Trace, cut to the steps every peer completed.
 
     ``failed``: peers that died; the trace then runs to the steps every *survivor* completed
-    and a failed peer's columns are NaN (used_step -1) after its last collected row."""
+    and a failed peer's columns are NaN (used_step -1) after its last collected row.
+    ``live``: the membership schedule's rows (peer.model.membership), and only rows collected."""
     n = len(cfg["users"])
     have = [r for r in results if r is not None]
     alive = [r for r in have if r.index not in failed]
@@ -40,6 +42,7 @@ def assemble(
     rows = steps + 1
     cols = {name: np.full((rows, n), np.nan) for name in SITE_COLUMNS}
     used = np.full((rows, n, n), -1, dtype=np.int64)
+    collected = np.zeros((rows, n), dtype=bool)
     for r in have:
         a = r.arrays
         m = min(rows, len(a["x_copy"]))
@@ -47,5 +50,7 @@ def assemble(
             cols[name][:m, r.index] = a[name][:m]
         used[:m, r.index, :] = a["used_step"][:m]
         used[:, r.index, r.index] = -1
+        collected[:m, r.index] = True
     t = np.arange(rows) / float(cfg["rate_hz"])
-    return Trace(t_s=t, used_step=used, **cols), steps
+    live = live_rows(membership(cfg, drops_of(r.stats for r in have)), steps) & collected
+    return Trace(t_s=t, used_step=used, live=live, **cols), steps

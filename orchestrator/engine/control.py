@@ -167,7 +167,8 @@ class ControlPlane:
         self._ctl["exit"].put(proto.exit_message())
 
     def gone(self, index: int, last_step: int) -> None:
-        """Tell the other peers that ``index`` died after ``last_step``: never wait for it again."""
+        """Tell the other peers that ``index`` died after ``last_step``: each drops it from an update of its
+        own (lockstep: the first needing a state it never sent; realtime: the next) and reports it."""
         self._ctl["gone"].put(proto.gone_message(index, last_step))
 
     def fetch(self, index: int, timeout_s: float = 10.0, deadline: float | None = None) -> PeerResult | None:

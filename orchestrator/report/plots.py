@@ -1,6 +1,8 @@
 """Figures of a run, in the style of the paper's Figs 4-7: positions over time, and Δ(t).
 
 Works for any :class:`orchestrator.reference.Trace`; matplotlib's Agg backend, no display needed.
+Membership events (summary.json's ``membership.events``) are marked by vertical lines; a user
+without a state (not joined yet, left) has NaN there, so its lines begin and end with it.
 """
 
 from __future__ import annotations
@@ -13,14 +15,51 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
-from orchestrator.analysis.metrics import delta  # noqa: E402
+from orchestrator.analysis.metrics import delta_live  # noqa: E402
+
+_WHAT = {"join": "joins", "leave": "leaves", "dropped": "dropped"}
 
 
-def plot_positions(trace, path: str | Path, title: str = "") -> Path:
-    """Device (solid) and SVO copy (dashed) positions of every user over time [m vs s]; saves a PNG."""
+def event_marks(events) -> list[tuple[float, str]]:
+    """(time [s], label) per membership event; one mark per dead peer (its earliest drop)."""
+    out: dict[tuple[int, str], tuple[float, str]] = {}
+    for e in events or ():
+        key = (int(e["user"]), e["what"])
+        if key not in out or e["t_s"] < out[key][0]:
+            out[key] = (float(e["t_s"]), f"user {e['user'] + 1} {_WHAT.get(e['what'], e['what'])}")
+    return sorted(out.values())
+
+
+def _mark(ax, marks) -> None:
+    for t, label in marks:
+        ax.axvline(t, color="grey", ls=":", lw=1)
+        ax.annotate(label, (t, 1.0), xycoords=("data", "axes fraction"), rotation=90, va="top", ha="right", fontsize=7)
+
+
+def plot_positions(trace, path: str | Path, title: str = "", events=()) -> Path:
+    """Device (solid) and SVO copy (dashed) positions of every user over time [m vs s]; saves a PNG.
+
+    ``events``: summary.json's ``membership.events``, marked by vertical lines; with any, a
+    panel below shows each copy relative to the mean of the live copies [mm], where the
+    users' lines (one beginning at its join, one ending at its leave) stand apart. When a
+    user's force changes over time (a profile, a hand), a panel shows every F_h [N]."""
     from matplotlib.lines import Line2D
 
-    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    marks = event_marks(events)
+    # F_h of the updates each user made (a user's first row, its initial state, has no force)
+    f_h = np.where(trace.live[1:] & trace.live[:-1], trace.f_human[1:], np.nan)
+    varying = bool(np.any(np.nanmax(f_h, axis=0, initial=-np.inf) > np.nanmin(f_h, axis=0, initial=np.inf)))
+    extra = [name for name, on in (("force", varying), ("relative", bool(marks))) if on]
+    fig, axes = plt.subplots(
+        1 + len(extra),
+        1,
+        figsize=(8, 4.5 + 2.2 * len(extra)),
+        dpi=110,
+        sharex=True,
+        height_ratios=(3, *[2] * len(extra)),
+        squeeze=False,
+    )
+    ax, panels = axes[0, 0], dict(zip(extra, axes[1:, 0], strict=True))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i in range(trace.n_users):
         c = colours[i % len(colours)]
@@ -29,11 +68,17 @@ def plot_positions(trace, path: str | Path, title: str = "") -> Path:
         lw = max(0.7, 2.4 - 0.5 * i)
         ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=lw)
         ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=0.8 * lw, ls="--")
-    ax.set_xlabel("time [s]")
+    if not extra:
+        ax.set_xlabel("time [s]")
     ax.set_ylabel("position [m]")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     _finite_limits(ax, np.concatenate([trace.x_device, trace.x_copy], axis=1))
+    _mark(ax, marks)
+    if "force" in panels:
+        _forces(panels["force"], trace, colours, marks, last="relative" not in panels)
+    if "relative" in panels:
+        _relative(panels["relative"], trace, colours, marks)
     # One entry per user (colour) and one per body (line style), not 2N entries.
     handles = [
         Line2D([], [], color="k", lw=1.2, label="device x_HD"),
@@ -49,9 +94,40 @@ def plot_positions(trace, path: str | Path, title: str = "") -> Path:
     return _save(fig, path)
 
 
-def plot_delta(trace, path: str | Path, title: str = "") -> Path:
-    """Position coherence Δ(t), eq. (16), on a log axis [m vs s]; saves a PNG."""
-    d = delta(trace.x_copy)
+def _forces(ax, trace, colours, marks, last: bool) -> None:
+    """Each user's force on its device, F_h [N] (a profile, or a hand's spring-damper force)."""
+    for i in range(trace.n_users):
+        ax.plot(trace.t_s[1:], trace.f_human[1:, i], color=colours[i % len(colours)], lw=max(0.7, 2.0 - 0.4 * i))
+    if last:
+        ax.set_xlabel("time [s]")
+    ax.set_ylabel("F_h [N]")
+    ax.grid(True, alpha=0.3)
+    _finite_limits(ax, trace.f_human[len(trace.f_human) // 10 :])
+    for t, _ in marks:
+        ax.axvline(t, color="grey", ls=":", lw=1)
+
+
+def _relative(ax, trace, colours, marks) -> None:
+    """Each live copy minus the mean of the live copies at that row [mm]."""
+    live = trace.live
+    with np.errstate(invalid="ignore"):
+        mean = np.where(live, trace.x_copy, 0.0).sum(axis=1) / live.sum(axis=1)
+    offset = np.where(live, trace.x_copy - mean[:, None], np.nan) * 1000.0
+    for i in range(trace.n_users):
+        ax.plot(trace.t_s, offset[:, i], color=colours[i % len(colours)], lw=max(0.7, 2.0 - 0.4 * i))
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("x_O − live mean [mm]")
+    ax.grid(True, alpha=0.3)
+    # the start-up transient is large; the scale follows the rest
+    settled = offset[len(offset) // 10 :]
+    _finite_limits(ax, settled if np.isfinite(settled).any() else offset)
+    for t, _ in marks:
+        ax.axvline(t, color="grey", ls=":", lw=1)
+
+
+def plot_delta(trace, path: str | Path, title: str = "", events=()) -> Path:
+    """Position coherence Δ(t), eq. (16) over the live copies, on a log axis [m vs s]; saves a PNG."""
+    d = delta_live(trace.x_copy, trace.live)
     fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
     positive = np.isfinite(d) & (d > 0)
     ax.semilogy(trace.t_s[positive], d[positive], lw=1.2)
@@ -62,6 +138,7 @@ def plot_delta(trace, path: str | Path, title: str = "") -> Path:
     ax.set_ylabel("Δ [m]")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
+    _mark(ax, event_marks(events))
     return _save(fig, path)
 
 

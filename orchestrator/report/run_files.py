@@ -36,8 +36,9 @@ def write_outputs(out: Path, res, plots: bool = True) -> list[Path]:
     if plots and res.trace.n_steps > 0:
         name = res.summary["config"].get("name", "run")
         title = f"{name} ({res.summary['clock']}, {res.summary['n_users']} peer processes)"
+        events = (res.summary.get("membership") or {}).get("events")
         written += [
-            plot_positions(res.trace, out / "positions.png", title),
-            plot_delta(res.trace, out / "delta.png", title),
+            plot_positions(res.trace, out / "positions.png", title, events),
+            plot_delta(res.trace, out / "delta.png", title, events),
         ]
     return written

@@ -1,18 +1,24 @@
 """summary.json of a distributed run: what ran, how well it kept time, how close it is to the model.
 
 ``reference_max_error_m``: largest |x_copy(run) − x_copy(reference)| over every user and step,
-the reference being :func:`orchestrator.reference.simulate` with the same seeded shim.
+the reference being :func:`orchestrator.reference.simulate` with the same seeded shim (and
+the same membership schedule, unplanned leaves included).
 ``replay_max_error_m``: the same against ``simulate(cfg, used_step=<what the peers recorded>)``:
 it isolates the arithmetic from the network (≈0 always); the reference error is 0 in lockstep
 and whenever no message was late in real time.
 
+``membership``: the planned phases (live users, N_live, copy mass, spectral radius), the
+events (joins, leaves, and peers dropped by the survivors) and notes (a phase with fewer
+than 2 live users is not coordinated). Positions and Δ are over the users live at the end.
+
 A run in which a peer died (``failed``: {index: {"exit", "exit_how", "last_step", ...}}):
 the trace runs to the survivors' last step, the dead peer's columns are NaN after its last
-collected row; ``reference_max_error_m`` is null (the seeded reference does not model the
-failure: ``reference_note`` says so) and ``replay_max_error_m`` compares with a replay of
-the recorded used steps (the survivors held the dead peer's last state, which the replay
-reproduces; the dead peer's own rows after its death are filled from the seeded schedule
-and not compared), over the entries that exist. ``stable`` is judged on the survivors.
+collected row. Every survivor dropped it from an update of its own (``leaves``: lockstep,
+the first update needing a state the dead peer never sent; realtime, the first update after
+it heard), and both the reference and the replay follow those leaves, so
+``reference_max_error_m`` is 0 for a lockstep run; errors are taken over the recorded
+entries (the dead peer's rows after its last chunk are missing; in the replay they are
+filled from the seeded schedule). ``stable`` is judged on the survivors.
 """
 
 from __future__ import annotations
@@ -21,10 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from network.wire.control import SITE_COLUMNS
-from orchestrator.analysis.metrics import delta
-from orchestrator.analysis.reference import Trace, scheduled_used_steps, simulate
-from orchestrator.analysis.stability import diverges
+from network.wire.control import SITE_COLUMNS, drops_of
+from orchestrator.analysis.metrics import delta_live
+from orchestrator.analysis.reference import Trace, simulate
+from orchestrator.analysis.stability import constant_delays, phase_verdicts, trace_verdict
+from orchestrator.config import ConfigError
+from peer.model.membership import membership, notes
 from peer.model.params import n_steps as config_steps
 
 PEER_FIELDS = (
@@ -55,14 +63,18 @@ def max_error(a: np.ndarray, b: np.ndarray, recorded: np.ndarray | None = None) 
     return float(d[recorded].max())
 
 
-def run_stable(trace: Trace, clock: str) -> bool:
-    """The run's verdict from its own trace (orchestrator.stability.diverges).
+def run_stable(cfg: dict, trace: Trace, drops=None) -> tuple[bool, str]:
+    """The run's verdict from its own trace (orchestrator.analysis.stability.trace_verdict), and its basis.
 
-    Lockstep obeys the model's homogeneous dynamics exactly, so the sharp test applies
-    (last window against the middle one); realtime is kicked by late messages, so its last
-    window is compared with the whole history instead.
+    Lockstep with constant delays obeys the model's homogeneous dynamics exactly, so the
+    sharp test applies (last window against the middle one); realtime is kicked by late
+    messages, and jitter or loss kick a lockstep run too (an older neighbour state, at any
+    step), so there the last window is compared with the whole history instead.
     """
-    return not diverges(trace, against="middle" if clock == "lockstep" else "history")
+    exact = cfg.get("clock", "realtime") == "lockstep" and constant_delays(cfg)
+    against = "middle" if exact else "history"
+    with np.errstate(over="ignore", invalid="ignore"):
+        return trace_verdict(cfg, trace, against=against, drops=drops)
 
 
 def build(
@@ -82,6 +94,7 @@ def build(
     ``pids``: the launched processes' ids (a peer that returned no result still has one)."""
     failed = dict(failed or {})
     steps = steps if trace is not None else 0
+    drops = drops_of(r.stats for r in results if r is not None)
     summary: dict[str, Any] = {
         "run_id": run_id,
         "config": cfg,
@@ -93,11 +106,13 @@ def build(
         "interrupted": bool(interrupted),
         "error": error,
         "failed_peers": sorted(failed),
+        "membership": membership_summary(cfg, drops),
+        "leaves": leaves(drops),
     }
     if trace is not None and steps > 0 and failed:
-        summary.update(compare_with_failures(cfg, trace, steps, results, failed))
+        summary.update(compare_with_failures(cfg, trace, steps, results, failed, drops))
     elif trace is not None and steps > 0:
-        summary.update(compare_with_model(cfg, trace, steps))
+        summary.update(compare_with_model(cfg, trace, steps, drops))
     else:
         summary.update(
             stable=False,
@@ -115,55 +130,115 @@ def build(
     return summary
 
 
-def compare_with_model(cfg: dict, trace: Trace, steps: int) -> dict[str, Any]:
+def membership_summary(cfg: dict, drops: dict[tuple[int, int], int]) -> dict[str, Any]:
+    """The planned phases with their verdicts, every join, leave and drop, and the notes on lone users."""
+    rate = float(cfg["rate_hz"])
+    mem = membership(cfg, drops)
+    try:
+        phases = phase_verdicts(cfg)
+    except ConfigError as exc:  # too long a delay line for the eigenvalues: the phases without them
+        phases = [
+            {"start_step": p.start, "live": list(p.live), "note": str(exc)} for p in mem.phases(config_steps(cfg))
+        ]
+    events = []
+    for i, (j, lv) in enumerate(zip(mem.joins, mem.leaves, strict=True)):
+        if j > 0:
+            events.append({"user": i, "what": "join", "step": j, "t_s": j / rate})
+        if lv <= config_steps(cfg):
+            events.append({"user": i, "what": "leave", "step": lv, "t_s": lv / rate})
+    for (viewer, site), f in sorted(drops.items()):
+        events.append({"user": site, "what": "dropped", "by": viewer, "from_step": f, "t_s": (f - 1) / rate})
+    return {
+        "phases": phases,
+        "events": sorted(events, key=lambda e: (e.get("step", e.get("from_step", 0)), e["user"])),
+        "notes": notes(mem.phases(config_steps(cfg)), rate),
+    }
+
+
+def leaves(drops: dict[tuple[int, int], int]) -> list[dict[str, Any]]:
+    """Unplanned leaves: per dead peer, the first update each survivor ran without it, and the
+    common step when they agree (every site switched together)."""
+    out = []
+    for site in sorted({s for _, s in drops}):
+        by = {viewer: f for (viewer, s), f in sorted(drops.items()) if s == site}
+        common = set(by.values())
+        out.append(
+            {
+                "peer": site,
+                "from_step": next(iter(common)) if len(common) == 1 else None,
+                "from_step_by_survivor": {str(v): f for v, f in by.items()},
+            }
+        )
+    return out
+
+
+def final_positions(trace: Trace) -> dict[str, Any]:
+    """Final copy and device positions [m] (None for a user not live at the end) and Δ over the live ones."""
+    live = trace.live[-1]
+    d = float(delta_live(trace.x_copy[-1], live))
+    return dict(
+        delta_final_m=d if np.isfinite(d) else None,
+        positions_final_m=[float(x) if on else None for x, on in zip(trace.x_copy[-1], live, strict=True)],
+        device_positions_final_m=[float(x) if on else None for x, on in zip(trace.x_device[-1], live, strict=True)],
+    )
+
+
+def compare_with_model(cfg: dict, trace: Trace, steps: int, drops=None) -> dict[str, Any]:
     """Final state, Δ and the errors against the seeded reference and against the replay of what was used."""
-    ref = simulate(cfg, n_steps=steps)
+    ref = simulate(cfg, n_steps=steps, drops=drops)
     late = int(np.sum(trace.used_step != ref.used_step))
     # The simulator is deterministic: a replay of the seeded used steps is the reference itself.
-    replay = ref if late == 0 else simulate(cfg, used_step=trace.used_step, n_steps=steps)
+    replay = ref if late == 0 else simulate(cfg, used_step=trace.used_step, n_steps=steps, drops=drops)
+    stable, basis = run_stable(cfg, trace, drops)
+    ref_final = final_positions(ref)
     return dict(
-        stable=run_stable(trace, cfg.get("clock", "realtime")),
-        delta_final_m=float(delta(trace.x_copy[-1])),
-        delta_reference_final_m=float(delta(ref.x_copy[-1])),
-        positions_final_m=[float(x) for x in trace.x_copy[-1]],
-        device_positions_final_m=[float(x) for x in trace.x_device[-1]],
-        reference_positions_final_m=[float(x) for x in ref.x_copy[-1]],
+        stable=stable,
+        stable_basis=basis,
+        **final_positions(trace),
+        delta_reference_final_m=ref_final["delta_final_m"],
+        reference_positions_final_m=ref_final["positions_final_m"],
         reference_max_error_m=max_error(trace.x_copy, ref.x_copy),
         replay_max_error_m=max_error(trace.x_copy, replay.x_copy),
         used_step_differences=late,  # entries where a peer used another state than the seeded shim says
     )
 
 
-def compare_with_failures(cfg: dict, trace: Trace, steps: int, results: list, failed: dict[int, dict]) -> dict:
-    """As :func:`compare_with_model` for a run in which peers died (module docstring): replay only."""
+def compare_with_failures(
+    cfg: dict, trace: Trace, steps: int, results: list, failed: dict[int, dict], drops: dict
+) -> dict:
+    """As :func:`compare_with_model` for a run in which peers died (module docstring), over the recorded entries."""
     n = len(cfg["users"])
     alive = [i for i in range(n) if i not in failed]
+    ref = simulate(cfg, n_steps=steps, drops=drops)
     used = trace.used_step.copy()
-    sched = scheduled_used_steps(cfg, steps)
     recorded = np.ones(trace.x_copy.shape, bool)  # the dead peers' rows after their last chunk are missing
     for i in failed:
         r = results[i] if i < len(results) else None
         have = 0 if r is None else min(len(r.arrays["x_copy"]), steps + 1)
-        used[have:, i, :] = sched[have:, i, :]
+        used[have:, i, :] = ref.used_step[have:, i, :]
         recorded[have:, i] = False
-    replay = simulate(cfg, used_step=used, n_steps=steps)
+    replay = simulate(cfg, used_step=used, n_steps=steps, drops=drops)
     sub = Trace(
-        **{k: (v[:, alive] if k in SITE_COLUMNS else v) for k, v in trace.arrays().items() if k != "used_step"},
+        **{
+            k: (v[:, alive] if k in (*SITE_COLUMNS, "live") else v)
+            for k, v in trace.arrays().items()
+            if k != "used_step"
+        },
         used_step=trace.used_step[:, alive][:, :, alive],
     )
+    stable, basis = run_stable(cfg, sub, drops) if alive else (False, "no survivor")
+    final = final_positions(trace)
     return dict(
-        stable=bool(alive) and run_stable(sub, cfg.get("clock", "realtime")),
-        delta_final_m=float(delta(trace.x_copy[-1, alive])) if len(alive) > 1 else None,
+        stable=stable,
+        stable_basis=basis,
+        **final,
         delta_reference_final_m=None,
-        positions_final_m=[None if i in failed else float(trace.x_copy[-1, i]) for i in range(n)],
-        device_positions_final_m=[None if i in failed else float(trace.x_device[-1, i]) for i in range(n)],
         reference_positions_final_m=None,
-        reference_max_error_m=None,
-        reference_note=f"peers {sorted(failed)} failed: the seeded reference does not model the failure; "
-        "replay_max_error_m compares with a replay of the recorded used steps "
-        "(the dead peer's last state held), over the recorded entries",
+        reference_max_error_m=max_error(trace.x_copy, ref.x_copy, recorded),
+        reference_note=f"peers {sorted(failed)} failed: the reference and the replay follow the survivors' "
+        "leaves (each survivor's first update without the dead peer), over the recorded entries",
         replay_max_error_m=max_error(trace.x_copy, replay.x_copy, recorded),
-        used_step_differences=None,
+        used_step_differences=int(np.sum((trace.used_step != ref.used_step)[:, alive])),
     )
 
 

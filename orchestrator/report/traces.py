@@ -11,8 +11,8 @@ import numpy as np
 
 from network.wire.control import SITE_COLUMNS
 
-# Per-user columns of trace.csv, in this order for every user i.
-CSV_FIELDS = SITE_COLUMNS
+# Per-user columns of trace.csv, in this order for every user i: the physical ones, then the live mask.
+CSV_FIELDS = (*SITE_COLUMNS, "live")
 
 
 def csv_header(n_users: int) -> list[str]:
@@ -21,8 +21,9 @@ def csv_header(n_users: int) -> list[str]:
 
 
 def csv_table(trace) -> np.ndarray:
-    """(n_steps+1, 1 + 6N) array: t_s [s], then per user x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], F_VC, F_T [N]."""
-    per_user = np.stack([getattr(trace, name) for name in CSV_FIELDS], axis=-1)  # (rows, N, 6)
+    """(n_steps+1, 1 + 8N) array: t_s [s], then per user x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s],
+    F_VC, F_T, F_h [N] (NaN where the user has no state) and live (1: the user has a state at that row)."""
+    per_user = np.stack([getattr(trace, name).astype(float) for name in CSV_FIELDS], axis=-1)  # (rows, N, 8)
     return np.column_stack([trace.t_s, per_user.reshape(per_user.shape[0], -1)])
 
 
