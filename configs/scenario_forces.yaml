@@ -1,8 +1,8 @@
 # Forces that change over time and a hand following a target (docs/scenarios.md).
-# The paper's three users and parameters (Section III, averaged scheme), but:
-#   user 1 pushes 5 N, then 9 N from 1.5 s (a step);
-#   user 2 pulls with a sine around -7 N (amplitude 3 N, 1.5 Hz);
-#   user 3 is a hand (a spring-damper, K_h = 300 N/m, B_h = 10 N·s/m) whose target moves
+# The paper's three users and parameters (Section III, averaged scheme), but (users 0-based, as users[i]):
+#   user 0 pushes 5 N, then 9 N from 1.5 s (a step);
+#   user 1 pulls with a sine around -7 N (amplitude 3 N, 1.5 Hz);
+#   user 2 is a hand (a spring-damper, K_h = 300 N/m, B_h = 10 N·s/m) whose target moves
 #   from -0.15 m to 0 m between 0.5 s and 2.5 s (a ramp), and holds there.
 # Every key is described in configs/README.md.
 name: scenario_forces

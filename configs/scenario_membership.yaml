@@ -1,8 +1,9 @@
 # Users who join late and leave early (docs/scenarios.md).
-# The paper's three users (Section III, averaged scheme; forces 6, -10, 4 N, balanced), and:
-#   user 4 joins at 1.0 s pushing 6 N: its copy starts from the mean of the others' states
+# The paper's three users (Section III, averaged scheme; forces 6, -10, 4 N, balanced), and
+# (users 0-based, as users[i]):
+#   user 3 joins at 1.0 s pushing 6 N: its copy starts from the mean of the others' states
 #     it holds; every copy becomes m_O/4, and the forces no longer balance (+6 N): all drift;
-#   user 1 leaves at 2.5 s: the three left are m_O/3 each, their forces balance again.
+#   user 0 leaves at 2.5 s: the three left are m_O/3 each, their forces balance again.
 # Every key is described in configs/README.md.
 name: scenario_membership
 scheme: averaged

@@ -16,13 +16,13 @@ def test_simulate_membership_scenario(tmp_path, cli):
     proc = cli("simulate", "scenario_membership.yaml", "--out", str(out), "--json")
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
-    assert s["final_x_copy_m"][0] is None and all(x is not None for x in s["final_x_copy_m"][1:])
+    assert s["positions_final_m"][0] is None and all(x is not None for x in s["positions_final_m"][1:])
     events = [(e["user"], e["what"], e["step"]) for e in s["membership"]["events"]]
     assert events == [(3, "join", 1000), (0, "leave", 2500)]
     assert [p["n_live"] for p in s["membership"]["phases"]] == [3, 4, 3]
-    assert s["stable_eigen"] and s["stable_simulated"]
+    assert s["stable_eigen"] and s["stable"]
     # after the leave the three left balance again: the averaged gaps (N−1) F_i / (N K_T)
-    x = np.array(s["final_x_copy_m"][1:])
+    x = np.array(s["positions_final_m"][1:])
     assert x - x.mean() == pytest.approx(np.array([-10.0, 4.0, 6.0]) * 2 / 6000, abs=1e-9)
     tr = read_npz(out / "trace.npz")
     assert tr["live"][:, 0].sum() == 2501 and tr["live"][:, 3].sum() == 3001
@@ -35,7 +35,7 @@ def test_simulate_forces_scenario(tmp_path, cli):
     proc = cli("simulate", "scenario_forces.yaml", "--out", str(tmp_path / "r"), "--json")
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
-    assert s["stable_eigen"] and s["stable_simulated"] and "eigenvalues" in s["stable_simulated_basis"]
+    assert s["stable_eigen"] and s["stable"] and "eigenvalues" in s["stable_basis"]
     tr = read_npz(tmp_path / "r" / "trace.npz")
     assert tr["f_human"][1500, 0] == 5.0 and tr["f_human"][1501, 0] == 9.0  # the step, felt from update 1501
 

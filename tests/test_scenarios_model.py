@@ -83,8 +83,8 @@ def test_csv_force_is_its_samples_and_settles_like_a_table(tmp_path):
 
 @pytest.mark.parametrize("scheme", ["traditional", "averaged"])
 def test_drift_after_a_leave_with_unbalanced_forces(scheme):
-    """User 3 (+5 N) leaves: the remaining −5 N moves the two survivors at the velocity the
-    force balance gives, Σ F = N_live (b_HD + b_O) v, with copy gap F_T,1 / K_T and device
+    """User 2 (+5 N) leaves: the remaining −5 N moves the two survivors at the velocity the
+    force balance gives, Σ F = N_live (b_HD + b_O) v, with copy gap F_T,0 / K_T and device
     gaps (F_i − b_HD v) / K_VC (with one-step links a neighbour's state is of the same step,
     so a uniform drift stretches no coupler)."""
     base = paper(scheme, "duration_s=7")
@@ -107,8 +107,8 @@ def test_drift_after_a_leave_with_unbalanced_forces(scheme):
 
 
 def test_a_hand_holds_the_device_where_the_forces_balance():
-    """Users 2 and 3 push −10 and +3 N; user 1 is a hand toward x_t = 0.02 m: at rest the hand
-    takes up the rest, K_h (x_t − x_HD1) = −(Σ other forces), so x_HD1 = x_t + (−7)/K_h."""
+    """Users 1 and 2 push −10 and +3 N; user 0 is a hand toward x_t = 0.02 m: at rest the hand
+    takes up the rest, K_h (x_t − x_HD0) = −(Σ other forces), so x_HD0 = x_t + (−7)/K_h."""
     base = paper("averaged", "duration_s=10")
     hand = {"stiffness": 400.0, "damping": 6.0, "target": {"kind": "step", "at_s": 1.0, "before_m": 0, "after_m": 0.02}}
     users = [{"hand": hand, "x0_m": -0.15}, {"force_n": -10.0, "x0_m": 0.15}, {"force_n": 3.0, "x0_m": -0.15}]
@@ -130,7 +130,7 @@ def sine_amplitude(t: np.ndarray, y: np.ndarray, frequency_hz: float) -> float:
 
 @pytest.mark.parametrize("scheme, frequency_hz", [("averaged", 2.0), ("traditional", 7.0), ("averaged", 40.0)])
 def test_sine_force_amplitude_is_the_frequency_response(scheme, frequency_hz):
-    """A sine force on user 1 alone: in steady state every copy moves at a·|C (e^{jωT} I − A)^{-1} B|."""
+    """A sine force on user 0 alone: in steady state every copy moves at a·|C (e^{jωT} I − A)^{-1} B|."""
     base = paper(scheme, "duration_s=6")
     sine = {"kind": "sine", "amplitude_n": 1.5, "frequency_hz": frequency_hz, "phase_deg": 20.0}
     users = [{"force": sine, "x0_m": -0.15}, {"force_n": 0.0, "x0_m": 0.15}, {"force_n": 0.0, "x0_m": -0.15}]
@@ -157,7 +157,7 @@ def test_hand_target_sine_amplitude_is_the_frequency_response():
     cfg = with_users(base, users)
     trace = simulate(cfg)
     c = np.zeros(len(st.state_matrix(cfg)))
-    c[0] = 1.0  # x_HD of user 1
+    c[0] = 1.0  # x_HD of user 0
     h = st.frequency_response(cfg, 0, c, 3.0)
     got = sine_amplitude(trace.t_s[3000:], trace.x_device[3000:, 0], 3.0)
     assert got == pytest.approx(0.01 * abs(h), rel=1e-6)
@@ -232,7 +232,7 @@ def test_eigen_and_simulated_boundaries_agree_with_a_hand(scheme, vary, stiffnes
 
 
 def test_masses_are_resplit_and_gains_follow_the_live_count():
-    """Traditional, 4 users, user 4 leaves at 0.5 s: from update 501 every copy is m_O/3 and
+    """Traditional, 4 users, user 3 leaves at 0.5 s: from update 501 every copy is m_O/3 and
     its coordination gain 2 (its F_T is K_T Σ over the 2 live others): read off the trace's own
     forces and velocities (explicit Euler: Δv = T (F_VC − F_T − b_O v) / m_Oi)."""
     base = paper("traditional", "duration_s=1", "users={count: 4}", "svo.mass_kg=0.4")

@@ -163,7 +163,7 @@ def test_join_and_leave(network):
     live = ref.live
     assert not live[299, 2] and live[300, 2] and live[800, 2] and not live[801, 2]
     assert live[600, 3] and not live[601, 3] and live[1000, 4] and not live[699, 4]
-    # the joiner's copy starts at the mean of the copies of users 1, 2 and 4 (present from the
+    # the joiner's copy starts at the mean of the copies of users 0, 1 and 3 (present from the
     # start, so always held) as usable at its join, its device at its x0_m (0) at rest
     used = ref.used_step[300, 2]
     x = [ref.x_copy[max(used[j], 0), j] for j in (0, 1, 3)]
@@ -182,8 +182,9 @@ def test_alone_then_joined():
     cfg = cfg_of(users, scheme="traditional")
     recorders, drops = emulate(cfg)
     ref = compare(cfg, recorders, drops)
-    alone = slice(302, 601)  # updates 301 … 600: user 1 is the only one left
-    assert np.all(ref.f_coordination[alone, 0] == 0.0)
+    alone = slice(301, 601)  # updates 301 … 600 (from 0.3 s to 0.6 s): user 0 is the only one left
+    assert np.all(ref.f_coordination[alone, 0] == 0.0) and ref.f_coordination[300, 0] != 0.0
+    assert ref.live[300, 1] and not ref.live[301, 1] and ref.live[600, 2] and not ref.live[599, 2]
     assert np.any(ref.f_coordination[650:, 0] != 0.0)
 
 

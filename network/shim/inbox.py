@@ -129,7 +129,7 @@ class _Link:
         self.sent = self.n_lost = self.n_duplicated = self.stale = self.late = self.rejected = 0
         self.n_corrupted = self.n_undetected = self.n_reordered = self.n_overlimit = 0
         self.realised_ms: list[float] = []
-        self.gone = False  # the sender died: never waited for again
+        self.gone = False  # the sender died: its later messages are dropped (the peer drops it from a step)
         self.after_gone = 0  # its messages that came after that (dropped)
 
 

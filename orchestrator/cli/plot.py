@@ -16,7 +16,11 @@ def command(args) -> int:
         f"{cfg.get('name', 'run')} ({s.get('clock', 'reference')}, {cfg['scheme']}, N = {len(cfg['users'])}, "
         f"m_O = {cfg['svo']['mass_kg']:g} kg, K_T = {cfg['coordination']['stiffness']:g} N/m)"
     )
-    files = [plot_positions(run.trace, out / "positions.png", title), plot_delta(run.trace, out / "delta.png", title)]
+    events = (s.get("membership") or {}).get("events")
+    files = [
+        plot_positions(run.trace, out / "positions.png", title, events),
+        plot_delta(run.trace, out / "delta.png", title, events),
+    ]
     if args.json:
         print_json({"files": [str(p) for p in files]})
     elif not quiet(args):

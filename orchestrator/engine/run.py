@@ -8,8 +8,9 @@ assemble the Trace and build summary.json's content (orchestrator.report.summary
 
 A peer that dies mid-run (killed, or an error in its loop) is noticed within ~0.1 s (its
 process's exit, its liveliness token, or its ``failed`` status); the others are told on
-``ctl/gone``, drop it as a leaver (each from an update it reports: docs/scenarios.md) and finish; its trace is kept up to the last chunk it streamed on ``rows/<i>``;
-exit status PEER_FAILED. Ctrl-C (or SIGTERM/SIGHUP) stops the peers, still collects what
+``ctl/gone``, drop it as a leaver (each from an update it reports: docs/scenarios.md) and
+finish; its trace is kept up to the last chunk it streamed on ``rows/<i>``; exit status
+PEER_FAILED. Ctrl-C (or SIGTERM/SIGHUP) stops the peers, still collects what
 they recorded (within ~1.5 s) and marks the run ``interrupted``. No peer outlives the run.
 """
 

@@ -26,7 +26,7 @@ def event_marks(events) -> list[tuple[float, str]]:
     for e in events or ():
         key = (int(e["user"]), e["what"])
         if key not in out or e["t_s"] < out[key][0]:
-            out[key] = (float(e["t_s"]), f"user {e['user'] + 1} {_WHAT.get(e['what'], e['what'])}")
+            out[key] = (float(e["t_s"]), f"user {e['user']} {_WHAT.get(e['what'], e['what'])}")
     return sorted(out.values())
 
 
@@ -85,7 +85,7 @@ def plot_positions(trace, path: str | Path, title: str = "", events=()) -> Path:
         Line2D([], [], color="k", lw=1.0, ls="--", label="SVO copy x_O"),
     ]
     handles += [
-        Line2D([], [], color=colours[i % len(colours)], lw=2, label=f"user {i + 1}")
+        Line2D([], [], color=colours[i % len(colours)], lw=2, label=f"user {i}")  # 0-based, as users[i]
         for i in range(min(trace.n_users, 10))
     ]
     if trace.n_users > 10:
