@@ -132,7 +132,10 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     (leave,) = s["leaves"]
     by = {int(r): f for r, f in leave["from_step_by_survivor"].items()}
     assert leave["peer"] == victim and sorted(by) == [i for i in range(3) if i != victim]
-    assert all(dead["steps_collected"] < f <= steps for f in by.values())
+    # lockstep: after every state it did send; realtime: the update after the notice (a survivor
+    # running late on a loaded machine can be there before the dead peer's last collected row)
+    first = dead["steps_collected"] + 1 if clock == "lockstep" else 1
+    assert all(first <= f <= steps for f in by.values()), (by, dead["steps_collected"])
     if len(set(by.values())) == 1:
         assert leave["from_step"] == next(iter(by.values()))
     tr = np.load(out / "trace.npz")
