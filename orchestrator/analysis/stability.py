@@ -394,8 +394,12 @@ def _columns(trace, sites: list[int]):
     return Trace(t_s=trace.t_s, used_step=trace.used_step[:, sites][:, :, sites], **per_site)
 
 
+# Link conditions that make a link's delay vary from message to message, or drop messages.
+_IRREGULAR = ("jitter_ms", "loss", "gemodel", "loss_state", "duplicate", "corrupt", "reorder", "rate", "slot")
+
+
 def constant_delays(cfg: Mapping[str, Any]) -> bool:
-    """Every link has one constant delay for the whole run (no jitter, loss, duplication or
+    """Every link has one constant delay for the whole run (none of :data:`_IRREGULAR`, no
     schedule): the loop is LTI between membership events, and a lockstep trace obeys the
     homogeneous dynamics exactly (so :func:`diverges` may use its sharp test)."""
     n = len(users_of(cfg))
@@ -403,8 +407,7 @@ def constant_delays(cfg: Mapping[str, Any]) -> bool:
         for j in range(n):
             if i != j:
                 segments = link_conditions(cfg["network"], j, i)
-                c = segments[0][2]
-                if len(segments) > 1 or c["jitter_ms"] or c["loss"] or c["gemodel"] or c["duplicate"]:
+                if len(segments) > 1 or any(segments[0][2].get(key) for key in _IRREGULAR):
                     return False
     return True
 
