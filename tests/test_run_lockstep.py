@@ -33,6 +33,10 @@ pytestmark = pytest.mark.processes
                 "network.seed=3",
             ],
         ),
+        (  # dead reckoning of the stale states
+            "three_users_avg.yaml",
+            ["network.stale=extrapolate", "network.delay_ms=4", "network.jitter_ms=3", "network.loss=10"],
+        ),
     ],
 )
 def test_lockstep_equals_reference(name, overrides):

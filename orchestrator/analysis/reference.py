@@ -19,7 +19,7 @@ import numpy as np
 
 from network.shim.inbox import sent_from
 from network.shim.schedule import link_schedule, used_steps
-from peer.model.couplers import neighbour_mean
+from peer.model.couplers import dead_reckoned, neighbour_mean
 from peer.model.dynamics import SiteState, step
 from peer.model.membership import IDLE, JOIN, UPDATE, Membership, held, join_state, membership
 from peer.model.params import initial_state, site_params, stacked_params, users_of
@@ -173,6 +173,9 @@ class Run:
         self.drives = [drive(u, rate)[0] for u in users_of(cfg)]
         self.values = [p.value for p in self.drives]  # the peer's own scalar functions
         self.init = [initial_state(cfg, i) for i in range(n)]
+        # network.stale: extrapolate dead-reckons every neighbour position by (k − m)·T·v, as the peer does
+        self.reckon = cfg["network"].get("stale", "hold") == "extrapolate"
+        self.timestep = 1.0 / rate
         # Column c of `others` is the c-th other site of each row, in ascending sender order,
         # the order a peer adds its neighbours in.
         self.others = np.array([[j for j in range(n) if j != i] for i in range(n)])
@@ -190,6 +193,7 @@ class Run:
     def floats(self):
         """Every site stepped on its own with Python floats, the peer's exact call sequence."""
         n, integrator, values = self.n, self.integrator, self.values
+        reckon, dt = self.reckon, self.timestep
         params = [site_params(self.cfg, i) for i in range(n)]
         state = [SiteState(*s) for s in self.init]
         # One flat list of floats, 7 per site per step (x_HD, v_HD, x_O, v_O, F_VC, F_T, F_h):
@@ -207,14 +211,10 @@ class Run:
             if m >= 0:
                 rx, rv = xo_rows[m], vo_rows[m]
                 for i, p, value in sites:
-                    s, f = step(
-                        p,
-                        state[i],
-                        neighbour_mean(rx[:i] + rx[i + 1 :]),
-                        neighbour_mean(rv[:i] + rv[i + 1 :]),
-                        value(k),
-                        integrator,
-                    )
+                    xs, vs = rx[:i] + rx[i + 1 :], rv[:i] + rv[i + 1 :]
+                    if reckon:
+                        xs = [dead_reckoned(x, v, k - m, dt) for x, v in zip(xs, vs, strict=True)]
+                    s, f = step(p, state[i], neighbour_mean(xs), neighbour_mean(vs), value(k), integrator)
                     new_states.append(s)
                     extend(s)
                     extend(f)
@@ -222,14 +222,10 @@ class Run:
                 g = self.gather[k].tolist()
                 for i, p, value in sites:
                     pairs = list(zip(g[i], others_list[i], strict=True))
-                    s, f = step(
-                        p,
-                        state[i],
-                        neighbour_mean([xo_rows[u][j] for u, j in pairs]),
-                        neighbour_mean([vo_rows[u][j] for u, j in pairs]),
-                        value(k),
-                        integrator,
-                    )
+                    xs, vs = [xo_rows[u][j] for u, j in pairs], [vo_rows[u][j] for u, j in pairs]
+                    if reckon:
+                        xs = [dead_reckoned(x, v, k - u, dt) for x, v, (u, _) in zip(xs, vs, pairs, strict=True)]
+                    s, f = step(p, state[i], neighbour_mean(xs), neighbour_mean(vs), value(k), integrator)
                     new_states.append(s)
                     extend(s)
                     extend(f)
@@ -263,9 +259,13 @@ class Run:
             m = same_step[k]
             if m >= 0:
                 nb_x, nb_v = xo[m][others_t], vo[m][others_t]
+                if self.reckon:
+                    nb_x = dead_reckoned(nb_x, nb_v, k - m, self.timestep)
             else:
                 idx = gather_t[k]
                 nb_x, nb_v = xo[idx, others_t], vo[idx, others_t]
+                if self.reckon:
+                    nb_x = dead_reckoned(nb_x, nb_v, k - idx, self.timestep)
             state, forces = step(p, state, neighbour_mean(nb_x), neighbour_mean(nb_v), drives(k), self.integrator)
             xd[k], vd[k], xo[k], vo[k] = state
             fvc[k], ft[k], fh[k] = forces
@@ -305,6 +305,11 @@ class Run:
                 pairs = [(u[s], s) for s in view.senders if held(late[s], u[s])]
                 xs = [xo_rows[max(m, 0)][s] for m, s in pairs]
                 vs = [vo_rows[max(m, 0)][s] for m, s in pairs]
+                if self.reckon and view.kind != JOIN:
+                    xs = [
+                        dead_reckoned(x, v, k - max(m, 0), self.timestep)
+                        for x, v, (m, _) in zip(xs, vs, pairs, strict=True)
+                    ]
                 if view.kind == JOIN:
                     s = SiteState(*join_state(self.init[i][0], xs, vs, x0_copy))
                     out[k, i] = (*s, 0.0, 0.0, 0.0)
@@ -379,8 +384,11 @@ class Run:
                 key = (cnt, live)
             held_k = coupled[k]
             idx = gather_t[k]
-            nb_x = np.where(held_k, xo[idx, others_t], 0.0)
-            nb_v = np.where(held_k, vo[idx, others_t], 0.0)
+            raw_x, raw_v = xo[idx, others_t], vo[idx, others_t]
+            if self.reckon:
+                raw_x = dead_reckoned(raw_x, raw_v, k - idx, self.timestep)
+            nb_x = np.where(held_k, raw_x, 0.0)
+            nb_v = np.where(held_k, raw_v, 0.0)
             tot_x, tot_v = nb_x[0], nb_v[0]
             for c in range(1, n - 1):
                 tot_x, tot_v = tot_x + nb_x[c], tot_v + nb_v[c]

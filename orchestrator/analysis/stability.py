@@ -114,8 +114,9 @@ def state_matrix(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     long, site order): x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], then for lag l = 1 … D-1
     the copy position and velocity of step k-l. Per-user device and coupling overrides,
     hands (K_h, B_h), both schemes (through the coordination gain in SiteParams), both
-    integrators (config key ``integrator``) and per-link delays (``network.links``) are
-    honoured. Jitter, loss and schedules are not LTI and are ignored (nominal delays).
+    integrators (config key ``integrator``), per-link delays (``network.links``) and dead
+    reckoning of the neighbours' states (``network.stale``) are honoured. Jitter, loss and
+    schedules are not LTI and are ignored (nominal delays).
     """
     live = _live(cfg, live)
     n = len(live)
@@ -123,6 +124,7 @@ def state_matrix(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     d = _live_delays(cfg, live)
     size, xd, vd, xo, vo, lagged = _layout(n, _max_delay(d))
     integrator = cfg.get("integrator", "forward_euler")
+    reckon = cfg["network"].get("stale", "hold") == "extrapolate"
 
     # Each force / acceleration is a linear form of the state: one row vector per site.
     f_vc = np.zeros((n, size))  # F_VC [N]
@@ -139,10 +141,12 @@ def state_matrix(cfg: Mapping[str, Any], live=None) -> np.ndarray:
         f_t[i, vo[i]] += p.coordination_damping
         for j in range(n):
             if j != i:
-                # x_Od is the mean of the N-1 received copies, each d_ij - 1 steps older than step k.
+                # x_Od is the mean of the N-1 received copies, each d_ij - 1 steps older than step k;
+                # dead reckoning (network.stale: extrapolate) adds d_ij·T·ẋ_Oj to each position.
                 lag_x, lag_v = lagged(int(d[i, j]) - 1)
+                reckoned = p.coordination_stiffness * int(d[i, j]) * p.timestep if reckon else 0.0
                 f_t[i, lag_x[j]] -= p.coordination_stiffness / (n - 1)
-                f_t[i, lag_v[j]] -= p.coordination_damping / (n - 1)
+                f_t[i, lag_v[j]] -= (p.coordination_damping + reckoned) / (n - 1)
 
     eye = np.eye(size)
     a = np.zeros((size, size))

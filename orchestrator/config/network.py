@@ -23,8 +23,10 @@ from network.shim.schedule import (
 )
 from network.wire.codec import state_size
 from orchestrator.config.fields import Index, NonNegative, Percent, Positive, _NoBool, _Strict
+from peer.model.couplers import STALE_POLICIES
 
 Distribution = Literal[DISTRIBUTIONS]  # type: ignore[valid-type]  # the shim's enumeration, one place
+Stale = Literal[STALE_POLICIES]  # type: ignore[valid-type]  # the model's enumeration
 TableDistribution = Literal[TABLE_DISTRIBUTIONS]  # type: ignore[valid-type]
 CorrelationMode = Literal[JITTER_CORRELATION_MODES]  # type: ignore[valid-type]
 Count = Annotated[int, _NoBool, Field(ge=0, le=2**31 - 1)]
@@ -194,6 +196,7 @@ class NetworkConfig(_Strict):
     slot: Slot | None = D["slot"]
     limit: Count = D["limit"]
     seed: Annotated[int, _NoBool, Field(ge=0, lt=2**63)] = 0
+    stale: Stale = "hold"  # a neighbour state m < k steps old at update k: held, or dead-reckoned by (k − m)·T·v
     links: list[LinkOverride] = []
     schedule: list[ScheduleEntry] = []
 

@@ -31,6 +31,22 @@ def neighbour_mean(values: Sequence):
     return total / len(values)
 
 
+# What a site does with a neighbour state that is m < k steps old at update k (config network.stale):
+# hold it (the paper's model), or extrapolate it by dead reckoning (as distributed virtual environments do).
+STALE_POLICIES = ("hold", "extrapolate")
+
+
+def dead_reckoned(x, v, lag_steps, timestep):
+    """x + (lag · T) · v [m]: a neighbour's copy position predicted ``lag_steps`` updates on from its
+    state (x [m], v [m/s]) by dead reckoning (IEEE 1278 DIS), velocity held.
+
+    For a state of step m used in the update producing state k, lag = k − m (m = 0 for a neighbour
+    not heard from yet: its initial state, at rest). Floats or arrays (lag an int or an int array),
+    one expression: the peer and the reference compute it identically.
+    """
+    return x + (lag_steps * timestep) * v
+
+
 def coordination_force(stiffness, damping, x_copy, v_copy, x_reference, v_reference):
     """F_T = g K_T (x_O - x_Od) + g B_T (ẋ_O - ẋ_Od)   [N], eqs. (10)-(12).
 

@@ -25,7 +25,7 @@ from network.shim.inbox import Inbox
 from network.wire import control as proto
 from network.wire.codec import encode_state
 from network.wire.timebase import now_ns
-from peer.model.couplers import neighbour_mean
+from peer.model.couplers import dead_reckoned, neighbour_mean
 from peer.model.dynamics import SiteState, step
 from peer.model.membership import IDLE, JOIN, UPDATE, View, held, join_state, membership
 from peer.model.params import SiteParams, initial_state, site_params, users_of
@@ -71,6 +71,8 @@ class Site:
         self.state = SiteState(*init) if self.membership.has_state(index, 0) else SiteState(nan, nan, nan, nan)
         self._drive = drive(users_of(cfg)[index], float(cfg["rate_hz"]))[0].value
         self.integrator = cfg.get("integrator", "forward_euler")
+        self._reckon = cfg["network"].get("stale", "hold") == "extrapolate"  # dead reckoning of stale states
+        self._timestep = 1.0 / float(cfg["rate_hz"])
         self._params: dict[tuple[int, int], SiteParams] = {}
         self.params = self.params_for(n, n - 1)
         self.inbox = inbox
@@ -118,6 +120,8 @@ class Site:
         """The update producing state k, started at ``t`` (peer clock, ns), between events."""
         rec = self.rec
         steps, xs, vs = self.inbox.take(k)
+        if self._reckon:
+            xs = self.reckoned(k, steps, xs, vs)
         s, f = step(self.params, self.state, neighbour_mean(xs), neighbour_mean(vs), self._drive(k), self.integrator)
         self.state = s
         self.publish(k, t)
@@ -128,6 +132,12 @@ class Site:
             row[j] = used
         rec.t_ns[k] = t
         rec.steps_done = k
+
+    def reckoned(self, k: int, steps: list[int], xs: list[float], vs: list[float]) -> list[float]:
+        """The neighbours' positions dead-reckoned to update k (network.stale: extrapolate)."""
+        return [
+            dead_reckoned(x, v, k - (m if m > 0 else 0), self._timestep) for x, v, m in zip(xs, vs, steps, strict=True)
+        ]
 
     # ------------------------------------------------------------ events
 
@@ -181,9 +191,12 @@ class Site:
             rec.steps_done = k
             return
         steps, xs, vs = self.inbox.take(k)
+        coupled = steps  # the steps of the states coupled to (steps itself is recorded whole)
         if any(self._late[s] for s in view.senders):
             keep = [c for c, s in enumerate(view.senders) if held(self._late[s], steps[c])]
-            xs, vs = [xs[c] for c in keep], [vs[c] for c in keep]
+            xs, vs, coupled = [xs[c] for c in keep], [vs[c] for c in keep], [steps[c] for c in keep]
+        if self._reckon and view.kind != JOIN:
+            xs = self.reckoned(k, coupled, xs, vs)
         if view.kind == JOIN:
             self.state = SiteState(*join_state(self.x0_device, xs, vs, self.x0_copy))
             self.publish(k, t)
