@@ -106,27 +106,10 @@ def _max_delay(d: np.ndarray) -> int:
     return max(1, int(d.max()) if d.size else 1)
 
 
-def state_matrix(cfg: Mapping[str, Any], live=None) -> np.ndarray:
-    """The discrete-time state matrix A of the whole closed loop, shape (n, n), n = 4N + 2N(D-1).
-
-    ``live``: the sites taking part (a membership phase; default every user): N = their
-    count, in ascending order, each copy m_O / N, gains of N (site_params). Row blocks (each N
-    long, site order): x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], then for lag l = 1 … D-1
-    the copy position and velocity of step k-l. Per-user device and coupling overrides,
-    hands (K_h, B_h), both schemes (through the coordination gain in SiteParams), both
-    integrators (config key ``integrator``), per-link delays (``network.links``) and dead
-    reckoning of the neighbours' states (``network.stale``) are honoured. Jitter, loss and
-    schedules are not LTI and are ignored (nominal delays).
-    """
-    live = _live(cfg, live)
-    n = len(live)
-    sites = [site_params(cfg, i, n, n - 1) for i in live]
-    d = _live_delays(cfg, live)
-    size, xd, vd, xo, vo, lagged = _layout(n, _max_delay(d))
-    integrator = cfg.get("integrator", "forward_euler")
-    reckon = cfg["network"].get("stale", "hold") == "extrapolate"
-
-    # Each force / acceleration is a linear form of the state: one row vector per site.
+def _force_rows(sites, d: np.ndarray, size: int, lagged, reckon: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """F_VC, F_T and a hand's state-dependent F_h of every site as row vectors over the state, (N, n) each [N]."""
+    n = len(sites)
+    _, xd, vd, xo, vo, _ = _layout(n, _max_delay(d))
     f_vc = np.zeros((n, size))  # F_VC [N]
     f_t = np.zeros((n, size))  # F_T  [N]
     f_h = np.zeros((n, size))  # F_h of a hand, its state-dependent part −K_h x_HD − B_h ẋ_HD [N]
@@ -148,6 +131,30 @@ def state_matrix(cfg: Mapping[str, Any], live=None) -> np.ndarray:
                 f_t[i, lag_x[j]] -= p.coordination_stiffness / (n - 1)
                 f_t[i, lag_v[j]] -= (p.coordination_damping + reckoned) / (n - 1)
 
+    return f_vc, f_t, f_h
+
+
+def state_matrix(cfg: Mapping[str, Any], live=None) -> np.ndarray:
+    """The discrete-time state matrix A of the whole closed loop, shape (n, n), n = 4N + 2N(D-1).
+
+    ``live``: the sites taking part (a membership phase; default every user): N = their
+    count, in ascending order, each copy m_O / N, gains of N (site_params). Row blocks (each N
+    long, site order): x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], then for lag l = 1 … D-1
+    the copy position and velocity of step k-l. Per-user device and coupling overrides,
+    hands (K_h, B_h), both schemes (through the coordination gain in SiteParams), both
+    integrators (config key ``integrator``), per-link delays (``network.links``) and dead
+    reckoning of the neighbours' states (``network.stale``) are honoured. Jitter, loss and
+    schedules are not LTI and are ignored (nominal delays).
+    """
+    live = _live(cfg, live)
+    n = len(live)
+    sites = [site_params(cfg, i, n, n - 1) for i in live]
+    d = _live_delays(cfg, live)
+    size, xd, vd, xo, vo, lagged = _layout(n, _max_delay(d))
+    integrator = cfg.get("integrator", "forward_euler")
+    reckon = cfg["network"].get("stale", "hold") == "extrapolate"
+
+    f_vc, f_t, f_h = _force_rows(sites, d, size, lagged, reckon)
     eye = np.eye(size)
     a = np.zeros((size, size))
     for i, p in enumerate(sites):
