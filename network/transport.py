@@ -3,12 +3,15 @@
 Everything Zenoh-specific the peers and the orchestrator share lives here, spelled out in a
 few lines like zenoh-python's examples/z_pub.py:
 
-* the session: ``mode`` (peer by default), ``listen`` endpoints (default: one
-  ``tcp/127.0.0.1:<port>`` chosen by the orchestrator, so nothing listens beyond the
-  loopback unless the config asks for it), ``connect`` endpoints (the orchestrator's, plus
-  any from the config), multicast scouting off, and raw ``options`` passed through with
-  ``Config.insert_json5``. Peers connect to the orchestrator; gossip scouting (Zenoh's
-  default in peer mode) tells them each other's locators, so they mesh directly.
+* the session: its Zenoh mode from the run's topology (``zenoh.mode``, see
+  network.wire.topology) and the process's role: ``peer`` topology: every session a Zenoh
+  peer; ``client`` topology: the orchestrator's session a router, every user site's a client
+  of it (which then listens nowhere). ``listen`` endpoints (default: one
+  ``tcp/127.0.0.1:<port>``, so nothing listens beyond the loopback unless the config asks
+  for it), ``connect`` endpoints (the orchestrator's, plus any from the config), multicast
+  scouting off, and raw ``options`` passed through with ``Config.insert_json5``. Peers
+  connect to the orchestrator; in the peer topology gossip scouting (Zenoh's default in
+  peer mode) tells them each other's locators, so they mesh directly.
 * the SVO state publisher: express (no batching), priority REAL_TIME, reliable, congestion
   control BLOCK (lockstep must never lose a message in the transport: the only losses are
   the shim's seeded ones).
@@ -21,6 +24,8 @@ import socket
 from typing import Any, Iterable, Mapping
 
 import zenoh
+
+from network.wire.topology import listens, session_mode
 
 _LOG_INITIALISED = False
 
@@ -62,21 +67,28 @@ def _option_key(key: str) -> str:
 
 
 def session_config(
-    zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | None = None, connect: Iterable[str] = ()
+    zenoh_cfg: Mapping[str, Any] | None,
+    listen: Iterable[str] | None = None,
+    connect: Iterable[str] = (),
+    role: str = "site",
 ) -> zenoh.Config:
     """The zenoh.Config of one process.
 
-    ``zenoh_cfg``: the resolved config's ``zenoh`` section (mode, listen, connect,
-    multicast_scouting, options). ``listen``: this process's endpoints (the section's
-    ``listen`` is used only when this is None: the orchestrator's; a peer always gets its
-    own). ``connect``: endpoints to connect to in addition to the section's own (the
-    orchestrator's endpoint for a peer).
+    ``zenoh_cfg``: the resolved config's ``zenoh`` section (mode = the topology, listen,
+    connect, multicast_scouting, options). ``listen``: this process's endpoints (the
+    section's ``listen`` is used only when this is None: the orchestrator's; a peer always
+    gets its own), dropped where the session must not listen (a client). ``connect``:
+    endpoints to connect to in addition to the section's own (the orchestrator's endpoint
+    for a peer). ``role``: ``site`` (a user's peer process) or ``orchestrator``.
     """
     zc = dict(zenoh_cfg or {})
+    topology = zc.get("mode", "peer")
     endpoints = list(listen if listen is not None else (zc.get("listen") or []))
+    if not listens(topology, role):
+        endpoints = []
     peers = list(dict.fromkeys(list(connect) + list(zc.get("connect") or [])))
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(zc.get("mode", "peer")))
+    conf.insert_json5("mode", json.dumps(session_mode(topology, role)))
     conf.insert_json5("listen/endpoints", json.dumps(endpoints))
     conf.insert_json5("connect/endpoints", json.dumps(peers))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc.get("multicast_scouting", False))))
@@ -86,10 +98,14 @@ def session_config(
 
 
 def open_session(
-    zenoh_cfg: Mapping[str, Any] | None, listen: Iterable[str] | None = None, connect: Iterable[str] = ()
+    zenoh_cfg: Mapping[str, Any] | None,
+    listen: Iterable[str] | None = None,
+    connect: Iterable[str] = (),
+    role: str = "site",
 ) -> zenoh.Session:
+    """A session from :func:`session_config` (``role="orchestrator"``: the router of the client topology)."""
     init_log()
-    return zenoh.open(session_config(zenoh_cfg, listen, connect))
+    return zenoh.open(session_config(zenoh_cfg, listen, connect, role))
 
 
 def state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:

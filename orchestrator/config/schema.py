@@ -10,8 +10,10 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from network.wire.topology import TOPOLOGIES
 from orchestrator.config.errors import ConfigError
 from orchestrator.config.fields import Finite, NonNegative, Positive, _NoBool, _Strict
+from orchestrator.config.hosts import HostConfig, check_hosts
 from orchestrator.config.network import NetworkConfig
 from peer.model.dynamics import INTEGRATORS
 from peer.model.params import CLOCKS, SCHEMES
@@ -81,8 +83,10 @@ class ZenohConfig(_Strict):
     """Passed to every peer's Zenoh session. By default each peer listens on 127.0.0.1 only,
     on a free port chosen at launch, with multicast scouting off."""
 
-    mode: Literal["peer", "client", "router"] = "peer"
-    listen: list[str] | None = None  # endpoints, e.g. ["tcp/0.0.0.0:7447"]; None: tcp/127.0.0.1:<free port>
+    # the topology (network.wire.topology): peer = peers mesh; client = peers are clients of
+    # a router the orchestrator opens
+    mode: Literal[TOPOLOGIES] = "peer"  # type: ignore[valid-type]
+    listen: list[str] | None = None  # the orchestrator's endpoints, e.g. ["tcp/0.0.0.0:7447"]; None: derived
     connect: list[str] = []  # extra endpoints to connect to (routers, peers on other hosts)
     multicast_scouting: bool = False
     options: dict[str, Any] = {}  # raw Zenoh config keys (dotted path → JSON value), passed through
@@ -101,6 +105,7 @@ class Config(_Strict):
     coupling: CouplingConfig = CouplingConfig()
     network: NetworkConfig = NetworkConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    hosts: list[HostConfig] | None = None  # one per user, in user order; None: every peer local
     users: list[UserConfig] | UserPattern
 
     @field_validator("users", mode="after")
@@ -127,4 +132,5 @@ class Config(_Strict):
             raise ConfigError(
                 f"duration_s: must give at least one step at rate_hz={self.rate_hz}, got {self.duration_s}"
             )
+        check_hosts(self)
         return self

@@ -40,7 +40,7 @@ class ControlPlane:
         self.rejected: Counter[str] = Counter()  # garbage on status/ and rows/, by reason
         self._rows: dict[int, dict[int, dict[str, np.ndarray]]] = {i: {} for i in range(self.n)}
         self._config_bytes = proto.config_message(cfg)
-        self.session = open_session(cfg.get("zenoh"), listen=listen)
+        self.session = open_session(cfg.get("zenoh"), listen=listen, role="orchestrator")
         s = self.session
         self._config_q = s.declare_queryable(keys.config(run_id), self._on_config_query)
         self._status_sub = s.declare_subscriber(keys.status(run_id), self._on_status)
