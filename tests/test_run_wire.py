@@ -1,5 +1,7 @@
 """With real peer processes: garbage on the wire is counted and never
-used, two runs at once see nothing of each other, and nothing listens beyond 127.0.0.1."""
+used, two runs at once see nothing of each other, and nothing listens beyond 127.0.0.1
+(without hosts, or with local ones, in both topologies; runs in network namespaces, which
+listen on the addresses their config names, are checked in test_run_hosts.py)."""
 
 from __future__ import annotations
 
@@ -21,7 +23,8 @@ from network.transport import open_session, session_config
 from network.wire import keys
 from network.wire.codec import CHECKSUM_BYTES, VERSION, encode_state
 from orchestrator.analysis.reference import simulate
-from orchestrator.engine.run import execute, orchestrator_listen
+from orchestrator.engine.endpoints import plan
+from orchestrator.engine.run import execute
 
 pytestmark = pytest.mark.processes
 
@@ -175,7 +178,11 @@ def _listen_endpoints(conf) -> list[str]:
     return json.loads(conf.get_json("listen/endpoints"))
 
 
-def test_default_session_configs_listen_on_loopback_only():
+LOCAL_HOSTS = "hosts=[{launch: local}, {launch: local, port: 0}, {launch: local, address: 127.0.0.1}]"
+
+
+@pytest.mark.parametrize("overrides", [(), (LOCAL_HOSTS,), (LOCAL_HOSTS, "zenoh.mode=client")])
+def test_default_session_configs_listen_on_loopback_only(overrides):
     from peer.process.main import PeerProcess, build_parser
 
     peer = PeerProcess(build_parser().parse_args(["--run-id", "r1", "--index", "0", "--connect", "tcp/127.0.0.1:7447"]))
@@ -183,14 +190,20 @@ def test_default_session_configs_listen_on_loopback_only():
     conf = session_config(zc, listen=listen, connect=connect)
     assert _listen_endpoints(conf) and all(e.startswith("tcp/127.0.0.1:") for e in _listen_endpoints(conf))
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
-    cfg = config("three_users_avg.yaml")
-    conf = session_config(cfg.get("zenoh"), listen=orchestrator_listen(cfg))
+    cfg = config("three_users_avg.yaml", *overrides)
+    endpoints = plan(cfg)
+    conf = session_config(cfg.get("zenoh"), listen=endpoints.orchestrator, role="orchestrator")
     assert _listen_endpoints(conf) and all(e.startswith("tcp/127.0.0.1:") for e in _listen_endpoints(conf))
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    for p in endpoints.peers:  # what every launched peer is told (a client: nothing)
+        conf = session_config(cfg.get("zenoh"), listen=p.listen, connect=p.connect)
+        assert all(e.startswith("tcp/127.0.0.1:") for e in _listen_endpoints(conf) + p.connect)
+        assert bool(_listen_endpoints(conf)) == (cfg["zenoh"]["mode"] == "peer")
 
 
-def test_running_peers_listen_only_on_loopback():
-    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=1.0")
+@pytest.mark.parametrize("overrides", [(), (LOCAL_HOSTS, "zenoh.mode=client")])
+def test_running_peers_listen_only_on_loopback(overrides):
+    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=1.0", *overrides)
     seen: dict[int, list] = {}
 
     def on_started(group, link):
@@ -210,8 +223,8 @@ def test_running_peers_listen_only_on_loopback():
 
     for who, conns in seen.items():
         listening = [c for c in conns if c[2] == psutil.CONN_LISTEN]
-        if who >= 0:
-            assert listening, who
+        if who >= 0:  # a peer listens in the peer topology; a client (to the orchestrator's router) nowhere
+            assert bool(listening) == (cfg["zenoh"]["mode"] == "peer"), (who, listening)
         for typ, laddr, status in conns:
             if status == psutil.CONN_LISTEN or typ == socket.SOCK_DGRAM:
                 assert laddr.ip in ("127.0.0.1", "::1"), (who, typ, laddr, status)

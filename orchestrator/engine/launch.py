@@ -1,14 +1,23 @@
-"""Launching and supervising the N peer processes of a run.
+"""Launching and supervising the N peer processes of a run, on this machine or on other hosts.
 
-Each peer is its own OS process in its own session (``start_new_session``: a Ctrl-C in the
-terminal reaches only the orchestrator, which then stops the peers in order and still
-collects what they recorded). Every peer gets ``--parent-pid`` (PR_SET_PDEATHSIG + a
-parent check on its side), so none outlives the orchestrator even on SIGKILL; and
+A :class:`Launcher` (one per ``hosts[i].launch``) says how a peer's process is started and
+stopped: ``local`` (a subprocess), ``netns`` (``ip netns exec NAME …``: the same subprocess
+inside a network namespace; ``ip`` execs the peer, so it is still our child) and ``ssh``
+(``ssh [options] [user@]host …`` running the installed peer there under
+``peer.process.tether``, which ends it when the ssh session's stdin closes). Every launched
+process is in its own session (``start_new_session``: a Ctrl-C in the terminal reaches only
+the orchestrator, which then stops the peers in order and still collects what they
+recorded). A peer whose parent is the orchestrator (local, netns) gets ``--parent-pid``
+(PR_SET_PDEATHSIG + a parent check on its side); an ssh peer's tether does the same for it
+remotely; and every peer leaves when the orchestrator's liveliness token goes.
 :meth:`PeerGroup.kill` (called from ``__exit__``, atexit, and on SIGTERM/SIGHUP via
-:func:`install_signal_handlers`) sends SIGTERM to every process group, then SIGKILL.
+:func:`install_signal_handlers`) asks every launcher to stop its peer, then SIGKILLs the
+process groups left.
 
-Supervision is by exit code: :meth:`PeerGroup.exited` lists the peers that ended and how,
-so a caller can tell "peer 2 died with status 1 at step 812" from "never came".
+Supervision is by the launcher process's exit code (the peer's own for local and netns; for
+ssh the remote peer's, relayed by ssh, or 255 when ssh itself failed) together with the
+liveliness tokens the control plane watches: :meth:`PeerGroup.exited` lists the peers that
+ended and how, so a caller can tell "peer 2 died with status 1 at step 812" from "never came".
 """
 
 from __future__ import annotations
@@ -16,45 +25,189 @@ from __future__ import annotations
 import atexit
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import IO, Any, ClassVar, Mapping, Sequence
 
-from network.transport import free_ports, loopback_endpoint
+from orchestrator.config.hosts import LAUNCHES
 
-
-@dataclass
-class PeerProcess:
-    index: int
-    argv: list[str]
-    log_path: Path | None
-    popen: subprocess.Popen | None = None
-    external: bool = False  # started by hand elsewhere: not ours to spawn or kill
-
-    @property
-    def pid(self) -> int | None:
-        return self.popen.pid if self.popen else None
-
-    def returncode(self) -> int | None:
-        return self.popen.poll() if self.popen else None
+# After the user's own ssh options (ssh keeps an option's first value, so theirs win): no
+# password prompt (there is no terminal), and a dead connection ends ssh within ~6 s, which
+# the orchestrator then sees as the launcher's exit.
+SSH_DEFAULT_OPTIONS = ("-o", "BatchMode=yes", "-o", "ServerAliveInterval=2", "-o", "ServerAliveCountMax=3")
+SSH_FAILED = 255  # ssh's own status when it could not connect or the connection dropped
+BASE_ENV = {"PYTHONUNBUFFERED": "1"}  # every peer's log is line by line
 
 
-def peer_command(
+@dataclass(frozen=True)
+class Launcher:
+    """How one peer process is started on its host and asked to stop: here, a local subprocess.
+
+    The interface PeerGroup uses: :meth:`command` (the argv run on this machine for the
+    peer's options), :meth:`start` (spawn it with extra environment ``env`` and output to
+    ``out``), :meth:`terminate` (ask it to end), :meth:`describe_exit` (what an exit status
+    of the launcher process means beyond the peer's own), ``parent_is_us`` (whether the
+    peer's parent process is the orchestrator, so ``--parent-pid`` applies).
+
+    Handing a peer something that must not appear on any command line (issue 11's per-run
+    credentials): put it in ``env`` (a variable, or the path of a file holding it). ``local``
+    and ``netns`` pass ``env`` to the process directly; ``ssh`` sends it as the first line
+    of the session's stdin, which the remote tether reads before it starts the peer, so a
+    file's content can travel the same way (the tether writing it to a private file and
+    putting its path in the peer's environment) without reworking this interface.
+    """
+
+    python: str | None = None  # the interpreter with haptic-coop installed (None: this one)
+    name: ClassVar[str] = "local"
+    parent_is_us: ClassVar[bool] = True
+
+    def interpreter(self) -> str:
+        return self.python or sys.executable
+
+    def where(self) -> str:
+        return "this machine"
+
+    def peer_argv(self, peer_args: Sequence[str]) -> list[str]:
+        """The peer's own argv on its host (``python -m peer ...``; ``peer ...`` by hand is the same)."""
+        return [self.interpreter(), "-m", "peer", *peer_args]
+
+    def command(self, peer_args: Sequence[str]) -> list[str]:
+        return self.peer_argv(peer_args)
+
+    def start(self, peer_args: Sequence[str], env: Mapping[str, str], out: IO[bytes] | int) -> subprocess.Popen:
+        return subprocess.Popen(
+            self.command(peer_args),
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env={**os.environ, **BASE_ENV, **env},
+            close_fds=True,
+        )
+
+    def terminate(self, popen: subprocess.Popen) -> None:
+        _signal_group(popen.pid, signal.SIGTERM)
+
+    def describe_exit(self, rc: int | None) -> str | None:
+        return None
+
+
+@dataclass(frozen=True)
+class NetnsLauncher(Launcher):
+    """``ip netns exec NAME python -m peer …``: a local peer inside network namespace NAME
+    (``ip`` switches namespace and execs the peer: the process, its pid and its exit status
+    are the peer's own). Needs root (CAP_SYS_ADMIN)."""
+
+    netns: str = ""
+    name: ClassVar[str] = "netns"
+
+    def where(self) -> str:
+        return f"network namespace {self.netns}"
+
+    def command(self, peer_args: Sequence[str]) -> list[str]:
+        return ["ip", "netns", "exec", self.netns, *self.peer_argv(peer_args)]
+
+    def describe_exit(self, rc: int | None) -> str | None:
+        if rc == SSH_FAILED:  # ip's own failure status: the namespace could not be entered
+            return f"status 255: ip netns exec {self.netns} failed (no such namespace? not root?), or the peer's"
+        return None
+
+
+@dataclass(frozen=True)
+class SshLauncher(Launcher):
+    """``ssh [options] -- [user@]host 'python -m peer.process.tether -- python -m peer …'``.
+
+    The ssh client is our child; its stdin is a pipe the orchestrator holds open (never
+    written after the first line), so the remote tether ends the peer when the orchestrator
+    closes it (:meth:`terminate`), when the orchestrator dies (the pipe closes), or when the
+    connection drops. ssh relays the peer's output (its log) and its exit status."""
+
+    destination: str = ""
+    options: tuple[str, ...] = ()
+    name: ClassVar[str] = "ssh"
+    parent_is_us: ClassVar[bool] = False
+
+    def interpreter(self) -> str:
+        return self.python or "python3"
+
+    def where(self) -> str:
+        return f"ssh {self.destination}"
+
+    def command(self, peer_args: Sequence[str]) -> list[str]:
+        remote = [self.interpreter(), "-m", "peer.process.tether", "--", *self.peer_argv(peer_args)]
+        return ["ssh", *self.options, *SSH_DEFAULT_OPTIONS, "--", self.destination, shlex.join(remote)]
+
+    def start(self, peer_args: Sequence[str], env: Mapping[str, str], out: IO[bytes] | int) -> subprocess.Popen:
+        popen = subprocess.Popen(
+            self.command(peer_args),
+            stdin=subprocess.PIPE,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            close_fds=True,
+        )
+        assert popen.stdin is not None
+        try:
+            popen.stdin.write((json.dumps({"env": {**BASE_ENV, **env}}) + "\n").encode())
+            popen.stdin.flush()
+        except OSError:  # ssh already gone: its exit status says why
+            pass
+        return popen
+
+    def terminate(self, popen: subprocess.Popen) -> None:
+        """Close the session's stdin: the remote tether ends the peer, then ssh exits by itself."""
+        if popen.stdin is not None:
+            try:
+                popen.stdin.close()
+            except OSError:
+                pass
+
+    def describe_exit(self, rc: int | None) -> str | None:
+        if rc == SSH_FAILED:
+            return f"ssh {self.destination} failed (status 255: unreachable, refused, or the connection dropped)"
+        if rc is not None and rc < 0:  # the ssh client itself was killed (the remote tether then ends the peer)
+            try:
+                name = signal.Signals(-rc).name
+            except ValueError:
+                name = f"signal {-rc}"
+            return f"the ssh client to {self.destination} was killed by {name}"
+        return None
+
+
+# one per name in orchestrator.config.hosts.LAUNCHES (tests/test_hosts.py checks they agree)
+LAUNCHERS: dict[str, type[Launcher]] = {cls.name: cls for cls in (Launcher, NetnsLauncher, SshLauncher)}
+
+
+def launcher_for(host: Mapping[str, Any] | None) -> Launcher:
+    """The launcher of one resolved ``hosts[i]`` entry (None: local)."""
+    host = host or {}
+    kind = host.get("launch", "local")
+    if kind not in LAUNCHES:
+        raise ValueError(f"launch must be one of {LAUNCHES}, got {kind!r}")
+    if kind == "netns":
+        return NetnsLauncher(python=host.get("python"), netns=host["netns"])
+    if kind == "ssh":
+        ssh = host["ssh"]
+        return SshLauncher(python=host.get("python"), destination=ssh["destination"], options=tuple(ssh["options"]))
+    return Launcher(python=host.get("python"))
+
+
+def peer_args(
     run_id: str,
     index: int,
     connect: Sequence[str],
     listen: Sequence[str] | None = None,
     zenoh_cfg: dict[str, Any] | None = None,
     parent_pid: int | None = None,
-    python: str | None = None,
     extra: Sequence[str] = (),
 ) -> list[str]:
-    """argv of one peer (``python -m peer ...``; ``peer ...`` by hand is the same)."""
-    argv = [python or sys.executable, "-m", "peer", "--run-id", run_id, "--index", str(index)]
+    """The options of one peer (after ``python -m peer``)."""
+    argv = ["--run-id", run_id, "--index", str(index)]
     for ep in connect:
         argv += ["--connect", ep]
     for ep in listen or ():
@@ -65,6 +218,40 @@ def peer_command(
     if parent_pid is not None:
         argv += ["--parent-pid", str(parent_pid)]
     return argv + list(extra)
+
+
+@dataclass
+class PeerPlan:
+    """Where and how peer ``index`` runs: its launcher, its listen endpoints, the orchestrator's it connects to."""
+
+    index: int
+    launcher: Launcher = field(default_factory=Launcher)
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    env: dict[str, str] = field(default_factory=dict)  # extra environment (never on a command line over ssh)
+
+
+@dataclass
+class PeerProcess:
+    index: int
+    args: list[str]  # the peer's options
+    log_path: Path | None
+    launcher: Launcher
+    env: dict[str, str] = field(default_factory=dict)
+    popen: subprocess.Popen | None = None
+    external: bool = False  # started by hand elsewhere: not ours to spawn or kill
+
+    @property
+    def argv(self) -> list[str]:
+        """What runs on this machine (the launcher's command for the peer)."""
+        return self.launcher.command(self.args)
+
+    @property
+    def pid(self) -> int | None:
+        return self.popen.pid if self.popen else None
+
+    def returncode(self) -> int | None:
+        return self.popen.poll() if self.popen else None
 
 
 _LIVE_GROUPS: list["PeerGroup"] = []
@@ -79,35 +266,37 @@ atexit.register(_kill_all_at_exit)
 
 
 class PeerGroup:
-    """The peers of one run: spawn, watch, stop. Use as a context manager."""
+    """The peers of one run: spawn, watch, stop. Use as a context manager.
+
+    ``plans``: one :class:`PeerPlan` per user (launcher, endpoints). ``external``: indices
+    started by hand elsewhere (``--remote``). ``extra_args`` / ``per_peer``: more peer options
+    (for every peer / by index)."""
 
     def __init__(
         self,
         run_id: str,
-        n_users: int,
-        connect: Sequence[str],
+        plans: Sequence[PeerPlan],
         zenoh_cfg: dict | None = None,
         log_dir: Path | None = None,
         external: Sequence[int] = (),
-        host: str = "127.0.0.1",
         extra_args: Sequence[str] = (),
         per_peer: dict[int, Sequence[str]] | None = None,
     ):
         self.run_id = run_id
-        ports = free_ports(n_users, host)
         self.peers: list[PeerProcess] = []
-        for i in range(n_users):
-            argv = peer_command(
+        for plan in plans:
+            i = plan.index
+            args = peer_args(
                 run_id,
                 i,
-                connect,
-                [loopback_endpoint(ports[i])] if host == "127.0.0.1" else [f"tcp/{host}:{ports[i]}"],
+                plan.connect,
+                plan.listen,
                 zenoh_cfg,
-                os.getpid(),
+                os.getpid() if plan.launcher.parent_is_us else None,
                 extra=[*extra_args, *(per_peer or {}).get(i, ())],
             )
             log = Path(log_dir) / f"peer-{i}.log" if log_dir else None
-            self.peers.append(PeerProcess(i, argv, log, external=i in set(external)))
+            self.peers.append(PeerProcess(i, args, log, plan.launcher, dict(plan.env), external=i in set(external)))
         self._logs: list[Any] = []
 
     def __enter__(self) -> "PeerGroup":
@@ -119,26 +308,16 @@ class PeerGroup:
 
     def start(self) -> None:
         _LIVE_GROUPS.append(self)
-        env = dict(os.environ)
-        env.setdefault("PYTHONUNBUFFERED", "1")
         for p in self.peers:
             if p.external:
                 continue
             if p.log_path:
                 p.log_path.parent.mkdir(parents=True, exist_ok=True)
-                out = open(p.log_path, "wb")
+                out: Any = open(p.log_path, "wb")
                 self._logs.append(out)
             else:
                 out = subprocess.DEVNULL
-            p.popen = subprocess.Popen(
-                p.argv,
-                stdin=subprocess.DEVNULL,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-                env=env,
-                close_fds=True,
-            )
+            p.popen = p.launcher.start(p.args, p.env, out)
 
     def exited(self) -> dict[int, int]:
         """{index: exit status} of the launched peers that have ended so far."""
@@ -149,11 +328,15 @@ class PeerGroup:
                 out[p.index] = rc
         return out
 
-    def wait(self, timeout_s: float) -> bool:
-        """Wait for every launched peer to exit by itself; True if they all did."""
+    def describe_exit(self, index: int, rc: int | None) -> str | None:
+        """What the launcher of peer ``index`` says an exit status means (ssh's 255), or None."""
+        return self.peers[index].launcher.describe_exit(rc)
+
+    def wait(self, timeout_s: float, skip: set[int] | frozenset[int] = frozenset()) -> bool:
+        """Wait for every launched peer (but those in ``skip``) to exit by itself; True if they all did."""
         deadline = time.monotonic() + timeout_s
         for p in self.peers:
-            if p.popen is None:
+            if p.popen is None or p.index in skip:
                 continue
             try:
                 p.popen.wait(max(0.0, deadline - time.monotonic()))
@@ -162,23 +345,33 @@ class PeerGroup:
         return True
 
     def kill(self, grace_s: float = 2.0) -> None:
-        """SIGTERM every peer's process group, SIGKILL what is left after ``grace_s``. Idempotent."""
+        """Ask every launcher to stop its peer (SIGTERM to its process group; ssh: close the
+        session), SIGTERM then SIGKILL what is left after ``grace_s``. Idempotent."""
         live = [p for p in self.peers if p.popen is not None and p.popen.poll() is None]
         for p in live:
-            _signal_group(p.popen.pid, signal.SIGTERM)
+            p.launcher.terminate(p.popen)
         deadline = time.monotonic() + grace_s
         for p in live:
             try:
                 p.popen.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                _signal_group(p.popen.pid, signal.SIGKILL)
+                _signal_group(p.popen.pid, signal.SIGTERM)
                 try:
-                    p.popen.wait(2.0)
+                    p.popen.wait(0.5)
                 except subprocess.TimeoutExpired:
-                    pass
+                    _signal_group(p.popen.pid, signal.SIGKILL)
+                    try:
+                        p.popen.wait(2.0)
+                    except subprocess.TimeoutExpired:
+                        pass
         for p in self.peers:  # stragglers in the groups (a peer's own children, if any)
             if p.popen is not None:
                 _signal_group(p.popen.pid, signal.SIGKILL)
+                if p.popen.stdin is not None:
+                    try:
+                        p.popen.stdin.close()
+                    except OSError:
+                        pass
         for f in self._logs:
             try:
                 f.close()
@@ -189,7 +382,7 @@ class PeerGroup:
             _LIVE_GROUPS.remove(self)
 
     def pids(self) -> dict[int, int | None]:
-        """{index: process id} of the peers launched here (None: external, or not started)."""
+        """{index: process id} of the launched processes (ssh: the ssh client's; None: external, or not started)."""
         return {p.index: p.pid for p in self.peers}
 
     def exit_codes(self) -> dict[int, int | None]:

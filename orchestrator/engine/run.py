@@ -1,7 +1,9 @@
 """One distributed run, from a resolved config to its result: launch, join, start, supervise, collect.
 
-Steps: choose a run id and the orchestrator's endpoints; open the control plane (serves
-the config, watches liveliness and status); launch the N peers (orchestrator.engine.launch);
+Steps: choose a run id and every session's endpoints (orchestrator.engine.endpoints, from
+the config's ``hosts`` and ``zenoh``); open the control plane (serves the config, watches
+liveliness and status; the router of the client topology); launch the N peers, each with
+its host's launcher (orchestrator.engine.launch: local, netns, ssh);
 wait until all report ready (a timeout names the ones that never came); start them
 together; supervise until every peer is done; fetch every trace over its queryable;
 assemble the Trace and build summary.json's content (orchestrator.report.summary).
@@ -24,13 +26,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from network.transport import free_port, loopback_endpoint
 from network.wire.control import PeerExit
 from network.wire.timebase import now_ns
 from orchestrator.analysis.reference import Trace
 from orchestrator.engine.collect import PeerResult, assemble
 from orchestrator.engine.control import ControlPlane
-from orchestrator.engine.launch import PeerGroup, ignore_interrupts
+from orchestrator.engine.endpoints import Endpoints, plan
+from orchestrator.engine.launch import PeerGroup, PeerPlan, ignore_interrupts, launcher_for
 from orchestrator.exit_status import ExitStatus
 from orchestrator.report import summary as summary_mod
 
@@ -59,20 +61,12 @@ def new_run_id(cfg: dict) -> str:
     return f"{time.strftime('%Y%m%d-%H%M%S')}-{name}-{os.getpid()}-{secrets.token_hex(3)}"
 
 
-def orchestrator_listen(cfg: dict) -> list[str]:
-    """The orchestrator's listen endpoints: the config's ``zenoh.listen`` if given, else one
-    ``tcp/127.0.0.1:<free port>`` (nothing beyond the loopback unless asked for)."""
-    return list((cfg.get("zenoh") or {}).get("listen") or [loopback_endpoint(free_port())])
-
-
-def peer_connect(listen: list[str]) -> list[str]:
-    """Where locally launched peers connect: the orchestrator's endpoints, 0.0.0.0 → 127.0.0.1."""
-    return [re.sub(r"^(\w+)/(0\.0\.0\.0|\[::\])(:)", r"\1/127.0.0.1\3", ep) for ep in listen]
-
-
-def exit_how(rc: int | None, status: dict | None) -> str:
-    """How a peer ended, in words: its exit status (named), the signal that killed it, its error."""
-    if rc is None:
+def exit_how(rc: int | None, status: dict | None, launcher_says: str | None = None) -> str:
+    """How a peer ended, in words: its exit status (named), the signal that killed it, its error;
+    ``launcher_says``: what its launcher makes of the status (ssh's 255), used instead."""
+    if launcher_says:
+        how = launcher_says
+    elif rc is None:
         how = "liveliness lost (process not ours, or still ending)"
     elif rc < 0:
         try:
@@ -152,7 +146,8 @@ class Run:
         self.peer_args = peer_args or {}
         self.on_started = on_started
         self.on_progress = on_progress
-        self.listen = orchestrator_listen(cfg)
+        self.endpoints: Endpoints | None = None
+        self.listen: list[str] = []  # the orchestrator's endpoints (the router's in the client topology)
         self.plane: ControlPlane | None = None
         self.group: PeerGroup | None = None
         self.interrupted = False
@@ -165,6 +160,12 @@ class Run:
 
     def execute(self) -> RunResult:
         try:
+            self.endpoints = plan(self.cfg)
+        except ValueError as exc:  # a host that cannot be resolved or routed to
+            self.error = f"orchestrator: {exc}"
+            return self.result()
+        self.listen = self.endpoints.orchestrator
+        try:
             self.plane = ControlPlane(self.run_id, self.cfg, self.listen)
         except Exception as exc:  # noqa: BLE001 — zenoh raises its own ZError
             self.error = (
@@ -172,10 +173,13 @@ class Run:
             )
             return self.result()
         per_peer = {i: ["--config-timeout", f"{CONFIG_TIMEOUT_S:g}", *self.peer_args.get(i, ())] for i in range(self.n)}
+        hosts = self.cfg.get("hosts") or [None] * self.n
+        plans = [
+            PeerPlan(i, launcher_for(hosts[i]), ep.listen, ep.connect) for i, ep in enumerate(self.endpoints.peers)
+        ]
         self.group = PeerGroup(
             self.run_id,
-            self.n,
-            peer_connect(self.listen),
+            plans,
             self.cfg.get("zenoh") or {},
             self.log_dir,
             external=self.external,
@@ -220,8 +224,9 @@ class Run:
 
         def launched_exit() -> str | None:
             for i, rc in group.exited().items():
-                status = plane.statuses().get(i)
-                return f"peer {i} did not start: {exit_how(rc, status)}; its log: {group.log_tail(i) or 'no output'}"
+                how = exit_how(rc, plane.statuses().get(i), group.describe_exit(i, rc))
+                where = group.peers[i].launcher.where()
+                return f"peer {i} ({where}) did not start: {how}; its log: {group.log_tail(i) or 'no output'}"
             return None
 
         try:
@@ -241,13 +246,13 @@ class Run:
 
     def declare_failed(self, i: int, rc: int | None, status: dict) -> None:
         """Peer i died: record how and when, and tell the others (``ctl/gone``)."""
-        assert self.plane is not None
+        assert self.plane is not None and self.group is not None
         streamed = self.plane.streamed(i)
         collected = len(streamed["x_copy"]) - 1 if streamed is not None else -1
         last = max(int(status.get("step", 0) or 0), collected)
         self.failed[i] = {
             "exit": rc,
-            "exit_how": exit_how(rc, status),
+            "exit_how": exit_how(rc, status, self.group.describe_exit(i, rc)),
             "last_step": last,
             "detected_at_ns": now_ns(),
             "phase": status.get("phase"),
@@ -327,7 +332,8 @@ class Run:
                         i, {"failed": i in self.failed, "interrupted": self.interrupted}
                     )
         plane.exit()
-        group.wait(0.5 if self.interrupted else 3.0)
+        # A failed peer that still runs (cut off by its network: it cannot hear ctl/exit) is not waited for.
+        group.wait(0.5 if self.interrupted else 3.0, skip=set(self.failed))
         group.kill(grace_s=0.5 if self.interrupted else 2.0)
 
     # ------------------------------------------------------------ the result
@@ -338,7 +344,8 @@ class Run:
         for i, f in self.failed.items():
             if f.get("exit") is None and i not in self.external:
                 f["exit"] = exit_codes.get(i)
-                f["exit_how"] = exit_how(f["exit"], statuses.get(i))
+                says = self.group.describe_exit(i, f["exit"]) if self.group else None
+                f["exit_how"] = exit_how(f["exit"], statuses.get(i), says)
             r = self.results[i] if self.results else None
             f["steps_collected"] = len(r.arrays["x_copy"]) - 1 if r is not None else -1
             f["last_step"] = max(f["last_step"], f["steps_collected"])
