@@ -34,3 +34,31 @@ class Cli:
 def cli() -> Cli:
     """The orchestrator CLI in a subprocess, from the repository root."""
     return Cli(ROOT)
+
+
+@pytest.fixture
+def netlab():
+    """``netlab(n)`` makes a lab of n network namespaces on one bridge (tests/_netlab.py); skips
+    where they cannot be made (not root, no `ip`). Every lab is removed after the test, failed
+    or not, and labs a crashed earlier run left behind are removed first."""
+    import _netlab
+
+    reason = _netlab.unavailable()
+    if reason:
+        pytest.skip(reason)
+    _netlab.remove_stale()
+    labs: list = []
+
+    def make(n: int):
+        lab = _netlab.Lab(n)
+        labs.append(lab)  # before up(): a half-made lab is removed too
+        lab.up()
+        return lab
+
+    try:
+        yield make
+    finally:
+        for lab in labs:
+            lab.down()
+    for lab in labs:
+        assert not lab.existing(), f"lab left behind: {lab.existing()}"
