@@ -39,10 +39,11 @@ pytestmark = pytest.mark.processes
 
 ROOT = os.path.dirname(CONFIGS)
 # A cut-off host is noticed after Zenoh's lease (default 10 s) and a BLOCK put towards it gives
-# up after wait_before_close (default 5 s): both shortened, for every process of the run.
+# up after wait_before_close (default 5 s): both shortened, for every process of the run, to the
+# 3 s docs/distributed.md recommends (1 s also expired healthy links on a loaded machine).
 FAST_FAILURE = {
-    "transport.link.tx.lease": 1000,  # ms
-    "transport.link.tx.queue.congestion_control.block.wait_before_close": 1_000_000,  # µs
+    "transport.link.tx.lease": 3000,  # ms
+    "transport.link.tx.queue.congestion_control.block.wait_before_close": 3_000_000,  # µs
 }
 
 

@@ -26,7 +26,8 @@ START_LEAD_S = 0.3  # the common start is this far ahead of ctl/start, so every 
 
 
 class ControlPlane:
-    """One Zenoh session for the orchestrator of run ``run_id`` (config: the resolved config dict)."""
+    """One Zenoh session for the orchestrator of run ``run_id`` (config: the resolved config dict);
+    in the client topology it is the run's Zenoh router (network.wire.topology)."""
 
     def __init__(self, run_id: str, cfg: dict, listen: list[str]):
         self.run_id = run_id

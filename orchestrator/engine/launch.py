@@ -54,12 +54,13 @@ class Launcher:
     of the launcher process means beyond the peer's own), ``parent_is_us`` (whether the
     peer's parent process is the orchestrator, so ``--parent-pid`` applies).
 
-    Handing a peer something that must not appear on any command line (issue 11's per-run
-    credentials): put it in ``env`` (a variable, or the path of a file holding it). ``local``
-    and ``netns`` pass ``env`` to the process directly; ``ssh`` sends it as the first line
-    of the session's stdin, which the remote tether reads before it starts the peer, so a
-    file's content can travel the same way (the tether writing it to a private file and
-    putting its path in the peer's environment) without reworking this interface.
+    Handing a peer something that must not appear on any command line (per-run credentials,
+    say): put it in ``env`` (a variable, or the path of a file holding it). ``local`` and
+    ``netns`` pass ``env`` to the process directly (same file system: a path works as is);
+    ``ssh`` sends it as the first line of the session's stdin, which the remote tether reads
+    before it starts the peer, so a file's content can travel the same way (one more key in
+    that line, which the tether writes to a private file whose path it puts in the peer's
+    environment) without reworking this interface.
     """
 
     python: str | None = None  # the interpreter with haptic-coop installed (None: this one)
@@ -86,7 +87,7 @@ class Launcher:
             stdout=out,
             stderr=subprocess.STDOUT,
             start_new_session=True,
-            env={**os.environ, **BASE_ENV, **env},
+            env={**BASE_ENV, **os.environ, **env},
             close_fds=True,
         )
 
