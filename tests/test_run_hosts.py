@@ -104,6 +104,19 @@ def test_realtime_one_peer_per_namespace_completes_with_its_health(netlab):
     assert lab.pids() == []
 
 
+def test_a_namespace_that_cannot_be_entered_is_named(netlab, tmp_path):
+    lab = netlab(3)
+    hosts = lab.hosts()
+    hosts[0]["netns"] = f"{lab.names[0]}-missing"
+    s = execute(_cfg(hosts), log_dir=tmp_path).summary
+    assert s["exit_status"] == ExitStatus.RUN_FAILED == 1
+    assert s["error"].startswith(
+        f"peer 0 did not start (network namespace {hosts[0]['netns']}): status 255: ip netns exec"
+    ), s["error"]
+    assert "Cannot open network namespace" in s["error"]  # ip's own words, from the peer's log
+    assert lab.pids() == []
+
+
 def _when_step(plane, index: int, step: int, action, timeout_s: float = 60.0) -> threading.Thread:
     """Run ``action()`` once peer ``index`` reports ``step`` (on a thread: the run goes on)."""
 

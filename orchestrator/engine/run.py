@@ -225,8 +225,9 @@ class Run:
         def launched_exit() -> str | None:
             for i, rc in group.exited().items():
                 how = exit_how(rc, plane.statuses().get(i), group.describe_exit(i, rc))
-                where = group.peers[i].launcher.where()
-                return f"peer {i} ({where}) did not start: {how}; its log: {group.log_tail(i) or 'no output'}"
+                launcher = group.peers[i].launcher
+                where = "" if launcher.name == "local" else f" ({launcher.where()})"
+                return f"peer {i} did not start{where}: {how}; its log: {group.log_tail(i) or 'no output'}"
             return None
 
         try:
