@@ -253,3 +253,20 @@ def test_tether_rejects_a_bad_preamble():
     t = _tether("0")
     _, err = t.communicate(b'{"env": {"A": 1}}\n', timeout=30)
     assert t.returncode == 2 and b"first stdin line" in err
+
+
+# ---------------------------------------------------------------- the lab's skip reasons
+
+
+def test_the_lab_says_why_it_cannot_be_made(monkeypatch):
+    import _netlab
+
+    monkeypatch.setattr(_netlab, "_PROBE", [])
+    monkeypatch.setattr(_netlab.os, "geteuid", lambda: 1000)
+    assert _netlab.unavailable() == "network namespaces need root (running as uid 1000)"
+    monkeypatch.setattr(_netlab, "_PROBE", [])
+    monkeypatch.setattr(_netlab.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(_netlab.shutil, "which", lambda name: None)
+    assert _netlab.unavailable() == "no `ip` command (install iproute2)"
+    monkeypatch.setattr(_netlab, "SSHD", "/nonexistent/sshd")
+    assert _netlab.sshd_unavailable().startswith("no /nonexistent/sshd (apt-get install -y openssh-server")
