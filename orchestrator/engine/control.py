@@ -26,7 +26,8 @@ START_LEAD_S = 0.3  # the common start is this far ahead of ctl/start, so every 
 
 
 class ControlPlane:
-    """One Zenoh session for the orchestrator of run ``run_id`` (config: the resolved config dict)."""
+    """One Zenoh session for the orchestrator of run ``run_id`` (config: the resolved config dict);
+    in the client topology it is the run's Zenoh router (network.wire.topology)."""
 
     def __init__(self, run_id: str, cfg: dict, listen: list[str]):
         self.run_id = run_id
@@ -40,7 +41,7 @@ class ControlPlane:
         self.rejected: Counter[str] = Counter()  # garbage on status/ and rows/, by reason
         self._rows: dict[int, dict[int, dict[str, np.ndarray]]] = {i: {} for i in range(self.n)}
         self._config_bytes = proto.config_message(cfg)
-        self.session = open_session(cfg.get("zenoh"), listen=listen)
+        self.session = open_session(cfg.get("zenoh"), listen=listen, role="orchestrator")
         s = self.session
         self._config_q = s.declare_queryable(keys.config(run_id), self._on_config_query)
         self._status_sub = s.declare_subscriber(keys.status(run_id), self._on_status)
