@@ -313,3 +313,50 @@ def test_first_missing_is_where_a_dead_senders_states_end():
     assert inbox.first_missing(1, 1) == 17  # update 17 needs state 16, which never came
     assert inbox.missing(16) == [] and inbox.missing(17) == [1]  # still waited for until the peer drops it
     assert inbox.first_missing(1, 20) == 20
+
+
+def test_a_constant_link_needs_no_arrays_and_acts_as_the_schedule():
+    """The closed form of a constant link (no per-message arrays, whatever the duration) gives what
+    the schedule path gives; the same conditions with a schedule entry after the run take that path."""
+    n_steps = 3000
+    plain = Inbox("run", 0, 3, {"delay_ms": 3.0}, RATE, n_steps, first_steps={2: 700})
+    general = Inbox(
+        "run",
+        0,
+        3,
+        {"delay_ms": 3.0, "schedule": [{"start_s": 99.0, "loss": 50.0}]},  # after the run: no effect
+        RATE,
+        n_steps,
+        first_steps={2: 700},
+    )
+    assert all(link.sched is None for link in plain._links.values())
+    assert all(link.sched is not None for link in general._links.values())
+    rng = np.random.default_rng(5)
+    for k in range(1, n_steps + 1):
+        for s in (1, 2):
+            m = k - 1
+            if s == 1 or m >= 700:
+                payload = encode_state("run", s, m, _x(s, m), 0.5, 0)
+                for inbox in (plain, general):
+                    inbox.deliver(payload, 0)
+        if rng.random() < 0.01:  # a repeat now and then: rejected by both
+            for inbox in (plain, general):
+                inbox.deliver(encode_state("run", 1, k - 1, 0.0, 0.0, 0), 0)
+        assert plain.missing(k) == general.missing(k)
+        assert plain.take(k) == general.take(k)
+    assert plain.link_stats() == general.link_stats()
+    assert plain.rejected() == general.rejected()
+
+
+def test_delay_statistics_are_numpy_s():
+    from network.shim.inbox import DelayStats
+
+    rng = np.random.default_rng(1)
+    delays = np.round(rng.gamma(4.0, 0.7, 5000), 3)  # whole µs, as the stats keep them
+    stats = DelayStats()
+    for d in delays:
+        stats.add(float(d))
+    assert stats.mean() == pytest.approx(delays.mean(), rel=1e-12)
+    assert stats.std() == pytest.approx(delays.std(), rel=1e-9)
+    for q in (0, 50, 90, 99, 100):
+        assert stats.percentile(q) == pytest.approx(np.percentile(delays, q), abs=1e-9)

@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 
 from network.shim.inbox import Inbox
-from network.wire.control import SITE_COLUMNS
+from network.wire.control import SITE_COLUMNS, STREAM_COLUMNS, parse_spool
 from orchestrator.analysis.reference import simulate
 from orchestrator.config import resolved, validate
 from peer.model.membership import membership
 from peer.model.params import initial_state
 from peer.model.params import n_steps as config_steps
 from peer.process.loops import Site
-from peer.process.recorder import Recorder
+from peer.process.recorder import Recorder, RowSink
 
 
 def emulate(cfg: dict, die: dict[int, int] | None = None):
@@ -33,6 +33,7 @@ def emulate(cfg: dict, die: dict[int, int] | None = None):
     n, n_steps = len(cfg["users"]), config_steps(cfg)
     mem = membership(cfg)
     sites: list[Site] = []
+    frames: list[list[bytes]] = [[] for _ in range(n)]  # every row a site's recorder flushed
     for i in range(n):
         init = initial_state(cfg, i)
         inbox = Inbox(
@@ -45,7 +46,7 @@ def emulate(cfg: dict, die: dict[int, int] | None = None):
             initial=(init[2], init[3]),
             first_steps={s: mem.joins[s] for s in range(n) if mem.late(s)},
         )
-        rec = Recorder(n_steps, n, i, init if mem.has_state(i, 0) else None)
+        rec = Recorder(n_steps, n, i, init if mem.has_state(i, 0) else None, RowSink(None, frames[i].append))
         sites.append(Site(run_id="run", index=i, cfg=cfg, inbox=inbox, recorder=rec, publish=None, lockstep=True))
 
     def publisher(i):
@@ -82,12 +83,29 @@ def emulate(cfg: dict, die: dict[int, int] | None = None):
                     told.add((i, j))
                     site.on_gone(j)
             if site.finished:
-                site.leave(n_steps)
+                site.leave()
                 done[i] = True
                 continue
             (site.slow_update if slow else site.update)(k, 0)
+    for site in sites:
+        site.rec.flush()
     drops = {(i, j): f for i, s in enumerate(sites) for j, f in s.dropped.items()}
-    return [s.rec for s in sites], drops
+    return [recorded(frames[i], n, i, n_steps) for i in range(n)], drops
+
+
+def recorded(frames: list[bytes], n: int, index: int, n_steps: int) -> dict[str, np.ndarray]:
+    """A site's rows 0 … n_steps as its recorder handed them over (rows never handed over: no state)."""
+    chunks = parse_spool(b"".join(frames), n, index)
+    out = {}
+    for name, dtype, _ in STREAM_COLUMNS:
+        got = np.concatenate([c.arrays[name] for c in chunks])
+        shape = (n_steps + 1, n) if name == "used_step" else (n_steps + 1,)
+        full = (
+            np.full(shape, np.nan) if dtype == "f8" else np.full(shape, -1 if name == "used_step" else 0, dtype=dtype)
+        )
+        full[: len(got)] = got
+        out[name] = full
+    return out
 
 
 def compare(cfg, recorders, drops, alive_until: dict[int, int] | None = None):
@@ -99,7 +117,7 @@ def compare(cfg, recorders, drops, alive_until: dict[int, int] | None = None):
             want = getattr(ref, name)
             for i, rec in enumerate(recorders):
                 rows = alive_until.get(i, ref.n_steps) + 1
-                got = rec.columns[name][:rows]
+                got = rec[name][:rows]
                 assert np.array_equal(got, want[:rows, i], equal_nan=True), (backend, name, i)
     return ref
 

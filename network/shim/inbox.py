@@ -53,7 +53,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from network.shim.schedule import NEVER, LinkSchedule, link_schedule, used_steps
+from network.shim.schedule import NEVER, LinkSchedule, constant_link, link_schedule, used_steps
 from network.wire.codec import CodecError, decode_state
 
 
@@ -76,21 +76,71 @@ def sent_from(sched: LinkSchedule, first_step: int) -> LinkSchedule:
     return replace(sched, usable_step=usable)
 
 
+class DelayStats:
+    """Realised delays of one link in bounded memory: exact count, mean and standard deviation
+    (running sums), and percentiles to the microsecond (a count per µs value: the spread of a
+    link's delays, not the run's length, sets its size)."""
+
+    __slots__ = ("n", "total", "total_sq", "counts")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.total = 0.0
+        self.total_sq = 0.0
+        self.counts: Counter[int] = Counter()
+
+    def add(self, delay_ms: float) -> None:
+        if delay_ms != delay_ms:  # NaN: no copy was usable
+            return
+        self.n += 1
+        self.total += delay_ms
+        self.total_sq += delay_ms * delay_ms
+        self.counts[int(round(delay_ms * 1000.0))] += 1
+
+    def mean(self) -> float | None:
+        return self.total / self.n if self.n else None
+
+    def std(self) -> float | None:
+        if not self.n:
+            return None
+        mean = self.total / self.n
+        return float(np.sqrt(max(0.0, self.total_sq / self.n - mean * mean)))
+
+    def percentile(self, q: float) -> float | None:
+        """numpy's linear percentile of the delays rounded to 1 µs [ms]."""
+        if not self.n:
+            return None
+        values = sorted(self.counts)
+        cum = np.cumsum([self.counts[v] for v in values])
+        rank = q / 100.0 * (self.n - 1)
+        lo, hi = int(np.floor(rank)), int(np.ceil(rank))
+        v_lo = values[int(np.searchsorted(cum, lo, side="right"))]
+        v_hi = values[int(np.searchsorted(cum, hi, side="right"))]
+        return (v_lo + (v_hi - v_lo) * (rank - lo)) / 1000.0
+
+
 class _Link:
-    """Per-sender state. Mutated only under the inbox lock."""
+    """Per-sender state. Mutated only under the inbox lock.
+
+    A link whose every message has the same fate (:func:`network.shim.schedule.constant_link`,
+    the common case) keeps no per-message arrays: message m is usable at m + ``offset``.
+    Otherwise the schedule's arrays (numpy, whole run) answer per message. Arrivals: the
+    transport brings one sender's messages in order, so ``floor`` (every step below it has
+    arrived) plus the few ``above`` it that came out of order (forged or repeated ones) say
+    exactly which have arrived, in memory that does not grow with the run.
+    """
 
     __slots__ = (
         "src",
-        "usable",
+        "offset",
+        "const_delay_ms",
+        "first",
+        "n_messages",
+        "sched",
         "special",
-        "lost",
-        "duplicated",
-        "delay_ms",
-        "corrupt_bits",
-        "reordered",
-        "overlimit",
         "expected",
-        "arrived",
+        "floor",
+        "above",
         "pending",
         "newest",
         "x",
@@ -105,32 +155,53 @@ class _Link:
         "stale",
         "late",
         "rejected",
-        "realised_ms",
+        "delays",
         "gone",
         "after_gone",
     )
 
-    def __init__(self, src: int, sched, n_steps: int, x0: float, v0: float):
+    def __init__(self, src: int, sched, constant, n_steps: int, first: int, x0: float, v0: float):
         self.src = src
-        self.usable = sched.usable_step.tolist()  # plain ints: cheap indexing in deliver()
-        bits = sched.corrupt_bits
-        special = sched.lost | sched.duplicated | (sched.reordered > 0) | (bits >= 0).any(axis=1)
-        self.special = special.tolist()  # one lookup on the hot path; the rest only when True
-        self.lost = sched.lost.tolist()
-        self.duplicated = sched.duplicated.tolist()
-        self.delay_ms = sched.delay_ms.tolist()
-        self.corrupt_bits = bits.tolist()
-        self.reordered = sched.reordered.tolist()
-        self.overlimit = sched.overlimit.tolist()
-        self.expected = used_steps(sched, n_steps).tolist()
-        self.arrived = bytearray(len(self.usable))
+        self.n_messages = n_steps + 1
+        self.first = max(0, int(first))  # a late joiner sends nothing before its first step
+        self.offset: int | None = constant[0] if constant is not None else None
+        self.const_delay_ms: float = constant[1] if constant is not None else float("nan")
+        self.sched = sched  # None for a constant link
+        self.special: np.ndarray = np.zeros(0, dtype=bool)  # per message: more than a delay (one lookup)
+        self.expected: np.ndarray = np.zeros(0, dtype=np.int64)
+        if sched is not None:
+            bits = sched.corrupt_bits
+            self.special = sched.lost | sched.duplicated | (sched.reordered > 0) | (bits >= 0).any(axis=1)
+            self.expected = used_steps(sched, n_steps)
+        self.floor = self.first
+        self.above: set[int] = set()
         self.pending: list[tuple] = []  # heap of (usable, m, x, v, arrival_ns)
         self.newest, self.x, self.v = -1, x0, v0
         self.sent = self.n_lost = self.n_duplicated = self.stale = self.late = self.rejected = 0
         self.n_corrupted = self.n_undetected = self.n_reordered = self.n_overlimit = 0
-        self.realised_ms: list[float] = []
+        self.delays = DelayStats()
         self.gone = False  # the sender died: its later messages are dropped (the peer drops it from a step)
         self.after_gone = 0  # its messages that came after that (dropped)
+
+    def arrived(self, m: int) -> bool:
+        return m < self.floor or m in self.above
+
+    def mark_arrived(self, m: int) -> None:
+        if m == self.floor:
+            self.floor += 1
+            above = self.above
+            while self.floor in above:
+                above.discard(self.floor)
+                self.floor += 1
+        else:
+            self.above.add(m)
+
+    def expected_at(self, k: int) -> int:
+        """The newest message usable at update k (-1: none), as used_steps gives it."""
+        if self.offset is None:
+            return int(self.expected[k])
+        m = k - self.offset
+        return m if m >= self.first else -1
 
 
 def period_ns(rate_hz: float) -> int:
@@ -176,9 +247,12 @@ class Inbox:
         self.senders = [s for s in range(n_users) if s != receiver]
         self._links: dict[int, _Link] = {}
         for s in self.senders:
-            sched = link_schedule(network_cfg, s, receiver, self.n_steps + 1, self.rate_hz)
-            sched = sent_from(sched, int((first_steps or {}).get(s, 0)))
-            self._links[s] = _Link(s, sched, self.n_steps, x0, v0)
+            first = int((first_steps or {}).get(s, 0))
+            constant = constant_link(network_cfg, s, receiver, self.rate_hz)
+            sched = None
+            if constant is None:
+                sched = sent_from(link_schedule(network_cfg, s, receiver, self.n_steps + 1, self.rate_hz), first)
+            self._links[s] = _Link(s, sched, constant, self.n_steps, first, x0, v0)
         self._order = [self._links[s] for s in self.senders]
         self._rejected: Counter[str] = Counter()
         self._cond = threading.Condition(threading.Lock())
@@ -211,7 +285,7 @@ class Inbox:
             return
         m = msg.step
         with self._cond:
-            if m >= len(link.usable):
+            if m >= link.n_messages or m < link.first:
                 link.rejected += 1
                 self._rejected["step_out_of_range"] += 1
                 return
@@ -219,20 +293,24 @@ class Inbox:
                 link.after_gone += 1
                 self._rejected["after_gone"] += 1
                 return
-            if link.arrived[m]:
+            if link.arrived(m):
                 link.rejected += 1
                 self._rejected["repeated"] += 1
                 return
-            link.arrived[m] = 1
+            link.mark_arrived(m)
             link.sent += 1
-            if link.special[m] and not self._special(link, m, payload):
-                return
-            usable = link.usable[m]
-            drawn = link.delay_ms[m]
-            if self.start_ns is None:
-                link.realised_ms.append(drawn)
+            sched, offset = link.sched, link.offset
+            if offset is not None:
+                usable, drawn = m + offset, link.const_delay_ms
             else:
-                link.realised_ms.append(max(drawn, (arrival_ns - msg.send_ns) / 1e6))
+                assert sched is not None
+                if link.special[m] and not self._special(link, m, payload):
+                    return
+                usable, drawn = int(sched.usable_step[m]), float(sched.delay_ms[m])
+            if self.start_ns is None:
+                link.delays.add(drawn)
+            else:
+                link.delays.add(max(drawn, (arrival_ns - msg.send_ns) / 1e6))
                 if int(arrival_ns) > self.start_ns + usable * self.period_ns:
                     link.late += 1
             heapq.heappush(link.pending, (usable, m, msg.x_copy, msg.v_copy, int(arrival_ns)))
@@ -245,21 +323,22 @@ class Inbox:
         decoded: the checksum must reject it (CRC-32 catches every single-bit error), and it
         is dropped whatever the decoder says, as the reference never uses it.
         """
-        if link.lost[m]:
+        sched = link.sched
+        if sched.lost[m]:
             link.n_lost += 1
-            link.n_overlimit += link.overlimit[m]
+            link.n_overlimit += int(sched.overlimit[m])
             return False
-        link.n_reordered += link.reordered[m]
-        for u32 in link.corrupt_bits[m]:
+        link.n_reordered += int(sched.reordered[m])
+        for u32 in sched.corrupt_bits[m].tolist():
             if u32 >= 0:
                 try:
                     decode_state(flip_bit(bytes(payload), u32))
                     link.n_undetected += 1
                 except CodecError:
                     link.n_corrupted += 1
-        if link.duplicated[m]:
+        if sched.duplicated[m]:
             link.n_duplicated += 1
-        return link.usable[m] != NEVER
+        return int(sched.usable_step[m]) != NEVER
 
     # ------------------------------------------------------------ control loop
 
@@ -295,8 +374,8 @@ class Inbox:
         kk = min(max(int(k), 0), self.n_steps)
         out = []
         for link in self._order:
-            e = link.expected[kk]
-            if e >= 0 and not link.arrived[e]:
+            e = link.expected_at(kk)
+            if e >= 0 and not link.arrived(e):
                 out.append(link.src)
         return out
 
@@ -326,8 +405,8 @@ class Inbox:
         with self._cond:
             link = self._links[sender]
             for step in range(max(int(k), 1), self.n_steps + 1):
-                e = link.expected[step]
-                if e >= 0 and not link.arrived[e]:
+                e = link.expected_at(step)
+                if e >= 0 and not link.arrived(e):
                     return step
             return self.n_steps + 1
 
@@ -352,8 +431,7 @@ class Inbox:
         out = []
         with self._cond:
             for link in (self._links[s] for s in self.senders):
-                d = np.asarray(link.realised_ms, dtype=float)
-                have = d.size > 0
+                d = link.delays
                 out.append(
                     {
                         "src": link.src,
@@ -368,9 +446,9 @@ class Inbox:
                         "overlimit": link.n_overlimit,
                         "stale": link.stale,
                         "loss_rate": link.n_lost / link.sent if link.sent else 0.0,
-                        "delay_ms_mean": float(d.mean()) if have else None,
-                        "delay_ms_std": float(d.std()) if have else None,
-                        "delay_ms_p99": float(np.percentile(d, 99)) if have else None,
+                        "delay_ms_mean": d.mean(),
+                        "delay_ms_std": d.std(),
+                        "delay_ms_p99": d.percentile(99),
                         "late_by_transport": link.late,
                         "rejected": link.rejected,
                         "pending": len(link.pending),

@@ -768,3 +768,27 @@ def used_steps(schedule: LinkSchedule, n_steps: int) -> np.ndarray:
     ok = schedule.usable_step <= n_steps
     np.maximum.at(newest, schedule.usable_step[ok], np.nonzero(ok)[0])
     return np.maximum.accumulate(newest)
+
+
+def constant_link(network: Mapping[str, Any], src: int, dst: int, rate_hz: float) -> tuple[int, float] | None:
+    """(usable offset [steps], delay [ms]) if every message of link src→dst has the same fate for the
+    whole run: message m usable at m + offset, never lost, duplicated, corrupted or reordered;
+    None otherwise (jitter, any loss model, duplicate, corrupt, reorder, rate, slot, a schedule, or
+    a delay long enough to fill netem's queue to its limit).
+
+    Such a link needs no per-message arrays (an inbox's memory does not grow with the run's
+    duration); the offset and delay are the shim's own, taken from its schedule of message 0.
+    """
+    segments = link_conditions(network, src, dst)
+    if len(segments) != 1:
+        return None
+    c = segments[0][2]
+    if c["jitter_ms"] or c["loss"] or c["duplicate"] or c["corrupt"]:
+        return None
+    if any(c[k] is not None for k in ("gemodel", "loss_state", "reorder", "rate", "slot")):
+        return None
+    in_queue = float(c["delay_ms"]) * float(rate_hz) / 1000.0 + 1.0  # packets netem holds at once
+    if in_queue >= int(c["limit"]):
+        return None
+    first = link_schedule(network, src, dst, 1, rate_hz)
+    return int(first.usable_step[0]), float(first.delay_ms[0])

@@ -50,6 +50,7 @@ STREAM_COLUMNS = (
     ("used_step", "i8", "step"),  # (rows, N): step of each site's state used; -1 none yet / own column
     ("t_ns", "i8", "ns"),  # when the row's work started (peer clock)
     ("work_ns", "i8", "ns"),  # take + step + publish
+    ("lateness_ns", "i8", "ns"),  # how late the update started after its deadline (realtime; 0 in lockstep)
 )
 STREAM_FIELDS = tuple(name for name, _, _ in STREAM_COLUMNS)
 UNITS = {name: unit for name, _, unit in STREAM_COLUMNS}
@@ -249,12 +250,36 @@ def parse_rows(key_expr: Any, payload: bytes, n_users: int) -> Rows:
         body = msgpack.unpackb(payload, raw=False)
     except Exception:  # noqa: BLE001 — msgpack raises many kinds
         raise ProtocolError("undecodable") from None
+    rows = _rows_body(body, n_users)
+    if key_leaf(key_expr) != str(rows.peer):
+        raise ProtocolError("index_not_key")
+    return rows
+
+
+def parse_spool(data: bytes, n_users: int, index: int) -> list[Rows]:
+    """The rows messages a peer appended to its spool file, in order; a truncated last frame (the
+    peer was killed mid-write) is left out; any frame that is not peer ``index``'s is an error."""
+    unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(data), 1))
+    unpacker.feed(data)
+    out: list[Rows] = []
+    while True:
+        try:
+            body = unpacker.unpack()
+        except msgpack.OutOfData:  # the end, or a last frame cut short
+            return out
+        except Exception:  # noqa: BLE001 — bytes that are no msgpack at all
+            raise ProtocolError("undecodable") from None
+        rows = _rows_body(body, n_users)
+        if rows.peer != index:
+            raise ProtocolError("index_not_file")
+        out.append(rows)
+
+
+def _rows_body(body: Any, n_users: int) -> Rows:
     if not isinstance(body, dict):
         raise ProtocolError("not_an_object")
     i = _int(body, "index", 0, n_users - 1)
     start = _int(body, "from")
-    if key_leaf(key_expr) != str(i):
-        raise ProtocolError("index_not_key")
     arrays = unpack_arrays(body.get("arrays"))
     if set(arrays) != set(STREAM_FIELDS) or len({len(a) for a in arrays.values()}) != 1:
         raise ProtocolError("bad_columns")
@@ -336,6 +361,7 @@ __all__ = [
     "parse_empty",
     "parse_gone",
     "parse_rows",
+    "parse_spool",
     "parse_start",
     "parse_status",
     "parse_trace",

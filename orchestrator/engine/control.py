@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -41,6 +42,7 @@ class ControlPlane:
         self.rejected: Counter[str] = Counter()  # garbage on status/ and rows/, by reason
         self._rows: dict[int, dict[int, dict[str, np.ndarray]]] = {i: {} for i in range(self.n)}
         self._config_bytes = proto.config_message(cfg)
+        self.spools: dict[int, Path] = {}  # peer -> the file it appends its rows to (peers on this machine)
         self.session = open_session(cfg.get("zenoh"), listen=listen, role="orchestrator")
         s = self.session
         self._config_q = s.declare_queryable(keys.config(run_id), self._on_config_query)
@@ -96,10 +98,23 @@ class ControlPlane:
         with self.changed:
             return dict(self.status)
 
-    def streamed(self, index: int) -> dict[str, np.ndarray] | None:
-        """The rows of peer ``index`` received so far on rows/<i>, contiguous from row 0 (None if none)."""
+    def rows(self, index: int) -> dict[str, np.ndarray] | None:
+        """Every row of peer ``index`` the orchestrator has, contiguous from row 0: its spool file (a
+        peer on this machine) merged with what it published on rows/<i> (a peer elsewhere, or one whose
+        spool failed). None if there is no row 0."""
         with self.changed:
             chunks = dict(self._rows.get(index, {}))
+        path = self.spools.get(index)
+        if path is not None:
+            try:
+                data = Path(path).read_bytes()
+            except OSError:
+                data = b""
+            try:
+                for r in proto.parse_spool(data, self.n, index):
+                    chunks.setdefault(r.start, r.arrays)
+            except proto.ProtocolError as exc:
+                self._reject(f"spool_{exc.reason}")
         parts, at = [], 0
         while at in chunks:
             parts.append(chunks[at])
@@ -108,26 +123,21 @@ class ControlPlane:
             return None
         return {name: np.concatenate([p[name] for p in parts]) for name in proto.STREAM_FIELDS}
 
-    def streamed_result(self, index: int, stats: dict) -> PeerResult | None:
-        """A PeerResult from the streamed rows (a peer that died: its trace up to the last chunk)."""
-        arrays = self.streamed(index)
+    def rows_result(self, index: int, stats: dict) -> PeerResult | None:
+        """A PeerResult from the rows alone (a peer that died, or did not answer: its trace up to its last flush)."""
+        arrays = self.rows(index)
         if arrays is None:
             return None
-        steps = len(arrays["x_copy"]) - 1
-        arrays["lateness_ns"] = np.zeros(steps + 1, dtype=np.int64)
         last = self.statuses().get(index, {})
         st = {
             "index": index,
-            "steps": steps,
+            "steps": len(arrays["x_copy"]) - 1,
             "n_steps": last.get("n_steps"),
             "deadline_misses": last.get("misses"),
             "messages_sent": last.get("sent"),
             "messages_received": last.get("received"),
-            "lateness_us_p50": None,
-            "lateness_us_p99": None,
-            "lateness_us_max": None,
             "pid": last.get("pid"),
-            "from_streamed_rows": True,
+            "from_rows_only": True,
             **stats,
         }
         return PeerResult(index, st, [], {}, arrays)
@@ -185,7 +195,10 @@ class ControlPlane:
                 except proto.ProtocolError as exc:
                     self._reject(f"trace_{exc.reason}")
                     continue
-                return PeerResult(index, t.stats, t.links, t.rejected, t.arrays)
+                arrays = self.rows(index)
+                if arrays is None:
+                    return None
+                return PeerResult(index, t.stats, t.links, t.rejected, arrays)
             time.sleep(0.05)
         return None
 

@@ -66,6 +66,7 @@ class Launcher:
     python: str | None = None  # the interpreter with haptic-coop installed (None: this one)
     name: ClassVar[str] = "local"
     parent_is_us: ClassVar[bool] = True
+    shares_files: ClassVar[bool] = True  # the peer sees this machine's files (its rows go to a spool file here)
 
     def interpreter(self) -> str:
         return self.python or sys.executable
@@ -132,6 +133,7 @@ class SshLauncher(Launcher):
     options: tuple[str, ...] = ()
     name: ClassVar[str] = "ssh"
     parent_is_us: ClassVar[bool] = False
+    shares_files: ClassVar[bool] = False  # another machine: the rows are published on rows/<i>
 
     def interpreter(self) -> str:
         return self.python or "python3"

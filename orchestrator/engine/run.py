@@ -11,7 +11,7 @@ assemble the Trace and build summary.json's content (orchestrator.report.summary
 A peer that dies mid-run (killed, or an error in its loop) is noticed within ~0.1 s (its
 process's exit, its liveliness token, or its ``failed`` status); the others are told on
 ``ctl/gone``, drop it as a leaver (each from an update it reports: docs/scenarios.md) and
-finish; its trace is kept up to the last chunk it streamed on ``rows/<i>``; exit status
+finish; its trace is kept up to its last flush (spool file or ``rows/<i>``); exit status
 PEER_FAILED. Ctrl-C (or SIGTERM/SIGHUP) stops the peers, still collects what
 they recorded (within ~1.5 s) and marks the run ``interrupted``. No peer outlives the run.
 """
@@ -21,7 +21,9 @@ from __future__ import annotations
 import os
 import re
 import secrets
+import shutil
 import signal
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +32,7 @@ from typing import Any, Callable, Sequence
 from network.wire.control import PeerExit
 from network.wire.timebase import now_ns
 from orchestrator.analysis.reference import Trace
-from orchestrator.engine.collect import PeerResult, assemble
+from orchestrator.engine.collect import PeerResult, assemble, timing_stats
 from orchestrator.engine.control import ControlPlane
 from orchestrator.engine.endpoints import Endpoints, plan
 from orchestrator.engine.launch import PeerGroup, PeerPlan, ignore_interrupts, launcher_for
@@ -158,6 +160,17 @@ class Run:
         self.results: list[PeerResult | None] = []
         self.wall_s = 0.0
         self.t0 = time.monotonic()
+        self.spool_dir: Path | None = None  # where local peers append their rows (removed once assembled)
+
+    def spool_parent(self) -> str | None:
+        """The spool folder's home: the run's output folder if it has one (its disk is the user's choice), else /tmp."""
+        if self.log_dir is None:
+            return None
+        try:
+            Path(self.log_dir).parent.mkdir(parents=True, exist_ok=True)
+            return str(Path(self.log_dir).parent)
+        except OSError:
+            return None
 
     def execute(self) -> RunResult:
         try:
@@ -173,11 +186,16 @@ class Run:
                 f"orchestrator: cannot open its Zenoh session listening on {self.listen}: {exc} (is the port taken?)"
             )
             return self.result()
-        per_peer = {i: ["--config-timeout", f"{CONFIG_TIMEOUT_S:g}", *self.peer_args.get(i, ())] for i in range(self.n)}
         hosts = self.cfg.get("hosts") or [None] * self.n
         plans = [
             PeerPlan(i, launcher_for(hosts[i]), ep.listen, ep.connect) for i, ep in enumerate(self.endpoints.peers)
         ]
+        per_peer = {i: ["--config-timeout", f"{CONFIG_TIMEOUT_S:g}", *self.peer_args.get(i, ())] for i in range(self.n)}
+        self.spool_dir = Path(tempfile.mkdtemp(prefix=f"rows-{self.run_id}-", dir=self.spool_parent()))
+        for p in plans:
+            if p.launcher.shares_files and p.index not in self.external:
+                self.plane.spools[p.index] = self.spool_dir / f"peer-{p.index}.rows"
+                per_peer[p.index] += ["--spool", str(self.plane.spools[p.index])]
         self.group = PeerGroup(
             self.run_id,
             plans,
@@ -206,6 +224,8 @@ class Run:
         finally:
             self.group.kill()
             self.plane.close()
+            if self.spool_dir is not None:  # every row is read: the trace files are the record
+                shutil.rmtree(self.spool_dir, ignore_errors=True)
         return self.result()
 
     # ------------------------------------------------------------ phases
@@ -249,8 +269,8 @@ class Run:
     def declare_failed(self, i: int, rc: int | None, status: dict) -> None:
         """Peer i died: record how and when, and tell the others (``ctl/gone``)."""
         assert self.plane is not None and self.group is not None
-        streamed = self.plane.streamed(i)
-        collected = len(streamed["x_copy"]) - 1 if streamed is not None else -1
+        rows = self.plane.rows(i)
+        collected = len(rows["x_copy"]) - 1 if rows is not None else -1
         last = max(int(status.get("step", 0) or 0), collected)
         self.failed[i] = {
             "exit": rc,
@@ -316,7 +336,7 @@ class Run:
                 raise RunError(f"not done {duration + REALTIME_GRACE_S:g} s after the start (phases {phases})")
 
     def collect(self) -> None:
-        """Stop what still runs, fetch every trace (the streamed rows of the dead), release and reap the peers."""
+        """Stop what still runs, fetch every trace (the rows alone of the dead), release and reap the peers."""
         plane, group = self.plane, self.group
         assert plane is not None and group is not None
         if self.started and not self.wall_s:
@@ -329,10 +349,13 @@ class Run:
             wait_s = 1.2 if self.interrupted else 5.0 if self.error else 15.0
             self.results = plane.fetch_all(timeout_s=15.0, skip=set(self.failed), deadline=time.monotonic() + wait_s)
             for i in range(self.n):
-                if self.results[i] is None:  # dead, or no answer: its rows as streamed
-                    self.results[i] = plane.streamed_result(
+                if self.results[i] is None:  # dead, or no answer: its rows as far as they came
+                    self.results[i] = plane.rows_result(
                         i, {"failed": i in self.failed, "interrupted": self.interrupted}
                     )
+            for r in self.results:
+                if r is not None:
+                    r.stats.update(timing_stats(r.arrays, int(r.stats.get("steps") or 0)))
         plane.exit()
         # A failed peer that still runs (cut off by its network: it cannot hear ctl/exit) is not waited for.
         group.wait(0.5 if self.interrupted else 3.0, skip=set(self.failed))

@@ -3,7 +3,7 @@
 ``RealtimeClock``: update k is due at ``start_ns + k·period_ns`` on the monotonic clock
 (absolute deadlines: a late tick never shifts the later ones, so there is no drift). It
 sleeps until ~``spin_ns`` before the deadline and spins the rest (releasing the GIL, so
-Zenoh's callback thread can deliver meanwhile), then records how late the work started.
+Zenoh's threads can deliver meanwhile), then says how late the work started.
 A tick that starts more than one period late is a deadline miss.
 
 Lockstep has no clock: virtual time advances as soon as the inbox has every usable message.
@@ -17,8 +17,6 @@ import ctypes
 import os
 import sys
 import time
-
-import numpy as np
 
 from network.wire.timebase import now_ns
 
@@ -51,29 +49,35 @@ def tune_for_realtime(rt_priority: int | None = None) -> str:
     return policy
 
 
-class RealtimeClock:
-    """Absolute-deadline ticker for updates 1 … n_steps; lateness per tick in ``lateness_ns``."""
+# Sleep until this long before a deadline, then spin (releasing the GIL). Measured here with
+# 1 ns timer slack: a 0.8 ms sleep overshoots by 39 µs at p50, 46 µs at p90; so a 60 µs spin
+# usually spins ~20 µs, where 150 µs cost ~0.1 core per peer at 1 kHz for nothing.
+SPIN_NS = 60_000
 
-    def __init__(self, start_ns: int, period_ns: int, n_steps: int, spin_ns: int = 150_000):
+
+class RealtimeClock:
+    """Absolute-deadline ticker for updates 1 … n_steps: how late each tick started (``late_ns`` of
+    the last), how many missed their period (``misses``). No per-step storage (the recorder keeps it)."""
+
+    def __init__(self, start_ns: int, period_ns: int, spin_ns: int = SPIN_NS):
         self.start_ns = int(start_ns)
         self.period_ns = int(period_ns)
         self.spin_ns = int(spin_ns)
-        self.lateness_ns = np.zeros(n_steps + 1, dtype=np.int64)
+        self.late_ns = 0
         self.misses = 0
 
     def wait(self, k: int) -> int:
         """Block until update k is due; returns the time work starts (now_ns, never before the
-        deadline ``start_ns + k·period_ns``), records lateness."""
+        deadline ``start_ns + k·period_ns``); ``late_ns`` is how late that is."""
         deadline = self.start_ns + k * self.period_ns
         remaining = deadline - now_ns()
         if remaining > self.spin_ns:
             time.sleep((remaining - self.spin_ns) * 1e-9)
         now = now_ns()
         while now < deadline:
-            time.sleep(0)  # releases the GIL for the subscriber thread
+            time.sleep(0)  # releases the GIL for Zenoh's threads
             now = now_ns()
-        late = now - deadline
-        self.lateness_ns[k] = late
+        late = self.late_ns = now - deadline
         if late > self.period_ns:
             self.misses += 1
         return now

@@ -19,8 +19,6 @@ from __future__ import annotations
 import time
 from typing import Any, Callable
 
-import numpy as np
-
 from network.shim.inbox import Inbox
 from network.wire import control as proto
 from network.wire.codec import encode_state
@@ -32,7 +30,7 @@ from peer.model.params import SiteParams, initial_state, site_params, users_of
 from peer.model.profiles import drive
 from peer.process.clock import RealtimeClock
 from peer.process.link import PeerLink
-from peer.process.recorder import ROWS_EVERY, Recorder, RowStreamer
+from peer.process.recorder import ROWS_EVERY, Recorder
 
 STATUS_HZ = 10.0
 # After the last update, the neighbours' last states are still on their way: count them too.
@@ -125,12 +123,13 @@ class Site:
         s, f = step(self.params, self.state, neighbour_mean(xs), neighbour_mean(vs), self._drive(k), self.integrator)
         self.state = s
         self.publish(k, t)
-        rec.x_device[k], rec.v_device[k], rec.x_copy[k], rec.v_copy[k] = s
-        rec.f_coupling[k], rec.f_coordination[k], rec.f_human[k] = f
-        row = rec.used_step[k]
+        r = rec.slot(k)
+        rec.x_device[r], rec.v_device[r], rec.x_copy[r], rec.v_copy[r] = s
+        rec.f_coupling[r], rec.f_coordination[r], rec.f_human[r] = f
+        row = rec.used_step[r]
         for j, used in zip(rec.others, steps, strict=True):
             row[j] = used
-        rec.t_ns[k] = t
+        rec.t_ns[r] = t
         rec.steps_done = k
 
     def reckoned(self, k: int, steps: list[int], xs: list[float], vs: list[float]) -> list[float]:
@@ -188,6 +187,7 @@ class Site:
         if view.kind == IDLE:
             if view.senders:
                 self.inbox.take(k)
+            rec.slot(k)  # an empty row (no state), but in the buffer like every other
             rec.steps_done = k
             return
         steps, xs, vs = self.inbox.take(k)
@@ -209,8 +209,9 @@ class Site:
         s, f = step(p, old, x_ref, v_ref, self._drive(k), self.integrator)
         self.state = s
         self.publish(k, t)
-        rec.x_device[k], rec.v_device[k], rec.x_copy[k], rec.v_copy[k] = s
-        rec.f_coupling[k], rec.f_coordination[k], rec.f_human[k] = f
+        r = rec.slot(k)
+        rec.x_device[r], rec.v_device[r], rec.x_copy[r], rec.v_copy[r] = s
+        rec.f_coupling[r], rec.f_coordination[r], rec.f_human[r] = f
         self._record(k, t, steps)
         if xs and len(xs) == len(view.senders):
             self.params = p  # every sender held: the lean path takes over until the next event
@@ -224,38 +225,33 @@ class Site:
 
     def _record(self, k: int, t: int, steps: list[int]) -> None:
         rec = self.rec
-        row = rec.used_step[k]
+        r = rec.slot(k)
+        row = rec.used_step[r]
         for j, used in zip(rec.others, steps, strict=True):
             row[j] = used
-        rec.t_ns[k] = t
+        rec.t_ns[r] = t
         rec.steps_done = k
 
-    def leave(self, n_steps: int) -> None:
-        """This site has left: its remaining rows stay NaN (no state) and count as done."""
-        self.rec.steps_done = n_steps
+    def leave(self) -> None:
+        """This site has left: its rows so far go out; the remaining ones count as done (NaN: no state)."""
+        self.rec.flush()
+        self.rec.complete = True
 
 
 def run_realtime(
-    site: Site,
-    link: PeerLink,
-    streamer: RowStreamer,
-    clock: RealtimeClock,
-    n_steps: int,
-    rate_hz: float,
-    orphaned: Callable[[], bool],
-) -> np.ndarray:
-    """Updates 1 … n_steps at their deadlines; returns the lateness [ns] of each update done."""
+    site: Site, link: PeerLink, clock: RealtimeClock, n_steps: int, rate_hz: float, orphaned: Callable[[], bool]
+) -> None:
+    """Updates 1 … n_steps at their deadlines; each row records how late its update started."""
     status_every = max(1, int(round(rate_hz / STATUS_HZ)))
     sig, rec, try_recv = link.signals, site.rec, link.try_recv
     t0 = clock.wait(0)
-    rec.t_ns[0] = t0
+    rec.t_ns[rec.slot(0)] = t0
     if site.membership.has_state(site.index, 0):
         site.publish(0, t0)
     start, period = clock.start_ns, clock.period_ns
-    waited = 0
+    late_max = 0
     for k in range(1, n_steps + 1):
         t = clock.wait(k)  # never before the deadline
-        waited = k
         site.drain(try_recv, start + k * period)  # arrived by this update's deadline (integer ns, as the Inbox's)
         if k >= site.next_event:
             site.prepare(k)
@@ -264,34 +260,36 @@ def run_realtime(
             site.slow_update(k, t)
         else:
             site.update(k, t)
-        rec.work_ns[k] = now_ns() - t
+        r = rec.slot(k)
+        rec.work_ns[r] = now_ns() - t
+        late = rec.lateness_ns[r] = clock.late_ns
+        if late > late_max:
+            late_max = late
         if k % status_every == 0:
             if sig.stop_requested or orphaned():
                 break
-            late = clock.lateness_ns[max(1, k - status_every + 1) : k + 1]
-            link.status(**progress(site, link, clock.misses), late_us_max=float(late.max()) / 1000.0)
+            link.status(**progress(site, link, clock.misses), late_us_max=late_max / 1000.0)
+            late_max = 0
         elif sig.stop_requested:
             break
         if k % ROWS_EVERY == 0:
-            streamer.stream()
+            rec.flush()
     if site.finished:
         link.stop_listening()  # left: nothing more to hear (an unread queue would hold the senders back)
-        site.leave(n_steps)
-        return clock.lateness_ns[1 : waited + 1]
+        site.leave()
+        return
     time.sleep(TAIL_S)
     site.drain(try_recv, min(now_ns(), start + (rec.steps_done + 1) * period))  # as arrived by the next tick
-    return clock.lateness_ns[1 : rec.steps_done + 1]
 
 
-def run_lockstep(
-    site: Site, link: PeerLink, streamer: RowStreamer, n_steps: int, orphaned: Callable[[], bool]
-) -> np.ndarray:
-    """Updates 1 … n_steps, each as soon as its inputs are in; returns no lateness (virtual time)."""
+def run_lockstep(site: Site, link: PeerLink, n_steps: int, orphaned: Callable[[], bool]) -> None:
+    """Updates 1 … n_steps, each as soon as its inputs are in (virtual time: no lateness)."""
     sig, rec = link.signals, site.rec
     try_recv, recv, missing = link.try_recv, link.recv, site.inbox.missing
     t_status = time.monotonic()
     if site.membership.has_state(site.index, 0):
         site.publish(0, now_ns())
+    stop = False
     for k in range(1, n_steps + 1):
         slow = False
         while True:  # until every input of k is in and no notice came meanwhile
@@ -303,33 +301,35 @@ def run_lockstep(
             site.drain(try_recv, 0)  # everything queued, without blocking
             while missing(k) and k < site.next_event:  # a needed state is still on its way: block for it
                 if sig.stop_requested or orphaned():
+                    stop = True
                     break
                 site.accept(recv(), 0)  # woken by a state, a WAKE poke, or a signal
-            if k < site.next_event or sig.stop_requested or orphaned():
+            if k < site.next_event or stop:
                 break
-        if site.finished or sig.stop_requested or orphaned():
+        if site.finished or stop or sig.stop_requested:
             break
         t = now_ns()
         if slow:
             site.slow_update(k, t)
         else:
             site.update(k, t)
-        rec.work_ns[k] = now_ns() - t
+        rec.work_ns[rec.slot(k)] = now_ns() - t
         if k % ROWS_EVERY == 0:
-            streamer.stream()
+            rec.flush()
         if (k & 63) == 0 and time.monotonic() - t_status > 1.0 / STATUS_HZ:
             t_status = time.monotonic()
+            if orphaned():  # (blocked waits check it too; between them, ~10 times a second is enough)
+                break
             link.status(**progress(site, link, 0))
     if site.finished:
         link.stop_listening()
-        site.leave(n_steps)
-    return np.zeros(0, dtype=np.int64)
+        site.leave()
 
 
 def progress(site: Site, link: PeerLink, misses: int) -> dict[str, Any]:
     """The progress fields of a status message."""
     return {
-        "step": site.rec.steps_done,
+        "step": site.rec.steps_counted,
         "n_steps": site.rec.n_steps,
         "misses": misses,
         "sent": site.sent,

@@ -36,8 +36,6 @@ import signal
 import sys
 import time
 
-import numpy as np
-
 from network.shim.inbox import Inbox, period_ns
 from network.transport import free_port, loopback_endpoint
 from network.wire import control as proto
@@ -48,7 +46,7 @@ from peer.model.params import n_steps as config_steps
 from peer.process.clock import RealtimeClock, tune_for_realtime
 from peer.process.link import PeerLink
 from peer.process.loops import Site, progress, run_lockstep, run_realtime
-from peer.process.recorder import Recorder, RowStreamer
+from peer.process.recorder import Recorder, RowSink
 
 JOIN_STATUS_S = 0.1  # status period while joining and lingering [s]
 
@@ -63,14 +61,14 @@ class PeerProcess:
         self.fault = parse_fault(args.fault)
         self.link: PeerLink | None = None
         self.site: Site | None = None
-        self.streamer: RowStreamer | None = None
+        self.sink: RowSink | None = None
         self.clock: RealtimeClock | None = None
         self.cfg: dict = {}
         self.n_steps = 0
         self.clock_kind = "realtime"
         self.sched_policy = "other"
         self.error: str | None = None
-        self.lateness_ns = np.zeros(0, dtype=np.int64)
+        self.cpu_s = 0.0  # the process's CPU time (all threads) during the loop [s]
 
     # ------------------------------------------------------------ setup
 
@@ -124,7 +122,10 @@ class PeerProcess:
             initial=(init[2], init[3]),
             first_steps={s: members.joins[s] for s in range(n) if members.late(s)},
         )
-        rec = Recorder(self.n_steps, n, self.index, init if members.has_state(self.index, 0) else None)
+        # Rows go to the spool file when there is one (a peer on the orchestrator's machine), else
+        # on rows/<i>; the publisher also takes over if the spool cannot be written.
+        self.sink = RowSink(self.args.spool, link.rows_pub.put)
+        rec = Recorder(self.n_steps, n, self.index, init if members.has_state(self.index, 0) else None, self.sink)
         site = self.site = Site(
             run_id=self.run_id,
             index=self.index,
@@ -138,7 +139,6 @@ class PeerProcess:
         link.on_gone = site.on_gone
         for j in link.signals.gone():  # declared dead before the site existed
             site.on_gone(j)
-        self.streamer = RowStreamer(rec, link.rows_pub.put)
         link.announce()
         return link
 
@@ -166,29 +166,29 @@ class PeerProcess:
 
     # ------------------------------------------------------------ the run
 
-    def loop(self, link: PeerLink, site: Site, streamer: RowStreamer) -> None:
+    def loop(self, link: PeerLink, site: Site) -> None:
         """The run itself, with the collector off (a collection pause would stall the 1 kHz loop)."""
         gc.collect()
         gc.disable()
+        cpu0 = time.process_time()
         try:
             if self.clock_kind == "lockstep":
-                self.lateness_ns = run_lockstep(site, link, streamer, self.n_steps, self.orphaned)
+                run_lockstep(site, link, self.n_steps, self.orphaned)
             else:
                 start_ns = link.signals.start_ns
                 assert start_ns is not None  # join() returned True: ctl/start arrived
                 site.inbox.start_ns = start_ns  # arrivals after a step's deadline count as late from now on
                 self.sched_policy = tune_for_realtime()
-                self.clock = RealtimeClock(start_ns, period_ns(self.cfg["rate_hz"]), self.n_steps)
-                self.lateness_ns = run_realtime(
-                    site, link, streamer, self.clock, self.n_steps, float(self.cfg["rate_hz"]), self.orphaned
-                )
+                self.clock = RealtimeClock(start_ns, period_ns(self.cfg["rate_hz"]))
+                run_realtime(site, link, self.clock, self.n_steps, float(self.cfg["rate_hz"]), self.orphaned)
         finally:
+            self.cpu_s = time.process_time() - cpu0
             gc.enable()
 
     def run(self) -> int:
         link = self.setup()
-        site, streamer = self.site, self.streamer
-        assert site is not None and streamer is not None
+        site = self.site
+        assert site is not None
         if not self.join(link, site):
             link.phase = "stopped"
             link.status(**progress(site, link, 0), error=self.error)
@@ -197,22 +197,22 @@ class PeerProcess:
         link.running = True
         link.status(**progress(site, link, 0))
         print(f"peer {self.index}: running ({self.clock_kind}, {self.n_steps} steps)", flush=True)
-        streamer.stream()  # row 0 (the initial state): even a peer killed at once has a trace
+        site.rec.flush()  # row 0 (the initial state): even a peer killed at once has a trace
         t_wall = time.monotonic()
         try:
-            self.loop(link, site, streamer)
+            self.loop(link, site)
         except BaseException as exc:  # an error in the loop, or SIGTERM: say so, keep the rows
             link.phase = "failed"
             self.error = f"{type(exc).__name__}: {exc}"
-            streamer.stream()
+            site.rec.flush()
             try:
                 link.status(**progress(site, link, self.misses()), error=self.error)
             except Exception:  # noqa: BLE001 — the session may be gone; the exception below says why
                 pass
             raise
-        streamer.stream()
+        site.rec.flush()
         wall_s = time.monotonic() - t_wall
-        link.phase = "done" if site.rec.steps_done == self.n_steps else "stopped"
+        link.phase = "done" if site.rec.steps_counted == self.n_steps else "stopped"
         link.result = self.pack_result(link, site, wall_s)
         link.status(**progress(site, link, self.misses()))
         return self.linger(link, site)
@@ -234,52 +234,42 @@ class PeerProcess:
         return self.clock.misses if self.clock else 0
 
     def pack_result(self, link: PeerLink, site: Site, wall_s: float) -> bytes:
+        """The trace reply: stats, per-link statistics, rejected payloads; the rows are with the
+        orchestrator already (spool or rows/<i>)."""
         rec = site.rec
         stats = {
             "index": self.index,
             "pid": os.getpid(),
             "clock": self.clock_kind,
-            "steps": rec.steps_done,
+            "steps": rec.steps_counted,
+            "rows_sent": rec.sent_rows,  # rows 0 … rows_sent-1 went to the sink
             "n_steps": self.n_steps,
             "deadline_misses": self.misses(),
-            **lateness_percentiles_us(self.lateness_ns),
             "messages_sent": site.sent,
             "messages_received": site.received,
             "sched": self.sched_policy,
             "wall_s": wall_s,
-            "interrupted": rec.steps_done < self.n_steps,
+            "cpu_s": self.cpu_s,
+            "interrupted": rec.steps_counted < self.n_steps,
             "orphaned": link.signals.orchestrator_gone,
             "error": self.error,
             "gone": link.signals.gone(),
             "dropped": site.drops_in_run(),  # peer -> first update without it
             "ctl_rejected": sum(link.signals.rejected().values()),
+            "spool_error": rec.sink.spool_error,
         }
         try:
             links = site.inbox.link_stats()
         except Exception as exc:  # noqa: BLE001 — the stats must never cost the trace
             links = [{"error": repr(exc)}]
         rejected = {**site.inbox.rejected(), **link.signals.rejected()}
-        arrays = rec.arrays()
-        lateness = np.zeros(arrays["x_copy"].shape[0], dtype=np.int64)
-        lateness[1 : 1 + self.lateness_ns.size] = self.lateness_ns
-        arrays["lateness_ns"] = lateness
-        return proto.trace_message(stats, links, rejected, arrays)
+        return proto.trace_message(stats, links, rejected, {})
 
     def close(self) -> None:
+        if self.sink is not None:
+            self.sink.close()
         if self.link is not None:
             self.link.close()
-
-
-def lateness_percentiles_us(lateness_ns: np.ndarray) -> dict[str, float]:
-    """p50, p99 and max of the updates' lateness [µs] (0 when there are none: lockstep)."""
-    if lateness_ns.size == 0:
-        return {"lateness_us_p50": 0.0, "lateness_us_p99": 0.0, "lateness_us_max": 0.0}
-    p50, p99 = np.percentile(lateness_ns, [50, 99]) / 1000.0
-    return {
-        "lateness_us_p50": float(p50),
-        "lateness_us_p99": float(p99),
-        "lateness_us_max": float(lateness_ns.max() / 1000.0),
-    }
 
 
 # ---------------------------------------------------------------- command line
@@ -322,6 +312,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--fault", help=argparse.SUPPRESS)  # tests: raise_at:K, unreachable
     p.add_argument("--linger", type=float, default=120.0, help="seconds to serve the trace after the run")
+    p.add_argument(
+        "--spool",
+        help="append the recorded rows to this file (a peer on the orchestrator's machine) instead of publishing them",
+    )
     return p
 
 

@@ -1,85 +1,151 @@
-"""What a peer records at every step, and the streaming of it to the orchestrator while it runs."""
+"""What a peer records at every step, in memory that does not grow with the run, and where the rows go.
+
+The :class:`Recorder` holds only the rows not yet handed to its sink (at most
+:data:`BUFFER_ROWS`); :meth:`Recorder.flush`, called from the loop every ROWS_EVERY steps,
+hands them over and reuses the buffer. The :class:`RowSink` appends them to a local spool
+file when the peer shares the orchestrator's file system (launched locally or in a
+network namespace: cheap, and nothing to send), else publishes them on ``rows/<i>``
+(a peer on another host); if the spool cannot be written (a full disk), it publishes
+instead from then on. Either way the orchestrator has every row up to the last flush,
+also of a peer that dies.
+"""
 
 from __future__ import annotations
 
+import os
 from typing import Callable
 
 import numpy as np
 
 from network.wire.control import STREAM_COLUMNS, STREAM_FIELDS, rows_message
 
-# Recorded rows are streamed every ROWS_EVERY steps, ROWS_CHUNK rows per message at most
-# (~1 kB with 3 users). Small and often, because measured here a put of ~9 kB or more from
-# the loop thread stalled every peer's loop for 5-12 ms (20-50 missed deadlines per
-# peer per run at 100-step chunks), while 10-row chunks cost nothing measurable.
+# Rows go to the sink every ROWS_EVERY steps, ROWS_CHUNK rows per message at most (~1 kB
+# with 3 users). Small and often, because measured here a put of ~9 kB or more from the
+# loop thread stalled every peer's loop for 5-12 ms, while 10-row chunks cost nothing
+# measurable; a dead peer's trace lacks at most its last ROWS_EVERY rows.
 ROWS_EVERY = 10
 ROWS_CHUNK = 64
+BUFFER_ROWS = 256  # rows held before a flush is forced (the loop flushes every ROWS_EVERY)
+
+
+def _empty(dtype: str, n_users: int | None = None):
+    shape = (BUFFER_ROWS, n_users) if n_users else BUFFER_ROWS
+    return np.full(shape, np.nan) if dtype == "f8" else np.full(shape, -1 if n_users else 0, dtype=dtype)
+
+
+class RowSink:
+    """Where flushed rows go: ``spool`` (a path on this machine, appended frame by frame) and/or
+    ``put`` (the rows publisher's put). ``spool_error``: why the spool was given up, if it was."""
+
+    def __init__(self, spool: str | None, put: Callable[[bytes], object] | None):
+        self.put = put
+        self.spool_error: str | None = None
+        self._fd: int | None = None
+        if spool:
+            try:
+                self._fd = os.open(spool, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+            except OSError as exc:
+                self.spool_error = f"{spool}: {exc.strerror}"
+
+    def write(self, frame: bytes) -> None:
+        """One rows message: to the spool (unbuffered: a killed peer loses no flushed row), else published."""
+        if self._fd is not None:
+            try:
+                os.write(self._fd, frame)
+                return
+            except OSError as exc:  # a full disk: publish from now on, and say so in the result
+                self.spool_error = exc.strerror or type(exc).__name__
+                os.close(self._fd)
+                self._fd = None
+        if self.put is not None:
+            self.put(frame)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 class Recorder:
-    """Preallocated per-step columns of one site (:data:`network.wire.control.STREAM_COLUMNS`).
+    """The per-step columns of one site (:data:`network.wire.control.STREAM_COLUMNS`), buffered.
 
-    Rows 0 … n_steps; row 0 is the initial state (``init``; None for a user who joins later:
-    its first row is set when it joins). The physical columns are NaN where the site has no
-    state (before it joined, after it left). ``used_step`` has shape (rows, N): the step of
-    each other site's state used in the update producing the row (-1: none yet, not taken,
-    and the site's own column). ``others``: the senders of the current update, in the order
-    the inbox returns them (peer.process.loops.Site sets it at every membership change).
+    Row k of the run lives at buffer index :meth:`slot` (k) until the next :meth:`flush`;
+    ``base`` is the run step of buffer row 0. Row 0 is the initial state (``init``; None
+    for a user who joins later: its first row is set when it joins). The physical columns
+    are NaN where the site has no state (before it joined, after it left). ``used_step``
+    has shape (rows, N): the step of each other site's state used in the update producing
+    the row (-1: none yet, not taken, and the site's own column). ``others``: the senders
+    of the current update, in the order the inbox returns them (peer.process.loops.Site
+    sets it at every membership change). ``steps_done``: the last row recorded.
     """
 
-    def __init__(self, n_steps: int, n_users: int, index: int, init: tuple[float, float, float, float] | None):
-        rows = n_steps + 1
+    def __init__(
+        self,
+        n_steps: int,
+        n_users: int,
+        index: int,
+        init: tuple[float, float, float, float] | None,
+        sink: RowSink | None = None,
+    ):
         self.index = index
         self.n_steps = n_steps
+        self.n_users = n_users
+        self.sink = sink or RowSink(None, None)
         self.columns: dict[str, np.ndarray] = {
-            name: np.full(rows, np.nan) if dtype == "f8" else np.zeros(rows, dtype=dtype)
-            for name, dtype, _ in STREAM_COLUMNS
-            if name != "used_step"
+            name: _empty(dtype, n_users if name == "used_step" else None) for name, dtype, _ in STREAM_COLUMNS
         }
-        self.columns["used_step"] = np.full((rows, n_users), -1, dtype=np.int64)
         c = self.columns
         self.x_device, self.v_device, self.x_copy, self.v_copy = c["x_device"], c["v_device"], c["x_copy"], c["v_copy"]
         self.f_coupling, self.f_coordination, self.f_human = c["f_coupling"], c["f_coordination"], c["f_human"]
-        self.used_step, self.t_ns, self.work_ns = c["used_step"], c["t_ns"], c["work_ns"]
+        self.used_step, self.t_ns = c["used_step"], c["t_ns"]
+        self.work_ns, self.lateness_ns = c["work_ns"], c["lateness_ns"]
         self.others = [j for j in range(n_users) if j != index]
+        self.base = 0  # run step of buffer row 0
+        self.sent_rows = 0  # rows 0 … sent_rows-1 are with the sink
+        self.steps_done = 0
+        self.complete = False  # the site left: every later row counts as done (and stays NaN)
         if init is not None:
             self.first_row(0, init)
-        self.steps_done = 0
+
+    @property
+    def steps_counted(self) -> int:
+        """The steps this site has done, as reported: every one once it has left."""
+        return self.n_steps if self.complete else self.steps_done
+
+    def slot(self, k: int) -> int:
+        """The buffer index of run row k (flushing first if the buffer is full). Every row the site
+        records, even an empty one, goes through here, so rows base … steps_done are in the buffer."""
+        r = k - self.base
+        if r >= BUFFER_ROWS:
+            self.flush()
+            r = k - self.base
+        return r
 
     def first_row(self, k: int, state) -> None:
         """Row k is the site's initial state (step 0, or its join): the state, no forces."""
-        self.x_device[k], self.v_device[k], self.x_copy[k], self.v_copy[k] = state
-        self.f_coupling[k] = self.f_coordination[k] = self.f_human[k] = 0.0
+        r = self.slot(k)
+        self.x_device[r], self.v_device[r], self.x_copy[r], self.v_copy[r] = state
+        self.f_coupling[r] = self.f_coordination[r] = self.f_human[r] = 0.0
 
-    def rows(self, start: int, stop: int) -> dict[str, np.ndarray]:
-        """Rows start … stop-1 of every column, in :data:`STREAM_FIELDS` order (views)."""
-        return {name: self.columns[name][start:stop] for name in STREAM_FIELDS}
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """Rows 0 … steps_done of every column."""
-        return self.rows(0, self.steps_done + 1)
-
-
-class RowStreamer:
-    """Publishes the rows recorded since the last call, so the orchestrator keeps a dead peer's
-    trace up to its last chunk. Called from the loop thread (no extra thread competing for
-    the GIL); ``put(payload)`` is the rows publisher's put."""
-
-    def __init__(self, recorder: Recorder, put: Callable[[bytes], object]):
-        self.recorder = recorder
-        self.put = put
-        self.sent_rows = 0  # rows 0 … sent_rows-1 are out
-
-    def stream(self) -> None:
-        """Send rows sent_rows … steps_done in chunks of at most ROWS_CHUNK; never raises."""
-        rec = self.recorder
-        end = rec.steps_done + 1
+    def flush(self) -> None:
+        """Hand rows sent_rows … steps_done to the sink in chunks of at most ROWS_CHUNK, then reuse
+        the buffer; never raises (the rows must never cost the run)."""
+        end = self.steps_done + 1
         start = self.sent_rows
         try:
             while start < end:
                 stop = min(end, start + ROWS_CHUNK)
-                self.put(rows_message(rec.index, start, rec.rows(start, stop)))
+                a, b = start - self.base, stop - self.base
+                self.sink.write(rows_message(self.index, start, {n: self.columns[n][a:b] for n in STREAM_FIELDS}))
                 start = stop
-        except Exception:  # noqa: BLE001 — streaming must never cost the run (a closing session)
-            return
-        self.sent_rows = end
+        except Exception:  # noqa: BLE001 — a closing session: the rows stay for the next flush
+            pass
+        self.sent_rows = start
+        used = end - self.base  # buffer rows in use
+        keep = end - start  # what the sink did not take (rare) moves to the front
+        if keep:
+            for col in self.columns.values():
+                col[:keep] = col[start - self.base : end - self.base]
+        for name, dtype, _ in STREAM_COLUMNS:  # the rows to come start empty (NaN: no state; -1: no step)
+            self.columns[name][keep:used] = np.nan if dtype == "f8" else (-1 if name == "used_step" else 0)
+        self.base = start
