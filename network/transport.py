@@ -12,6 +12,13 @@ few lines like zenoh-python's examples/z_pub.py:
   scouting off, and raw ``options`` passed through with ``Config.insert_json5``. Peers
   connect to the orchestrator; in the peer topology gossip scouting (Zenoh's default in
   peer mode) tells them each other's locators, so they mesh directly.
+* authentication: with a credentials file (network.auth), the session presents the run's
+  user/password and accepts only sessions that present it too (``transport/auth/usrpwd``).
+* the link lease: :data:`LEASE_MS` instead of Zenoh's 10 s (``transport/link/tx/lease``;
+  the config's ``options`` may set another), so a process paused for less than that (a
+  SIGSTOP, a laptop lid, a VM migration) loses no link. A process that dies closes its
+  sockets and is noticed at once whatever the lease; only a silent loss (a host gone, a
+  cable cut) waits for it.
 * the SVO state publisher: express (no batching), priority REAL_TIME, reliable, congestion
   control BLOCK (lockstep must never lose a message in the transport: the only losses are
   the shim's seeded ones).
@@ -25,7 +32,15 @@ from typing import Any, Iterable, Mapping
 
 import zenoh
 
+from network import auth
 from network.wire.topology import listens, session_mode
+
+# Zenoh closes a link after this long without hearing from the other side (keep-alives are
+# sent every lease/4): 30 s, so that a 12 s pause of the orchestrator or of a peer is
+# ridden out (Zenoh's default, 10 s, made every peer of a paused orchestrator give up).
+LEASE_MS = 30_000
+
+GOSSIP_AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
 _LOG_INITIALISED = False
 
@@ -71,6 +86,7 @@ def session_config(
     listen: Iterable[str] | None = None,
     connect: Iterable[str] = (),
     role: str = "site",
+    credentials_file: str | None = None,
 ) -> zenoh.Config:
     """The zenoh.Config of one process.
 
@@ -80,6 +96,8 @@ def session_config(
     gets its own), dropped where the session must not listen (a client). ``connect``:
     endpoints to connect to in addition to the section's own (the orchestrator's endpoint
     for a peer). ``role``: ``site`` (a user's peer process) or ``orchestrator``.
+    ``credentials_file``: the run's credentials (network.auth; CredentialsError if
+    unusable); None: no authentication.
     """
     zc = dict(zenoh_cfg or {})
     topology = zc.get("mode", "peer")
@@ -92,6 +110,15 @@ def session_config(
     conf.insert_json5("listen/endpoints", json.dumps(endpoints))
     conf.insert_json5("connect/endpoints", json.dumps(peers))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc.get("multicast_scouting", False))))
+    conf.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
+    # Of two peers that learn of each other by gossip, only the one with the greater id
+    # dials (Zenoh's default: both do). Two simultaneous opens of one pair were refused by
+    # each other now and then once usrpwd made the handshake longer, leaving the pair
+    # without a link (2 of 14 runs of 3 peers measured here: "did not see every other peer").
+    conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(GOSSIP_AUTOCONNECT))
+    if credentials_file is not None:
+        for key, value in auth.session_options(auth.read_file(credentials_file), credentials_file).items():
+            conf.insert_json5(key, json.dumps(value))
     for key, value in (zc.get("options") or {}).items():
         conf.insert_json5(_option_key(key), json.dumps(value))
     return conf
@@ -102,10 +129,11 @@ def open_session(
     listen: Iterable[str] | None = None,
     connect: Iterable[str] = (),
     role: str = "site",
+    credentials_file: str | None = None,
 ) -> zenoh.Session:
     """A session from :func:`session_config` (``role="orchestrator"``: the router of the client topology)."""
     init_log()
-    return zenoh.open(session_config(zenoh_cfg, listen, connect, role))
+    return zenoh.open(session_config(zenoh_cfg, listen, connect, role, credentials_file))
 
 
 def state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
