@@ -11,6 +11,7 @@ Messages (JSON unless said otherwise):
 key                direction                   body
 =================  ==========================  ===============================================
 ``config``         orchestrator → peer (query)  the resolved config
+``join/<i>``       peer → orchestrator (query)  :func:`join_message`; reply :func:`join_reply`
 ``ctl/start``      orchestrator → peers         ``{"start_ns": t}``: step 0 at t (peer clock, ns)
 ``ctl/stop``       orchestrator → peers         ``{}``: end the loop now, keep the trace
 ``ctl/exit``       orchestrator → peers         ``{}``: end the process
@@ -21,10 +22,16 @@ key                direction                   body
 ``rows/<i>``       peer → orchestrator          msgpack :func:`rows_message`: recorded rows
 ``trace/<i>``      peer → orchestrator (query)  msgpack :func:`trace_message`: the whole result
 =================  ==========================  ===============================================
+
+Every message has an exact schema: the required fields with their types, the optional
+ones, nothing else (a field too many is as wrong as one missing). :func:`config_digest`
+names a resolved config: it travels in the join, in every status and in the trace, so
+a process running another config is told apart (and refused) instead of mixed in.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from enum import IntEnum
 from typing import Any, Iterable, Mapping, NamedTuple
@@ -66,7 +73,8 @@ class PeerExit(IntEnum):
     OK = 0  # the loop ran (to the end, or until told to stop) and the trace was served
     ERROR = 1  # an error: session, config, the loop
     USAGE = 2  # bad command line
-    ORPHANED = 10  # the orchestrator went away (its token, or the launching process died)
+    ORPHANED = 10  # the orchestrator went away (the launching process died, or its token stayed away too long)
+    REFUSED = 11  # the orchestrator refused this peer's join (index taken, another config)
 
 
 class ProtocolError(ValueError):
@@ -96,6 +104,44 @@ def _int(body: Mapping[str, Any], key: str, lo: int = 0, hi: int = 2**63 - 1) ->
     if type(value) is not int or not lo <= value <= hi:  # a bool is not an int here
         raise ProtocolError("bad_field", f"{key}={value!r}"[:80])
     return value
+
+
+def _exact(body: Mapping[str, Any], required: frozenset[str], optional: frozenset[str] = frozenset()) -> None:
+    """Exactly the ``required`` fields, plus any of the ``optional`` ones, and nothing else."""
+    keys = set(body)
+    if not required <= keys:
+        raise ProtocolError("missing_field", ",".join(sorted(required - keys))[:80])
+    if not keys <= required | optional:
+        raise ProtocolError("unexpected_field", ",".join(sorted(keys - required - optional))[:80])
+
+
+def _str(body: Mapping[str, Any], key: str, max_len: int = 256) -> str:
+    value = body.get(key)
+    if type(value) is not str or len(value) > max_len:
+        raise ProtocolError("bad_field", f"{key}={value!r}"[:80])
+    return value
+
+
+def _ints(body: Mapping[str, Any], key: str, hi: int) -> list[int]:
+    value = body.get(key)
+    if type(value) is not list or any(type(v) is not int or not 0 <= v <= hi for v in value):
+        raise ProtocolError("bad_field", f"{key}={value!r}"[:80])
+    return value
+
+
+def _number(body: Mapping[str, Any], key: str) -> float:
+    value = body.get(key)
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise ProtocolError("bad_field", f"{key}={value!r}"[:80])
+    return float(value)
+
+
+def config_digest(cfg: Mapping[str, Any]) -> str:
+    """The digest of a resolved config [32 hex digits]: SHA-256 of its canonical JSON (sorted
+    keys, no spaces). Floats print as their repr, which round-trips exactly, so the digest of
+    a config sent as JSON is the digest of the config itself."""
+    canonical = json.dumps(cfg, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(canonical.encode()).hexdigest()[:32]
 
 
 def key_leaf(key_expr: Any) -> str:
@@ -138,9 +184,14 @@ def start_message(start_ns: int) -> bytes:
     return _encode({"start_ns": int(start_ns)})
 
 
+_START = frozenset({"start_ns"})
+
+
 def parse_start(payload: bytes, now_ns: int) -> int:
     """The common start time [ns]; rejected if more than a minute from ``now_ns``."""
-    t = _int(_json(payload), "start_ns")
+    body = _json(payload)
+    _exact(body, _START)
+    t = _int(body, "start_ns")
     if abs(t - now_ns) > START_SKEW_LIMIT_NS:
         raise ProtocolError("start_skew", f"{(t - now_ns) / 1e9:+.3g} s")
     return t
@@ -157,7 +208,7 @@ def exit_message() -> bytes:
 def parse_empty(payload: bytes) -> None:
     """ctl/stop and ctl/exit carry ``{}``."""
     if _json(payload):
-        raise ProtocolError("unexpected_fields")
+        raise ProtocolError("unexpected_field")
 
 
 class Gone(NamedTuple):
@@ -169,8 +220,12 @@ def gone_message(peer: int, last_step: int) -> bytes:
     return _encode({"peer": int(peer), "last_step": int(last_step)})
 
 
+_GONE = frozenset({"peer", "last_step"})
+
+
 def parse_gone(payload: bytes, n_users: int, receiver: int) -> Gone:
     body = _json(payload)
+    _exact(body, _GONE)
     peer = _int(body, "peer", 0, n_users - 1)
     if peer == receiver:
         raise ProtocolError("gone_is_me")
@@ -183,6 +238,47 @@ def config_message(cfg: Mapping[str, Any]) -> bytes:
 
 def parse_config(payload: bytes) -> dict:
     return _json(payload)
+
+
+# ---------------------------------------------------------------- the join (peer ↔ orchestrator)
+
+_JOIN = frozenset({"index", "digest", "pid", "zid", "host"})
+_JOIN_REPLY = frozenset({"accepted", "reason"})
+
+
+class Join(NamedTuple):
+    peer: int  # the index the peer asks for
+    digest: str  # config_digest of the config it will run
+    pid: int
+    zid: str  # its Zenoh session id (the trace must come from this session)
+    host: str
+
+
+def join_message(index: int, digest: str, pid: int, zid: str, host: str) -> bytes:
+    return _encode({"index": int(index), "digest": digest, "pid": int(pid), "zid": zid, "host": host})
+
+
+def parse_join(key_expr: Any, payload: bytes, n_users: int) -> Join:
+    """A join request whose index is its key's, in range, with a digest, a pid and a session id."""
+    body = _json(payload)
+    _exact(body, _JOIN)
+    i = _int(body, "index", 0, n_users - 1)
+    if key_leaf(key_expr) != str(i):
+        raise ProtocolError("index_not_key", f"{i} on {key_leaf(key_expr)}")
+    return Join(i, _str(body, "digest", 64), _int(body, "pid"), _str(body, "zid", 64), _str(body, "host", 256))
+
+
+def join_reply(accepted: bool, reason: str | None = None) -> bytes:
+    return _encode({"accepted": bool(accepted), "reason": reason})
+
+
+def parse_join_reply(payload: bytes) -> tuple[bool, str | None]:
+    """(accepted, why not)."""
+    body = _json(payload)
+    _exact(body, _JOIN_REPLY)
+    if type(body["accepted"]) is not bool or not (body["reason"] is None or type(body["reason"]) is str):
+        raise ProtocolError("bad_field", repr(body)[:80])
+    return body["accepted"], body["reason"]
 
 
 # ---------------------------------------------------------------- peers → orchestrator
@@ -200,11 +296,15 @@ def status_message(
     received: int,
     seen: list[int],
     gone: list[int],
+    digest: str,
     **extra: Any,
 ) -> bytes:
-    """A peer's status: phase, progress and loop health; ``extra`` e.g. late_us_max [µs], error."""
+    """A peer's status: phase, progress and loop health; ``extra``: the optional fields of
+    :data:`STATUS_OPTIONAL` (late_us_max [µs], error, waiting_for)."""
     if phase not in PHASES:
         raise ValueError(f"phase must be one of {PHASES}, got {phase!r}")
+    if not set(extra) <= STATUS_OPTIONAL:
+        raise ValueError(f"unknown status fields {sorted(set(extra) - STATUS_OPTIONAL)}")
     body = {
         "index": index,
         "phase": phase,
@@ -216,26 +316,54 @@ def status_message(
         "received": received,
         "seen": seen,
         "gone": gone,
+        "digest": digest,
         **extra,
     }
     return _encode(body)
 
 
-def parse_status(key_expr: Any, payload: bytes, n_users: int) -> dict:
-    """A status body whose index matches its key, in range, with a known phase and an integer step."""
+_STATUS = frozenset(
+    {"index", "phase", "pid", "step", "n_steps", "misses", "sent", "received", "seen", "gone", "digest"}
+)
+# late_us_max: worst lateness of the last 100 updates [µs]; error: why it failed or stopped;
+# waiting_for: lockstep, the neighbours whose state it is blocked on right now.
+STATUS_OPTIONAL = frozenset({"late_us_max", "error", "waiting_for"})
+
+
+def parse_status(key_expr: Any, payload: bytes, n_users: int, digest: str | None = None) -> dict:
+    """A status body of exactly the status fields, whose index matches its key, in range, with
+    a known phase, counters that are integers and, if ``digest`` is given, that config digest."""
     body = _json(payload)
+    _exact(body, _STATUS, STATUS_OPTIONAL)
     i = _int(body, "index", 0, n_users - 1)
     if key_leaf(key_expr) != str(i):
         raise ProtocolError("index_not_key", f"{i} on {key_leaf(key_expr)}")
     if body.get("phase") not in PHASES:
         raise ProtocolError("bad_phase", repr(body.get("phase"))[:40])
-    _int(body, "step")
+    for name in ("pid", "step", "n_steps", "misses", "sent", "received"):
+        _int(body, name)
+    if body["step"] > body["n_steps"]:
+        raise ProtocolError("bad_field", f"step {body['step']} > n_steps {body['n_steps']}")
+    for name in ("seen", "gone"):
+        _ints(body, name, n_users - 1)
+    if "waiting_for" in body:
+        _ints(body, "waiting_for", n_users - 1)
+    if "late_us_max" in body:
+        _number(body, "late_us_max")
+    if "error" in body and body["error"] is not None:
+        _str(body, "error", 2000)
+    theirs = _str(body, "digest", 64)
+    if digest is not None and theirs != digest:
+        raise ProtocolError("wrong_digest", theirs[:16])
     return body
 
 
 def rows_message(index: int, start: int, arrays: Mapping[str, np.ndarray]) -> bytes:
     """Rows ``start`` … of peer ``index``'s recorded columns (every one of :data:`STREAM_FIELDS`)."""
     return msgpack.packb({"index": index, "from": start, "arrays": pack_arrays(arrays)})
+
+
+_ROWS = frozenset({"index", "from", "arrays"})
 
 
 class Rows(NamedTuple):
@@ -278,6 +406,7 @@ def parse_spool(data: bytes, n_users: int, index: int) -> list[Rows]:
 def _rows_body(body: Any, n_users: int) -> Rows:
     if not isinstance(body, dict):
         raise ProtocolError("not_an_object")
+    _exact(body, _ROWS)
     i = _int(body, "index", 0, n_users - 1)
     start = _int(body, "from")
     arrays = unpack_arrays(body.get("arrays"))
@@ -288,8 +417,40 @@ def _rows_body(body: Any, n_users: int) -> Rows:
     return Rows(i, start, arrays)
 
 
+# The statistics of a trace (peer.process.main packs them) and their types; exactly these.
+TRACE_STATS: dict[str, tuple[type, ...]] = {
+    "index": (int,),
+    "pid": (int,),
+    "clock": (str,),
+    "config_digest": (str,),
+    "steps": (int,),
+    "n_steps": (int,),
+    "deadline_misses": (int,),
+    "lateness_us_p50": (int, float),
+    "lateness_us_p99": (int, float),
+    "lateness_us_max": (int, float),
+    "messages_sent": (int,),
+    "messages_received": (int,),
+    "sched": (str,),
+    "wall_s": (int, float),
+    "interrupted": (bool,),
+    "orphaned": (bool,),
+    "orchestrator_absent_s": (int, float),  # total time the orchestrator's token was away [s]
+    "error": (str, type(None)),
+    "gone": (list,),
+    "ctl_rejected": (int,),
+    "peak_rss_kb": (int,),  # the peer process's peak resident memory [kB]
+    "blocked_s": (list,),  # lockstep: per user j, seconds spent blocked waiting for j's state
+}
+TRACE_ARRAYS = frozenset(STREAM_FIELDS) | {"lateness_ns"}
+_TRACE = frozenset({"stats", "links", "rejected", "arrays"})
+
+
 def trace_message(stats: Mapping[str, Any], links: list, rejected: Mapping[str, int], arrays) -> bytes:
-    """A peer's whole result: stats, per-link statistics, rejected payloads by reason, recorded arrays."""
+    """A peer's whole result: stats (:data:`TRACE_STATS`), per-link statistics, rejected
+    payloads by reason, recorded arrays (:data:`TRACE_ARRAYS`)."""
+    if set(stats) != set(TRACE_STATS):
+        raise ValueError(f"trace stats must be exactly {sorted(TRACE_STATS)}, got {sorted(stats)}")
     return msgpack.packb(
         {"stats": dict(stats), "links": links, "rejected": dict(rejected), "arrays": pack_arrays(arrays)},
         default=_plain,
@@ -303,19 +464,34 @@ class TraceReply(NamedTuple):
     arrays: dict[str, np.ndarray]
 
 
-def parse_trace(payload: bytes) -> TraceReply:
+def parse_trace(payload: bytes, index: int, n_users: int) -> TraceReply:
+    """The trace of peer ``index``: exactly the trace fields, the stats of :data:`TRACE_STATS`
+    with their types and this index, rejected counts by reason, and exactly the recorded
+    columns, ``stats["steps"] + 1`` rows each, used_step of shape (rows, N)."""
     try:
         body = msgpack.unpackb(payload, raw=False)
     except Exception:  # noqa: BLE001
         raise ProtocolError("undecodable") from None
-    if not isinstance(body, dict) or not isinstance(body.get("stats"), dict):
+    if not isinstance(body, dict):
         raise ProtocolError("not_a_trace")
-    return TraceReply(
-        body["stats"],
-        list(body.get("links") or []),
-        dict(body.get("rejected") or {}),
-        unpack_arrays(body.get("arrays")),
-    )
+    _exact(body, _TRACE)
+    stats, links, rejected = body["stats"], body["links"], body["rejected"]
+    if not isinstance(stats, dict) or not isinstance(links, list) or not isinstance(rejected, dict):
+        raise ProtocolError("not_a_trace")
+    _exact(stats, frozenset(TRACE_STATS))
+    for name, types in TRACE_STATS.items():
+        if type(stats[name]) not in types:
+            raise ProtocolError("bad_field", f"{name}={stats[name]!r}"[:80])
+    if stats["index"] != index:
+        raise ProtocolError("index_not_key", f"{stats['index']} for {index}")
+    if not all(type(k) is str and type(v) is int for k, v in rejected.items()):
+        raise ProtocolError("bad_rejected")
+    arrays = unpack_arrays(body["arrays"])
+    if set(arrays) != TRACE_ARRAYS or {len(a) for a in arrays.values()} != {stats["steps"] + 1}:
+        raise ProtocolError("bad_columns")
+    if arrays["used_step"].ndim != 2 or arrays["used_step"].shape[1] != n_users:
+        raise ProtocolError("bad_used_step")
+    return TraceReply(stats, links, rejected, arrays)
 
 
 def drops_of(stats: Iterable[Mapping[str, Any]]) -> dict[tuple[int, int], int]:
@@ -347,19 +523,28 @@ __all__ = [
     "STREAM_FIELDS",
     "WAKE",
     "Gone",
+    "Join",
     "PeerExit",
     "ProtocolError",
     "Rows",
     "TraceReply",
+    "STATUS_OPTIONAL",
+    "TRACE_ARRAYS",
+    "TRACE_STATS",
+    "config_digest",
     "config_message",
     "drops_of",
     "exit_message",
     "gone_message",
+    "join_message",
+    "join_reply",
     "key_leaf",
     "pack_arrays",
     "parse_config",
     "parse_empty",
     "parse_gone",
+    "parse_join",
+    "parse_join_reply",
     "parse_rows",
     "parse_spool",
     "parse_start",

@@ -51,3 +51,9 @@ def config(run_id: str) -> str:
     """Queryable on the orchestrator: the run's resolved config (JSON), so a peer started by
     hand on another host needs only the run id, its index and an endpoint."""
     return f"{PREFIX}/{run_id}/config"
+
+
+def join(run_id: str, peer: int | str = "*") -> str:
+    """Queryable on the orchestrator: a peer asks to take index ``peer`` (its config digest,
+    pid, session id); the reply accepts it or refuses it, naming why."""
+    return f"{PREFIX}/{run_id}/join/{peer}"
