@@ -34,6 +34,7 @@ from typing import Any
 
 USER = "haptic"  # one user per run; the password is what is secret
 FILE_NAME = "credentials"  # in the run's folder
+CREDENTIALS_ENV = "HAPTIC_CREDENTIALS"  # a launcher hands a peer the file's path in this variable
 _PASSWORD_BYTES = 24
 
 

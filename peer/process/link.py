@@ -2,13 +2,26 @@
 
 Zenoh calls the callbacks on its own threads while the loop thread steps the site; the
 state they share is :class:`Signals`, whose every mutation and every read of a collection
-happens under one lock (a set iterated in one thread while another adds to it raises).
-Scalar flags (``stop_requested`` …) are single assignments read by the loop as a whole.
+or of a pair of values happens under one lock (a set iterated in one thread while another
+adds to it raises). Scalar flags (``stop_requested`` …) are single assignments read by the
+loop as a whole. What else both sides touch, and why it is safe:
+
+* ``PeerLink.result`` (bytes) and ``phase`` (str): written by the loop thread, read by the
+  trace queryable's callback; one reference assignment each (atomic under the GIL), and the
+  result is written before the phase says ``done``.
+* ``PeerLink.n_users`` and ``running``: written once by the loop thread before the state
+  they guard exists (the inbox, the loop); a callback reading the old value treats the
+  message as early and counts or ignores it.
+* ``PeerLink.on_gone``: set by the loop thread right after the inbox exists, *before* it
+  replays :meth:`Signals.gone` into the inbox, so a peer declared dead in between is marked
+  either by the replay or by the callback (:meth:`Inbox.mark_gone` is idempotent).
+* the :class:`network.shim.inbox.Inbox` has its own lock; the state FIFO is Zenoh's.
 """
 
 from __future__ import annotations
 
 import os
+import socket
 import threading
 import time
 from collections import Counter
@@ -16,6 +29,7 @@ from typing import Any, Callable
 
 import zenoh
 
+from network.auth import CredentialsError
 from network.transport import (
     control_publisher,
     local_publisher,
@@ -28,6 +42,7 @@ from network.wire import keys
 from network.wire.timebase import now_ns
 
 STATE_FIFO_SIZE = 1 << 16
+TICK_S = 0.1  # the loop thread is woken at least this often while it blocks (lockstep): status, checks
 
 
 class Signals:
@@ -40,7 +55,9 @@ class Signals:
         self.start_ns: int | None = None
         self.stop_requested = False
         self.exit_requested = False
-        self.orchestrator_gone = False
+        self._orchestrator_seen = False
+        self._orchestrator_lost_at: float | None = None  # monotonic [s]: its token went (None: here)
+        self._orchestrator_absent_s = 0.0  # total of the absences that ended [s]
         self._present: set[str] = set()
         self._gone: list[int] = []
         self._rejected: Counter[str] = Counter()
@@ -73,6 +90,30 @@ class Signals:
             self._gone.append(peer)
             return True
 
+    def orchestrator_here(self, here: bool) -> None:
+        """The orchestrator's token came (``here``) or went."""
+        with self._lock:
+            now = time.monotonic()
+            if here:
+                self._orchestrator_seen = True
+                if self._orchestrator_lost_at is not None:
+                    self._orchestrator_absent_s += now - self._orchestrator_lost_at
+                    self._orchestrator_lost_at = None
+            elif self._orchestrator_lost_at is None:
+                self._orchestrator_lost_at = now
+
+    def orchestrator_seen(self) -> bool:
+        """The orchestrator's token was seen at least once (its session is reachable)."""
+        with self._lock:
+            return self._orchestrator_seen
+
+    def orchestrator_absent(self) -> tuple[float, float]:
+        """(how long the orchestrator has been away now, 0 if here; total time away) [s]."""
+        with self._lock:
+            now = time.monotonic()
+            current = 0.0 if self._orchestrator_lost_at is None else now - self._orchestrator_lost_at
+            return current, self._orchestrator_absent_s + current
+
     def request_stop(self, exit_too: bool = False) -> None:
         self.stop_requested = True
         if exit_too:
@@ -88,18 +129,31 @@ class PeerLink:
     ``ctl/gone`` or when its liveliness token goes during the run.
     """
 
-    def __init__(self, *, run_id: str, index: int, zenoh_cfg: dict, listen: list[str], connect: list[str]):
+    def __init__(
+        self,
+        *,
+        run_id: str,
+        index: int,
+        zenoh_cfg: dict,
+        listen: list[str],
+        connect: list[str],
+        credentials_file: str | None = None,
+    ):
         self.run_id = run_id
         self.index = index
         self.connect = connect
+        self.credentials_file = credentials_file
         self.signals = Signals()
+        self.digest = ""  # the config digest (network.wire.control.config_digest), once the config is known
         self.n_users = 0  # known once the config is: messages naming a peer are checked against it
         self.running = False  # the loop runs: a peer whose token goes is dead, not late
         self.on_gone: Callable[[int], object] = lambda j: None
         self.result: bytes | None = None
         self.phase = "joining"
         try:
-            self.session = open_session(zenoh_cfg, listen=listen, connect=connect)
+            self.session = open_session(zenoh_cfg, listen=listen, connect=connect, credentials_file=credentials_file)
+        except CredentialsError as exc:
+            raise CredentialsError(f"--credentials {exc}") from None
         except Exception as exc:  # noqa: BLE001 — zenoh raises its own ZError
             raise RuntimeError(
                 f"cannot open the Zenoh session (listen {listen}, connect {connect}): {exc} (is the port taken?)"
@@ -119,6 +173,8 @@ class PeerLink:
         self.rows_pub = control_publisher(s, keys.rows(run_id, index))
         self._trace_q = s.declare_queryable(keys.trace(run_id, index), self._on_trace_query)
         self._token: Any = None
+        self._ticking = threading.Event()
+        self._ticker: threading.Thread | None = None
 
     def announce(self) -> None:
         """Declare the liveliness token ``alive/<index>``: every subscription is in place."""
@@ -155,11 +211,15 @@ class PeerLink:
         sig = self.signals
         if sample.kind == zenoh.SampleKind.PUT:
             sig.set_present(who, True)
+            if who == proto.ORCHESTRATOR:
+                sig.orchestrator_here(True)
         else:
             sig.set_present(who, False)
             if who == proto.ORCHESTRATOR:
-                sig.orchestrator_gone = True
-                sig.request_stop()
+                # Not a stop: the orchestrator may be paused or cut off for a while. The run
+                # goes on, the result is kept, and PeerProcess.orphaned() gives up only
+                # after ORCHESTRATOR_WAIT_S without it.
+                sig.orchestrator_here(False)
                 self.poke()
             elif who.isdigit() and self.running and int(who) < self.n_users:
                 self.declare_gone(int(who))  # its session ended mid-run: it is dead
@@ -197,22 +257,83 @@ class PeerLink:
         return sorted(int(p) for p in self.signals.present() if p.isdigit() and int(p) != self.index)
 
     def status(self, **body: Any) -> None:
-        self._status_pub.put(proto.status_message(index=self.index, phase=self.phase, pid=os.getpid(), **body))
+        self._status_pub.put(
+            proto.status_message(index=self.index, phase=self.phase, pid=os.getpid(), digest=self.digest, **body)
+        )
 
-    def fetch_config(self, timeout_s: float) -> dict:
-        """The resolved config from the orchestrator's ``config`` queryable; RuntimeError after ``timeout_s``."""
+    def unreachable(self, connect_timeout_s: float) -> RuntimeError:
+        hint = "" if self.credentials_file else "; a run's processes need its credentials: --credentials FILE"
+        return RuntimeError(
+            f"cannot reach the orchestrator: no session with it within {connect_timeout_s:g} s via "
+            f"{self.connect} (is --connect right? is --credentials this run's file?{hint})"
+        )
+
+    def wait_for_orchestrator(self, connect_timeout_s: float) -> None:
+        """Return once the orchestrator's token is seen (its session is reachable and let us in);
+        RuntimeError if it is not within ``connect_timeout_s``."""
+        deadline = time.monotonic() + connect_timeout_s
+        while not self.signals.orchestrator_seen():
+            if time.monotonic() > deadline or self.signals.stop_requested:
+                raise self.unreachable(connect_timeout_s)
+            self.signals.wake.wait(0.05)
+            self.signals.wake.clear()
+
+    def fetch_config(self, connect_timeout_s: float, timeout_s: float) -> dict:
+        """The resolved config from the orchestrator's ``config`` queryable.
+
+        Waits up to ``connect_timeout_s`` for the orchestrator's session, then up to
+        ``timeout_s`` in all for its answer (a machine busy starting 64 peers answers
+        late, an unreachable endpoint never: only the first wait is short). RuntimeError."""
         deadline = time.monotonic() + timeout_s
+        self.wait_for_orchestrator(connect_timeout_s)
         while time.monotonic() < deadline and not self.signals.stop_requested:
             raw = query_one(self.session, keys.config(self.run_id), timeout_s=1.0)
             if raw is not None:
                 return proto.parse_config(raw)
             time.sleep(0.1)
         raise RuntimeError(
-            f"cannot reach the orchestrator: no config at {keys.config(self.run_id)} "
-            f"within {timeout_s:g} s via {self.connect} (is --connect right?)"
+            f"the orchestrator did not answer at {keys.config(self.run_id)} within {timeout_s:g} s via {self.connect}"
         )
 
+    def join(self, digest: str, timeout_s: float) -> tuple[bool, str | None]:
+        """Ask the orchestrator for this index (``join/<i>``): (accepted, why not).
+        RuntimeError if nobody answers within ``timeout_s``."""
+        self.digest = digest
+        zid = str(self.session.info.zid())
+        body = proto.join_message(self.index, digest, os.getpid(), zid, socket.gethostname())
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not self.signals.stop_requested:
+            for reply in self.session.get(keys.join(self.run_id, self.index), payload=body, timeout=1.0):
+                if reply.ok is not None:
+                    try:
+                        return proto.parse_join_reply(reply.ok.payload.to_bytes())
+                    except proto.ProtocolError:
+                        self.signals.reject("join_reply_malformed")
+            time.sleep(0.1)
+        raise RuntimeError(
+            f"no orchestrator answered the join at {keys.join(self.run_id, self.index)} within "
+            f"{timeout_s:g} s via {self.connect}"
+        )
+
+    def start_ticker(self) -> None:
+        """Poke the loop thread every TICK_S until :meth:`stop_ticker` (lockstep: a loop blocked
+        on a neighbour's state still sends its status and checks for stop and orphaning)."""
+
+        def tick() -> None:
+            while not self._ticking.wait(TICK_S):
+                self.poke()
+
+        self._ticking.clear()
+        self._ticker = threading.Thread(target=tick, name="tick", daemon=True)
+        self._ticker.start()
+
+    def stop_ticker(self) -> None:
+        self._ticking.set()
+        if self._ticker is not None:
+            self._ticker.join(1.0)
+
     def close(self) -> None:
+        self.stop_ticker()
         try:
             self.session.close()
         except Exception:  # noqa: BLE001 — closing a session that is already gone

@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 from network.shim.inbox import Inbox
 from network.wire import control as proto
-from network.wire.codec import encode_state
+from network.wire.codec import CodecError, decode_state, encode_state
 from network.wire.timebase import now_ns
 from peer.model.couplers import dead_reckoned, neighbour_mean
 from peer.model.dynamics import SiteState, step
@@ -282,10 +282,23 @@ def run_realtime(
     site.drain(try_recv, min(now_ns(), start + (rec.steps_done + 1) * period))  # as arrived by the next tick
 
 
-def run_lockstep(site: Site, link: PeerLink, n_steps: int, orphaned: Callable[[], bool]) -> None:
-    """Updates 1 … n_steps, each as soon as its inputs are in (virtual time: no lateness)."""
+def run_lockstep(
+    site: Site,
+    link: PeerLink,
+    n_steps: int,
+    orphaned: Callable[[], bool],
+    blocked_ns: list[int] | None = None,
+) -> None:
+    """Updates 1 … n_steps, each as soon as its inputs are in (virtual time: no lateness).
+
+    The loop thread is woken at least every TICK_S while it blocks (PeerLink.start_ticker)
+    and then sends its status with ``waiting_for``, so the orchestrator sees who waits for
+    whom; ``blocked_ns`` (one entry per user, if given) accumulates, per neighbour, how long
+    this peer was blocked for its state (:func:`waited`).
+    """
     sig, rec = link.signals, site.rec
     try_recv, recv, missing = link.try_recv, link.recv, site.inbox.missing
+    blocked = blocked_ns if blocked_ns is not None else [0] * link.n_users
     t_status = time.monotonic()
     if site.membership.has_state(site.index, 0):
         site.publish(0, now_ns())
@@ -299,11 +312,22 @@ def run_lockstep(site: Site, link: PeerLink, n_steps: int, orphaned: Callable[[]
                 if site.finished:
                     break
             site.drain(try_recv, 0)  # everything queued, without blocking
-            while missing(k) and k < site.next_event:  # a needed state is still on its way: block for it
+            waiting = missing(k)
+            t_block = now_ns() if waiting else 0
+            while waiting and k < site.next_event:  # a needed state is still on its way: block for it
                 if sig.stop_requested or orphaned():
                     stop = True
                     break
-                site.accept(recv(), 0)  # woken by a state, a WAKE poke, or a signal
+                sample = recv()  # woken by a state, a WAKE poke (the ticker, a signal)
+                t = now_ns()
+                site.accept(sample, 0)
+                still = missing(k)
+                if len(still) < len(waiting):
+                    waited(blocked, waiting, still, sample, t_block, t)
+                if time.monotonic() - t_status > 1.0 / STATUS_HZ:
+                    t_status = time.monotonic()
+                    link.status(**progress(site, link, 0), waiting_for=still)
+                waiting = still
             if k < site.next_event or stop:
                 break
         if site.finished or stop or sig.stop_requested:
@@ -316,7 +340,7 @@ def run_lockstep(site: Site, link: PeerLink, n_steps: int, orphaned: Callable[[]
         rec.work_ns[rec.slot(k)] = now_ns() - t
         if k % ROWS_EVERY == 0:
             rec.flush()
-        if (k & 63) == 0 and time.monotonic() - t_status > 1.0 / STATUS_HZ:
+        if (k & 7) == 0 and time.monotonic() - t_status > 1.0 / STATUS_HZ:
             t_status = time.monotonic()
             if orphaned():  # (blocked waits check it too; between them, ~10 times a second is enough)
                 break
@@ -324,6 +348,25 @@ def run_lockstep(site: Site, link: PeerLink, n_steps: int, orphaned: Callable[[]
     if site.finished:
         link.stop_listening()
         site.leave()
+
+
+def waited(blocked: list[int], waiting: list[int], still: list[int], sample, t_block: int, t: int) -> None:
+    """Add to ``blocked[j]`` how long this step waited for each neighbour j that just came in.
+
+    The wait for j ends when j *sent* the state (its ``send_ns``), not when this loop woke:
+    a peer stopped (SIGSTOP) while it blocks would otherwise blame a neighbour that had
+    long answered. Peer clocks share the Unix-epoch time base (network.wire.timebase).
+    """
+    sender, send_ns = -1, t
+    try:
+        msg = decode_state(sample.payload.to_bytes())
+        sender, send_ns = msg.sender, msg.send_ns
+    except CodecError:
+        pass  # a WAKE poke, or garbage: the neighbour came in some other way (declared gone)
+    for j in waiting:
+        if j not in still:
+            end = min(t, send_ns) if j == sender else t
+            blocked[j] += max(0, end - t_block)
 
 
 def progress(site: Site, link: PeerLink, misses: int) -> dict[str, Any]:

@@ -1,17 +1,21 @@
 """`peer`: one user site as its own OS process, stepping its SVO copy at 1 kHz over Zenoh.
 
 Normally launched by ``orchestrator run``; a peer on another host is started by hand with
-only the run id, its index and an endpoint of the orchestrator (see docs/distributed.md)::
+only the run id, its index, an endpoint of the orchestrator and a copy of the run's
+credentials file (see docs/distributed.md)::
 
-    peer --run-id R --index 2 --connect tcp/10.0.0.1:7447 --listen tcp/0.0.0.0:7448
+    peer --run-id R --index 2 --connect tcp/10.0.0.1:7447 --listen tcp/0.0.0.0:7448 --credentials FILE
 
 Protocol (keys from network.wire.keys, messages from network.wire.control, all under
 ``haptic/<run>/``):
 
-1. open the session, subscribe to ``svo/*``, ``ctl/*`` and the liveliness tokens, declare
-   the ``trace/<i>`` queryable; fetch the resolved config from the orchestrator's queryable
-   ``config`` (unless ``--config FILE``, a resolved config as JSON); build the site; then
-   declare the liveliness token ``alive/<i>``.
+1. open the session (authenticated with ``--credentials`` or $HAPTIC_CREDENTIALS),
+   subscribe to ``svo/*``, ``ctl/*`` and the liveliness tokens, declare the ``trace/<i>``
+   queryable; wait for the orchestrator's session (``--connect-timeout``), fetch the
+   resolved config from its queryable ``config`` (unless ``--config FILE``, a resolved
+   config as JSON); ask to join (``join/<i>``, with the config's digest: refused if the
+   index is taken or the config differs, exit status 11); build the site; then declare the
+   liveliness token ``alive/<i>``.
 2. publish ``status/<i>`` (JSON) ~10 Hz: phase ``joining`` until the tokens of every other
    peer are seen, then ``ready``; ``running`` with step, misses, lateness; ``done``.
 3. ``ctl/start`` {"start_ns": t} (the peer clock, ns: the common start time) starts the loop;
@@ -20,9 +24,11 @@ Protocol (keys from network.wire.keys, messages from network.wire.control, all u
    (msgpack, network.wire.control.trace_message), until ``ctl/exit``, the orchestrator's token
    ``alive/orchestrator`` goes away, or ``--linger`` seconds pass.
 
-The peer exits by itself when the orchestrator disappears: its liveliness token goes, or
-(when launched locally, ``--parent-pid``) the parent process dies (PR_SET_PDEATHSIG on Linux,
-plus a parent-pid check).
+The peer exits by itself when the orchestrator is gone: at once when (launched locally,
+``--parent-pid``) the parent process dies (PR_SET_PDEATHSIG on Linux, plus a parent-pid
+check); after :data:`ORCHESTRATOR_WAIT_S` when only its liveliness token went (it may be
+paused or cut off: the peer keeps running, keeps its result and serves it if the
+orchestrator comes back in time).
 """
 
 from __future__ import annotations
@@ -31,11 +37,14 @@ import argparse
 import ctypes
 import gc
 import json
+import math
 import os
+import resource
 import signal
 import sys
 import time
 
+from network.auth import CREDENTIALS_ENV, CredentialsError
 from network.shim.inbox import Inbox, period_ns
 from network.transport import free_port, loopback_endpoint
 from network.wire import control as proto
@@ -49,6 +58,25 @@ from peer.process.loops import Site, progress, run_lockstep, run_realtime
 from peer.process.recorder import Recorder, RowSink
 
 JOIN_STATUS_S = 0.1  # status period while joining and lingering [s]
+# A peer whose orchestrator's token went away waits this long for it to come back before
+# giving up [s]: a paused (SIGSTOP) or briefly unreachable orchestrator does not cost the run.
+ORCHESTRATOR_WAIT_S = 60.0
+
+
+class UsageError(ValueError):
+    """A command-line value that does not fit (the index against the config, ...): exit status 2."""
+
+
+class Refused(RuntimeError):
+    """The orchestrator refused the join (exit status REFUSED)."""
+
+
+def say(text: str, err: bool = False) -> None:
+    """One line on stdout/stderr; a write error (a closed pipe, a full disk) never costs the run."""
+    try:
+        print(text, file=sys.stderr if err else sys.stdout, flush=True)
+    except (OSError, ValueError):
+        pass
 
 
 class PeerProcess:
@@ -69,6 +97,7 @@ class PeerProcess:
         self.sched_policy = "other"
         self.error: str | None = None
         self.cpu_s = 0.0  # the process's CPU time (all threads) during the loop [s]
+        self.blocked_ns: list[int] = []  # lockstep: per user j, ns blocked waiting for j's state
 
     # ------------------------------------------------------------ setup
 
@@ -87,26 +116,54 @@ class PeerProcess:
             connect, zenoh_cfg = [loopback_endpoint(free_port())], {**zenoh_cfg, "connect": []}
         return zenoh_cfg, listen, connect
 
+    def connect_timeout(self) -> float:
+        a = self.args
+        return a.connect_timeout if a.connect_timeout is not None else a.join_timeout
+
     def read_config(self, link: PeerLink) -> dict:
         if self.args.config:
             # A resolved config, as JSON: validation is the orchestrator's job, and a peer
             # never imports the orchestrator. A run's summary.json carries one under "config".
-            with open(self.args.config, encoding="utf-8") as f:
-                doc = json.load(f)
-            return doc["config"] if isinstance(doc, dict) and isinstance(doc.get("config"), dict) else doc
-        timeout = self.args.config_timeout if self.args.config_timeout is not None else self.args.join_timeout
-        return link.fetch_config(timeout)
+            try:
+                with open(self.args.config, encoding="utf-8") as f:
+                    doc = json.load(f)
+            except (OSError, ValueError) as exc:
+                raise UsageError(f"--config {self.args.config}: cannot read it ({exc})") from None
+            cfg = doc["config"] if isinstance(doc, dict) and isinstance(doc.get("config"), dict) else doc
+            if not isinstance(cfg, dict) or "users" not in cfg:
+                raise UsageError(f"--config {self.args.config}: not a resolved config (no users)")
+            self.check_index(cfg)  # before waiting: a wrong command line is said at once
+            link.wait_for_orchestrator(self.connect_timeout())
+            return cfg
+        cfg = link.fetch_config(self.connect_timeout(), self.args.join_timeout)
+        self.check_index(cfg)
+        return cfg
+
+    def check_index(self, cfg: dict) -> None:
+        n = len(users_of(cfg))
+        if not 0 <= self.index < n:
+            raise UsageError(f"--index must be in 0 … {n - 1} (the config has {n} users), got {self.index}")
+
+    def join_run(self, link: PeerLink, cfg: dict) -> None:
+        """Ask the orchestrator for this index with the config's digest; Refused if it says no."""
+        accepted, reason = link.join(proto.config_digest(cfg), self.args.join_timeout)
+        if not accepted:
+            raise Refused(f"refused by the orchestrator: {reason}")
 
     def setup(self) -> PeerLink:
-        """Open the session, read the config, build the site (inbox, recorder), then announce."""
+        """Open the session, read the config, join, build the site (inbox, recorder), then announce."""
         zenoh_cfg, listen, connect = self.session_args()
         link = self.link = PeerLink(
-            run_id=self.run_id, index=self.index, zenoh_cfg=zenoh_cfg, listen=listen, connect=connect
+            run_id=self.run_id,
+            index=self.index,
+            zenoh_cfg=zenoh_cfg,
+            listen=listen,
+            connect=connect,
+            credentials_file=self.args.credentials or os.environ.get(CREDENTIALS_ENV) or None,
         )
         cfg = self.cfg = self.read_config(link)
         n = len(users_of(cfg))
-        if not 0 <= self.index < n:
-            raise ValueError(f"--index must be in 0 … {n - 1}, got {self.index}")
+        self.join_run(link, cfg)
         link.n_users = n
         self.n_steps = config_steps(cfg)
         self.clock_kind = cfg.get("clock", "realtime")
@@ -143,9 +200,12 @@ class PeerProcess:
         return link
 
     def orphaned(self) -> bool:
-        return bool(self.link and self.link.signals.orchestrator_gone) or (
-            self.args.parent_pid is not None and os.getppid() != self.args.parent_pid
-        )
+        """The orchestrator is gone: the launching process died, or its token has been away
+        for more than ORCHESTRATOR_WAIT_S."""
+        if self.args.parent_pid is not None and os.getppid() != self.args.parent_pid:
+            return True
+        link = self.link
+        return link is not None and link.signals.orchestrator_absent()[0] > ORCHESTRATOR_WAIT_S
 
     def join(self, link: PeerLink, site: Site) -> bool:
         """Announce status until every other peer is seen and ``ctl/start`` arrives."""
@@ -173,7 +233,12 @@ class PeerProcess:
         cpu0 = time.process_time()
         try:
             if self.clock_kind == "lockstep":
-                run_lockstep(site, link, self.n_steps, self.orphaned)
+                self.blocked_ns = [0] * link.n_users
+                link.start_ticker()
+                try:
+                    run_lockstep(site, link, self.n_steps, self.orphaned, blocked_ns=self.blocked_ns)
+                finally:
+                    link.stop_ticker()
             else:
                 start_ns = link.signals.start_ns
                 assert start_ns is not None  # join() returned True: ctl/start arrived
@@ -192,11 +257,17 @@ class PeerProcess:
         if not self.join(link, site):
             link.phase = "stopped"
             link.status(**progress(site, link, 0), error=self.error)
-            return proto.PeerExit.ORPHANED if self.orphaned() else proto.PeerExit.ERROR
+            if self.orphaned():
+                say(f"peer {self.index}: the orchestrator is gone; exiting", err=True)
+                return proto.PeerExit.ORPHANED
+            if self.error:
+                say(f"peer {self.index}: error: {self.error}", err=True)
+                return proto.PeerExit.ERROR
+            return proto.PeerExit.OK  # told to stop or exit before the start
         link.phase = "running"
         link.running = True
         link.status(**progress(site, link, 0))
-        print(f"peer {self.index}: running ({self.clock_kind}, {self.n_steps} steps)", flush=True)
+        say(f"peer {self.index}: running ({self.clock_kind}, {self.n_steps} steps)")
         site.rec.flush()  # row 0 (the initial state): even a peer killed at once has a trace
         t_wall = time.monotonic()
         try:
@@ -228,7 +299,10 @@ class PeerProcess:
                 link.status(**progress(site, link, self.misses()))
             sig.wake.wait(JOIN_STATUS_S)
             sig.wake.clear()
-        return proto.PeerExit.ORPHANED if self.orphaned() and not sig.exit_requested else proto.PeerExit.OK
+        if self.orphaned() and not sig.exit_requested:
+            say(f"peer {self.index}: the orchestrator is gone (no trace fetched); exiting", err=True)
+            return proto.PeerExit.ORPHANED
+        return proto.PeerExit.OK
 
     def misses(self) -> int:
         return self.clock.misses if self.clock else 0
@@ -237,10 +311,12 @@ class PeerProcess:
         """The trace reply: stats, per-link statistics, rejected payloads; the rows are with the
         orchestrator already (spool or rows/<i>)."""
         rec = site.rec
+        _, absent_s = link.signals.orchestrator_absent()
         stats = {
             "index": self.index,
             "pid": os.getpid(),
             "clock": self.clock_kind,
+            "config_digest": link.digest,
             "steps": rec.steps_counted,
             "rows_sent": rec.sent_rows,  # rows 0 … rows_sent-1 went to the sink
             "n_steps": self.n_steps,
@@ -251,12 +327,15 @@ class PeerProcess:
             "wall_s": wall_s,
             "cpu_s": self.cpu_s,
             "interrupted": rec.steps_counted < self.n_steps,
-            "orphaned": link.signals.orchestrator_gone,
+            "orphaned": self.orphaned(),
+            "orchestrator_absent_s": absent_s,
             "error": self.error,
             "gone": link.signals.gone(),
             "dropped": site.drops_in_run(),  # peer -> first update without it
             "ctl_rejected": sum(link.signals.rejected().values()),
             "spool_error": rec.sink.spool_error,
+            "peak_rss_kb": int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss),  # Linux: kB
+            "blocked_s": [ns / 1e9 for ns in self.blocked_ns],
         }
         try:
             links = site.inbox.link_stats()
@@ -275,8 +354,30 @@ class PeerProcess:
 # ---------------------------------------------------------------- command line
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, not the usage block
+        self.exit(proto.PeerExit.USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _seconds(text: str) -> float:
+    """A duration [s]: finite and > 0 (a NaN would never compare greater than a clock)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be finite and > 0 seconds, got {text!r}")
+    return value
+
+
+def _seconds_or_zero(text: str) -> float:
+    if text.strip() in ("0", "0.0"):
+        return 0.0
+    return _seconds(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="peer", description="One user site of a haptic-coop run (see README).")
+    p = _Parser(prog="peer", description="One user site of a haptic-coop run (see README).")
     p.add_argument("--run-id", required=True, help="the run's id, as printed by `orchestrator run`")
     p.add_argument("--index", required=True, type=int, help="this site's user index, 0-based")
     p.add_argument(
@@ -302,16 +403,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--config", help="read the resolved config (JSON, e.g. a run's summary.json) instead of asking the orchestrator"
     )
-    p.add_argument("--parent-pid", type=int, help="exit when this process (the launcher) dies")
-    p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for config and start")
     p.add_argument(
-        "--config-timeout",
-        type=float,
+        "--credentials",
+        metavar="FILE",
+        help=f"the run's credentials file (written by the orchestrator into the run's folder, mode 0600; "
+        f"copy it to this host; default: ${CREDENTIALS_ENV}); without it no run's session lets this peer in",
+    )
+    p.add_argument("--parent-pid", type=int, help="exit when this process (the launcher) dies")
+    p.add_argument(
+        "--join-timeout", type=_seconds, default=60.0, help="seconds to wait for the config, the join and the start"
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=_seconds,
         default=None,
-        help="seconds to wait for the orchestrator's config (default: --join-timeout)",
+        help="seconds to wait for a session with the orchestrator (default: --join-timeout); once it is up, "
+        "the config and the start are waited for until --join-timeout",
     )
     p.add_argument("--fault", help=argparse.SUPPRESS)  # tests: raise_at:K, unreachable
-    p.add_argument("--linger", type=float, default=120.0, help="seconds to serve the trace after the run")
+    p.add_argument(
+        "--linger", type=_seconds_or_zero, default=120.0, help="seconds to serve the trace after the run"
+    )
     p.add_argument(
         "--spool",
         help="append the recorded rows to this file (a peer on the orchestrator's machine) instead of publishing them",
@@ -355,8 +467,10 @@ def main(argv: list[str] | None = None) -> int:
         _set_parent_death_signal(args.parent_pid)
     try:
         keys.check_run_id(args.run_id)
+        if args.index < 0:
+            raise UsageError(f"--index must be >= 0, got {args.index}")
     except ValueError as exc:
-        print(f"peer: error: {exc}", file=sys.stderr)
+        say(f"peer: error: {exc}", err=True)
         return proto.PeerExit.USAGE
     # SIGTERM (launcher's kill, PDEATHSIG) → an orderly stop through SystemExit.
     signal.signal(signal.SIGTERM, _terminate)
@@ -367,8 +481,14 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except SystemExit as exc:
         return int(exc.code or 0)
+    except (UsageError, CredentialsError) as exc:
+        say(f"peer {args.index}: error: {exc}", err=True)
+        return proto.PeerExit.USAGE
+    except Refused as exc:
+        say(f"peer {args.index}: error: {exc}", err=True)
+        return proto.PeerExit.REFUSED
     except Exception as exc:  # noqa: BLE001 — one line on stderr, the status says it failed
-        print(f"peer {args.index}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        say(f"peer {args.index}: error: {type(exc).__name__}: {exc}", err=True)
         if os.environ.get("HAPTIC_DEBUG"):
             raise
         return proto.PeerExit.ERROR
