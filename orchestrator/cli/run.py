@@ -7,6 +7,7 @@ writes the files (orchestrator.report.run_files) and prints the table.
 from __future__ import annotations
 
 import sys
+import tempfile
 from pathlib import Path
 
 from network.wire.control import PeerExit
@@ -122,11 +123,18 @@ def print_summary(s: dict, out: Path | None) -> None:
     for leave in s.get("leaves") or []:
         by = ", ".join(f"peer {r} from {f}" for r, f in leave["from_step_by_survivor"].items())
         con.print(f"peer {leave['peer']} dropped by the survivors: {by}")
+    if s.get("stragglers"):
+        shares = ", ".join(
+            f"peer {j} ({s['peers'][j]['waited_for_share']:.0%} of the others' time)" for j in s["stragglers"]
+        )
+        con.print(f"stragglers (the others waited for them): {shares}")
+    if s.get("orchestrator_pauses_s"):
+        con.print(f"the orchestrator was paused for {', '.join(f'{x:.1f}' for x in s['orchestrator_pauses_s'])} s")
     if s.get("interrupted"):
         con.print("interrupted: a partial run, what was collected is written")
     if s.get("error"):
         con.print(f"error: {s['error']}")
-    if out is not None:
+    if out is not None and not s.get("write_error"):
         con.print(f"written to {out}/")
 
 
@@ -161,6 +169,7 @@ def command(args) -> int:
             cfg,
             run_id=run_id,
             log_dir=out / "logs",
+            run_dir=out,
             join_timeout_s=300.0 if external else 30.0,
             external=external,
             announce=lambda text: print(text, file=sys.stderr),
@@ -169,9 +178,22 @@ def command(args) -> int:
     finally:
         bar.close()
     with ignore_interrupts():
-        write_outputs(out, res, plots=not getattr(args, "no_plots", False) and not res.summary.get("interrupted"))
+        written = write_outputs(
+            out,
+            res,
+            plots=not getattr(args, "no_plots", False) and not res.summary.get("interrupted"),
+            fallback=Path(tempfile.gettempdir()) / f"haptic-coop-{run_id}",
+        )
     if args.json:
         print_json(res.summary)
     elif not quiet(args):
         print_summary(res.summary, out)
+    if not written.ok:
+        print(f"orchestrator run: error: {written.line()}", file=sys.stderr)
+    if res.summary.get("logs_lost"):
+        where = ", ".join(f"peer {i}: {v['error']}" for i, v in res.summary["logs_lost"].items())
+        print(
+            f"orchestrator run: note: peer logs incomplete in {out / 'logs'} ({where}); the peers ran on",
+            file=sys.stderr,
+        )
     return int(res.summary["exit_status"])

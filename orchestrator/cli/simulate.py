@@ -14,6 +14,7 @@ from orchestrator.analysis.reference import simulate
 from orchestrator.cli.common import ConfigError, console, load_config, output_dir, print_json, print_table, quiet
 from orchestrator.cli.run import rounding_notes
 from orchestrator.engine.run import new_run_id
+from orchestrator.report.atomic import write_text_atomic
 from orchestrator.report.plots import plot_delta, plot_positions
 from orchestrator.report.summary import membership_summary
 from orchestrator.report.traces import write_traces
@@ -74,7 +75,7 @@ def command(args) -> int:
             plot_delta(trace, out / "delta.png", label, events),
         ]
     summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
-    (out / "summary.json").write_text(json.dumps({**summary, "config": cfg}, indent=2) + "\n")
+    write_text_atomic(out / "summary.json", json.dumps({**summary, "config": cfg}, indent=2) + "\n")
     if args.json:
         print_json(summary)
     elif not quiet(args):

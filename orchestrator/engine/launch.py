@@ -18,6 +18,12 @@ Supervision is by the launcher process's exit code (the peer's own for local and
 ssh the remote peer's, relayed by ssh, or 255 when ssh itself failed) together with the
 liveliness tokens the control plane watches: :meth:`PeerGroup.exited` lists the peers that
 ended and how, so a caller can tell "peer 2 died with status 1 at step 812" from "never came".
+
+A peer's output goes through a pipe to the orchestrator (orchestrator.engine.logs), which
+writes ``peer-<i>.log``: a log that cannot be written (a full disk) never costs a peer. The
+run's credentials reach a peer without a command line: local and netns peers get the file's
+path in $HAPTIC_CREDENTIALS; an ssh peer gets its content in the tether's preamble, which
+writes it to a private file there (peer.process.tether).
 """
 
 from __future__ import annotations
@@ -34,14 +40,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, ClassVar, Mapping, Sequence
 
+from network.auth import CREDENTIALS_ENV
 from orchestrator.config.hosts import LAUNCHES
+from orchestrator.engine.logs import LogPump, error_line
 
 # After the user's own ssh options (ssh keeps an option's first value, so theirs win): no
 # password prompt (there is no terminal), and a dead connection ends ssh within ~6 s, which
 # the orchestrator then sees as the launcher's exit.
 SSH_DEFAULT_OPTIONS = ("-o", "BatchMode=yes", "-o", "ServerAliveInterval=2", "-o", "ServerAliveCountMax=3")
 SSH_FAILED = 255  # ssh's own status when it could not connect or the connection dropped
-BASE_ENV = {"PYTHONUNBUFFERED": "1"}  # every peer's log is line by line
+# Every peer's log is line by line; Zenoh's own log is errors only unless the user's RUST_LOG
+# says otherwise (it stays in the log file; error messages quote the peer's own line).
+BASE_ENV = {"PYTHONUNBUFFERED": "1", "RUST_LOG": "error"}
 
 
 @dataclass(frozen=True)
@@ -81,7 +91,14 @@ class Launcher:
     def command(self, peer_args: Sequence[str]) -> list[str]:
         return self.peer_argv(peer_args)
 
-    def start(self, peer_args: Sequence[str], env: Mapping[str, str], out: IO[bytes] | int) -> subprocess.Popen:
+    def start(
+        self,
+        peer_args: Sequence[str],
+        env: Mapping[str, str],
+        out: IO[bytes] | int,
+        files: Mapping[str, str] | None = None,
+    ) -> subprocess.Popen:
+        """``files``: {variable: content} for a peer that cannot read this machine's files (unused here)."""
         return subprocess.Popen(
             self.command(peer_args),
             stdin=subprocess.DEVNULL,
@@ -145,7 +162,14 @@ class SshLauncher(Launcher):
         remote = [self.interpreter(), "-m", "peer.process.tether", "--", *self.peer_argv(peer_args)]
         return ["ssh", *self.options, *SSH_DEFAULT_OPTIONS, "--", self.destination, shlex.join(remote)]
 
-    def start(self, peer_args: Sequence[str], env: Mapping[str, str], out: IO[bytes] | int) -> subprocess.Popen:
+    def start(
+        self,
+        peer_args: Sequence[str],
+        env: Mapping[str, str],
+        out: IO[bytes] | int,
+        files: Mapping[str, str] | None = None,
+    ) -> subprocess.Popen:
+        """``files``: {variable: content}: the tether writes each to a private file and puts its path in the variable."""
         popen = subprocess.Popen(
             self.command(peer_args),
             stdin=subprocess.PIPE,
@@ -156,7 +180,8 @@ class SshLauncher(Launcher):
         )
         assert popen.stdin is not None
         try:
-            popen.stdin.write((json.dumps({"env": {**BASE_ENV, **env}}) + "\n").encode())
+            preamble = {"env": {**BASE_ENV, **env}, **({"files": dict(files)} if files else {})}
+            popen.stdin.write((json.dumps(preamble) + "\n").encode())
             popen.stdin.flush()
         except OSError:  # ssh already gone: its exit status says why
             pass
@@ -232,6 +257,7 @@ class PeerPlan:
     listen: list[str] = field(default_factory=list)
     connect: list[str] = field(default_factory=list)
     env: dict[str, str] = field(default_factory=dict)  # extra environment (never on a command line over ssh)
+    credentials: dict[str, str] | None = None  # the run's credentials file: {"path", "text"}
 
 
 @dataclass
@@ -241,6 +267,7 @@ class PeerProcess:
     log_path: Path | None
     launcher: Launcher
     env: dict[str, str] = field(default_factory=dict)
+    files: dict[str, str] = field(default_factory=dict)  # {variable: content} written remotely (ssh)
     popen: subprocess.Popen | None = None
     external: bool = False  # started by hand elsewhere: not ours to spawn or kill
 
@@ -299,8 +326,14 @@ class PeerGroup:
                 extra=[*extra_args, *(per_peer or {}).get(i, ())],
             )
             log = Path(log_dir) / f"peer-{i}.log" if log_dir else None
-            self.peers.append(PeerProcess(i, args, log, plan.launcher, dict(plan.env), external=i in set(external)))
-        self._logs: list[Any] = []
+            env, files = dict(plan.env), {}
+            if plan.credentials is not None:  # a path where the peer sees our files, else the content
+                if plan.launcher.shares_files:
+                    env[CREDENTIALS_ENV] = plan.credentials["path"]
+                else:
+                    files[CREDENTIALS_ENV] = plan.credentials["text"]
+            self.peers.append(PeerProcess(i, args, log, plan.launcher, env, files, external=i in set(external)))
+        self.logs = LogPump()
 
     def __enter__(self) -> "PeerGroup":
         self.start()
@@ -314,13 +347,9 @@ class PeerGroup:
         for p in self.peers:
             if p.external:
                 continue
-            if p.log_path:
-                p.log_path.parent.mkdir(parents=True, exist_ok=True)
-                out: Any = open(p.log_path, "wb")
-                self._logs.append(out)
-            else:
-                out = subprocess.DEVNULL
-            p.popen = p.launcher.start(p.args, p.env, out)
+            p.popen = p.launcher.start(p.args, p.env, subprocess.PIPE, p.files)
+            assert p.popen.stdout is not None
+            self.logs.add(p.index, p.popen.stdout, p.log_path)
 
     def exited(self) -> dict[int, int]:
         """{index: exit status} of the launched peers that have ended so far."""
@@ -375,14 +404,19 @@ class PeerGroup:
                         p.popen.stdin.close()
                     except OSError:
                         pass
-        for f in self._logs:
-            try:
-                f.close()
-            except OSError:
-                pass
-        self._logs.clear()
         if self in _LIVE_GROUPS:
             _LIVE_GROUPS.remove(self)
+
+    def kill_one(self, index: int) -> None:
+        """SIGKILL peer ``index``'s process group (a stalled peer: SIGTERM would wait for SIGCONT)."""
+        p = self.peers[index]
+        if p.popen is not None and p.popen.poll() is None:
+            _signal_group(p.popen.pid, signal.SIGKILL)
+
+    def local_pids(self) -> dict[int, int]:
+        """{index: pid} of the peers that are processes of this machine started here (local, netns):
+        only that process may join as that index."""
+        return {p.index: p.pid for p in self.peers if p.pid is not None and p.launcher.parent_is_us}
 
     def pids(self) -> dict[int, int | None]:
         """{index: process id} of the launched processes (ssh: the ssh client's; None: external, or not started)."""
@@ -392,11 +426,17 @@ class PeerGroup:
         return {p.index: p.returncode() for p in self.peers}
 
     def log_tail(self, index: int, lines: int = 5) -> str:
-        p = self.peers[index]
-        if not p.log_path or not p.log_path.exists():
-            return ""
-        text = p.log_path.read_text(errors="replace").strip().splitlines()
-        return " | ".join(text[-lines:])
+        """The last ``lines`` lines peer ``index`` wrote (kept in memory: no disk needed)."""
+        return " | ".join(self.logs.tail(index)[-lines:])
+
+    def error_line(self, index: int) -> str:
+        """Peer ``index``'s own error line (``peer i: error: …``), else its last non-Zenoh lines."""
+        return error_line(self.logs.tail(index), index)
+
+    def close_logs(self) -> dict[int, dict]:
+        """Finish reading the (exited) peers' output; {index: problem} of the logs not written whole."""
+        self.logs.close()
+        return self.logs.problems()
 
 
 def _signal_group(pgid: int, sig: int) -> None:

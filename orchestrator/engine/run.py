@@ -8,12 +8,22 @@ wait until all report ready (a timeout names the ones that never came); start th
 together; supervise until every peer is done; fetch every trace over its queryable;
 assemble the Trace and build summary.json's content (orchestrator.report.summary).
 
+The run is closed: the orchestrator writes per-run credentials (network.auth) into the
+run's folder (mode 0600; a private temporary folder if that cannot be written), every
+session of the run authenticates with them (the peers get the file's path in
+$HAPTIC_CREDENTIALS, never the secret on a command line), and the file is removed at the end.
+
 A peer that dies mid-run (killed, or an error in its loop) is noticed within ~0.1 s (its
-process's exit, its liveliness token, or its ``failed`` status); the others are told on
+process's exit, or its ``failed`` status; its liveliness token alone after TOKEN_GRACE_S);
+a peer that stops talking (SIGSTOP, hung, its host gone) for STALL_S is declared stalled,
+with the cause (its process state when it is ours), and killed. The others are told on
 ``ctl/gone``, drop it as a leaver (each from an update it reports: docs/scenarios.md) and
 finish; its trace is kept up to its last flush (spool file or ``rows/<i>``); exit status
-PEER_FAILED. Ctrl-C (or SIGTERM/SIGHUP) stops the peers, still collects what
-they recorded (within ~1.5 s) and marks the run ``interrupted``. No peer outlives the run.
+PEER_FAILED. The orchestrator's own pauses (it was stopped: its loop did not run for
+PAUSE_GAP_S) are measured and never blamed on the peers. Ctrl-C (or SIGTERM/SIGHUP) stops
+the peers, still collects what they recorded (within ~1.5 s) and marks the run
+``interrupted``. No peer outlives the run. The verdict (orchestrator.report.verdict)
+decides between OK and INVALID_RESULT.
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from network import auth
 from network.wire.control import PeerExit
 from network.wire.timebase import now_ns
 from orchestrator.analysis.reference import Trace
@@ -38,11 +49,19 @@ from orchestrator.engine.endpoints import Endpoints, plan
 from orchestrator.engine.launch import PeerGroup, PeerPlan, ignore_interrupts, launcher_for
 from orchestrator.exit_status import ExitStatus
 from orchestrator.report import summary as summary_mod
+from orchestrator.report import verdict
 
 DETECT_POLL_S = 0.05  # how often the orchestrator checks its peers during the run
-CONFIG_TIMEOUT_S = 6.0  # a launched peer that cannot reach the orchestrator gives up after this
-STALL_S = 20.0  # no step anywhere for this long: the run is stalled
+# A launched peer that cannot reach the orchestrator's session gives up after this [s]: a
+# base plus a share per peer (64 Python processes starting on 2 cores take their time).
+CONNECT_TIMEOUT_S = 5.0
+CONNECT_PER_PEER_S = 0.25
+JOIN_PER_PEER_S = 0.5  # the join timeout grows by this per peer [s]
+STALL_S = 20.0  # no status from a peer, or no step anywhere, for this long: stalled [s]
+TOKEN_GRACE_S = 5.0  # a peer's token away this long (its process, if ours, alive): gone [s]
+PAUSE_GAP_S = 1.0  # the supervision loop (every 50 ms) did not run this long: the orchestrator was paused
 REALTIME_GRACE_S = 15.0  # a realtime run not done this long after its planned end has failed
+FETCH_WAIT_S = 15.0  # at the end, how long the traces of peers still finishing are waited for [s]
 
 
 class RunError(RuntimeError):
@@ -94,16 +113,22 @@ def execute(
     external: Sequence[int] = (),
     announce: Callable[[str], None] | None = None,
     peer_args: dict[int, Sequence[str]] | None = None,
+    on_launched: Callable[[PeerGroup, ControlPlane], None] | None = None,
     on_started: Callable[[PeerGroup, ControlPlane], None] | None = None,
     on_progress: Callable[[dict[int, dict]], None] | None = None,
+    run_dir: Path | None = None,
 ) -> RunResult:
     """Run one distributed experiment from a resolved config; never leaves a peer behind.
 
     ``external``: indices of peers started by hand (not launched here); ``announce(text)``
     is told how to start them. ``peer_args``: extra command-line arguments per launched
-    peer (tests: fault injection). ``on_started(group, plane)``: called once the peers were
-    told to start (tests and the fault benchmark kill a peer from there). ``on_progress``:
-    called with every peer's newest status ~20 times a second during the run.
+    peer (tests: fault injection). ``on_launched(group, plane)``: called once the peers
+    were launched, before the join (tests start hand-made peers from there);
+    ``on_started(group, plane)``: once they were told to start (tests and the fault
+    benchmark kill a peer from there). ``on_progress``: called with every peer's newest
+    status ~20 times a second during the run. ``run_dir``: where the run's credentials
+    file goes (a private temporary folder if None or not writable).
+    ``join_timeout_s`` grows by JOIN_PER_PEER_S per peer.
 
     A peer that dies during the run does not end it: the others are told (``ctl/gone``),
     finish, and the summary marks it failed (``failed_peers``, per peer ``failed``,
@@ -117,10 +142,40 @@ def execute(
         external=external,
         announce=announce,
         peer_args=peer_args,
+        on_launched=on_launched,
         on_started=on_started,
         on_progress=on_progress,
+        run_dir=run_dir,
     )
     return run.execute()
+
+
+class Credentials:
+    """The run's credentials file: in the run's folder if it can be written there, else in a
+    private temporary folder (mode 0700); :meth:`remove` deletes it (and that folder)."""
+
+    def __init__(self, run_dir: Path | None):
+        self.tmp_dir: Path | None = None
+        creds = auth.generate()
+        try:
+            if run_dir is None:
+                raise OSError("no run folder")
+            run_dir.mkdir(parents=True, exist_ok=True)
+            path = run_dir / auth.FILE_NAME
+            path.unlink(missing_ok=True)  # a previous run's, in the same --out
+            self.path = auth.write_file(creds, path)
+        except OSError:
+            self.tmp_dir = Path(tempfile.mkdtemp(prefix="haptic-run-"))
+            self.path = auth.write_file(creds, self.tmp_dir / auth.FILE_NAME)
+        self.text = self.path.read_text()  # for launchers that must carry the content (ssh)
+
+    def remove(self) -> None:
+        try:
+            self.path.unlink(missing_ok=True)
+        except OSError:
+            pass
+        if self.tmp_dir is not None:
+            shutil.rmtree(self.tmp_dir, ignore_errors=True)
 
 
 class Run:
@@ -136,19 +191,25 @@ class Run:
         external: Sequence[int],
         announce: Callable[[str], None] | None,
         peer_args: dict[int, Sequence[str]] | None,
+        on_launched: Callable[[PeerGroup, ControlPlane], None] | None = None,
         on_started: Callable[[PeerGroup, ControlPlane], None] | None,
         on_progress: Callable[[dict[int, dict]], None] | None,
+        run_dir: Path | None = None,
     ):
         self.cfg = cfg
         self.run_id = run_id
         self.n = len(cfg["users"])
         self.log_dir = log_dir
-        self.join_timeout_s = join_timeout_s
+        self.run_dir = run_dir
+        self.join_timeout_s = join_timeout_s + JOIN_PER_PEER_S * self.n
+        self.connect_timeout_s = CONNECT_TIMEOUT_S + CONNECT_PER_PEER_S * self.n
         self.external = list(external)
         self.announce = announce
         self.peer_args = peer_args or {}
+        self.on_launched = on_launched
         self.on_started = on_started
         self.on_progress = on_progress
+        self.credentials: Credentials | None = None
         self.endpoints: Endpoints | None = None
         self.listen: list[str] = []  # the orchestrator's endpoints (the router's in the client topology)
         self.plane: ControlPlane | None = None
@@ -158,6 +219,10 @@ class Run:
         self.started = False
         self.failed: dict[int, dict] = {}
         self.results: list[PeerResult | None] = []
+        self.logs_lost: dict[int, dict] = {}
+        self.pauses_s: list[float] = []  # the orchestrator's own pauses seen during the run [s]
+        self.resumed_at = 0.0  # monotonic time the last pause ended (silences are counted from then)
+        self.absent_since: dict[int, float] = {}  # peers whose token is away, since when
         self.wall_s = 0.0
         self.t0 = time.monotonic()
         self.spool_dir: Path | None = None  # where local peers append their rows (removed once assembled)
@@ -174,23 +239,45 @@ class Run:
 
     def execute(self) -> RunResult:
         try:
+            self.credentials = Credentials(self.run_dir)
+        except OSError as exc:
+            self.error = f"orchestrator: cannot write the run's credentials file: {exc.strerror or exc}"
+            return self.result()
+        try:
+            return self.execute_with(self.credentials)
+        finally:
+            self.credentials.remove()
+
+    def execute_with(self, credentials: Credentials) -> RunResult:
+        """Long because it is the run's outline: each phase in order, and the clean-up of each."""
+        try:
             self.endpoints = plan(self.cfg)
         except ValueError as exc:  # a host that cannot be resolved or routed to
             self.error = f"orchestrator: {exc}"
             return self.result()
         self.listen = self.endpoints.orchestrator
+        hosts = self.cfg.get("hosts") or [None] * self.n
+        plans = [
+            PeerPlan(i, launcher_for(hosts[i]), ep.listen, ep.connect, credentials=credentials_handover(credentials))
+            for i, ep in enumerate(self.endpoints.peers)
+        ]
         try:
-            self.plane = ControlPlane(self.run_id, self.cfg, self.listen)
+            self.plane = ControlPlane(
+                self.run_id,
+                self.cfg,
+                self.listen,
+                credentials_file=str(credentials.path),
+                # a process of this machine started here: only that very process may join as its index
+                launched=[p.index for p in plans if p.launcher.parent_is_us and p.index not in self.external],
+            )
         except Exception as exc:  # noqa: BLE001 — zenoh raises its own ZError
             self.error = (
                 f"orchestrator: cannot open its Zenoh session listening on {self.listen}: {exc} (is the port taken?)"
             )
             return self.result()
-        hosts = self.cfg.get("hosts") or [None] * self.n
-        plans = [
-            PeerPlan(i, launcher_for(hosts[i]), ep.listen, ep.connect) for i, ep in enumerate(self.endpoints.peers)
-        ]
-        per_peer = {i: ["--config-timeout", f"{CONFIG_TIMEOUT_S:g}", *self.peer_args.get(i, ())] for i in range(self.n)}
+        timeouts = ["--connect-timeout", f"{self.connect_timeout_s:g}", "--join-timeout"]
+        timeouts.append(f"{self.join_timeout_s + 10.0:g}")  # the orchestrator gives up first
+        per_peer = {i: [*timeouts, *self.peer_args.get(i, ())] for i in range(self.n)}
         self.spool_dir = Path(tempfile.mkdtemp(prefix=f"rows-{self.run_id}-", dir=self.spool_parent()))
         for p in plans:
             if p.launcher.shares_files and p.index not in self.external:
@@ -205,28 +292,35 @@ class Run:
             per_peer=per_peer,
         )
         try:
-            try:
-                self.launch_and_join()
-                self.t0 = time.monotonic()
-                self.plane.start()
-                self.started = True
-                if self.on_started is not None:
-                    self.on_started(self.group, self.plane)
-                self.supervise()
-                self.wall_s = time.monotonic() - self.t0
-            except KeyboardInterrupt:
-                self.interrupted = True
-            except RunError as exc:
-                self.error = str(exc)
-            finally:
-                with ignore_interrupts():  # a second Ctrl-C / SIGTERM must not cut the clean-up short
-                    self.collect()
+            self.run_phases()
         finally:
             self.group.kill()
+            self.logs_lost = self.group.close_logs()
             self.plane.close()
             if self.spool_dir is not None:  # every row is read: the trace files are the record
                 shutil.rmtree(self.spool_dir, ignore_errors=True)
         return self.result()
+
+    def run_phases(self) -> None:
+        """Launch, join, start, supervise; collect whatever happened."""
+        group, plane = self.group, self.plane
+        assert group is not None and plane is not None
+        try:
+            self.launch_and_join()
+            self.t0 = time.monotonic()
+            plane.start()
+            self.started = True
+            if self.on_started is not None:
+                self.on_started(group, plane)
+            self.supervise()
+            self.wall_s = time.monotonic() - self.t0
+        except KeyboardInterrupt:
+            self.interrupted = True
+        except RunError as exc:
+            self.error = str(exc)
+        finally:
+            with ignore_interrupts():  # a second Ctrl-C / SIGTERM must not cut the clean-up short
+                self.collect()
 
     # ------------------------------------------------------------ phases
 
@@ -235,89 +329,147 @@ class Run:
         group, plane = self.group, self.plane
         assert group is not None and plane is not None
         group.start()
-        if self.external and self.announce:
-            for i in self.external:
-                self.announce(
-                    f"start peer {i} by hand: peer --run-id {self.run_id} --index {i} "
-                    + " ".join(f"--connect {ep}" for ep in self.listen)
-                    + " [--listen tcp/<this host>:<port>]"
-                )
+        for i, pid in group.local_pids().items():
+            plane.expect(i, pid)
+        self.announce_external()
+        if self.on_launched is not None:
+            self.on_launched(group, plane)
 
         def launched_exit() -> str | None:
             for i, rc in group.exited().items():
                 how = exit_how(rc, plane.statuses().get(i), group.describe_exit(i, rc))
                 launcher = group.peers[i].launcher
                 where = "" if launcher.name == "local" else f" ({launcher.where()})"
-                return f"peer {i} did not start{where}: {how}; its log: {group.log_tail(i) or 'no output'}"
+                return f"peer {i} did not start{where}: {how}; it said: {group.error_line(i) or 'nothing'}"
             return None
 
         try:
             missing = plane.wait_ready(self.join_timeout_s, launched_exit)
         except RuntimeError as exc:
-            raise RunError(str(exc)) from None
+            raise RunError(str(exc) + self.refusals()) from None
         if missing:
-            never = [i for i in missing if i not in plane.ever_present]
-            blind = [i for i in missing if i in plane.ever_present]
+            ever = plane.seen_ever()
+            never = [i for i in missing if i not in ever]
+            blind = [i for i in missing if i in ever]
             parts = []
             if never:
                 parts.append(f"peers {never} never joined")
             if blind:
                 seen = {i: plane.statuses().get(i, {}).get("seen") for i in blind}
                 parts.append(f"peers {blind} joined but did not see every other peer (saw {seen})")
-            raise RunError(f"{'; '.join(parts)} within {self.join_timeout_s:g} s")
+            raise RunError(f"{'; '.join(parts)} within {self.join_timeout_s:g} s" + self.refusals())
 
-    def declare_failed(self, i: int, rc: int | None, status: dict) -> None:
-        """Peer i died: record how and when, and tell the others (``ctl/gone``)."""
+    def announce_external(self) -> None:
+        assert self.credentials is not None
+        if not (self.external and self.announce):
+            return
+        for i in self.external:
+            self.announce(
+                f"start peer {i} by hand: peer --run-id {self.run_id} --index {i} "
+                + " ".join(f"--connect {ep}" for ep in self.listen)
+                + f" --credentials {self.credentials.path} [--listen tcp/<this host>:<port>]"
+                + " (on another host: copy that file there, mode 0600)"
+            )
+
+    def refusals(self) -> str:
+        assert self.plane is not None
+        refused = self.plane.admissions()[1]
+        return "".join(f"; refused a claimant of index {r['index']} (pid {r['pid']}): {r['reason']}" for r in refused)
+
+    def declare_failed(self, i: int, rc: int | None, status: dict, cause: str | None = None) -> None:
+        """Peer i died (or stalled: ``cause``): record how and when, and tell the others (``ctl/gone``)."""
         assert self.plane is not None and self.group is not None
         rows = self.plane.rows(i)
         collected = len(rows["x_copy"]) - 1 if rows is not None else -1
         last = max(int(status.get("step", 0) or 0), collected)
         self.failed[i] = {
             "exit": rc,
-            "exit_how": exit_how(rc, status, self.group.describe_exit(i, rc)),
+            "exit_how": f"stalled: {cause}" if cause else exit_how(rc, status, self.group.describe_exit(i, rc)),
             "last_step": last,
             "detected_at_ns": now_ns(),
             "phase": status.get("phase"),
+            "stalled": cause is not None,
         }
         self.plane.gone(i, last)
 
-    def check_peers(self, statuses: dict[int, dict], present: set[int]) -> None:
-        """Declare failed every peer that is not done and whose process exited, token went, or status says so."""
-        group = self.group
-        assert group is not None
+    def stall_cause(self, i: int, silent_s: float) -> str:
+        """Why peer i says nothing, in words: its process state if it is ours (local or netns)."""
+        assert self.group is not None
+        p = self.group.peers[i]
+        if p.pid is None or not p.launcher.parent_is_us:
+            how = f"not a process of this machine ({p.launcher.where()}): it may be stopped, hung or unreachable"
+        else:
+            state = process_state(p.pid)
+            how = (
+                "its process is stopped (SIGSTOP or SIGTSTP)"
+                if state == "stopped"
+                else f"its process is {state}, hung or starved"
+            )
+        return f"no status for {silent_s:.0f} s, {how}; killed by the orchestrator"
+
+    def check_peers(self, statuses: dict[int, dict], present: set[int], now: float) -> None:
+        """Declare failed every peer that is not done and whose process exited, whose status says
+        so, whose token stayed away TOKEN_GRACE_S, or that said nothing for STALL_S (stalled)."""
+        group, plane = self.group, self.plane
+        assert group is not None and plane is not None
         exited = group.exited()
+        heard = plane.status_times()
         for i in range(self.n):
             status = statuses.get(i, {})
             if i in self.failed or status.get("phase") == "done":
                 continue
             if i in exited:
                 self.declare_failed(i, exited[i], status)
-            elif status.get("phase") == "failed" or i not in present:
-                rc = None
-                popen = group.peers[i].popen
-                if popen is not None:  # give its exit status a moment to show
-                    try:
-                        rc = popen.wait(0.3)
-                    except Exception:  # noqa: BLE001 — TimeoutExpired: it lingers; it will be killed
-                        rc = None
-                self.declare_failed(i, rc, status)
+                continue
+            if status.get("phase") == "failed":
+                self.declare_failed(i, self.wait_exit(i), status)
+                continue
+            silent = now - max(heard.get(i, self.t0), self.t0, self.resumed_at)
+            if silent > STALL_S:
+                self.declare_failed(i, None, status, self.stall_cause(i, silent))
+                group.kill_one(i)
+                continue
+            if i in present:
+                self.absent_since.pop(i, None)
+            elif now - max(self.absent_since.setdefault(i, now), self.resumed_at) > TOKEN_GRACE_S:
+                self.declare_failed(i, self.wait_exit(i), status)
+
+    def wait_exit(self, i: int) -> int | None:
+        """Peer i's exit status if its launcher process ends within 0.3 s, else None."""
+        assert self.group is not None
+        popen = self.group.peers[i].popen
+        if popen is None:
+            return None
+        try:
+            return popen.wait(0.3)
+        except Exception:  # noqa: BLE001 — TimeoutExpired: it lingers; it will be killed
+            return None
 
     def supervise(self) -> None:
-        """Until every surviving peer reports done (RunError if one stops early or the run stalls)."""
+        """Until every surviving peer reports done (RunError if one stops early or the run stalls).
+
+        Long because it is one loop: own pauses, failures, completion, stalls, the deadline."""
         plane = self.plane
         assert plane is not None
         duration = float(self.cfg["duration_s"])
         realtime = self.cfg.get("clock", "realtime") == "realtime"
         deadline = time.monotonic() + (duration + REALTIME_GRACE_S if realtime else float("inf"))
         last_total, last_change = -1, time.monotonic()
+        last_loop = time.monotonic()
         while True:
             with plane.changed:
                 plane.changed.wait(DETECT_POLL_S)
                 present = set(plane.present)
+            now = time.monotonic()
+            if now - last_loop > PAUSE_GAP_S:  # this process did not run: nobody else's fault
+                gap = now - last_loop
+                self.pauses_s.append(round(gap, 3))
+                self.resumed_at, last_change, deadline = now, last_change + gap, deadline + gap
+            last_loop = now
             statuses = plane.statuses()
             if self.on_progress is not None:
                 self.on_progress(statuses)
-            self.check_peers(statuses, present)
+            self.check_peers(statuses, present, now)
             alive = [i for i in range(self.n) if i not in self.failed]
             phases = [statuses.get(i, {}).get("phase") for i in range(self.n)]
             if all(phases[i] in ("done", "stopped") for i in alive):
@@ -326,12 +478,12 @@ class Run:
                     raise RunError(f"peers {stopped} stopped early")
                 return
             total = sum(int(statuses.get(i, {}).get("step", 0)) for i in alive)
-            now = time.monotonic()
             if total != last_total:
                 last_total, last_change = total, now
             elif now - last_change > STALL_S:
                 steps = [statuses.get(i, {}).get("step") for i in range(self.n)]
-                raise RunError(f"no progress for {STALL_S:g} s (steps {steps})")
+                waiting = {i: statuses.get(i, {}).get("waiting_for") for i in alive}
+                raise RunError(f"no progress for {STALL_S:g} s (steps {steps}; waiting for {waiting})")
             if now > deadline:
                 raise RunError(f"not done {duration + REALTIME_GRACE_S:g} s after the start (phases {phases})")
 
@@ -346,7 +498,7 @@ class Run:
         if self.started:
             # Interrupted: at most ~1.2 s for the traces (the peers stop within ~0.1 s and
             # serve them at once), so every peer is gone within 2 s of the signal.
-            wait_s = 1.2 if self.interrupted else 5.0 if self.error else 15.0
+            wait_s = 1.2 if self.interrupted else 5.0 if self.error else FETCH_WAIT_S
             self.results = plane.fetch_all(timeout_s=15.0, skip=set(self.failed), deadline=time.monotonic() + wait_s)
             for i in range(self.n):
                 if self.results[i] is None:  # dead, or no answer: its rows as far as they came
@@ -364,13 +516,15 @@ class Run:
     # ------------------------------------------------------------ the result
 
     def result(self) -> RunResult:
+        """summary.json's content, with the verdict and the exit status."""
         exit_codes = self.group.exit_codes() if self.group else {i: None for i in range(self.n)}
         statuses = self.plane.statuses() if self.plane else {}
         for i, f in self.failed.items():
             if f.get("exit") is None and i not in self.external:
                 f["exit"] = exit_codes.get(i)
                 says = self.group.describe_exit(i, f["exit"]) if self.group else None
-                f["exit_how"] = exit_how(f["exit"], statuses.get(i), says)
+                if not f.get("stalled"):  # a stalled peer was killed by us: the stall is the cause
+                    f["exit_how"] = exit_how(f["exit"], statuses.get(i), says)
             r = self.results[i] if self.results else None
             f["steps_collected"] = len(r.arrays["x_copy"]) - 1 if r is not None else -1
             f["last_step"] = max(f["last_step"], f["steps_collected"])
@@ -382,15 +536,6 @@ class Run:
         missing_traces = [i for i, r in enumerate(self.results) if r is None]
         if self.started and missing_traces and not self.error:
             self.error = f"no trace from peers {missing_traces}"
-        status = (
-            ExitStatus.INTERRUPTED
-            if self.interrupted
-            else ExitStatus.PEER_FAILED
-            if self.failed
-            else ExitStatus.RUN_FAILED
-            if self.error
-            else ExitStatus.OK
-        )
         summary = summary_mod.build(
             self.cfg,
             trace,
@@ -404,7 +549,57 @@ class Run:
             failed=self.failed,
             pids=self.group.pids() if self.group else None,
         )
-        summary["exit_status"] = int(status)
-        if self.plane is not None and self.plane.rejected:
-            summary["orchestrator_rejected"] = dict(self.plane.rejected)
+        self.judge(summary)
         return RunResult(summary, trace, self.results)
+
+    def judge(self, summary: dict[str, Any]) -> None:
+        """The verdict, the stragglers, what was rejected, and the exit status, into ``summary``."""
+        plane = self.plane
+        _, refused, intruders = plane.admissions() if plane else ({}, [], [])
+        digest = plane.digest if plane else ""
+        found = verdict.admission_problems(refused, intruders)
+        if self.started:
+            found = verdict.problems(
+                summary, self.results, digest=digest, failed=self.failed, refused=refused, intruders=intruders
+            )
+        status = (
+            ExitStatus.INTERRUPTED
+            if self.interrupted
+            else ExitStatus.RUN_FAILED
+            if self.error and not self.failed
+            else ExitStatus.PEER_FAILED
+            if self.failed
+            else ExitStatus.INVALID_RESULT
+            if found
+            else ExitStatus.OK
+        )
+        if status == ExitStatus.INVALID_RESULT:
+            summary["error"] = "; ".join(p["detail"] for p in found)
+        shares = verdict.waited_shares(self.results, self.n) if self.started else [None] * self.n
+        for p, share in zip(summary["peers"], shares, strict=True):
+            p["waited_for_share"] = share  # lockstep: of the others' wall time, spent waiting for this peer
+        summary["stragglers"] = verdict.stragglers(shares)
+        summary["verdict"] = {"ok": status == ExitStatus.OK, "problems": found}
+        summary["config_digest"] = digest
+        summary["refused"] = refused
+        summary["intruders"] = intruders
+        summary["orchestrator_rejected"] = plane.rejected_counts() if plane else {}
+        summary["orchestrator_pauses_s"] = list(self.pauses_s)
+        summary["logs_lost"] = {str(i): v for i, v in sorted(self.logs_lost.items())}
+        summary["exit_status"] = int(status)
+
+
+def credentials_handover(credentials: Credentials) -> dict[str, str]:
+    """What a launcher hands a peer for the run's credentials (orchestrator.engine.launch.PeerPlan):
+    the file's path, and its content for a launcher whose peer cannot read this machine's files."""
+    return {"path": str(credentials.path), "text": credentials.text}
+
+
+def process_state(pid: int) -> str:
+    """The state of process ``pid`` as psutil names it ("stopped", "running", "sleeping", …; "gone")."""
+    import psutil
+
+    try:
+        return str(psutil.Process(pid).status())
+    except psutil.Error:
+        return "gone"

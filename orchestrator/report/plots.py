@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 
 from orchestrator.analysis.metrics import delta_live  # noqa: E402
+from orchestrator.report.atomic import write_atomic  # noqa: E402
 
 _WHAT = {"join": "joins", "leave": "leaves", "dropped": "dropped"}
 
@@ -152,8 +153,10 @@ def _finite_limits(ax, values: np.ndarray) -> None:
 
 def _save(fig, path: str | Path) -> Path:
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(p)
-    plt.close(fig)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout()
+        write_atomic(p, lambda f: fig.savefig(f, format="png"))
+    finally:
+        plt.close(fig)
     return p

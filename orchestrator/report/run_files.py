@@ -1,44 +1,147 @@
-"""A distributed run's files: summary.json, trace.npz / trace.csv, timing.npz, positions.png, delta.png."""
+"""A distributed run's files: summary.json, trace.npz / trace.csv, timing.npz, positions.png, delta.png.
+
+Each file is written whole or not at all (orchestrator.report.atomic), summary.json last,
+so that it can say what could not be written. A file that cannot be written where asked (a
+full disk, a folder gone) is written into a fallback folder instead, if one is given; the
+summary then carries ``write_error`` ({folder, failed: {name: error}, saved, fallback,
+rescued}) and the exit status WRITE_FAILED (orchestrator.exit_status: it replaces OK,
+PEER_FAILED and INVALID_RESULT).
+"""
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
+from orchestrator.exit_status import ExitStatus
+from orchestrator.report.atomic import write_atomic, write_text_atomic
 from orchestrator.report.jsonable import jsonable
 from orchestrator.report.plots import plot_delta, plot_positions
-from orchestrator.report.traces import write_traces
+from orchestrator.report.traces import write_csv, write_npz
 
 TIMING_FIELDS = ("lateness_ns", "work_ns", "t_ns")
+_REPLACED_BY_WRITE_FAILED = {ExitStatus.OK, ExitStatus.PEER_FAILED, ExitStatus.INVALID_RESULT}
 
 
-def write_outputs(out: Path, res, plots: bool = True) -> list[Path]:
-    """Write what ``res`` (an orchestrator.engine.run.RunResult) holds into ``out``; returns the paths."""
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    p = out / "summary.json"
-    p.write_text(json.dumps(res.summary, indent=2, default=jsonable) + "\n")
-    written.append(p)
-    if res.trace is None:
-        return written
-    written += write_traces(out, res.trace)
+@dataclass
+class Written:
+    """What :func:`write_outputs` did: files saved where asked, those that failed (name → error),
+    and those saved in the fallback folder instead."""
+
+    folder: Path
+    saved: list[Path] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    fallback: Path | None = None
+    rescued: list[Path] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+    def as_json(self) -> dict:
+        return {
+            "folder": str(self.folder),
+            "failed": dict(self.failed),
+            "saved": [p.name for p in self.saved],
+            "fallback": str(self.fallback) if self.fallback else None,
+            "rescued": [p.name for p in self.rescued],
+        }
+
+    def line(self) -> str:
+        """One line: what could not be written where, what was saved where."""
+        errors = sorted(set(self.failed.values()))
+        text = f"could not write {', '.join(self.failed)} in {self.folder} ({'; '.join(errors)})"
+        if self.saved:
+            text += f"; saved there: {', '.join(p.name for p in self.saved)}"
+        if self.rescued:
+            text += f"; saved instead in {self.fallback}: {', '.join(p.name for p in self.rescued)}"
+        lost = [name for name in self.failed if name not in {p.name for p in self.rescued}]
+        if lost:
+            text += f"; not saved anywhere: {', '.join(lost)}"
+            if "summary.json" in lost:
+                text += " (the summary is printed with --json)"
+        return text
+
+
+def _timing(res) -> dict[str, np.ndarray]:
     timing = {}
     for r in res.results:
         if r is not None:
             for name in TIMING_FIELDS:
                 if name in r.arrays:
                     timing[f"{name}_{r.index}"] = r.arrays[name]
+    return timing
+
+
+def _writers(res, plots: bool) -> list[tuple[str, Callable[[Path], object]]]:
+    """(file name, write(path)) of every file but summary.json, in order."""
+    if res.trace is None:
+        return []
+    trace = res.trace
+    out: list[tuple[str, Callable[[Path], object]]] = [
+        ("trace.npz", lambda p: write_npz(p, trace)),
+        ("trace.csv", lambda p: write_csv(p, trace)),
+    ]
+    timing = _timing(res)
     if timing:
-        np.savez_compressed(out / "timing.npz", **timing)
-        written.append(out / "timing.npz")
-    if plots and res.trace.n_steps > 0:
+        out.append(("timing.npz", lambda p: write_atomic(p, lambda f: np.savez_compressed(f, **timing))))
+    if plots and trace.n_steps > 0:
         name = res.summary["config"].get("name", "run")
         title = f"{name} ({res.summary['clock']}, {res.summary['n_users']} peer processes)"
         events = (res.summary.get("membership") or {}).get("events")
-        written += [
-            plot_positions(res.trace, out / "positions.png", title, events),
-            plot_delta(res.trace, out / "delta.png", title, events),
-        ]
-    return written
+        out.append(("positions.png", lambda p: plot_positions(trace, p, title, events)))
+        out.append(("delta.png", lambda p: plot_delta(trace, p, title, events)))
+    return out
+
+
+def _write_one(w: Written, name: str, write: Callable[[Path], object]) -> None:
+    """``name`` into the folder, else into the fallback folder; recorded in ``w``."""
+    try:
+        w.folder.mkdir(parents=True, exist_ok=True)
+        write(w.folder / name)
+        w.saved.append(w.folder / name)
+        return
+    except OSError as exc:
+        w.failed[name] = exc.strerror or type(exc).__name__
+    if w.fallback is None:
+        return
+    try:
+        w.fallback.mkdir(parents=True, exist_ok=True)
+        write(w.fallback / name)
+        w.rescued.append(w.fallback / name)
+    except OSError:
+        pass
+
+
+def _mark(summary: dict, w: Written) -> None:
+    """The write failure into the summary: ``write_error`` and the exit status."""
+    summary["write_error"] = w.as_json()
+    if summary.get("exit_status") in _REPLACED_BY_WRITE_FAILED:
+        summary["exit_status"] = int(ExitStatus.WRITE_FAILED)
+
+
+def write_outputs(out: Path, res, plots: bool = True, fallback: Path | None = None) -> Written:
+    """Write what ``res`` (an orchestrator.engine.run.RunResult) holds into ``out`` (see the
+    module docstring); ``res.summary`` is updated when something could not be written."""
+    w = Written(Path(out), fallback=Path(fallback) if fallback else None)
+    for name, write in _writers(res, plots):
+        _write_one(w, name, write)
+
+    def summary_text() -> str:
+        if not w.ok:
+            _mark(res.summary, w)
+        return json.dumps(res.summary, indent=2, default=jsonable) + "\n"
+
+    _write_one(w, "summary.json", lambda p: write_text_atomic(p, summary_text()))
+    if not w.ok:
+        _mark(res.summary, w)  # summary.json itself may be what failed
+        if w.fallback is not None and "summary.json" in w.failed and w.fallback / "summary.json" in w.rescued:
+            try:
+                write_text_atomic(w.fallback / "summary.json", summary_text())  # now it says so too
+            except OSError:
+                pass  # the copy written a moment ago stays
+    return w

@@ -43,6 +43,8 @@ PEER_FIELDS = (
     "lateness_us_max",
     "messages_sent",
     "messages_received",
+    "peak_rss_kb",  # the peer process's peak resident memory [kB]
+    "orchestrator_absent_s",  # how long the orchestrator's token was away, in all [s]
 )
 
 
@@ -251,7 +253,7 @@ def peer_entries(
         r = results[i] if i < len(results) else None
         entry: dict[str, Any] = {"index": i}
         if r is not None:
-            entry["pid"] = r.stats.get("pid") or pids.get(i)
+            entry["pid"] = pids.get(i) or r.stats.get("pid")  # the process launched beats what a message says
             entry.update({k: r.stats.get(k) for k in PEER_FIELDS})
             entry["wall_s"] = r.stats.get("wall_s")
             for link in r.links:

@@ -1,6 +1,7 @@
 """Writing a run's trajectories to disk: every array in trace.npz, one row per step in trace.csv.
 
-Works for any :class:`orchestrator.reference.Trace` (reference or distributed run).
+Works for any :class:`orchestrator.reference.Trace` (reference or distributed run). Each
+file is written whole or not at all (orchestrator.report.atomic).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from network.wire.control import SITE_COLUMNS
+from orchestrator.report.atomic import write_atomic
 
 # Per-user columns of trace.csv, in this order for every user i: the physical ones, then the live mask.
 CSV_FIELDS = (*SITE_COLUMNS, "live")
@@ -27,18 +29,25 @@ def csv_table(trace) -> np.ndarray:
     return np.column_stack([trace.t_s, per_user.reshape(per_user.shape[0], -1)])
 
 
+def write_npz(path: str | Path, trace) -> Path:
+    """``trace.npz``: every array of the Trace, by field name."""
+    return write_atomic(path, lambda f: np.savez_compressed(f, **trace.arrays()))
+
+
+def write_csv(path: str | Path, trace) -> Path:
+    """``trace.csv``: one row per step (:func:`csv_header`); repr-exact floats (%.17g), so a
+    round trip is bit-exact."""
+    header = ",".join(csv_header(trace.n_users))
+    return write_atomic(
+        path, lambda f: np.savetxt(f, csv_table(trace), delimiter=",", fmt="%.17g", header=header, comments="")
+    )
+
+
 def write_traces(out_dir: str | Path, trace) -> list[Path]:
-    """Write ``trace.npz`` (every array of the Trace, by field name) and ``trace.csv``; returns the paths."""
+    """Write ``trace.npz`` and ``trace.csv`` into ``out_dir``; returns the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    npz = out / "trace.npz"
-    np.savez_compressed(npz, **trace.arrays())
-    csv = out / "trace.csv"
-    # repr-exact floats (%.17g) so a CSV round trip is bit-exact.
-    np.savetxt(
-        csv, csv_table(trace), delimiter=",", fmt="%.17g", header=",".join(csv_header(trace.n_users)), comments=""
-    )
-    return [npz, csv]
+    return [write_npz(out / "trace.npz", trace), write_csv(out / "trace.csv", trace)]
 
 
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
