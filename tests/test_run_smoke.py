@@ -32,7 +32,8 @@ def test_three_peers_realtime(tmp_path):
     assert_no_peer_left(s)
 
     written = write_outputs(tmp_path / "out", res)
-    names = {p.name for p in written}
+    assert written.ok and not written.failed
+    names = {p.name for p in written.saved}
     assert {"summary.json", "trace.npz", "trace.csv"} <= names
     assert any(n.endswith(".png") for n in names)
     back = json.loads((tmp_path / "out" / "summary.json").read_text())

@@ -90,9 +90,11 @@ def test_garbage_on_the_run_keys_is_counted_and_never_used():
     stop = threading.Event()
     sent = [0]
 
-    def rogue(run_id: str, endpoints: list[str]) -> None:
+    def rogue(run_id: str, endpoints: list[str], credentials: str) -> None:
+        # An insider: it holds the run's credentials (an outsider gets no session at all:
+        # tests/test_run_trust.py), so what it sends reaches the peers' parsers.
         rnd = random.Random(1)
-        sess = open_session({}, listen=[], connect=endpoints)
+        sess = open_session({}, listen=[], connect=endpoints, credentials_file=credentials)
         try:
             pubs = {}
             while not stop.is_set():
@@ -107,7 +109,14 @@ def test_garbage_on_the_run_keys_is_counted_and_never_used():
     threads = []
 
     def on_started(group, link):
-        t = threading.Thread(target=rogue, args=(link.run_id, list(link.listen)), daemon=True)
+        # every endpoint (peers do not route for each other): the orchestrator's and each peer's
+        eps = list(link.listen) + [
+            f"tcp/{c.laddr.ip}:{c.laddr.port}"
+            for p in group.peers
+            for c in psutil.Process(p.pid).net_connections(kind="tcp")
+            if c.status == psutil.CONN_LISTEN
+        ]
+        t = threading.Thread(target=rogue, args=(link.run_id, eps, link.credentials_file), daemon=True)
         t.start()
         threads.append(t)
 

@@ -1,0 +1,244 @@
+"""A closed run and a verdict that cannot lie, with real peer processes and a forger on 127.0.0.1.
+
+* An outsider (no credentials) can open no session with any of a run's endpoints (the
+  orchestrator's and every peer's, found on the live sockets): its forged states, ctl
+  messages, statuses, queries and its queryable for trace/1 reach nobody, and the run is
+  the reference's, bit for bit. A session with the run's credentials, on the same
+  endpoints, does get in (so the test can fail).
+* An insider (the credentials, but not the run's code) who forges states, ctl/gone,
+  ctl/stop, ctl/exit, "done" statuses or answers trace/1 never gets exit 0 with a wrong or
+  truncated result: each case ends non-zero, with the problem named.
+* A second claimant of an index, and a peer with another config, are refused and named.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import psutil
+import pytest
+from _runhelp import CONFIGS, assert_no_peer_left, config
+
+import orchestrator.engine.run as run_mod
+from network.transport import open_session
+from network.wire import control as proto
+from network.wire import keys
+from network.wire.codec import encode_state
+from orchestrator.analysis.reference import simulate
+from orchestrator.engine.run import execute
+from orchestrator.exit_status import ExitStatus
+
+pytestmark = pytest.mark.processes
+
+ROOT = os.path.dirname(CONFIGS)
+
+
+def _endpoints(group, plane) -> list[str]:
+    """Every endpoint the run listens on: the orchestrator's, and each peer's live listening socket."""
+    eps = list(plane.listen)
+    for p in group.peers:
+        for c in psutil.Process(p.pid).net_connections(kind="tcp"):
+            if c.status == psutil.CONN_LISTEN:
+                eps.append(f"tcp/{c.laddr.ip}:{c.laddr.port}")
+    return eps
+
+
+def _forge(sess, run_id: str, n_steps: int, what: str, digest: str = "") -> None:
+    """Publish what a forger would on the run's keys: well-formed, so only authentication or the verdict stops it."""
+    if what in ("states", "everything"):
+        pub = sess.declare_publisher(keys.svo_state(run_id, 1))
+        for k in range(n_steps + 1):  # every step of sender 1, ahead of the real ones: used, if received
+            pub.put(encode_state(run_id, 1, k, 0.5, 0.0, time.time_ns()))
+    if what in ("gone", "everything"):
+        sess.put(keys.control(run_id, "gone"), proto.gone_message(1, 0))
+    if what in ("stop", "everything"):
+        sess.put(keys.control(run_id, "stop"), proto.stop_message())
+    if what in ("exit", "everything"):
+        sess.put(keys.control(run_id, "exit"), proto.exit_message())
+
+
+def _forge_done(sess, run_id: str, n: int, n_steps: int, digest: str, stop: threading.Event) -> None:
+    pubs = [sess.declare_publisher(keys.status(run_id, i)) for i in range(n)]
+    while not stop.is_set():
+        for i, pub in enumerate(pubs):
+            pub.put(
+                proto.status_message(
+                    index=i,
+                    phase="done",
+                    pid=1,
+                    step=n_steps,
+                    n_steps=n_steps,
+                    misses=0,
+                    sent=n_steps,
+                    received=n_steps,
+                    seen=[j for j in range(n) if j != i],
+                    gone=[],
+                    digest=digest,
+                )
+            )
+        stop.wait(0.002)
+
+
+def _fake_trace(res_stats_index: int, steps: int, n: int) -> bytes:
+    """A well-formed trace for peer ``res_stats_index`` whose copy positions are all +0.5 m."""
+    stats = {name: (t[0]() if t[0] is not type(None) else None) for name, t in proto.TRACE_STATS.items()}
+    stats.update(index=res_stats_index, steps=steps, n_steps=steps)
+    rows = steps + 1
+    arrays = {
+        name: np.full((rows, n) if name == "used_step" else rows, 0.5 if dtype == "f8" else 0, dtype=dtype)
+        for name, dtype, _ in proto.STREAM_COLUMNS
+    }
+    arrays["lateness_ns"] = np.zeros(rows, dtype=np.int64)
+    return proto.trace_message(stats, [], {}, arrays)
+
+
+def test_an_outsider_gets_no_session_and_changes_nothing():
+    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=2.0")
+    seen: dict[str, object] = {}
+
+    def outsider(group, plane) -> None:
+        run_id, eps = plane.run_id, _endpoints(group, plane)
+        seen["endpoints"] = eps
+        with_creds = [open_session({}, listen=[], connect=[ep], credentials_file=plane.credentials_file) for ep in eps]
+        without = [open_session({}, listen=[], connect=[ep]) for ep in eps]
+        fake = _fake_trace(1, 2000, 3)
+        queryables = [s.declare_queryable(keys.trace(run_id, 1), lambda q: q.reply(q.key_expr, fake)) for s in without]
+        time.sleep(1.0)
+        seen["insider_peers"] = [len(list(s.info.peers_zid())) for s in with_creds]
+        seen["outsider_peers"] = [len(list(s.info.peers_zid())) for s in without]
+        for s in with_creds:
+            s.close()
+        for s in without:
+            _forge(s, run_id, 2000, "everything")
+        seen["replies"] = [  # answers from anyone but the outsider's own queryable
+            str(r.replier_id.zid)
+            for s in without
+            for sel in (keys.config(run_id), keys.trace(run_id, "*"), keys.join(run_id, 0))
+            for r in s.get(sel, timeout=0.5)
+            if r.replier_id is None or str(r.replier_id.zid) != str(s.info.zid())
+        ]
+        seen["sessions"] = (without, queryables)
+
+    try:
+        res = execute(cfg, on_started=outsider)
+    finally:
+        for s in seen.get("sessions", ([], []))[0]:
+            s.close()
+    s = res.summary
+    assert len(seen["endpoints"]) == 4  # the orchestrator and three peers
+    assert all(n >= 1 for n in seen["insider_peers"]), seen  # the credentials do open every endpoint
+    assert seen["outsider_peers"] == [0, 0, 0, 0], seen  # without them, none
+    assert seen["replies"] == [], seen
+    assert s["exit_status"] == 0 and s["error"] is None and s["verdict"] == {"ok": True, "problems": []}
+    assert s["steps"] == 2000 and s["reference_max_error_m"] == 0.0
+    assert np.array_equal(res.trace.x_copy, simulate(cfg).x_copy)
+    assert s["rejected"] == {} and s["orchestrator_rejected"] == {} and s["intruders"] == []  # nothing got in
+    assert_no_peer_left(s)
+
+
+@pytest.mark.parametrize(
+    "what,status,kind",
+    [
+        ("states", ExitStatus.INVALID_RESULT, "reference_mismatch"),
+        ("gone", ExitStatus.INVALID_RESULT, "dropped_live_peer"),
+        ("stop", ExitStatus.RUN_FAILED, None),
+        ("exit", None, None),
+        ("done", ExitStatus.INVALID_RESULT, "steps_missing"),
+        ("trace", ExitStatus.INVALID_RESULT, "intruder"),
+    ],
+)
+def test_an_insider_forgery_is_never_ok(what, status, kind, monkeypatch):
+    monkeypatch.setattr(run_mod, "FETCH_WAIT_S", 1.0)  # a forged "done": the real traces are not waited for
+    duration = 6.0 if what in ("done", "states") else 2.0
+    cfg = config("three_users_avg.yaml", "clock=lockstep", f"duration_s={duration}")
+    n_steps = int(duration * 1000)
+    stop = threading.Event()
+    keep: list = []
+
+    def insider(group, plane) -> None:
+        # peers do not route for each other: a forger must connect to each one it wants to reach
+        eps = _endpoints(group, plane)
+        sess = open_session({}, listen=[], connect=eps, credentials_file=plane.credentials_file)
+        keep.append(sess)
+        if what == "done":
+            threading.Thread(
+                target=_forge_done, args=(sess, plane.run_id, 3, n_steps, plane.digest, stop), daemon=True
+            ).start()
+        elif what == "trace":
+            fake = _fake_trace(1, n_steps, 3)
+            keep.append(sess.declare_queryable(keys.trace(plane.run_id, 1), lambda q: q.reply(q.key_expr, fake)))
+        else:
+            _forge(sess, plane.run_id, n_steps, what)
+
+    try:
+        res = execute(cfg, on_started=insider)
+    finally:
+        stop.set()
+        time.sleep(0.05)
+        for x in keep[1:]:
+            x.undeclare()
+        if keep:
+            keep[0].close()
+    s = res.summary
+    assert s["exit_status"] != ExitStatus.OK, s
+    assert s["error"], s
+    if status is not None:
+        assert s["exit_status"] == status, (s["exit_status"], s["error"])
+    if kind is not None:
+        assert kind in [p["kind"] for p in s["verdict"]["problems"]], s["verdict"]
+    if what == "trace":  # the forged answer was ignored: the real trace is the reference's
+        assert np.array_equal(res.trace.x_copy, simulate(cfg).x_copy)
+        assert s["orchestrator_rejected"].get("trace_wrong_replier", 0) >= 1
+    if what == "stop":
+        assert "stopped early" in s["error"]
+    for p in s["peers"]:  # nobody crashed: every peer ended by an exit status of its own
+        assert p["exit"] is not None and p["exit"] >= 0, p
+    assert_no_peer_left(s)
+
+
+def _hand_peer(plane, index: int, *extra: str) -> subprocess.Popen:
+    argv = [sys.executable, "-m", "peer", "--run-id", plane.run_id, "--index", str(index)]
+    argv += ["--connect", plane.listen[0], "--credentials", plane.credentials_file, "--join-timeout", "60", *extra]
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
+
+
+@pytest.mark.parametrize("case", ["duplicate", "other_config"])
+def test_a_second_claimant_or_another_config_is_refused_and_named(case, tmp_path):
+    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=1.0")
+    procs: list[subprocess.Popen] = []
+
+    def hand_start(group, plane) -> None:
+        if case == "duplicate":
+            procs.extend(_hand_peer(plane, 2) for _ in range(2))
+            return
+        other = config("three_users_avg.yaml", "clock=lockstep", "duration_s=1.0", "svo.mass_kg=0.5")
+        path = tmp_path / "other.json"
+        path.write_text(__import__("json").dumps(other))
+        procs.append(_hand_peer(plane, 2, "--config", str(path)))
+        procs[0].wait(60)  # refused: it ends by itself
+        procs.append(_hand_peer(plane, 2))  # then the right one joins
+
+    try:
+        res = execute(cfg, external=[2], join_timeout_s=60.0, on_launched=hand_start)
+        outs = [p.communicate(timeout=60)[0].decode() for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    s = res.summary
+    refused_rc = [p.returncode for p in procs if p.returncode == proto.PeerExit.REFUSED]
+    assert len(refused_rc) == 1, [(p.returncode, o[-300:]) for p, o in zip(procs, outs, strict=True)]
+    said = [o for p, o in zip(procs, outs, strict=True) if p.returncode == proto.PeerExit.REFUSED][0]
+    assert "peer 2: error: refused by the orchestrator" in said
+    assert s["exit_status"] == ExitStatus.INVALID_RESULT, s["error"]
+    assert [r["index"] for r in s["refused"]] == [2]
+    reason = s["refused"][0]["reason"]
+    assert ("is taken by pid" in reason) if case == "duplicate" else ("config digest" in reason), reason
+    assert [p["kind"] for p in s["verdict"]["problems"]] == ["refused"]
+    assert s["steps"] == 1000 and s["reference_max_error_m"] == 0.0  # the run itself is the model's
+    assert_no_peer_left(s)
