@@ -26,7 +26,17 @@ N = 3
 
 def _status(**over) -> bytes:
     body = dict(
-        index=1, phase="running", pid=7, step=5, n_steps=10, misses=0, sent=5, received=10, seen=[0, 2], gone=[]
+        index=1,
+        phase="running",
+        pid=7,
+        step=5,
+        n_steps=10,
+        misses=0,
+        sent=5,
+        received=10,
+        seen=[0, 2],
+        gone=[],
+        dropped={},
     )
     body.update(over)
     return proto.status_message(digest="d" * 32, **body)
@@ -42,6 +52,8 @@ def test_a_status_is_exactly_its_fields():
         ({k: v for k, v in body.items() if k != "pid"}, "missing_field"),
         ({**body, "step": 11}, "bad_field"),  # past n_steps
         ({**body, "seen": [0, 5]}, "bad_field"),  # no peer 5
+        ({**body, "dropped": {"7": 3}}, "bad_field"),
+        ({**body, "dropped": {"0": -1}}, "bad_field"),
         ({**body, "step": True}, "bad_field"),
         ({**body, "phase": "finished"}, "bad_phase"),
         ({**body, "index": 2}, "index_not_key"),
@@ -81,35 +93,29 @@ def test_join_round_trip_and_key():
 
 def _trace(index=1, steps=4, **stats_over) -> bytes:
     stats = {name: (types[0]() if types[0] is not type(None) else None) for name, types in proto.TRACE_STATS.items()}
-    stats.update(index=index, steps=steps, config_digest="d" * 32, **stats_over)
-    rows = steps + 1
-    arrays = {
-        name: np.zeros((rows, N) if name == "used_step" else rows, dtype="i8" if dtype == "i8" else "f8")
-        for name, dtype, _ in proto.STREAM_COLUMNS
-    }
-    arrays["lateness_ns"] = np.zeros(rows, dtype=np.int64)
-    return proto.trace_message(stats, [], {"repeated": 2}, arrays)
+    stats.update(index=index, steps=steps, n_steps=steps, rows_sent=steps + 1, config_digest="d" * 32, **stats_over)
+    return proto.trace_message(stats, [], {"repeated": 2}, {})
 
 
 def test_a_trace_is_exactly_its_fields_for_its_index():
-    t = proto.parse_trace(_trace(), 1, N)
-    assert t.stats["steps"] == 4 and t.rejected == {"repeated": 2} and len(t.arrays["x_copy"]) == 5
+    t = proto.parse_trace(_trace(dropped={"2": 40}), 1, N)
+    assert t.stats["steps"] == 4 and t.rejected == {"repeated": 2} and t.arrays == {}
     with pytest.raises(proto.ProtocolError):
         proto.parse_trace(_trace(index=2), 1, N)  # peer 2's trace served as peer 1's
-    body = msgpack.unpackb(_trace(), raw=False)
     for mutate in (
         lambda b: b["stats"].update(extra=1),
         lambda b: b["stats"].pop("config_digest"),
         lambda b: b["stats"].update(steps="4"),
-        lambda b: b["stats"].update(steps=9),  # more steps than rows
-        lambda b: b["arrays"].pop("t_ns"),
+        lambda b: b["stats"].update(steps=9),  # more steps than planned
+        lambda b: b["stats"].update(dropped={"9": 1}),  # no peer 9
+        lambda b: b.update(arrays={"x_copy": 1}),  # the rows never come this way
         lambda b: b.update(more={}),
+        lambda b: b["rejected"].update(repeated="2"),
     ):
         bad = msgpack.unpackb(_trace(), raw=False)
         mutate(bad)
         with pytest.raises(proto.ProtocolError):
             proto.parse_trace(msgpack.packb(bad), 1, N)
-    assert body["stats"]["index"] == 1
     with pytest.raises(ValueError):
         proto.trace_message({"index": 1}, [], {}, {})  # the builder holds to the same schema
 

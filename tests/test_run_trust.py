@@ -78,23 +78,18 @@ def _forge_done(sess, run_id: str, n: int, n_steps: int, digest: str, stop: thre
                     received=n_steps,
                     seen=[j for j in range(n) if j != i],
                     gone=[],
+                    dropped={},
                     digest=digest,
                 )
             )
         stop.wait(0.002)
 
 
-def _fake_trace(res_stats_index: int, steps: int, n: int) -> bytes:
-    """A well-formed trace for peer ``res_stats_index`` whose copy positions are all +0.5 m."""
+def _fake_trace(index: int, steps: int, n: int) -> bytes:
+    """A well-formed trace reply for peer ``index`` (its stats; the rows travel apart)."""
     stats = {name: (t[0]() if t[0] is not type(None) else None) for name, t in proto.TRACE_STATS.items()}
-    stats.update(index=res_stats_index, steps=steps, n_steps=steps)
-    rows = steps + 1
-    arrays = {
-        name: np.full((rows, n) if name == "used_step" else rows, 0.5 if dtype == "f8" else 0, dtype=dtype)
-        for name, dtype, _ in proto.STREAM_COLUMNS
-    }
-    arrays["lateness_ns"] = np.zeros(rows, dtype=np.int64)
-    return proto.trace_message(stats, [], {}, arrays)
+    stats.update(index=index, steps=steps, n_steps=steps, rows_sent=steps + 1)
+    return proto.trace_message(stats, [], {}, {})
 
 
 def test_an_outsider_gets_no_session_and_changes_nothing():

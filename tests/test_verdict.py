@@ -23,10 +23,10 @@ DIGEST = "d" * 32
 N_STEPS = 100
 
 
-def _result(i, steps=N_STEPS, **stats):
+def _result(i, steps=N_STEPS, rows=None, **stats):
     st = {"steps": steps, "config_digest": DIGEST, "gone": [], "wall_s": 1.0, "blocked_s": [0.1, 0.1, 0.1]}
     st.update(stats)
-    return PeerResult(i, st, [], {}, {})
+    return PeerResult(i, st, [], {}, {"x_copy": np.zeros(rows if rows is not None else steps + 1)})
 
 
 def _summary(clock="lockstep", ref=0.0, replay=0.0, failed=()):
@@ -58,7 +58,8 @@ def test_a_clean_run_has_no_problem():
         (_summary(), [_result(0), _result(1, steps=70), _result(2)], "steps_missing"),  # a forged "done"
         (_summary(), [_result(0), _result(1, config_digest="e" * 32), _result(2)], "digest_mismatch"),
         (_summary(), [_result(0, gone=[1]), _result(1), _result(2)], "dropped_live_peer"),  # a forged ctl/gone
-        (_summary(), [_result(0), _result(1, from_streamed_rows=True), _result(2)], "no_trace"),
+        (_summary(), [_result(0), _result(1, from_rows_only=True), _result(2)], "no_trace"),
+        (_summary(), [_result(0), _result(1, rows=N_STEPS - 10), _result(2)], "steps_missing"),  # rows cut short
     ],
 )
 def test_each_problem_is_named(summary, results, kind):
@@ -115,7 +116,8 @@ def _res(steps=20):
         t_s=np.arange(rows) / 1000.0,
         used_step=np.full((rows, n, n), -1),
         **{
-            k: np.zeros((rows, n)) for k in ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination")
+            k: np.zeros((rows, n))
+            for k in ("x_device", "v_device", "x_copy", "v_copy", "f_coupling", "f_coordination", "f_human")
         },
     )
     summary = {"exit_status": 0, "config": {"name": "t"}, "clock": "lockstep", "n_users": n}
@@ -159,3 +161,22 @@ def test_when_nothing_can_be_written_the_line_says_so(tmp_path, monkeypatch):
     assert set(w.failed) == {"trace.npz", "trace.csv", "summary.json"} and not w.rescued
     assert "not saved anywhere: trace.npz, trace.csv, summary.json (the summary is printed with --json)" in w.line()
     assert res.summary["exit_status"] == ExitStatus.WRITE_FAILED and res.summary["write_error"]["saved"] == []
+
+
+def test_a_spool_that_fills_up_mid_frame_publishes_that_frame(tmp_path, monkeypatch):
+    """A full disk can take part of a frame without raising (a short write): that frame must
+    still reach the orchestrator, by the publisher, and so must every later one."""
+    import os
+
+    from peer.process.recorder import RowSink
+
+    sent: list[bytes] = []
+    sink = RowSink(str(tmp_path / "peer-0.rows"), sent.append)
+    sink.write(b"first")
+    real = os.write
+    monkeypatch.setattr(os, "write", lambda fd, data: real(fd, data[:3]))  # the disk takes 3 bytes only
+    sink.write(b"second")
+    monkeypatch.setattr(os, "write", real)
+    sink.write(b"third")
+    assert sent == [b"second", b"third"] and "short write" in sink.spool_error
+    assert (tmp_path / "peer-0.rows").read_bytes() == b"firstsec"  # the cut frame is the last: the reader drops it

@@ -297,6 +297,7 @@ def status_message(
     seen: list[int],
     gone: list[int],
     digest: str,
+    dropped: Mapping[str, int],
     **extra: Any,
 ) -> bytes:
     """A peer's status: phase, progress and loop health; ``extra``: the optional fields of
@@ -316,6 +317,7 @@ def status_message(
         "received": received,
         "seen": seen,
         "gone": gone,
+        "dropped": dict(dropped),
         "digest": digest,
         **extra,
     }
@@ -323,7 +325,7 @@ def status_message(
 
 
 _STATUS = frozenset(
-    {"index", "phase", "pid", "step", "n_steps", "misses", "sent", "received", "seen", "gone", "digest"}
+    {"index", "phase", "pid", "step", "n_steps", "misses", "sent", "received", "seen", "gone", "dropped", "digest"}
 )
 # late_us_max: worst lateness of the last 100 updates [µs]; error: why it failed or stopped;
 # waiting_for: lockstep, the neighbours whose state it is blocked on right now.
@@ -346,6 +348,7 @@ def parse_status(key_expr: Any, payload: bytes, n_users: int, digest: str | None
         raise ProtocolError("bad_field", f"step {body['step']} > n_steps {body['n_steps']}")
     for name in ("seen", "gone"):
         _ints(body, name, n_users - 1)
+    _drops(body, n_users)
     if "waiting_for" in body:
         _ints(body, "waiting_for", n_users - 1)
     if "late_us_max" in body:
@@ -356,6 +359,16 @@ def parse_status(key_expr: Any, payload: bytes, n_users: int, digest: str | None
     if digest is not None and theirs != digest:
         raise ProtocolError("wrong_digest", theirs[:16])
     return body
+
+
+def _drops(body: Mapping[str, Any], n_users: int) -> dict[str, int]:
+    """``dropped``: {"<peer>": the first update run without it}, peers in range, steps >= 0."""
+    value = body.get("dropped")
+    if type(value) is not dict or not all(
+        type(k) is str and k.isdigit() and int(k) < n_users and type(v) is int and v >= 0 for k, v in value.items()
+    ):
+        raise ProtocolError("bad_field", f"dropped={value!r}"[:80])
+    return value
 
 
 def rows_message(index: int, start: int, arrays: Mapping[str, np.ndarray]) -> bytes:
@@ -424,31 +437,31 @@ TRACE_STATS: dict[str, tuple[type, ...]] = {
     "clock": (str,),
     "config_digest": (str,),
     "steps": (int,),
+    "rows_sent": (int,),  # rows 0 … rows_sent-1 went to the spool file or rows/<i>
     "n_steps": (int,),
     "deadline_misses": (int,),
-    "lateness_us_p50": (int, float),
-    "lateness_us_p99": (int, float),
-    "lateness_us_max": (int, float),
     "messages_sent": (int,),
     "messages_received": (int,),
     "sched": (str,),
     "wall_s": (int, float),
+    "cpu_s": (int, float),  # the process's CPU time during the loop [s]
     "interrupted": (bool,),
     "orphaned": (bool,),
     "orchestrator_absent_s": (int, float),  # total time the orchestrator's token was away [s]
     "error": (str, type(None)),
     "gone": (list,),
+    "dropped": (dict,),  # peer -> first update without it
     "ctl_rejected": (int,),
+    "spool_error": (str, type(None)),
     "peak_rss_kb": (int,),  # the peer process's peak resident memory [kB]
     "blocked_s": (list,),  # lockstep: per user j, seconds spent blocked waiting for j's state
 }
-TRACE_ARRAYS = frozenset(STREAM_FIELDS) | {"lateness_ns"}
 _TRACE = frozenset({"stats", "links", "rejected", "arrays"})
 
 
 def trace_message(stats: Mapping[str, Any], links: list, rejected: Mapping[str, int], arrays) -> bytes:
-    """A peer's whole result: stats (:data:`TRACE_STATS`), per-link statistics, rejected
-    payloads by reason, recorded arrays (:data:`TRACE_ARRAYS`)."""
+    """A peer's result: stats (:data:`TRACE_STATS`), per-link statistics, rejected payloads by
+    reason; ``arrays`` is empty (the rows reach the orchestrator by the spool file or rows/<i>)."""
     if set(stats) != set(TRACE_STATS):
         raise ValueError(f"trace stats must be exactly {sorted(TRACE_STATS)}, got {sorted(stats)}")
     return msgpack.packb(
@@ -466,8 +479,8 @@ class TraceReply(NamedTuple):
 
 def parse_trace(payload: bytes, index: int, n_users: int) -> TraceReply:
     """The trace of peer ``index``: exactly the trace fields, the stats of :data:`TRACE_STATS`
-    with their types and this index, rejected counts by reason, and exactly the recorded
-    columns, ``stats["steps"] + 1`` rows each, used_step of shape (rows, N)."""
+    with their types and this index, rejected counts by reason, and no arrays (the rows come
+    by the spool file or rows/<i>)."""
     try:
         body = msgpack.unpackb(payload, raw=False)
     except Exception:  # noqa: BLE001
@@ -486,12 +499,14 @@ def parse_trace(payload: bytes, index: int, n_users: int) -> TraceReply:
         raise ProtocolError("index_not_key", f"{stats['index']} for {index}")
     if not all(type(k) is str and type(v) is int for k, v in rejected.items()):
         raise ProtocolError("bad_rejected")
-    arrays = unpack_arrays(body["arrays"])
-    if set(arrays) != TRACE_ARRAYS or {len(a) for a in arrays.values()} != {stats["steps"] + 1}:
-        raise ProtocolError("bad_columns")
-    if arrays["used_step"].ndim != 2 or arrays["used_step"].shape[1] != n_users:
-        raise ProtocolError("bad_used_step")
-    return TraceReply(stats, links, rejected, arrays)
+    if body["arrays"] != {}:
+        raise ProtocolError("unexpected_arrays")
+    if stats["steps"] > stats["n_steps"] or stats["rows_sent"] > stats["n_steps"] + 1:
+        raise ProtocolError("bad_field", f"steps {stats['steps']}, rows {stats['rows_sent']} of {stats['n_steps']}")
+    for j, first in stats["dropped"].items():
+        if not (type(j) is str and j.isdigit() and int(j) < n_users and type(first) is int):
+            raise ProtocolError("bad_field", f"dropped {j!r}: {first!r}"[:80])
+    return TraceReply(stats, links, rejected, {})
 
 
 def drops_of(stats: Iterable[Mapping[str, Any]]) -> dict[tuple[int, int], int]:
@@ -529,7 +544,6 @@ __all__ = [
     "Rows",
     "TraceReply",
     "STATUS_OPTIONAL",
-    "TRACE_ARRAYS",
     "TRACE_STATS",
     "config_digest",
     "config_message",

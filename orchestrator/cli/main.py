@@ -180,8 +180,29 @@ def _add_compare(sub) -> None:
     p.set_defaults(module="compare")
 
 
+def keep_stdout_for_results() -> None:
+    """Zenoh's own log (Rust) writes to file descriptor 1; the results (``--json``, tables) must
+    be alone on stdout. So Python's sys.stdout moves to a duplicate of the original stdout and
+    descriptor 1 becomes stderr's: Zenoh's lines land on stderr. Only for the process's real
+    stdout (not when a test harness has replaced sys.stdout)."""
+    if sys.stdout is not sys.__stdout__:
+        return
+    try:
+        if sys.stdout.fileno() != 1:
+            return
+        sys.stdout.flush()
+        fd = os.dup(1)
+        os.dup2(2, 1)
+        sys.stdout = os.fdopen(
+            fd, "w", buffering=1 if os.isatty(fd) else -1, encoding=sys.stdout.encoding, errors=sys.stdout.errors
+        )
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    keep_stdout_for_results()
     try:
         module = importlib.import_module(f"orchestrator.cli.{args.module}")
         return int(module.command(args) or 0)

@@ -287,8 +287,9 @@ class ControlPlane:
     def fetch(self, index: int, timeout_s: float = 10.0, deadline: float | None = None) -> PeerResult | None:
         """The trace of one peer, once it has finished (retries while it reports still running).
 
-        Every queryable on trace/<index> is asked (target ALL, no consolidation), and only
-        the answer of the session that joined as ``index`` is taken."""
+        Every queryable on trace/<index> is asked (target ALL, no consolidation), every answer
+        is looked at (so an intruder is seen even when the peer answers first), and only the
+        answer of the session that joined as ``index`` is taken."""
         deadline = min(deadline or float("inf"), time.monotonic() + timeout_s)
         while time.monotonic() < deadline:
             left = max(0.05, deadline - time.monotonic())
@@ -298,18 +299,19 @@ class ControlPlane:
                 target=zenoh.QueryTarget.ALL,
                 consolidation=zenoh.ConsolidationMode.NONE,
             )
+            trace = None
             for reply in replies:
-                if reply.ok is None or not self._from_the_peer(index, reply):
+                if reply.ok is None or not self._from_the_peer(index, reply) or trace is not None:
                     continue
                 try:
-                    t = proto.parse_trace(reply.ok.payload.to_bytes(), index, self.n)
+                    trace = proto.parse_trace(reply.ok.payload.to_bytes(), index, self.n)
                 except proto.ProtocolError as exc:
                     self._reject(f"trace_{exc.reason}")
-                    continue
+            if trace is not None:
                 arrays = self.rows(index)
                 if arrays is None:
                     return None
-                return PeerResult(index, t.stats, t.links, t.rejected, arrays)
+                return PeerResult(index, trace.stats, trace.links, trace.rejected, arrays)
             time.sleep(0.05)
         return None
 

@@ -169,7 +169,7 @@ class SshLauncher(Launcher):
         out: IO[bytes] | int,
         files: Mapping[str, str] | None = None,
     ) -> subprocess.Popen:
-        """``files``: {variable: content}: the tether writes each to a private file and puts its path in the variable."""
+        """``files``: {variable: content}: the tether writes each to a private file, its path in the variable."""
         popen = subprocess.Popen(
             self.command(peer_args),
             stdin=subprocess.PIPE,

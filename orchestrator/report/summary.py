@@ -253,7 +253,10 @@ def peer_entries(
         r = results[i] if i < len(results) else None
         entry: dict[str, Any] = {"index": i}
         if r is not None:
-            entry["pid"] = pids.get(i) or r.stats.get("pid")  # the process launched beats what a message says
+            # the peer's own pid from its trace (an ssh peer's is not the launched ssh client's); from rows
+            # alone, the pid a status said is not believed over the process launched here
+            own = r.stats.get("pid")
+            entry["pid"] = (pids.get(i) or own) if r.stats.get("from_rows_only") else (own or pids.get(i))
             entry.update({k: r.stats.get(k) for k in PEER_FIELDS})
             entry["wall_s"] = r.stats.get("wall_s")
             for link in r.links:

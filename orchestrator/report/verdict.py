@@ -1,11 +1,12 @@
 """A run's verdict: can its result be trusted? Every reason it cannot, named.
 
-A run is ok only if every peer that did not fail ran every planned step and served its own
-trace, every trace carries the run's config digest, nobody else answered for a peer, no
-claimant of an index was refused (a second claimant, another config), no peer dropped a
-neighbour that did not fail (a forged ``ctl/gone``), a lockstep run equals the seeded
-reference exactly and a realtime run equals its own replay exactly (the peers' arithmetic
-is the model's, so any difference means a state that was not the model's came in).
+A run is ok only if every peer that did not fail ran every planned step (its stats say so
+and its rows are there) and served its own trace, every trace carries the run's config
+digest, nobody else answered for a peer, no claimant of an index was refused (a second
+claimant, another config), no peer dropped a neighbour that did not fail (a forged
+``ctl/gone``), a lockstep run equals the seeded reference exactly and a realtime run equals
+its own replay exactly (the peers' arithmetic is the model's, so any difference means a
+state that was not the model's came in).
 
 Each problem is ``{"kind", "peer", "detail"}``; ``detail`` is a sentence for the error line.
 Kinds: refused, intruder, no_trace, digest_mismatch, steps_missing, dropped_live_peer,
@@ -22,6 +23,8 @@ from __future__ import annotations
 
 import statistics
 from typing import Any, Mapping, Sequence
+
+from peer.model.membership import membership
 
 STRAGGLER_SHARE = 0.3  # of the others' wall time spent waiting for one peer
 STRAGGLER_RATIO = 3.0  # ... and this many times what the others are waited for (median)
@@ -53,16 +56,22 @@ def admission_problems(refused: Sequence[Mapping], intruders: Sequence[Mapping])
     return out
 
 
-def peer_problems(results: Sequence, n_steps: int, digest: str, failed: Mapping[int, Any]) -> list[dict]:
-    """Per peer that did not fail: its own trace, the run's digest, every planned step, no live peer dropped."""
+def peer_problems(
+    results: Sequence, n_steps: int, digest: str, failed: Mapping[int, Any], last_rows: Sequence[int] | None = None
+) -> list[dict]:
+    """Per peer that did not fail: its own trace, the run's digest, every planned step (and its
+    rows up to ``last_rows[i]``: n_steps, or its planned leave), no live peer dropped."""
     out = []
     for i, r in enumerate(results):
         if r is None or i in failed:
             continue
         st = r.stats
         steps = int(st.get("steps") or 0)
-        if st.get("from_streamed_rows"):
-            out.append(_problem("no_trace", i, f"peer {i} did not serve its trace (only {steps} streamed steps kept)"))
+        last = n_steps if last_rows is None else last_rows[i]
+        if "x_copy" in r.arrays and len(r.arrays["x_copy"]) - 1 < last:
+            steps = min(steps, len(r.arrays["x_copy"]) - 1)  # the rows say less than the stats
+        if st.get("from_rows_only"):
+            out.append(_problem("no_trace", i, f"peer {i} did not serve its trace (only its rows to step {steps})"))
         elif st.get("config_digest") != digest:
             out.append(
                 _problem(
@@ -103,9 +112,12 @@ def problems(
     intruders: Sequence[Mapping] = (),
 ) -> list[dict]:
     """Every reason the result of a run that started cannot be trusted (empty: it can)."""
+    n_steps = int(summary["n_steps_planned"])
+    leaves = membership(summary["config"]).leaves if "config" in summary else [n_steps] * len(results)
+    last_rows = [min(n_steps, leave) for leave in leaves]
     return (
         admission_problems(refused, intruders)
-        + peer_problems(results, int(summary["n_steps_planned"]), digest, failed)
+        + peer_problems(results, n_steps, digest, failed, last_rows)
         + model_problems(summary)
     )
 

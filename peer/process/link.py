@@ -223,7 +223,19 @@ class PeerLink:
                 self.poke()
             elif who.isdigit() and self.running and int(who) < self.n_users:
                 self.declare_gone(int(who))  # its session ended mid-run: it is dead
+            self.stop_if_cut_off()
         sig.wake.set()
+
+    def stop_if_cut_off(self) -> None:
+        """The orchestrator *and* every other peer gone at once: this peer is the one cut off
+        (a host off the network), not the orchestrator paused (the peers still hear each other
+        then). Stepping on alone would record a run nobody else took part in: stop, keep the
+        result, and wait for the orchestrator as after any run."""
+        sig = self.signals
+        if self.running and self.n_users > 1 and sig.orchestrator_absent()[0] > 0.0:
+            if set(sig.gone()) >= set(range(self.n_users)) - {self.index}:
+                sig.request_stop()
+                self.poke()
 
     def _on_trace_query(self, query) -> None:
         if self.result is not None:
@@ -235,6 +247,7 @@ class PeerLink:
         if peer != self.index and self.signals.add_gone(peer):
             self.on_gone(peer)
             self.poke()
+            self.stop_if_cut_off()
 
     # ------------------------------------------------------------ the loop thread's side
 

@@ -297,9 +297,9 @@ def run_lockstep(
     this peer was blocked for its state (:func:`waited`).
     """
     sig, rec = link.signals, site.rec
-    try_recv, recv, missing = link.try_recv, link.recv, site.inbox.missing
+    try_recv = link.try_recv
     blocked = blocked_ns if blocked_ns is not None else [0] * link.n_users
-    t_status = time.monotonic()
+    last_status = [time.monotonic()]
     if site.membership.has_state(site.index, 0):
         site.publish(0, now_ns())
     stop = False
@@ -312,22 +312,7 @@ def run_lockstep(
                 if site.finished:
                     break
             site.drain(try_recv, 0)  # everything queued, without blocking
-            waiting = missing(k)
-            t_block = now_ns() if waiting else 0
-            while waiting and k < site.next_event:  # a needed state is still on its way: block for it
-                if sig.stop_requested or orphaned():
-                    stop = True
-                    break
-                sample = recv()  # woken by a state, a WAKE poke (the ticker, a signal)
-                t = now_ns()
-                site.accept(sample, 0)
-                still = missing(k)
-                if len(still) < len(waiting):
-                    waited(blocked, waiting, still, sample, t_block, t)
-                if time.monotonic() - t_status > 1.0 / STATUS_HZ:
-                    t_status = time.monotonic()
-                    link.status(**progress(site, link, 0), waiting_for=still)
-                waiting = still
+            stop = not block_for_inputs(site, link, k, orphaned, blocked, last_status)
             if k < site.next_event or stop:
                 break
         if site.finished or stop or sig.stop_requested:
@@ -340,14 +325,39 @@ def run_lockstep(
         rec.work_ns[rec.slot(k)] = now_ns() - t
         if k % ROWS_EVERY == 0:
             rec.flush()
-        if (k & 7) == 0 and time.monotonic() - t_status > 1.0 / STATUS_HZ:
-            t_status = time.monotonic()
+        if (k & 7) == 0 and time.monotonic() - last_status[0] > 1.0 / STATUS_HZ:
+            last_status[0] = time.monotonic()
             if orphaned():  # (blocked waits check it too; between them, ~10 times a second is enough)
                 break
             link.status(**progress(site, link, 0))
     if site.finished:
         link.stop_listening()
         site.leave()
+
+
+def block_for_inputs(
+    site: Site, link: PeerLink, k: int, orphaned: Callable[[], bool], blocked: list[int], last_status: list[float]
+) -> bool:
+    """Block until every input of update k is in (or k reaches the next membership event),
+    sending the status with ``waiting_for`` ~10 times a second meanwhile; False if told to
+    stop or orphaned. ``last_status[0]``: when the last status went [monotonic s], updated."""
+    sig, missing, recv = link.signals, site.inbox.missing, link.recv
+    waiting = missing(k)
+    t_block = now_ns() if waiting else 0
+    while waiting and k < site.next_event:  # a needed state is still on its way: block for it
+        if sig.stop_requested or orphaned():
+            return False
+        sample = recv()  # woken by a state, a WAKE poke (the ticker, a signal)
+        t = now_ns()
+        site.accept(sample, 0)
+        still = missing(k)
+        if len(still) < len(waiting):
+            waited(blocked, waiting, still, sample, t_block, t)
+        if time.monotonic() - last_status[0] > 1.0 / STATUS_HZ:
+            last_status[0] = time.monotonic()
+            link.status(**progress(site, link, 0), waiting_for=still)
+        waiting = still
+    return True
 
 
 def waited(blocked: list[int], waiting: list[int], still: list[int], sample, t_block: int, t: int) -> None:

@@ -421,9 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the config and the start are waited for until --join-timeout",
     )
     p.add_argument("--fault", help=argparse.SUPPRESS)  # tests: raise_at:K, unreachable
-    p.add_argument(
-        "--linger", type=_seconds_or_zero, default=120.0, help="seconds to serve the trace after the run"
-    )
+    p.add_argument("--linger", type=_seconds_or_zero, default=120.0, help="seconds to serve the trace after the run")
     p.add_argument(
         "--spool",
         help="append the recorded rows to this file (a peer on the orchestrator's machine) instead of publishing them",

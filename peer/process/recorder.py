@@ -51,12 +51,15 @@ class RowSink:
         """One rows message: to the spool (unbuffered: a killed peer loses no flushed row), else published."""
         if self._fd is not None:
             try:
-                os.write(self._fd, frame)
-                return
+                # A disk that fills up mid-frame writes part of it and says so only by the count:
+                # a short write is a failure too (the reader drops a cut last frame).
+                if os.write(self._fd, frame) == len(frame):
+                    return
+                self.spool_error = "No space left on device (short write)"
             except OSError as exc:  # a full disk: publish from now on, and say so in the result
                 self.spool_error = exc.strerror or type(exc).__name__
-                os.close(self._fd)
-                self._fd = None
+            os.close(self._fd)
+            self._fd = None
         if self.put is not None:
             self.put(frame)
 

@@ -6,9 +6,12 @@ The orchestrator's ssh launcher runs every remote peer under it. A remote comman
 ``--parent-pid`` to watch (its parent is sshd), and sshd does not signal a command without
 a terminal when the session ends; but it closes the command's stdin. So the tether:
 
-1. reads one line from stdin first: a JSON object ``{"env": {NAME: VALUE}}`` added to the
-   command's environment (so nothing the launcher hands over needs the command line, which
-   every user of the remote host can read in ``ps``); an empty line: nothing to add;
+1. reads one line from stdin first: a JSON object ``{"env": {NAME: VALUE}, "files": {NAME:
+   CONTENT}}``: ``env`` is added to the command's environment (so nothing the launcher hands
+   over needs the command line, which every user of the remote host can read in ``ps``);
+   each of ``files`` (optional; the run's credentials) is written to a file of its own in a
+   private folder (0700, the file 0600) whose path becomes variable NAME, and the folder is
+   removed when the command ends; an empty line: nothing to add;
 2. starts the command in its own process group, with PR_SET_PDEATHSIG (SIGTERM) so it
    ends even if the tether is SIGKILLed;
 3. when stdin reaches EOF (the orchestrator closed it, or ssh / the orchestrator died), or
@@ -22,9 +25,11 @@ from __future__ import annotations
 import ctypes
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 
 GRACE_S = 2.0  # SIGTERM → SIGKILL
@@ -32,7 +37,8 @@ USAGE = 2
 
 
 def read_preamble(stream) -> dict[str, str] | None:
-    """The environment added by the first stdin line; None if stdin is already closed."""
+    """The environment added by the first stdin line; None if stdin is already closed.
+    ``files`` are written to private files (:func:`write_private`) named in the environment."""
     line = stream.readline()
     if not line:
         return None
@@ -41,9 +47,31 @@ def read_preamble(stream) -> dict[str, str] | None:
         return {}
     doc = json.loads(text)
     env = doc.get("env", {}) if isinstance(doc, dict) else None
-    if not isinstance(env, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in env.items()):
-        raise ValueError('the first stdin line must be {"env": {NAME: VALUE, ...}}')
-    return env
+    files = doc.get("files", {}) if isinstance(doc, dict) else None
+    if not all(
+        isinstance(d, dict) and all(isinstance(k, str) and isinstance(v, str) for k, v in d.items())
+        for d in (env, files)
+    ):
+        raise ValueError('the first stdin line must be {"env": {NAME: VALUE, ...}, "files": {NAME: CONTENT, ...}}')
+    assert env is not None and files is not None
+    return {**env, **write_private(files)} if files else env
+
+
+_PRIVATE_DIRS: list[str] = []  # removed when the command has ended
+
+
+def write_private(files: dict[str, str]) -> dict[str, str]:
+    """Each content into its own file (0600) in a new private folder (0700); {NAME: path}."""
+    folder = tempfile.mkdtemp(prefix="haptic-tether-")
+    _PRIVATE_DIRS.append(folder)
+    out = {}
+    for k, (name, content) in enumerate(files.items()):
+        path = os.path.join(folder, f"file-{k}")
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(content)
+        out[name] = path
+    return out
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec (the tether has no threads yet)
@@ -110,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
             end_group(child)
             break
     child.wait()
+    for folder in _PRIVATE_DIRS:
+        shutil.rmtree(folder, ignore_errors=True)
     return status_of(child.returncode)
 
 
