@@ -160,3 +160,30 @@ def test_session_config_authenticates_and_rides_out_pauses(tmp_path):
     assert json.loads(conf.get_json("transport/link/tx/lease")) > 12_000  # a 12 s pause loses no link
     plain = session_config({}, listen=[], connect=[])
     assert json.loads(plain.get_json("transport/auth/usrpwd"))["user"] is None
+
+
+def test_the_tether_writes_a_handed_file_privately_and_removes_it():
+    """An ssh peer gets the run's credentials as content in the tether's stdin preamble: the
+    tether writes it to a private file (0600, in a 0700 folder), names it in the variable, and
+    removes it when the command ends; nothing of it on any command line."""
+    import subprocess
+    import sys
+
+    child = (
+        "import os, stat; p = os.environ['HAPTIC_CREDENTIALS']; "
+        "print(p, oct(stat.S_IMODE(os.stat(p).st_mode)), oct(stat.S_IMODE(os.stat(os.path.dirname(p)).st_mode)), "
+        "open(p).read().strip(), flush=True)"
+    )
+    t = subprocess.Popen(
+        [sys.executable, "-m", "peer.process.tether", "--", sys.executable, "-c", child],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+    )
+    assert t.stdin is not None and t.stdout is not None
+    t.stdin.write(json.dumps({"env": {}, "files": {"HAPTIC_CREDENTIALS": "haptic:pw"}}).encode() + b"\n")
+    t.stdin.flush()  # stdin stays open: its end would end the command (what sshd's end does)
+    path, mode, folder_mode, content = t.stdout.readline().decode().split()
+    assert t.wait(30) == 0
+    t.stdin.close()
+    assert (mode, folder_mode, content) == ("0o600", "0o700", "haptic:pw")
+    assert not os.path.exists(path) and not os.path.exists(os.path.dirname(path))
