@@ -128,15 +128,13 @@ def _await_mesh(session, n: int, barrier) -> None:
 
 
 def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, barrier, out) -> None:
-    import msgpack
-
-    from network.wire.codec import encode_state
+    from network.wire.codec import decode_state, encode_state
 
     n = len(ports)
     session, sub, pub, _token = _mesh(index, ports)
     _await_mesh(session, n, barrier)
     newest = {j: -1 for j in range(n) if j != index}
-    recv, unpack = sub.handler.recv, msgpack.unpackb
+    recv = sub.handler.recv  # states decoded as a peer decodes them (the codec's CRC trailer checked)
     x = v = 0.0
     cpu0, t0 = time.process_time(), time.monotonic()
     for m in range(delay):  # states 0 … d-1 are needed before update d
@@ -145,8 +143,8 @@ def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, ba
         need = k - delay
         for j in newest:
             while newest[j] < need:
-                msg = unpack(recv().payload.to_bytes())
-                newest[msg[2]] = max(newest[msg[2]], msg[3])
+                msg = decode_state(recv().payload.to_bytes())
+                newest[msg.sender] = max(newest[msg.sender], msg.step)
         x, v = x + 1e-3 * v, v - 1e-3 * x  # a token update
         pub.put(encode_state(RUN, index, k, x, v, time.time_ns()))
     out.put({"index": index, "wall_s": time.monotonic() - t0, "cpu_s": time.process_time() - cpu0, "steps": steps})
@@ -155,14 +153,12 @@ def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, ba
 
 
 def naive_realtime_proc(index: int, ports: list[int], duration_s: float, barrier, out) -> None:
-    import msgpack
-
-    from network.wire.codec import encode_state
+    from network.wire.codec import decode_state, encode_state
 
     n = len(ports)
     session, sub, pub, _token = _mesh(index, ports)
     _await_mesh(session, n, barrier)
-    try_recv, unpack = sub.handler.try_recv, msgpack.unpackb
+    try_recv, unpack = sub.handler.try_recv, decode_state
     steps = int(duration_s * 1000)
     lateness = np.zeros(steps, dtype=np.int64)
     x = v = 0.0
