@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import statistics
 import sys
 import time
@@ -25,6 +24,7 @@ from pathlib import Path
 
 from orchestrator.config import load, resolved
 from orchestrator.engine.run import execute
+from peer.process.main import peak_rss_kb
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "scaling.yaml"
@@ -58,7 +58,7 @@ def one(n: int, duration_s: float) -> dict:
         "wall_s_stepping": s["wall_s"],  # the start to the last peer done
         "peer_peak_rss_mb_median": statistics.median(rss) if rss else None,
         "peer_peak_rss_mb_max": max(rss) if rss else None,
-        "orchestrator_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "orchestrator_peak_rss_mb": peak_rss_kb() / 1024,  # this process, over every try so far
         "load_avg_1min_before": load_before,
         "cpu_steal_fraction": (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1]) if ticks1[1] > ticks0[1] else None,
     }

@@ -12,9 +12,9 @@ loop as a whole. What else both sides touch, and why it is safe:
 * ``PeerLink.n_users`` and ``running``: written once by the loop thread before the state
   they guard exists (the inbox, the loop); a callback reading the old value treats the
   message as early and counts or ignores it.
-* ``PeerLink.on_gone``: set by the loop thread right after the inbox exists, *before* it
+* ``PeerLink.on_gone``: set by the loop thread right after the site exists, *before* it
   replays :meth:`Signals.gone` into the inbox, so a peer declared dead in between is marked
-  either by the replay or by the callback (:meth:`Inbox.mark_gone` is idempotent).
+  either by the replay or by the callback (marking a peer gone twice changes nothing).
 * the :class:`network.shim.inbox.Inbox` has its own lock; the state FIFO is Zenoh's.
 """
 

@@ -334,7 +334,7 @@ class PeerProcess:
             "dropped": site.drops_in_run(),  # peer -> first update without it
             "ctl_rejected": sum(link.signals.rejected().values()),
             "spool_error": rec.sink.spool_error,
-            "peak_rss_kb": int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss),  # Linux: kB
+            "peak_rss_kb": peak_rss_kb(),
             "blocked_s": [ns / 1e9 for ns in self.blocked_ns],
         }
         try:
@@ -349,6 +349,20 @@ class PeerProcess:
             self.sink.close()
         if self.link is not None:
             self.link.close()
+
+
+def peak_rss_kb() -> int:
+    """This process's peak resident memory [kB]: Linux's VmHWM (of this program: getrusage's
+    ru_maxrss keeps the high-water mark of the process it was forked from, here the
+    orchestrator, across exec), else ru_maxrss."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 # ---------------------------------------------------------------- command line
