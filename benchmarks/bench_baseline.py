@@ -112,16 +112,26 @@ def _mesh(index: int, ports: list[int]):
     return session, sub, pub, token
 
 
-def _await_mesh(session, n: int, barrier) -> None:
-    """Every process's liveliness token seen, then all pass the barrier together (subscriptions are routed)."""
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        seen = {str(r.ok.key_expr) for r in session.liveliness().get(f"{RUN}/alive/*", timeout=1.0) if r.ok}
-        if len(seen) >= n:
-            break
-        time.sleep(0.05)
-    barrier.wait(timeout=60)
-    time.sleep(0.3)
+def _await_mesh(session, sub, pub, index: int, n: int, barrier) -> None:
+    """Publish a hello (a state of step 0) every 20 ms until every other process's has arrived, then
+    pass the barrier together: every publisher now reaches every subscriber (no first state lost)."""
+    import msgpack
+
+    from network.wire.codec import encode_state
+
+    heard: set[int] = set()
+    deadline = time.monotonic() + 60
+    while len(heard) < n - 1 and time.monotonic() < deadline:
+        pub.put(encode_state(RUN, index, 0, 0.0, 0.0, time.time_ns()))
+        end = time.monotonic() + 0.02
+        while time.monotonic() < end:
+            sample = sub.handler.try_recv()
+            if sample is None:
+                time.sleep(0.002)
+                continue
+            heard.add(msgpack.unpackb(sample.payload.to_bytes())[2])
+    barrier.wait(timeout=120)
+    time.sleep(0.2)  # the last hellos of the slower ones arrive; step 0 is what they say anyway
 
 
 # ---------------------------------------------------------------- the naive processes
@@ -134,7 +144,7 @@ def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, ba
 
     n = len(ports)
     session, sub, pub, _token = _mesh(index, ports)
-    _await_mesh(session, n, barrier)
+    _await_mesh(session, sub, pub, index, n, barrier)
     newest = {j: -1 for j in range(n) if j != index}
     recv, unpack = sub.handler.recv, msgpack.unpackb
     x = v = 0.0
@@ -161,7 +171,7 @@ def naive_realtime_proc(index: int, ports: list[int], duration_s: float, barrier
 
     n = len(ports)
     session, sub, pub, _token = _mesh(index, ports)
-    _await_mesh(session, n, barrier)
+    _await_mesh(session, sub, pub, index, n, barrier)
     try_recv, unpack = sub.handler.try_recv, msgpack.unpackb
     steps = int(duration_s * 1000)
     lateness = np.zeros(steps, dtype=np.int64)

@@ -14,4 +14,5 @@ class ExitStatus(IntEnum):
     RUN_FAILED = 1  # the run could not be made: a peer never started or joined, a stall, no trace
     USAGE = 2  # bad input: config, override, option, output path (nothing started)
     PEER_FAILED = 3  # a peer died during the run; the survivors finished; summary.json marks it failed
+    DEGRADED = 4  # with --strict: a realtime run whose machine could not keep up (summary.json's health)
     INTERRUPTED = 130  # Ctrl-C / SIGTERM / SIGHUP: peers stopped, what was collected is written

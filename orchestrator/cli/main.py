@@ -15,6 +15,7 @@ from importlib import metadata
 from orchestrator.analysis.stability import METHODS, VARIABLES
 from orchestrator.config import ConfigError
 from orchestrator.exit_status import ExitStatus
+from orchestrator.report.health import DEFAULT_MAX_MISS_RATE
 from peer.model.params import CLOCKS
 
 
@@ -75,6 +76,15 @@ def _add_run(sub) -> None:
     p.add_argument(
         "--remote", default="", metavar="I,J", help="peer indices started by hand elsewhere (not launched; see README)"
     )
+    p.add_argument(
+        "--max-miss-rate",
+        type=float,
+        default=DEFAULT_MAX_MISS_RATE,
+        metavar="FRACTION",
+        help="a realtime run whose missed deadlines or late messages exceed this share is 'degraded' "
+        f"(default {DEFAULT_MAX_MISS_RATE:g})",
+    )
+    p.add_argument("--strict", action="store_true", help="a degraded run exits with status 4")
     p.set_defaults(module="run")
 
 

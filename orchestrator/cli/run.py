@@ -13,6 +13,7 @@ from network.wire.control import PeerExit
 from orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
 from orchestrator.engine.launch import ignore_interrupts, install_signal_handlers
 from orchestrator.engine.run import execute, new_run_id
+from orchestrator.exit_status import ExitStatus
 from orchestrator.report.run_files import write_outputs
 from peer.model.params import n_steps as config_steps
 
@@ -110,6 +111,9 @@ def print_summary(s: dict, out: Path | None) -> None:
         f"max |x_O − reference|: {_num(s.get('reference_max_error_m'), '.3g', ' m')}   "
         f"max |x_O − replay|: {_num(s.get('replay_max_error_m'), '.3g', ' m')}"
     )
+    cause = deviation_cause(s)
+    if cause:
+        con.print(cause)
     if s.get("reference_note"):
         con.print(s["reference_note"])
     for note in rounding_notes(s["config"]):
@@ -128,6 +132,28 @@ def print_summary(s: dict, out: Path | None) -> None:
         con.print(f"error: {s['error']}")
     if out is not None:
         con.print(f"written to {out}/")
+
+
+def deviation_cause(s: dict) -> str | None:
+    """Why a realtime run departs from the model, in numbers: the used states that were older than the
+    model's (messages that missed their step), against an exact replay of what the peers used."""
+    err, differ = s.get("reference_max_error_m"), s.get("used_step_differences")
+    if s.get("clock") != "realtime" or not err or not differ:
+        return None
+    late = sum(int(link.get("late_by_transport") or 0) for link in s.get("links") or [])
+    return (
+        f"the run departs from the model by up to {err:.3g} m because {late} state messages missed the step "
+        f"they were due at, so in {differ} places peers used older neighbour states than the model; the replay "
+        f"of what they did use is exact to {_num(s.get('replay_max_error_m'), '.3g', ' m')}"
+    )
+
+
+def health_warning(s: dict) -> str | None:
+    """One line when the machine could not keep up (summary.json's health), else None."""
+    h = s.get("health") or {}
+    if h.get("verdict") != "degraded":
+        return None
+    return "warning: degraded run (the machine could not keep up): " + "; ".join(h.get("reasons") or [])
 
 
 def rounding_notes(cfg: dict) -> list[str]:
@@ -165,6 +191,7 @@ def command(args) -> int:
             external=external,
             announce=lambda text: print(text, file=sys.stderr),
             on_progress=lambda statuses: bar.update(statuses, len(cfg["users"])),
+            max_miss_rate=args.max_miss_rate,
         )
     finally:
         bar.close()
@@ -174,4 +201,10 @@ def command(args) -> int:
         print_json(res.summary)
     elif not quiet(args):
         print_summary(res.summary, out)
-    return int(res.summary["exit_status"])
+    warning = health_warning(res.summary)
+    if warning:
+        print(warning, file=sys.stderr)
+    status = int(res.summary["exit_status"])
+    if status == ExitStatus.OK and warning and args.strict:
+        return ExitStatus.DEGRADED
+    return status

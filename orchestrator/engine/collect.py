@@ -24,20 +24,25 @@ class PeerResult:
     arrays: dict[str, np.ndarray]
 
 
-def timing_stats(arrays: dict[str, np.ndarray], steps: int) -> dict[str, float | None]:
+def timing_stats(arrays: dict[str, np.ndarray], stats: dict[str, Any]) -> dict[str, float | None]:
     """A peer's loop timing from its rows 1 … steps: lateness p50, p99, max [µs] (0 in lockstep,
-    where nothing is late), and work per update p50 [µs] (take + step + publish + record)."""
+    where nothing is late), work per update p50 [µs] (take + step + publish + record), and the
+    process's CPU time per update [µs] (all its threads, Zenoh's included)."""
+    steps = int(stats.get("steps") or 0)
     late = arrays["lateness_ns"][1 : steps + 1] / 1000.0
     work = arrays["work_ns"][1 : steps + 1] / 1000.0
+    cpu = stats.get("cpu_s")
+    out: dict[str, float | None] = {"cpu_us_per_step": cpu / steps * 1e6 if cpu is not None and steps else None}
     if late.size == 0:
-        return {"lateness_us_p50": None, "lateness_us_p99": None, "lateness_us_max": None, "work_us_p50": None}
+        return {**out, "lateness_us_p50": None, "lateness_us_p99": None, "lateness_us_max": None, "work_us_p50": None}
     p50, p99 = np.percentile(late, [50, 99])
-    return {
-        "lateness_us_p50": float(p50),
-        "lateness_us_p99": float(p99),
-        "lateness_us_max": float(late.max()),
-        "work_us_p50": float(np.median(work)),
-    }
+    out.update(
+        lateness_us_p50=float(p50),
+        lateness_us_p99=float(p99),
+        lateness_us_max=float(late.max()),
+        work_us_p50=float(np.median(work)),
+    )
+    return out
 
 
 def assemble(

@@ -35,9 +35,11 @@ from orchestrator.analysis.reference import Trace
 from orchestrator.engine.collect import PeerResult, assemble, timing_stats
 from orchestrator.engine.control import ControlPlane
 from orchestrator.engine.endpoints import Endpoints, plan
+from orchestrator.engine.host import cpu_ticks, steal_between
 from orchestrator.engine.launch import PeerGroup, PeerPlan, ignore_interrupts, launcher_for
 from orchestrator.exit_status import ExitStatus
 from orchestrator.report import summary as summary_mod
+from orchestrator.report.health import DEFAULT_MAX_MISS_RATE, health
 
 DETECT_POLL_S = 0.05  # how often the orchestrator checks its peers during the run
 CONFIG_TIMEOUT_S = 6.0  # a launched peer that cannot reach the orchestrator gives up after this
@@ -96,6 +98,7 @@ def execute(
     peer_args: dict[int, Sequence[str]] | None = None,
     on_started: Callable[[PeerGroup, ControlPlane], None] | None = None,
     on_progress: Callable[[dict[int, dict]], None] | None = None,
+    max_miss_rate: float = DEFAULT_MAX_MISS_RATE,
 ) -> RunResult:
     """Run one distributed experiment from a resolved config; never leaves a peer behind.
 
@@ -104,6 +107,7 @@ def execute(
     peer (tests: fault injection). ``on_started(group, plane)``: called once the peers were
     told to start (tests and the fault benchmark kill a peer from there). ``on_progress``:
     called with every peer's newest status ~20 times a second during the run.
+    ``max_miss_rate``: above it a realtime run's health is "degraded" (orchestrator.report.health).
 
     A peer that dies during the run does not end it: the others are told (``ctl/gone``),
     finish, and the summary marks it failed (``failed_peers``, per peer ``failed``,
@@ -119,6 +123,7 @@ def execute(
         peer_args=peer_args,
         on_started=on_started,
         on_progress=on_progress,
+        max_miss_rate=max_miss_rate,
     )
     return run.execute()
 
@@ -138,6 +143,7 @@ class Run:
         peer_args: dict[int, Sequence[str]] | None,
         on_started: Callable[[PeerGroup, ControlPlane], None] | None,
         on_progress: Callable[[dict[int, dict]], None] | None,
+        max_miss_rate: float = DEFAULT_MAX_MISS_RATE,
     ):
         self.cfg = cfg
         self.run_id = run_id
@@ -161,6 +167,8 @@ class Run:
         self.wall_s = 0.0
         self.t0 = time.monotonic()
         self.spool_dir: Path | None = None  # where local peers append their rows (removed once assembled)
+        self.max_miss_rate = max_miss_rate
+        self.ticks: tuple[tuple[int, int] | None, tuple[int, int] | None] = (None, None)  # /proc/stat, start and end
 
     def spool_parent(self) -> str | None:
         """The spool folder's home: the run's output folder if it has one (its disk is the user's choice), else /tmp."""
@@ -208,6 +216,7 @@ class Run:
             try:
                 self.launch_and_join()
                 self.t0 = time.monotonic()
+                self.ticks = (cpu_ticks(), None)
                 self.plane.start()
                 self.started = True
                 if self.on_started is not None:
@@ -341,6 +350,8 @@ class Run:
         assert plane is not None and group is not None
         if self.started and not self.wall_s:
             self.wall_s = time.monotonic() - self.t0
+        if self.started:
+            self.ticks = (self.ticks[0], cpu_ticks())
         if self.interrupted or self.error:
             plane.stop()
         if self.started:
@@ -355,7 +366,7 @@ class Run:
                     )
             for r in self.results:
                 if r is not None:
-                    r.stats.update(timing_stats(r.arrays, int(r.stats.get("steps") or 0)))
+                    r.stats.update(timing_stats(r.arrays, r.stats))
         plane.exit()
         # A failed peer that still runs (cut off by its network: it cannot hear ctl/exit) is not waited for.
         group.wait(0.5 if self.interrupted else 3.0, skip=set(self.failed))
@@ -404,6 +415,8 @@ class Run:
             failed=self.failed,
             pids=self.group.pids() if self.group else None,
         )
+        load = (os.getloadavg()[0], os.cpu_count() or 1) if hasattr(os, "getloadavg") else None
+        summary["health"] = health(summary, steal_between(*self.ticks), self.max_miss_rate, load)
         summary["exit_status"] = int(status)
         if self.plane is not None and self.plane.rejected:
             summary["orchestrator_rejected"] = dict(self.plane.rejected)

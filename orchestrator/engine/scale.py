@@ -16,6 +16,7 @@ from orchestrator.analysis import scaling, stability
 from orchestrator.config import ConfigError
 from orchestrator.config.variant import variant
 from orchestrator.engine.distributed_stability import DistributedError, verdict
+from orchestrator.engine.host import cpu_ticks, steal_between
 from orchestrator.engine.run import execute
 
 CONFIRM_OFFSET = 0.02  # lockstep confirmations at min mass × (1 ± this)
@@ -127,20 +128,6 @@ class CpuSampler:
         return float((np.interp(hi, ts, cpu) - np.interp(lo, ts, cpu)) / (hi - lo))
 
 
-def cpu_ticks() -> tuple[int, int] | None:
-    """(steal, total) jiffies of all CPUs from /proc/stat (Linux); None elsewhere.
-
-    Steal is time the hypervisor gave this VM's virtual CPUs to someone else: on a shared
-    host it takes cores away from the peers without showing in the load average.
-    """
-    try:
-        with open("/proc/stat") as f:
-            fields = [int(x) for x in f.readline().split()[1:]]
-    except (OSError, ValueError):
-        return None
-    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
-
-
 def realtime_config(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float) -> dict:
     """The capacity run's config: N users, ``scheme``, realtime, mass ≥ 1.5 × min mass if the config's is unstable."""
     c = scaling.config_for(cfg, n, scheme)
@@ -190,9 +177,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     with CpuSampler() as sampler:
         res = execute(c, join_timeout_s=60.0)
     ticks1 = cpu_ticks()
-    steal = None
-    if ticks0 and ticks1 and ticks1[1] > ticks0[1]:
-        steal = (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1])
+    steal = steal_between(ticks0, ticks1)
     s = res.summary
     peers = s.get("peers") or []
     cpu = peer_cpu(res.results, sampler)

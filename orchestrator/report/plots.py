@@ -36,24 +36,45 @@ def _mark(ax, marks) -> None:
         ax.annotate(label, (t, 1.0), xycoords=("data", "axes fraction"), rotation=90, va="top", ha="right", fontsize=7)
 
 
-def plot_positions(trace, path: str | Path, title: str = "", events=()) -> Path:
+def run_title(cfg, what: str) -> str:
+    """A figure title with the parameters a reader needs: the config's name, ``what`` (e.g. the
+    clock), scheme, N, m_O, K_T and the delay."""
+    return (
+        f"{cfg.get('name', 'run')}: {what}, {cfg['scheme']}, N = {len(cfg['users'])}, "
+        f"m_O = {cfg['svo']['mass_kg']:g} kg, K_T = {cfg['coordination']['stiffness']:g} N/m, "
+        f"T_d = {cfg['network']['delay_ms']:g} ms"
+    )
+
+
+MARKERS = "os^vD<>p*h"  # one per user: lines of users with equal parameters coincide, the markers do not
+
+
+def _style(i: int, n_rows: int) -> dict:
+    """User i's markers, spread over the run and offset from the other users' (so coinciding lines show both)."""
+    every = max(1, n_rows // 12)
+    return {"marker": MARKERS[i % len(MARKERS)], "markevery": (i * every // max(1, len(MARKERS)), every), "ms": 4}
+
+
+def plot_positions(trace, path: str | Path, title: str = "", events=(), reference=None, misses=None) -> Path:
     """Device (solid) and SVO copy (dashed) positions of every user over time [m vs s]; saves a PNG.
 
-    ``events``: summary.json's ``membership.events``, marked by vertical lines; with any, a
-    panel below shows each copy relative to the mean of the live copies [mm], where the
-    users' lines (one beginning at its join, one ending at its leave) stand apart. When a
+    Users are told apart by colour and by markers (offset per user, so users with equal
+    parameters, whose lines coincide, still show each). Below, each copy relative to the
+    mean of the live copies [mm]: the steady state where Δ lives, invisible on the full
+    scale. ``reference``: a Trace of the model (the reference simulation) drawn thin and
+    black in both panels; ``misses``: times [s] of missed deadlines, ticked in red.
+    ``events``: summary.json's ``membership.events``, marked by vertical lines. When a
     user's force changes over time (a profile, a hand), a panel shows every F_h [N]."""
-    from matplotlib.lines import Line2D
-
     marks = event_marks(events)
     # F_h of the updates each user made (a user's first row, its initial state, has no force)
     f_h = np.where(trace.live[1:] & trace.live[:-1], trace.f_human[1:], np.nan)
     varying = bool(np.any(np.nanmax(f_h, axis=0, initial=-np.inf) > np.nanmin(f_h, axis=0, initial=np.inf)))
-    extra = [name for name, on in (("force", varying), ("relative", bool(marks))) if on]
+    extra = ["force"] if varying else []
+    extra.append("relative")
     fig, axes = plt.subplots(
         1 + len(extra),
         1,
-        figsize=(8, 4.5 + 2.2 * len(extra)),
+        figsize=(8.5, 4.5 + 2.4 * len(extra)),
         dpi=110,
         sharex=True,
         height_ratios=(3, *[2] * len(extra)),
@@ -61,37 +82,51 @@ def plot_positions(trace, path: str | Path, title: str = "", events=()) -> Path:
     )
     ax, panels = axes[0, 0], dict(zip(extra, axes[1:, 0], strict=True))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    rows = len(trace.t_s)
     for i in range(trace.n_users):
-        c = colours[i % len(colours)]
-        # Users with equal pushes overlap exactly (users 1 and 3 in the paper); thinner lines
-        # for later users keep the earlier ones visible underneath.
-        lw = max(0.7, 2.4 - 0.5 * i)
-        ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=lw)
-        ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=0.8 * lw, ls="--")
-    if not extra:
-        ax.set_xlabel("time [s]")
+        c, style = colours[i % len(colours)], _style(i, rows)
+        ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=1.4, **style)
+        ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=1.1, ls="--", **{**style, "mfc": "none"})
+    if reference is not None:
+        ax.plot(reference.t_s, reference.x_copy, color="k", lw=0.6, ls=":")
     ax.set_ylabel("position [m]")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
     _finite_limits(ax, np.concatenate([trace.x_device, trace.x_copy], axis=1))
     _mark(ax, marks)
+    _misses(ax, misses)
     if "force" in panels:
-        _forces(panels["force"], trace, colours, marks, last="relative" not in panels)
-    if "relative" in panels:
-        _relative(panels["relative"], trace, colours, marks)
-    # One entry per user (colour) and one per body (line style), not 2N entries.
+        _forces(panels["force"], trace, colours, marks, last=False)
+    _relative(panels["relative"], trace, colours, marks, reference, misses)
+    ax.legend(handles=_legend(trace.n_users, colours, reference is not None, misses), fontsize=7, ncol=2, loc="best")
+    return _save(fig, path)
+
+
+def _legend(n_users: int, colours, reference: bool, misses) -> list:
+    """One entry per user (colour and marker), one per body (line style), the overlays; not 2N entries."""
+    from matplotlib.lines import Line2D
+
     handles = [
         Line2D([], [], color="k", lw=1.2, label="device x_HD"),
         Line2D([], [], color="k", lw=1.0, ls="--", label="SVO copy x_O"),
     ]
     handles += [
-        Line2D([], [], color=colours[i % len(colours)], lw=2, label=f"user {i}")  # 0-based, as users[i]
-        for i in range(min(trace.n_users, 10))
+        Line2D([], [], color=colours[i % len(colours)], lw=2, marker=MARKERS[i % len(MARKERS)], label=f"user {i}")
+        for i in range(min(n_users, 10))
     ]
-    if trace.n_users > 10:
-        handles.append(Line2D([], [], color="none", label=f"… {trace.n_users} users (colours repeat)"))
-    ax.legend(handles=handles, fontsize=7, ncol=2 if len(handles) > 6 else 1, loc="best")
-    return _save(fig, path)
+    if n_users > 10:
+        handles.append(Line2D([], [], color="none", label=f"… {n_users} users (colours repeat)"))
+    if reference:
+        handles.append(Line2D([], [], color="k", lw=0.6, ls=":", label="reference model, x_O"))
+    if misses is not None and len(misses):
+        handles.append(Line2D([], [], color="red", lw=0, marker="|", ms=8, label=f"missed deadlines ({len(misses)})"))
+    return handles
+
+
+def _misses(ax, misses) -> None:
+    """A red tick at the bottom of the axis for every missed deadline (time [s])."""
+    if misses is not None and len(misses):
+        ax.plot(misses, np.zeros(len(misses)), "|", color="red", ms=8, transform=ax.get_xaxis_transform(), alpha=0.6)
 
 
 def _forces(ax, trace, colours, marks, last: bool) -> None:
@@ -107,14 +142,23 @@ def _forces(ax, trace, colours, marks, last: bool) -> None:
         ax.axvline(t, color="grey", ls=":", lw=1)
 
 
-def _relative(ax, trace, colours, marks) -> None:
-    """Each live copy minus the mean of the live copies at that row [mm]."""
+def _offsets(trace) -> np.ndarray:
+    """Each live copy minus the mean of the live copies at that row [mm]; NaN where a user has no state."""
     live = trace.live
     with np.errstate(invalid="ignore"):
         mean = np.where(live, trace.x_copy, 0.0).sum(axis=1) / live.sum(axis=1)
-    offset = np.where(live, trace.x_copy - mean[:, None], np.nan) * 1000.0
+    return np.where(live, trace.x_copy - mean[:, None], np.nan) * 1000.0
+
+
+def _relative(ax, trace, colours, marks, reference=None, misses=None) -> None:
+    """Each live copy minus the mean of the live copies at that row [mm] (where Δ lives)."""
+    offset = _offsets(trace)
+    rows = len(trace.t_s)
     for i in range(trace.n_users):
-        ax.plot(trace.t_s, offset[:, i], color=colours[i % len(colours)], lw=max(0.7, 2.0 - 0.4 * i))
+        ax.plot(trace.t_s, offset[:, i], color=colours[i % len(colours)], lw=1.2, **_style(i, rows))
+    if reference is not None:
+        ax.plot(reference.t_s, _offsets(reference), color="k", lw=0.6, ls=":")
+    _misses(ax, misses)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("x_O − live mean [mm]")
     ax.grid(True, alpha=0.3)

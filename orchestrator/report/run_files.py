@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.analysis.reference import simulate
 from orchestrator.report.jsonable import jsonable
-from orchestrator.report.plots import plot_delta, plot_positions
+from orchestrator.report.plots import plot_delta, plot_positions, run_title
+from orchestrator.report.summary import drops_of
 from orchestrator.report.traces import write_traces
 
 TIMING_FIELDS = ("lateness_ns", "work_ns", "t_ns")
@@ -34,11 +36,25 @@ def write_outputs(out: Path, res, plots: bool = True) -> list[Path]:
         np.savez_compressed(out / "timing.npz", **timing)
         written.append(out / "timing.npz")
     if plots and res.trace.n_steps > 0:
-        name = res.summary["config"].get("name", "run")
-        title = f"{name} ({res.summary['clock']}, {res.summary['n_users']} peer processes)"
-        events = (res.summary.get("membership") or {}).get("events")
-        written += [
-            plot_positions(res.trace, out / "positions.png", title, events),
-            plot_delta(res.trace, out / "delta.png", title, events),
-        ]
+        written += run_figures(out, res)
     return written
+
+
+def run_figures(out: Path, res) -> list[Path]:
+    """positions.png (the model's trajectory over the run's, missed deadlines ticked) and delta.png."""
+    cfg, s = res.summary["config"], res.summary
+    title = run_title(cfg, f"{s['clock']}, {s['n_users']} peer processes")
+    events = (s.get("membership") or {}).get("events")
+    with np.errstate(over="ignore", invalid="ignore"):
+        reference = simulate(cfg, n_steps=res.trace.n_steps, drops=drops_of(r.stats for r in res.results if r))
+    period_ns = 1e9 / float(cfg["rate_hz"])
+    missed = np.zeros(res.trace.n_steps + 1, dtype=bool)
+    for r in res.results:
+        if r is not None:
+            late = r.arrays["lateness_ns"][: res.trace.n_steps + 1]
+            missed[: len(late)] |= late > period_ns
+    misses = res.trace.t_s[missed] if s["clock"] == "realtime" else None
+    return [
+        plot_positions(res.trace, out / "positions.png", title, events, reference, misses),
+        plot_delta(res.trace, out / "delta.png", title, events),
+    ]

@@ -43,6 +43,8 @@ PEER_FIELDS = (
     "lateness_us_max",
     "messages_sent",
     "messages_received",
+    "cpu_us_per_step",
+    "work_us_p50",
 )
 
 
