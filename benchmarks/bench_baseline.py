@@ -112,16 +112,24 @@ def _mesh(index: int, ports: list[int]):
     return session, sub, pub, token
 
 
-def _await_mesh(session, n: int, barrier) -> None:
-    """Every process's liveliness token seen, then all pass the barrier together (subscriptions are routed)."""
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        seen = {str(r.ok.key_expr) for r in session.liveliness().get(f"{RUN}/alive/*", timeout=1.0) if r.ok}
-        if len(seen) >= n:
-            break
-        time.sleep(0.05)
-    barrier.wait(timeout=60)
-    time.sleep(0.3)
+def _await_mesh(session, sub, pub, index: int, n: int, barrier) -> None:
+    """Publish a hello (a state of step 0) every 20 ms until every other process's has arrived, then
+    pass the barrier together: every publisher now reaches every subscriber (no first state lost)."""
+    from network.wire.codec import decode_state, encode_state
+
+    heard: set[int] = set()
+    deadline = time.monotonic() + 60
+    while len(heard) < n - 1 and time.monotonic() < deadline:
+        pub.put(encode_state(RUN, index, 0, 0.0, 0.0, time.time_ns()))
+        end = time.monotonic() + 0.02
+        while time.monotonic() < end:
+            sample = sub.handler.try_recv()
+            if sample is None:
+                time.sleep(0.002)
+                continue
+            heard.add(decode_state(sample.payload.to_bytes()).sender)
+    barrier.wait(timeout=120)
+    time.sleep(0.2)  # the last hellos of the slower ones arrive; step 0 is what they say anyway
 
 
 # ---------------------------------------------------------------- the naive processes
@@ -132,7 +140,7 @@ def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, ba
 
     n = len(ports)
     session, sub, pub, _token = _mesh(index, ports)
-    _await_mesh(session, n, barrier)
+    _await_mesh(session, sub, pub, index, n, barrier)
     newest = {j: -1 for j in range(n) if j != index}
     recv = sub.handler.recv  # states decoded as a peer decodes them (the codec's CRC trailer checked)
     x = v = 0.0
@@ -157,7 +165,7 @@ def naive_realtime_proc(index: int, ports: list[int], duration_s: float, barrier
 
     n = len(ports)
     session, sub, pub, _token = _mesh(index, ports)
-    _await_mesh(session, n, barrier)
+    _await_mesh(session, sub, pub, index, n, barrier)
     try_recv, unpack = sub.handler.try_recv, decode_state
     steps = int(duration_s * 1000)
     lateness = np.zeros(steps, dtype=np.int64)

@@ -18,7 +18,7 @@ class ExitStatus(IntEnum):
     RUN_FAILED = 1  # the run could not be made: a peer never started or joined, a stall, no trace
     USAGE = 2  # bad input: config, override, option, output path (nothing started)
     PEER_FAILED = 3  # a peer died or stalled during the run; the survivors finished; summary.json marks it
-    # 4 is reserved (a degraded run under --strict: health)
+    DEGRADED = 4  # with --strict: a realtime run whose machine could not keep up (summary.json's health)
     INVALID_RESULT = 5  # the run completed but its result cannot be trusted: verdict.problems names why
     WRITE_FAILED = 6  # the result could not be written (all) where asked: the error line says what was saved where
     INTERRUPTED = 130  # Ctrl-C / SIGTERM / SIGHUP: peers stopped, what was collected is written

@@ -46,10 +46,12 @@ from orchestrator.analysis.reference import Trace
 from orchestrator.engine.collect import PeerResult, assemble, timing_stats
 from orchestrator.engine.control import ControlPlane
 from orchestrator.engine.endpoints import Endpoints, plan
+from orchestrator.engine.host import cpu_ticks, steal_between
 from orchestrator.engine.launch import PeerGroup, PeerPlan, ignore_interrupts, launcher_for
 from orchestrator.exit_status import ExitStatus
 from orchestrator.report import summary as summary_mod
 from orchestrator.report import verdict
+from orchestrator.report.health import DEFAULT_MAX_MISS_RATE, health
 
 DETECT_POLL_S = 0.05  # how often the orchestrator checks its peers during the run
 # A launched peer that cannot reach the orchestrator's session gives up after this [s]: a
@@ -117,6 +119,7 @@ def execute(
     on_started: Callable[[PeerGroup, ControlPlane], None] | None = None,
     on_progress: Callable[[dict[int, dict]], None] | None = None,
     run_dir: Path | None = None,
+    max_miss_rate: float = DEFAULT_MAX_MISS_RATE,
 ) -> RunResult:
     """Run one distributed experiment from a resolved config; never leaves a peer behind.
 
@@ -129,6 +132,7 @@ def execute(
     status ~20 times a second during the run. ``run_dir``: where the run's credentials
     file goes (a private temporary folder if None or not writable).
     ``join_timeout_s`` grows by JOIN_PER_PEER_S per peer.
+    ``max_miss_rate``: above it a realtime run's health is "degraded" (orchestrator.report.health).
 
     A peer that dies during the run does not end it: the others are told (``ctl/gone``),
     finish, and the summary marks it failed (``failed_peers``, per peer ``failed``,
@@ -146,6 +150,7 @@ def execute(
         on_started=on_started,
         on_progress=on_progress,
         run_dir=run_dir,
+        max_miss_rate=max_miss_rate,
     )
     return run.execute()
 
@@ -195,6 +200,7 @@ class Run:
         on_started: Callable[[PeerGroup, ControlPlane], None] | None,
         on_progress: Callable[[dict[int, dict]], None] | None,
         run_dir: Path | None = None,
+        max_miss_rate: float = DEFAULT_MAX_MISS_RATE,
     ):
         self.cfg = cfg
         self.run_id = run_id
@@ -226,6 +232,8 @@ class Run:
         self.wall_s = 0.0
         self.t0 = time.monotonic()
         self.spool_dir: Path | None = None  # where local peers append their rows (removed once assembled)
+        self.max_miss_rate = max_miss_rate
+        self.ticks: tuple[tuple[int, int] | None, tuple[int, int] | None] = (None, None)  # /proc/stat, start and end
 
     def spool_parent(self) -> str | None:
         """The spool folder's home: the run's output folder if it has one (its disk is the user's choice), else /tmp."""
@@ -308,6 +316,7 @@ class Run:
         try:
             self.launch_and_join()
             self.t0 = time.monotonic()
+            self.ticks = (cpu_ticks(), None)
             plane.start()
             self.started = True
             if self.on_started is not None:
@@ -493,6 +502,8 @@ class Run:
         assert plane is not None and group is not None
         if self.started and not self.wall_s:
             self.wall_s = time.monotonic() - self.t0
+        if self.started:
+            self.ticks = (self.ticks[0], cpu_ticks())
         if self.interrupted or self.error:
             plane.stop()
         if self.started:
@@ -507,7 +518,7 @@ class Run:
                     )
             for r in self.results:
                 if r is not None:
-                    r.stats.update(timing_stats(r.arrays, int(r.stats.get("steps") or 0)))
+                    r.stats.update(timing_stats(r.arrays, r.stats))
         plane.exit()
         # A failed peer that still runs (cut off by its network: it cannot hear ctl/exit) is not waited for.
         group.wait(0.5 if self.interrupted else 3.0, skip=set(self.failed))
@@ -549,6 +560,8 @@ class Run:
             failed=self.failed,
             pids=self.group.pids() if self.group else None,
         )
+        load = (os.getloadavg()[0], os.cpu_count() or 1) if hasattr(os, "getloadavg") else None
+        summary["health"] = health(summary, steal_between(*self.ticks), self.max_miss_rate, load)
         self.judge(summary)
         return RunResult(summary, trace, self.results)
 

@@ -17,10 +17,12 @@ from typing import Callable
 
 import numpy as np
 
+from orchestrator.analysis.reference import simulate
 from orchestrator.exit_status import ExitStatus
 from orchestrator.report.atomic import write_atomic, write_text_atomic
 from orchestrator.report.jsonable import jsonable
-from orchestrator.report.plots import plot_delta, plot_positions
+from orchestrator.report.plots import plot_delta, plot_positions, run_title
+from orchestrator.report.summary import drops_of
 from orchestrator.report.traces import write_csv, write_npz
 
 TIMING_FIELDS = ("lateness_ns", "work_ns", "t_ns")
@@ -90,12 +92,29 @@ def _writers(res, plots: bool) -> list[tuple[str, Callable[[Path], object]]]:
     if timing:
         out.append(("timing.npz", lambda p: write_atomic(p, lambda f: np.savez_compressed(f, **timing))))
     if plots and trace.n_steps > 0:
-        name = res.summary["config"].get("name", "run")
-        title = f"{name} ({res.summary['clock']}, {res.summary['n_users']} peer processes)"
-        events = (res.summary.get("membership") or {}).get("events")
-        out.append(("positions.png", lambda p: plot_positions(trace, p, title, events)))
-        out.append(("delta.png", lambda p: plot_delta(trace, p, title, events)))
+        out += run_figures(res)
     return out
+
+
+def run_figures(res) -> list[tuple[str, Callable[[Path], object]]]:
+    """positions.png (the model's trajectory over the run's, missed deadlines ticked) and delta.png,
+    as (file name, write(path))."""
+    cfg, s, trace = res.summary["config"], res.summary, res.trace
+    title = run_title(cfg, f"{s['clock']}, {s['n_users']} peer processes")
+    events = (s.get("membership") or {}).get("events")
+    with np.errstate(over="ignore", invalid="ignore"):
+        reference = simulate(cfg, n_steps=trace.n_steps, drops=drops_of(r.stats for r in res.results if r))
+    period_ns = 1e9 / float(cfg["rate_hz"])
+    missed = np.zeros(trace.n_steps + 1, dtype=bool)
+    for r in res.results:
+        if r is not None:
+            late = r.arrays["lateness_ns"][: trace.n_steps + 1]
+            missed[: len(late)] |= late > period_ns
+    misses = trace.t_s[missed] if s["clock"] == "realtime" else None
+    return [
+        ("positions.png", lambda p: plot_positions(trace, p, title, events, reference, misses)),
+        ("delta.png", lambda p: plot_delta(trace, p, title, events)),
+    ]
 
 
 def _write_one(w: Written, name: str, write: Callable[[Path], object]) -> None:

@@ -45,6 +45,8 @@ PEER_FIELDS = (
     "messages_received",
     "peak_rss_kb",  # the peer process's peak resident memory [kB]
     "orchestrator_absent_s",  # how long the orchestrator's token was away, in all [s]
+    "cpu_us_per_step",
+    "work_us_p50",
 )
 
 
