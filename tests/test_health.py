@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import json
-import os
 import subprocess
 import sys
 import time
@@ -11,8 +12,6 @@ import time
 import pytest
 
 from orchestrator.report.health import health
-
-HOG = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end:\n    pass\n"
 
 
 def _summary(clock="realtime", misses=0.0, late=0, delivered=1000):
@@ -58,37 +57,46 @@ def test_a_quiet_lockstep_run_is_ok(cli, tmp_path):
     assert "warning" not in proc.stderr
 
 
-@pytest.mark.processes
-def test_a_busy_machine_makes_a_degraded_run(cli, tmp_path):
-    """CPU-bound processes, favoured by the scheduler, beside a realtime run whose peers run with
-    the normal scheduler: they miss deadlines, the run says so, exits 0, and 4 with --strict."""
-    env = {**os.environ, "HAPTIC_RT_PRIORITY": "0"}
-    for strict, expected in ((False, 0), (True, 4)):
-        hogs = [
-            subprocess.Popen(
-                ["nice", "-n", "-15" if os.geteuid() == 0 else "0", sys.executable, "-c", HOG.format(s=12)]
-            )
-            for _ in range(6)
-        ]
+def _pause_peers_while(proc: subprocess.Popen, every_s: float = 0.25, pause_s: float = 0.04) -> int:
+    """Until ``proc`` exits, stop every peer process under it for ``pause_s`` every ``every_s``:
+    what a host that takes the CPU away does to a 1 kHz loop, on demand. Returns the pauses made."""
+    import psutil
+
+    pauses = 0
+    while proc.poll() is None:
+        time.sleep(every_s)
         try:
-            time.sleep(0.5)
-            proc = cli(
-                "run",
-                "configs/three_users_avg.yaml",
-                "--out",
-                tmp_path / str(strict),
-                "--json",
-                "--no-plots",
-                *(["--strict"] if strict else []),
-                "--set",
-                "duration_s=2",
-                env=env,
-            )
-        finally:
-            for h in hogs:
-                h.kill()
-                h.wait()
-        s = json.loads(proc.stdout)
-        assert proc.returncode == expected, (proc.stderr, s["health"])
-        assert s["health"]["verdict"] == "degraded" and s["health"]["reasons"], s["health"]
-        assert "warning: degraded run" in proc.stderr and proc.stderr.count("warning") == 1
+            peers = [c for c in psutil.Process(proc.pid).children(recursive=True) if "peer" in " ".join(c.cmdline())]
+        except psutil.Error:
+            continue
+        for c in peers:
+            with contextlib.suppress(psutil.Error):
+                c.suspend()
+        time.sleep(pause_s)
+        for c in peers:
+            with contextlib.suppress(psutil.Error):
+                c.resume()
+        pauses += bool(peers)
+    return pauses
+
+
+@pytest.mark.processes
+def test_a_busy_machine_makes_a_degraded_run(tmp_path):
+    """A realtime run whose peers lose the CPU for 40 ms every 250 ms (as on a host that steals
+    it) misses well over 1 % of its deadlines: the run says so, exits 0, and 4 with --strict."""
+    from conftest import ROOT
+
+    for strict, expected in ((False, 0), (True, 4)):
+        args = ["run", "configs/three_users_avg.yaml", "--out", tmp_path / str(strict), "--json", "--no-plots"]
+        args += ["--strict"] * strict + ["--set", "duration_s=2"]
+        cmd = [sys.executable, "-m", "orchestrator", *map(str, args)]
+        with subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+            with concurrent.futures.ThreadPoolExecutor(1) as pool:
+                pauses = pool.submit(_pause_peers_while, proc)
+                stdout, stderr = proc.communicate(timeout=120)
+                assert pauses.result() >= 4
+        s = json.loads(stdout)
+        assert proc.returncode == expected, (stderr, s["health"])
+        assert s["health"]["verdict"] == "degraded" and s["health"]["deadline_miss_rate"] > 0.01, s["health"]
+        assert s["health"]["reasons"][0].startswith(f"{s['health']['deadline_miss_rate']:.1%}"), s["health"]
+        assert "warning: degraded run" in stderr and stderr.count("warning") == 1

@@ -112,34 +112,40 @@ def print_summary(s: dict, out: Path | None) -> None:
         f"max |x_O − reference|: {_num(s.get('reference_max_error_m'), '.3g', ' m')}   "
         f"max |x_O − replay|: {_num(s.get('replay_max_error_m'), '.3g', ' m')}"
     )
-    cause = deviation_cause(s)
-    if cause:
-        con.print(cause)
+    for line in summary_notes(s):
+        con.print(line)
+    if out is not None and not s.get("write_error"):
+        con.print(f"written to {out}/")
+
+
+def summary_notes(s: dict) -> list[str]:
+    """The lines under the run's table: why it departs from the model, rounding, membership,
+    stragglers, pauses, interruption, error."""
+    lines = [cause] if (cause := deviation_cause(s)) else []
     if s.get("reference_note"):
-        con.print(s["reference_note"])
+        lines.append(s["reference_note"])
     for note in rounding_notes(s["config"]):
-        con.print(note)
+        lines.append(note)
     for e in (s.get("membership") or {}).get("events", []):
         if e["what"] in ("join", "leave"):
-            con.print(f"user {e['user']} {e['what']}s at step {e['step']} ({e['t_s']:g} s)")
+            lines.append(f"user {e['user']} {e['what']}s at step {e['step']} ({e['t_s']:g} s)")
     for note in (s.get("membership") or {}).get("notes", []):
-        con.print(f"note: {note}")
+        lines.append(f"note: {note}")
     for leave in s.get("leaves") or []:
         by = ", ".join(f"peer {r} from {f}" for r, f in leave["from_step_by_survivor"].items())
-        con.print(f"peer {leave['peer']} dropped by the survivors: {by}")
+        lines.append(f"peer {leave['peer']} dropped by the survivors: {by}")
     if s.get("stragglers"):
         shares = ", ".join(
             f"peer {j} ({s['peers'][j]['waited_for_share']:.0%} of the others' time)" for j in s["stragglers"]
         )
-        con.print(f"stragglers (the others waited for them): {shares}")
+        lines.append(f"stragglers (the others waited for them): {shares}")
     if s.get("orchestrator_pauses_s"):
-        con.print(f"the orchestrator was paused for {', '.join(f'{x:.1f}' for x in s['orchestrator_pauses_s'])} s")
+        lines.append(f"the orchestrator was paused for {', '.join(f'{x:.1f}' for x in s['orchestrator_pauses_s'])} s")
     if s.get("interrupted"):
-        con.print("interrupted: a partial run, what was collected is written")
+        lines.append("interrupted: a partial run, what was collected is written")
     if s.get("error"):
-        con.print(f"error: {s['error']}")
-    if out is not None and not s.get("write_error"):
-        con.print(f"written to {out}/")
+        lines.append(f"error: {s['error']}")
+    return lines
 
 
 def deviation_cause(s: dict) -> str | None:
