@@ -27,7 +27,10 @@ from typing import Any, Mapping, Sequence
 from peer.model.membership import membership
 
 STRAGGLER_SHARE = 0.3  # of the others' wall time spent waiting for one peer
-STRAGGLER_RATIO = 3.0  # ... and this many times what the others are waited for (median)
+# ... and this many times what the others are waited for (median). Waiting cascades: a peer
+# blocked for the straggler cannot send either, so with N = 3 the next in the chain is waited
+# for about half as long (median of the others ≈ a quarter of the straggler's share).
+STRAGGLER_RATIO = 2.0
 
 
 def _problem(kind: str, peer: int | None, detail: str) -> dict[str, Any]:

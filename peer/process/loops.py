@@ -29,10 +29,12 @@ from peer.model.membership import IDLE, JOIN, UPDATE, View, held, join_state, me
 from peer.model.params import SiteParams, initial_state, site_params, users_of
 from peer.model.profiles import drive
 from peer.process.clock import RealtimeClock
-from peer.process.link import PeerLink
+from peer.process.link import TICK_S, PeerLink
 from peer.process.recorder import ROWS_EVERY, Recorder
 
 STATUS_HZ = 10.0
+TICK_NS = int(TICK_S * 1e9)
+NOT_RUNNING_NS = 5 * TICK_NS  # no wake for this long while blocked: the process was not running
 # After the last update, the neighbours' last states are still on their way: count them too.
 TAIL_S = 0.1
 
@@ -340,15 +342,22 @@ def block_for_inputs(
 ) -> bool:
     """Block until every input of update k is in (or k reaches the next membership event),
     sending the status with ``waiting_for`` ~10 times a second meanwhile; False if told to
-    stop or orphaned. ``last_status[0]``: when the last status went [monotonic s], updated."""
+    stop or orphaned. ``last_status[0]``: when the last status went [monotonic s], updated.
+
+    A wake later than NOT_RUNNING_NS after the previous one (the ticker pokes every TICK_S)
+    means this process was not running (stopped, or starved of the CPU): that time is not
+    counted as waiting for a neighbour, or a stopped peer would blame the ones it stopped."""
     sig, missing, recv = link.signals, site.inbox.missing, link.recv
     waiting = missing(k)
-    t_block = now_ns() if waiting else 0
+    t_block = t_prev = now_ns() if waiting else 0
     while waiting and k < site.next_event:  # a needed state is still on its way: block for it
         if sig.stop_requested or orphaned():
             return False
         sample = recv()  # woken by a state, a WAKE poke (the ticker, a signal)
         t = now_ns()
+        if t - t_prev > NOT_RUNNING_NS:
+            t_block += t - t_prev - TICK_NS
+        t_prev = t
         site.accept(sample, 0)
         still = missing(k)
         if len(still) < len(waiting):
