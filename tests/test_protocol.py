@@ -37,6 +37,8 @@ def _status(**over) -> bytes:
         seen=[0, 2],
         gone=[],
         dropped={},
+        x_copy=0.0125,
+        v_copy=-0.5,
     )
     body.update(over)
     return proto.status_message(digest="d" * 32, **body)
@@ -57,6 +59,10 @@ def test_a_status_is_exactly_its_fields():
         ({**body, "step": True}, "bad_field"),
         ({**body, "phase": "finished"}, "bad_phase"),
         ({**body, "index": 2}, "index_not_key"),
+        ({k: v for k, v in body.items() if k != "x_copy"}, "missing_field"),
+        ({**body, "x_copy": "0.1"}, "bad_field"),
+        ({**body, "v_copy": True}, "bad_field"),
+        ({**body, "x_copy": 1e999}, "bad_field"),  # json.dumps writes Infinity; a peer never does
     ]:
         with pytest.raises(proto.ProtocolError) as e:
             proto.parse_status(key, json.dumps(bad).encode(), N)
@@ -64,6 +70,20 @@ def test_a_status_is_exactly_its_fields():
     with pytest.raises(proto.ProtocolError) as e:
         proto.parse_status(key, _status(), N, "e" * 32)
     assert e.value.reason == "wrong_digest"
+
+
+def test_a_status_carries_the_copy_state_or_null():
+    key = "haptic/r/status/1"
+    body = proto.parse_status(key, _status(), N)
+    assert (body["x_copy"], body["v_copy"]) == (0.0125, -0.5)  # x_O [m], ẋ_O [m/s], exactly
+    assert proto.parse_status(key, _status(x_copy=3, v_copy=0), N)["x_copy"] == 3  # a JSON integer is a number
+    for none in (None, float("nan"), float("inf")):  # no state (not joined, left) or not finite: null
+        payload = _status(x_copy=none, v_copy=none)
+        assert b"NaN" not in payload and b"Infinity" not in payload
+        body = proto.parse_status(key, payload, N)
+        assert body["x_copy"] is None and body["v_copy"] is None
+    with pytest.raises(TypeError):  # the builder demands the copy state: no status goes without it
+        proto.status_message(**{k: v for k, v in json.loads(_status()).items() if k != "x_copy"})
 
 
 @pytest.mark.parametrize(

@@ -80,6 +80,8 @@ def _forge_done(sess, run_id: str, n: int, n_steps: int, digest: str, stop: thre
                     gone=[],
                     dropped={},
                     digest=digest,
+                    x_copy=0.0,
+                    v_copy=0.0,
                 )
             )
         stop.wait(0.002)

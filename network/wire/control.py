@@ -18,7 +18,7 @@ key                direction                   body
 ``ctl/gone``       orchestrator → peers         ``{"peer": j, "last_step": s}``: peer j died; every
                                                survivor drops it from a step of its own choosing
                                                (docs/scenarios.md) and reports it as ``dropped``
-``status/<i>``     peer → orchestrator          :func:`status_message`, ~10 Hz
+``status/<i>``     peer → orchestrator          :func:`status_message`, ~10 Hz (with x_O, ẋ_O)
 ``rows/<i>``       peer → orchestrator          msgpack :func:`rows_message`: recorded rows
 ``trace/<i>``      peer → orchestrator (query)  msgpack :func:`trace_message`: the whole result
 =================  ==========================  ===============================================
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from enum import IntEnum
 from typing import Any, Iterable, Mapping, NamedTuple
 
@@ -127,6 +128,11 @@ def _ints(body: Mapping[str, Any], key: str, hi: int) -> list[int]:
     if type(value) is not list or any(type(v) is not int or not 0 <= v <= hi for v in value):
         raise ProtocolError("bad_field", f"{key}={value!r}"[:80])
     return value
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    """A float for JSON: None for None and for NaN or ±inf (which JSON does not have)."""
+    return None if value is None or not math.isfinite(value) else float(value)
 
 
 def _number(body: Mapping[str, Any], key: str) -> float:
@@ -298,10 +304,16 @@ def status_message(
     gone: list[int],
     digest: str,
     dropped: Mapping[str, int],
+    x_copy: float | None,
+    v_copy: float | None,
     **extra: Any,
 ) -> bytes:
-    """A peer's status: phase, progress and loop health; ``extra``: the optional fields of
-    :data:`STATUS_OPTIONAL` (late_us_max [µs], error, waiting_for)."""
+    """A peer's status: phase, progress, its copy's newest state and loop health.
+
+    ``x_copy`` [m], ``v_copy`` [m/s]: the state x_O, ẋ_O of its SVO copy after update ``step``
+    (None, sent as null, while the site holds no state: before it joins, after it leaves, or
+    not finite); ``extra``: the optional fields of :data:`STATUS_OPTIONAL` (late_us_max [µs],
+    error, waiting_for)."""
     if phase not in PHASES:
         raise ValueError(f"phase must be one of {PHASES}, got {phase!r}")
     if not set(extra) <= STATUS_OPTIONAL:
@@ -319,13 +331,30 @@ def status_message(
         "gone": gone,
         "dropped": dict(dropped),
         "digest": digest,
+        "x_copy": _finite_or_none(x_copy),
+        "v_copy": _finite_or_none(v_copy),
         **extra,
     }
     return _encode(body)
 
 
 _STATUS = frozenset(
-    {"index", "phase", "pid", "step", "n_steps", "misses", "sent", "received", "seen", "gone", "dropped", "digest"}
+    {
+        "index",
+        "phase",
+        "pid",
+        "step",
+        "n_steps",
+        "misses",
+        "sent",
+        "received",
+        "seen",
+        "gone",
+        "dropped",
+        "digest",
+        "x_copy",
+        "v_copy",
+    }
 )
 # late_us_max: worst lateness of the last 100 updates [µs]; error: why it failed or stopped;
 # waiting_for: lockstep, the neighbours whose state it is blocked on right now.
@@ -353,6 +382,9 @@ def parse_status(key_expr: Any, payload: bytes, n_users: int, digest: str | None
         _ints(body, "waiting_for", n_users - 1)
     if "late_us_max" in body:
         _number(body, "late_us_max")
+    for name in ("x_copy", "v_copy"):
+        if body[name] is not None and not math.isfinite(_number(body, name)):
+            raise ProtocolError("bad_field", f"{name}={body[name]!r}"[:80])
     if "error" in body and body["error"] is not None:
         _str(body, "error", 2000)
     theirs = _str(body, "digest", 64)

@@ -389,7 +389,8 @@ def waited(blocked: list[int], waiting: list[int], still: list[int], sample, t_b
 
 
 def progress(site: Site, link: PeerLink, misses: int) -> dict[str, Any]:
-    """The progress fields of a status message."""
+    """The progress fields of a status message, with the copy's newest state (none once the site has left)."""
+    state = None if site.finished else site.state
     return {
         "step": site.rec.steps_counted,
         "n_steps": site.rec.n_steps,
@@ -399,4 +400,6 @@ def progress(site: Site, link: PeerLink, misses: int) -> dict[str, Any]:
         "seen": link.peers_seen(),
         "gone": link.signals.gone(),
         "dropped": site.drops_in_run(),
+        "x_copy": None if state is None else state.x_copy,  # x_O [m]; NaN (no state yet) travels as null
+        "v_copy": None if state is None else state.v_copy,  # ẋ_O [m/s]
     }
