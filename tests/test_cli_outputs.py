@@ -216,3 +216,58 @@ def test_compare_and_plot_saved_runs(cli, tmp_path):
     assert proc.returncode == 0 and {p.name for p in (tmp_path / "again").iterdir()} == {"positions.png", "delta.png"}
     bad = cli("compare", tmp_path / "avg", tmp_path / "nothing")
     assert bad.returncode == 2 and "not a run folder" in bad.stderr
+
+
+def test_live_snapshot_rows_and_delta():
+    from orchestrator.report.live import snapshot
+
+    def status(step, x, **over):
+        return {"phase": "running", "step": step, "n_steps": 1000, "misses": 5, "x_copy": x, "v_copy": 0.0, **over}
+
+    # x_O = 0, 0, 3 mm: mean 1 mm, Δ = sqrt((1 + 1 + 4) / 3) mm = sqrt(2) mm (eq. 16, 1/N)
+    snap = snapshot({0: status(100, 0.0), 1: status(200, 0.0), 2: status(250, 0.003)}, 3, realtime=True)
+    assert snap.delta_m == pytest.approx(2**0.5 * 1e-3, rel=1e-12) and snap.live == 3
+    assert [r.user for r in snap.rows] == [0, 1, 2] and snap.step_min == 100 and snap.n_steps == 1000
+    assert [r.miss_rate for r in snap.rows] == [0.05, 0.025, 0.02]  # misses / updates done
+    assert snapshot({0: status(100, 0.0)}, 3, realtime=False).rows[0].miss_rate is None  # lockstep: no deadlines
+    # left out of Δ: no state (not joined), a failed loop, a peer a survivor reported gone; a row each all the same
+    snap = snapshot(
+        {
+            0: status(9, 0.0, gone=[3]),
+            1: status(9, 0.002),
+            2: status(9, None),
+            3: status(9, 5.0),
+            4: status(9, 7.0, phase="failed"),
+        },
+        6,
+        realtime=False,
+    )
+    assert snap.delta_m == pytest.approx(1e-3) and snap.live == 2 and len(snap.rows) == 6
+    assert snap.rows[5].phase is None and snap.step_min == 0  # user 5 has sent nothing yet
+    assert snapshot({0: status(9, 0.0)}, 2, realtime=False).delta_m is None  # one copy: nothing to compare
+
+
+def _plain(terminal_output: str) -> str:
+    import re
+
+    return re.sub(r"\x1b\[[0-9;?]*[a-zA-Z]", "", terminal_output)
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+def test_live_view_of_a_run_in_a_terminal_and_not_when_piped(cli, tmp_path, clock):
+    import re
+
+    args = ("run", CFG, "--clock", clock, "--set", "duration_s=1.5", "--no-plots")
+    seen = _plain(_in_a_terminal(*args, "--out", str(tmp_path / "tty")))
+    summary = json.loads((tmp_path / "tty" / "summary.json").read_text())
+    assert summary["exit_status"] == 0, seen[-2000:]
+    for user in range(3):  # every user's row: its number, a phase, a step, a position [m]
+        assert re.search(rf"│ +{user} │ (joining|ready|running|done) +│ +\d+ │ +-?\d\.\d{{5}} │", seen), seen[-3000:]
+    deltas = [float(d) for d in re.findall(r"│ Δ \[m\] │.*?│ +(\d\.\d{3}e[-+]\d\d) │", seen)]
+    assert deltas and deltas[-1] == pytest.approx(summary["delta_final_m"], rel=1e-3)  # the final positions' Δ
+    assert ("deadline misses [%]" in seen) == (clock == "realtime")  # lockstep has no deadlines
+    bar_only = _plain(_in_a_terminal(*args, "--no-live", "--out", str(tmp_path / "bar")))
+    assert f"{clock} run" in bar_only and "Δ [m]" not in bar_only
+    piped = cli(*args, "--out", tmp_path / "piped")
+    assert piped.returncode == 0 and "Δ [m]" not in piped.stdout + piped.stderr and f"{clock} run" not in piped.stderr

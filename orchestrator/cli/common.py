@@ -56,9 +56,20 @@ def console(stderr: bool = False):
 def print_table(table) -> None:
     """A rich Table on stdout; a Markdown table (whole, unwrapped, no colour) when stdout is not a terminal."""
     if sys.stdout.isatty():
-        console().print(table)
+        console().print(literal(table))
         return
     sys.stdout.write(markdown_table(table) + "\n")
+
+
+def literal(table):
+    """``table`` with its plain-string headers as literal text: a unit such as ``[m]`` or ``[kg]`` is
+    rich markup syntax and would otherwise vanish from a terminal's table (cells hold numbers)."""
+    from rich.text import Text
+
+    for col in table.columns:
+        if isinstance(col.header, str):
+            col.header = Text(col.header)
+    return table
 
 
 def markdown_table(table) -> str:

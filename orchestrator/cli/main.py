@@ -85,6 +85,11 @@ def _add_run(sub) -> None:
         f"(default {DEFAULT_MAX_MISS_RATE:g})",
     )
     p.add_argument("--strict", action="store_true", help="a degraded run exits with status 4")
+    p.add_argument(
+        "--no-live",
+        action="store_true",
+        help="on a terminal, show the progress line only, not the live table of positions and Δ",
+    )
     p.set_defaults(module="run")
 
 

@@ -1,7 +1,7 @@
 """`orchestrator run CONFIG`: N peer processes over Zenoh, traces collected, checked against the model.
 
-The run itself is orchestrator.engine.run.execute; this module parses, shows progress,
-writes the files (orchestrator.report.run_files) and prints the table.
+The run itself is orchestrator.engine.run.execute; this module parses, shows the live view
+(orchestrator.cli.live), writes the files (orchestrator.report.run_files) and prints the table.
 """
 
 from __future__ import annotations
@@ -12,50 +12,12 @@ from pathlib import Path
 
 from network.wire.control import PeerExit
 from orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
+from orchestrator.cli.live import LiveView
 from orchestrator.engine.launch import ignore_interrupts, install_signal_handlers
 from orchestrator.engine.run import execute, new_run_id
 from orchestrator.exit_status import ExitStatus
 from orchestrator.report.run_files import write_outputs
 from peer.model.params import n_steps as config_steps
-
-
-class Progress:
-    """A rich progress bar on stderr with live loop health (min step, misses, worst lateness)."""
-
-    def __init__(self, enabled: bool, n_steps: int, clock: str):
-        self.enabled = enabled
-        self.bar = None
-        if enabled:
-            from rich.console import Console
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self.bar = Progress(
-                TextColumn("[bold]{task.description}"),
-                BarColumn(),
-                TextColumn("{task.completed}/{task.total}"),
-                TextColumn("{task.fields[health]}"),
-                TimeElapsedColumn(),
-                console=Console(stderr=True),
-                transient=False,
-            )
-            self.task = self.bar.add_task(f"{clock} run", total=n_steps, health="")
-            self.bar.start()
-
-    def update(self, statuses: dict[int, dict], n: int) -> None:
-        if not self.bar:
-            return
-        steps = [statuses.get(i, {}).get("step", 0) for i in range(n)]
-        misses = sum(int(s.get("misses") or 0) for s in statuses.values())
-        late = max((float(s.get("late_us_max") or 0.0) for s in statuses.values()), default=0.0)
-        self.bar.update(
-            self.task,
-            completed=min(steps) if steps else 0,
-            health=f"misses {misses}  late≤{late:.0f} µs  steps {steps}",
-        )
-
-    def close(self) -> None:
-        if self.bar:
-            self.bar.stop()
 
 
 def _num(value, spec: str, unit: str = "") -> str:
@@ -195,7 +157,13 @@ def command(args) -> int:
     assert out is not None
     install_signal_handlers()
     external = [int(x) for x in str(getattr(args, "remote", "") or "").split(",") if x.strip()]
-    bar = Progress(not quiet(args) and sys.stderr.isatty(), config_steps(cfg), cfg.get("clock", "realtime"))
+    view = LiveView(
+        not quiet(args) and sys.stderr.isatty(),
+        len(cfg["users"]),
+        config_steps(cfg),
+        cfg.get("clock", "realtime"),
+        table=not getattr(args, "no_live", False),
+    )
     try:
         res = execute(
             cfg,
@@ -205,11 +173,11 @@ def command(args) -> int:
             join_timeout_s=300.0 if external else 30.0,
             external=external,
             announce=lambda text: print(text, file=sys.stderr),
-            on_progress=lambda statuses: bar.update(statuses, len(cfg["users"])),
+            on_progress=view.update,
             max_miss_rate=args.max_miss_rate,
         )
     finally:
-        bar.close()
+        view.close()
     with ignore_interrupts():
         written = write_outputs(
             out,
