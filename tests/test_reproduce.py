@@ -26,7 +26,7 @@ def test_table1_exact_at_the_paper_resolution(result, scheme, mass):
     assert row["min_mass_kg"] == pytest.approx(mass, abs=1e-12)
     # The grid value is the first 0.001 kg point above the exact boundary.
     assert mass - 0.001 < row["exact_min_mass_kg"] < mass
-    assert np.max(np.abs(np.array(row["positions_m"]) - PAPER["table1"][scheme]["positions_m"])) < 2e-4
+    assert np.max(np.abs(np.array(row["positions_final_m"]) - PAPER["table1"][scheme]["positions_final_m"])) < 2e-4
 
 
 @pytest.mark.parametrize("scheme", ["traditional", "averaged"])
@@ -34,7 +34,7 @@ def test_table2_within_two_percent(result, scheme):
     row, paper = result["table2"][scheme], PAPER["table2"][scheme]
     assert row["max_stiffness_n_per_m"] == pytest.approx(paper["max_stiffness_n_per_m"], rel=0.02)
     assert row["max_stiffness_n_per_m"] <= row["exact_max_stiffness_n_per_m"] < row["max_stiffness_n_per_m"] + 100
-    assert np.max(np.abs(np.array(row["positions_m"]) - paper["positions_m"])) < 2e-4
+    assert np.max(np.abs(np.array(row["positions_final_m"]) - paper["positions_final_m"])) < 2e-4
 
 
 @pytest.mark.parametrize(
@@ -73,9 +73,9 @@ def test_paper_numbers_match_shared_json():
         t1 = shared["table1_min_mass_at_stiffness_2000"][s]
         t2 = shared["table2_max_stiffness_at_mass_0_15"][s]
         t3 = shared["table3_delta_m"][s]
-        assert PAPER["table1"][s] == {"min_mass_kg": t1["min_mass_kg"], "positions_m": t1["positions_m"]}
+        assert PAPER["table1"][s] == {"min_mass_kg": t1["min_mass_kg"], "positions_final_m": t1["positions_final_m"]}
         assert PAPER["table2"][s]["max_stiffness_n_per_m"] == t2["max_stiffness_n_per_m"]
-        assert PAPER["table2"][s]["positions_m"] == t2["positions_m"]
+        assert PAPER["table2"][s]["positions_final_m"] == t2["positions_final_m"]
         assert PAPER["table3"][s] == {
             "delta_fixed_stiffness_m": t3["fixed_stiffness"],
             "delta_fixed_mass_m": t3["fixed_mass"],
@@ -86,10 +86,10 @@ def test_json_shape(result):
     shaped = json_shape(result)
     assert set(shaped) == {"table1", "table2", "table3"}
     for s in ("traditional", "averaged"):
-        assert set(shaped["table1"][s]) == {"min_mass_kg", "exact_min_mass_kg", "positions_m"}
-        assert set(shaped["table2"][s]) == {"max_stiffness_n_per_m", "exact_max_stiffness_n_per_m", "positions_m"}
+        assert set(shaped["table1"][s]) == {"min_mass_kg", "exact_min_mass_kg", "positions_final_m"}
+        assert set(shaped["table2"][s]) == {"max_stiffness_n_per_m", "exact_max_stiffness_n_per_m", "positions_final_m"}
         assert set(shaped["table3"][s]) == {"delta_fixed_stiffness_m", "delta_fixed_mass_m"}
-        assert len(shaped["table1"][s]["positions_m"]) == 3
+        assert len(shaped["table1"][s]["positions_final_m"]) == 3
 
 
 def test_cli_json_prints_the_shape(cli, tmp_path):

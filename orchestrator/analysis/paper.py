@@ -40,12 +40,12 @@ PAPER_FIGURES = {
 # The paper's numbers (../shared/paper_tables.json).
 PAPER = {
     "table1": {
-        "traditional": {"min_mass_kg": 0.142, "positions_m": [-0.0242, -0.0267, -0.0242]},
-        "averaged": {"min_mass_kg": 0.076, "positions_m": [-0.0234, -0.0283, -0.0234]},
+        "traditional": {"min_mass_kg": 0.142, "positions_final_m": [-0.0242, -0.0267, -0.0242]},
+        "averaged": {"min_mass_kg": 0.076, "positions_final_m": [-0.0234, -0.0283, -0.0234]},
     },
     "table2": {
-        "traditional": {"max_stiffness_n_per_m": 31500.0, "positions_m": [-0.025, -0.0251, -0.025]},
-        "averaged": {"max_stiffness_n_per_m": 33800.0, "positions_m": [-0.0249, -0.0252, -0.0249]},
+        "traditional": {"max_stiffness_n_per_m": 31500.0, "positions_final_m": [-0.025, -0.0251, -0.025]},
+        "averaged": {"max_stiffness_n_per_m": 33800.0, "positions_final_m": [-0.0249, -0.0252, -0.0249]},
     },
     "table3": {
         "traditional": {"delta_fixed_stiffness_m": 1.2e-3, "delta_fixed_mass_m": 0.047e-3},
@@ -99,12 +99,12 @@ def reproduce(overrides: list[str] | tuple[str, ...] = (), on_step: Callable[[st
         out["table1"][scheme] = {
             "min_mass_kg": grid1.value,
             "exact_min_mass_kg": exact1.value,
-            "positions_m": x1.tolist(),
+            "positions_final_m": x1.tolist(),
         }
         out["table2"][scheme] = {
             "max_stiffness_n_per_m": grid2.value,
             "exact_max_stiffness_n_per_m": exact2.value,
-            "positions_m": x2.tolist(),
+            "positions_final_m": x2.tolist(),
         }
         out["table3"][scheme] = {"delta_fixed_stiffness_m": float(delta(x1)), "delta_fixed_mass_m": float(delta(x2))}
         out["details"][scheme] = {
@@ -113,7 +113,7 @@ def reproduce(overrides: list[str] | tuple[str, ...] = (), on_step: Callable[[st
             "duration_s": [dur1, dur2],
             "last_change_m": [change1, change2],
             "spectral_radius": [stability.spectral_radius(cfg1), stability.spectral_radius(cfg2)],
-            "delta_from_paper_table2_rounded_m": float(delta(np.array(PAPER["table2"][scheme]["positions_m"]))),
+            "delta_from_paper_table2_rounded_m": float(delta(np.array(PAPER["table2"][scheme]["positions_final_m"]))),
         }
     return out
 
@@ -139,7 +139,7 @@ def rows(result: dict) -> dict[str, list[tuple[str, str, str, str, str]]]:
                 (f"{LABEL[s]} {quantity} (grid)", f"{paper[key]:g}", f"{ours[key]:g}", *_diff(ours[key], paper[key]))
             )
             out.append((f"{LABEL[s]} {quantity} (exact)", "", f"{ours['exact_' + key]:.7g}", "", ""))
-            for i, (a, b) in enumerate(zip(ours["positions_m"], paper["positions_m"], strict=False)):
+            for i, (a, b) in enumerate(zip(ours["positions_final_m"], paper["positions_final_m"], strict=False)):
                 out.append((f"{LABEL[s]} x_O{i + 1} [m]", f"{b:g}", f"{a:.5f}", *_diff(a, b)))
         return out
 

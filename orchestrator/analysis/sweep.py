@@ -56,7 +56,7 @@ def parse_delays(text: str) -> list[float]:
 
 @dataclass(frozen=True)
 class SweepRow:
-    """One (delay, scheme): the boundary along ``vary`` [kg or N/m] and its ``case``.
+    """One (delay, scheme): the boundary along ``vary`` [kg or N/m] and its ``boundary_case``.
 
     Along coordination.stiffness the cases are orchestrator.analysis.scaling's (bounded,
     none_stable, stable_to_cap, only_zero). Along svo.mass_kg: ``bounded`` (a minimum
@@ -70,7 +70,7 @@ class SweepRow:
     n: int
     vary: str
     boundary: float | None
-    case: str
+    boundary_case: str  # the grid sweep's --boundary column has the same name
     note: str
 
 
@@ -202,18 +202,19 @@ def evaluate_simulate(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The reference simulation at one grid point: final copy positions [m], Δ final [m], stable (detector), ρ."""
     import numpy as np
 
-    from orchestrator.analysis.metrics import delta
+    from orchestrator.analysis.metrics import delta_live
     from orchestrator.analysis.reference import simulate
 
     with np.errstate(over="ignore", invalid="ignore"):
         trace = simulate(cfg)
-        d = float(delta(trace.x_copy[-1]))
+        live = trace.live[-1]
+        d = float(delta_live(trace.x_copy[-1], live))  # over the users live at the end, as in simulate and run
         stable = not stability.diverges(trace)
     return {
         **evaluate_eigen(cfg),
         "stable": stable,
         "delta_final_m": d if np.isfinite(d) else None,
-        "positions_final_m": [float(x) for x in trace.x_copy[-1]],
+        "positions_final_m": [float(x) if on else None for x, on in zip(trace.x_copy[-1], live, strict=True)],
     }
 
 

@@ -85,7 +85,9 @@ class LiveView:
                 cells += [_num(None if r.miss_rate is None else 100 * r.miss_rate, ".2f"), _num(r.late_us_max, ".0f")]
             t.add_row(*map(Text, cells))
         t.add_section()
-        t.add_row(Text("Δ [m]"), "", "", _num(snap.delta_m, ".3e"), f"over {snap.live} copies", *[""] * (len(columns) - 5))
+        t.add_row(
+            Text("Δ [m]"), "", "", _num(snap.delta_m, ".3e"), f"over {snap.live} copies", *[""] * (len(columns) - 5)
+        )
         return t
 
     def close(self) -> None:

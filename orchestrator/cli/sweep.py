@@ -37,7 +37,7 @@ def _print(rows: Sequence[SweepRow], title: str) -> None:
     by = {(r.delay_ms, r.scheme): r for r in rows}
     for d in sorted({r.delay_ms for r in rows}):
         tr, av = by.get((d, "traditional")), by.get((d, "averaged"))
-        cell = lambda r: "-" if r is None else (f"{r.boundary:.6g}" if r.boundary is not None else r.case)  # noqa: E731
+        cell = lambda r: "-" if r is None else (f"{r.boundary:.6g}" if r.boundary is not None else r.boundary_case)  # noqa: E731
         ratio = tr.boundary / av.boundary if tr and av and tr.boundary and av.boundary else None
         steps = (tr or av).delay_steps
         t.add_row(f"{d:g}", str(steps), cell(tr), cell(av), "-" if ratio is None else f"{ratio:.3f}")
@@ -170,7 +170,11 @@ def delay_command(args, vary: str) -> int:
             w = csv.DictWriter(f, fieldnames=list(asdict(rows[0])))
             w.writeheader()
             w.writerows(asdict(r) for r in rows)
-        result["figure"] = str(plot_sweep(rows, out / "sweep.png", title))
+        result["files"] = [
+            str(out / "sweep.json"),
+            str(out / "sweep.csv"),
+            str(plot_sweep(rows, out / "sweep.png", title)),
+        ]
     if args.json:
         print_json(result)
     elif not quiet(args):

@@ -197,7 +197,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
         "deadline_misses": sum(p.get("deadline_misses") or 0 for p in peers),
         # the same after the first WARMUP_S of the loop (lateness > one period, from the peers' lateness records)
         "deadline_miss_rate_steady": steady_miss_rate(res.results, float(c["rate_hz"])),
-        "steps": sum(p.get("steps") or 0 for p in peers),
+        "peer_steps_total": sum(p.get("steps") or 0 for p in peers),  # over every peer (a run's "steps" is per peer)
         "lateness_us_p99_max": max(p99) if p99 else None,
         "lateness_us_p99_median": float(np.median(p99)) if p99 else None,
         "lateness_us_max": max(pmax) if pmax else None,
