@@ -27,7 +27,7 @@ def test_simulate_membership_scenario(tmp_path, cli):
     tr = read_npz(out / "trace.npz")
     assert tr["live"][:, 0].sum() == 2501 and tr["live"][:, 3].sum() == 3001
     header = (out / "trace.csv").read_text().splitlines()[0].split(",")
-    assert header == csv_header(4) and "live_3" in header and "f_human_0" in header
+    assert header == csv_header(4) and "live_3" in header and "f_human_0_N" in header and "v_copy_3_m_s" in header
     assert (out / "positions.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -41,7 +41,7 @@ def command(args) -> int:
         ("clock", "clock"),
         ("steps", "steps"),
         *COMPARE_COLUMNS,
-    ] + ([("health", "health")] if any("health" in r for r in rows) else [])
+    ] + ([("health_verdict", "health")] if any("health_verdict" in r for r in rows) else [])
     for key, header in columns:
         t.add_column(header, justify="left" if key in ("run", "scheme", "clock") else "right")
     for r in rows:

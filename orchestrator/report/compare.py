@@ -97,7 +97,7 @@ def compare_rows(runs: Sequence[SavedRun]) -> list[dict[str, Any]]:
         }
         row.update({key: s.get(key) for key, _ in COMPARE_COLUMNS})
         if "health" in s:
-            row["health"] = (s["health"] or {}).get("verdict")
+            row["health_verdict"] = (s["health"] or {}).get("verdict")  # ok | degraded (summary.json's health)
         rows.append(row)
     return rows
 

@@ -10,16 +10,23 @@ from pathlib import Path
 
 import numpy as np
 
-from network.wire.control import SITE_COLUMNS
+from network.wire.control import SITE_COLUMNS, UNITS
 from orchestrator.report.atomic import write_atomic
 
 # Per-user columns of trace.csv, in this order for every user i: the physical ones, then the live mask.
 CSV_FIELDS = (*SITE_COLUMNS, "live")
 
 
+def _unit_suffix(name: str) -> str:
+    """The unit as a column-name suffix, as in t_s: _m, _m_s (m/s), _N; none for the live mask."""
+    unit = UNITS.get(name)
+    return "" if unit is None else "_" + unit.replace("/", "_")
+
+
 def csv_header(n_users: int) -> list[str]:
-    """Column names of trace.csv: t_s, then for each user i the CSV_FIELDS suffixed _i."""
-    return ["t_s"] + [f"{name}_{i}" for i in range(n_users) for name in CSV_FIELDS]
+    """Column names of trace.csv: t_s, then for each user i (from 0) the CSV_FIELDS suffixed _i and
+    their unit: x_device_0_m, v_device_0_m_s, x_copy_0_m, v_copy_0_m_s, f_coupling_0_N, ..., live_0."""
+    return ["t_s"] + [f"{name}_{i}{_unit_suffix(name)}" for i in range(n_users) for name in CSV_FIELDS]
 
 
 def csv_table(trace) -> np.ndarray:
