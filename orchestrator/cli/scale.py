@@ -45,7 +45,7 @@ def _rows_table(result: dict):
     rows = result["rows"]
     r0 = rows[0]
     t = Table(
-        title=f"{result['config']}: boundaries against N (eigenvalues; K_T {r0['config_stiffness_n_per_m']:g} N/m, "
+        title=f"{result['name']}: boundaries against N (eigenvalues; K_T {r0['config_stiffness_n_per_m']:g} N/m, "
         f"m_O {r0['config_mass_kg']:g} kg, {r0['delay_steps']} step delay)"
     )
     cols = ["N", "scheme", "g", "min m_O [kg]", "min m_O/N [kg]", "max K_T [N/m]", "ρ at config"]

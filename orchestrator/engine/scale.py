@@ -228,7 +228,7 @@ def analyse(
     t0 = time.monotonic()
     rows = scaling.scale_rows(cfg, ns, schemes)
     out: dict[str, Any] = {
-        "config": cfg.get("name"),
+        "name": cfg.get("name"),  # the config's name (elsewhere "config" is the resolved config itself)
         "n_values": list(ns),
         "schemes": list(schemes),
         "rows": [r.as_dict() for r in rows],

@@ -26,9 +26,9 @@ def write_scale(out: Path, result: dict) -> list[Path]:
         )
         for r in result["rows"]
     ]
-    paths.append(plot_mass(rows, out / "scale_mass.png", f"{result['config']}: minimum stable SVO mass"))
+    paths.append(plot_mass(rows, out / "scale_mass.png", f"{result['name']}: minimum stable SVO mass"))
     if result.get("realtime"):
         paths.append(
-            plot_realtime(result["realtime"], out / "realtime.png", f"{result['config']}: real peer processes at 1 kHz")
+            plot_realtime(result["realtime"], out / "realtime.png", f"{result['name']}: real peer processes at 1 kHz")
         )
     return paths
