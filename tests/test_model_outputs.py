@@ -20,11 +20,11 @@ def test_write_traces_round_trip(tmp_path):
     for name, arr in trace.arrays().items():
         assert np.array_equal(arr, back.arrays()[name]), name
     header = csv.read_text().splitlines()[0].split(",")
-    assert header == csv_header(4) and header[:3] == ["t_s", "x_device_0", "v_device_0"]
+    assert header == csv_header(4) and header[:3] == ["t_s", "x_device_0_m", "v_device_0_m_s"]
     table = np.loadtxt(csv, delimiter=",", skiprows=1)
     assert table.shape == (trace.n_steps + 1, 1 + 8 * 4)  # 7 physical columns and live, per user
     assert np.array_equal(table[:, 0], trace.t_s)
-    assert np.array_equal(table[:, 1 + 8 * 2 + 2], trace.x_copy[:, 2])  # x_copy_2, bit-exact (%.17g)
+    assert np.array_equal(table[:, 1 + 8 * 2 + 2], trace.x_copy[:, 2])  # x_copy_2_m, bit-exact (%.17g)
     assert np.array_equal(table[:, 1 + 8 * 3 + 5], trace.f_coordination[:, 3])
     assert np.array_equal(table[:, 1 + 8 * 3 + 6], trace.f_human[:, 3])
     assert np.array_equal(table[:, 1 + 8 * 3 + 7], np.ones(trace.n_steps + 1))  # live_3: present throughout
