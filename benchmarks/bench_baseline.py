@@ -113,22 +113,34 @@ def _mesh(index: int, ports: list[int]):
 
 
 def _await_mesh(session, sub, pub, index: int, n: int, barrier) -> None:
-    """Publish a hello (a state of step 0) every 20 ms until every other process's has arrived, then
-    pass the barrier together: every publisher now reaches every subscriber (no first state lost)."""
+    """Publish a hello (a state of step 0) every 20 ms until every other process's has arrived
+    and all have passed the barrier together: every publisher now reaches every subscriber (no
+    first state lost). The hellos go on until the barrier, or one that heard everyone first
+    would fall silent before the slower ones heard it."""
+    import threading
+
     from network.wire.codec import decode_state, encode_state
 
+    passed = threading.Event()
+
+    def hello() -> None:
+        while not passed.is_set():
+            pub.put(encode_state(RUN, index, 0, 0.0, 0.0, time.time_ns()))
+            passed.wait(0.02)
+
+    sender = threading.Thread(target=hello, daemon=True)
+    sender.start()
     heard: set[int] = set()
     deadline = time.monotonic() + 60
     while len(heard) < n - 1 and time.monotonic() < deadline:
-        pub.put(encode_state(RUN, index, 0, 0.0, 0.0, time.time_ns()))
-        end = time.monotonic() + 0.02
-        while time.monotonic() < end:
-            sample = sub.handler.try_recv()
-            if sample is None:
-                time.sleep(0.002)
-                continue
-            heard.add(decode_state(sample.payload.to_bytes()).sender)
+        sample = sub.handler.try_recv()
+        if sample is None:
+            time.sleep(0.002)
+            continue
+        heard.add(decode_state(sample.payload.to_bytes()).sender)
     barrier.wait(timeout=120)
+    passed.set()
+    sender.join()
     time.sleep(0.2)  # the last hellos of the slower ones arrive; step 0 is what they say anyway
 
 

@@ -54,7 +54,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from network.shim.schedule import NEVER, LinkSchedule, constant_link, link_schedule, used_steps
-from network.wire.codec import CodecError, decode_state
+from network.wire.codec import CodecError, StateMessage, decode_state
 
 
 def flip_bit(payload: bytes, u32: int) -> bytes:
@@ -259,18 +259,19 @@ class Inbox:
 
     # ------------------------------------------------------------ subscriber thread
 
-    def deliver(self, payload: bytes, arrival_ns: int) -> None:
-        """Accept one payload from the transport, received at ``arrival_ns`` (the peer clock, as ``start_ns``)."""
+    def deliver(self, payload: bytes, arrival_ns: int) -> StateMessage | None:
+        """Accept one payload from the transport, received at ``arrival_ns`` (the peer clock, as
+        ``start_ns``). Returns the decoded message if it was a state of this run (None: rejected)."""
         try:
             msg = decode_state(payload)
         except CodecError as exc:
             with self._cond:
                 self._rejected[exc.reason] += 1
-            return
+            return None
         except Exception:  # noqa: BLE001 — the subscriber thread must survive anything
             with self._cond:
                 self._rejected["undecodable"] += 1
-            return
+            return None
         link = self._links.get(msg.sender)  # None: out of range, or the receiver itself
         if msg.run_id != self.run_id or link is None:
             reason = (
@@ -282,21 +283,21 @@ class Inbox:
             )
             with self._cond:
                 self._rejected[reason] += 1
-            return
+            return None
         m = msg.step
         with self._cond:
             if m >= link.n_messages or m < link.first:
                 link.rejected += 1
                 self._rejected["step_out_of_range"] += 1
-                return
+                return None
             if link.gone:
                 link.after_gone += 1
                 self._rejected["after_gone"] += 1
-                return
+                return None
             if link.arrived(m):
                 link.rejected += 1
                 self._rejected["repeated"] += 1
-                return
+                return None
             link.mark_arrived(m)
             link.sent += 1
             sched, offset = link.sched, link.offset
@@ -305,7 +306,7 @@ class Inbox:
             else:
                 assert sched is not None
                 if link.special[m] and not self._special(link, m, payload):
-                    return
+                    return msg
                 usable, drawn = int(sched.usable_step[m]), float(sched.delay_ms[m])
             if self.start_ns is None:
                 link.delays.add(drawn)
@@ -315,6 +316,7 @@ class Inbox:
                     link.late += 1
             heapq.heappush(link.pending, (usable, m, msg.x_copy, msg.v_copy, int(arrival_ns)))
             self._cond.notify_all()
+        return msg
 
     def _special(self, link: _Link, m: int, payload) -> bool:
         """Count what the shim did to message m beyond a plain delay; False if no copy is usable.

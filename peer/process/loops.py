@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 from network.shim.inbox import Inbox
 from network.wire import control as proto
-from network.wire.codec import CodecError, decode_state, encode_state
+from network.wire.codec import StateMessage, encode_state
 from network.wire.timebase import now_ns
 from peer.model.couplers import dead_reckoned, neighbour_mean
 from peer.model.dynamics import SiteState, step
@@ -100,12 +100,14 @@ class Site:
         self._publish(encode_state(self.run_id, self.index, k, self.state.x_copy, self.state.v_copy, t))
         self.sent += 1
 
-    def accept(self, sample, arrival_ns: int) -> None:
-        """One sample of the state FIFO to the inbox, unless it is the local WAKE poke."""
+    def accept(self, sample, arrival_ns: int) -> StateMessage | None:
+        """One sample of the state FIFO to the inbox, unless it is the local WAKE poke; the
+        state, if the inbox took it as one of this run's."""
         payload = sample.payload.to_bytes()
-        if payload != proto.WAKE:
-            self.received += 1
-            self.inbox.deliver(payload, arrival_ns)
+        if payload == proto.WAKE:
+            return None
+        self.received += 1
+        return self.inbox.deliver(payload, arrival_ns)
 
     def drain(self, try_recv, arrival_ns: int) -> None:
         """Every sample queued in the state FIFO to the inbox, without blocking."""
@@ -350,18 +352,20 @@ def block_for_inputs(
     sig, missing, recv = link.signals, site.inbox.missing, link.recv
     waiting = missing(k)
     t_block = t_prev = now_ns() if waiting else 0
+    if waiting and (sig.stop_requested or orphaned()):
+        return False
     while waiting and k < site.next_event:  # a needed state is still on its way: block for it
-        if sig.stop_requested or orphaned():
-            return False
-        sample = recv()  # woken by a state, a WAKE poke (the ticker, a signal)
+        sample = recv()  # woken by a state, a WAKE poke (the ticker every TICK_S, a signal, ctl/stop)
         t = now_ns()
         if t - t_prev > NOT_RUNNING_NS:
             t_block += t - t_prev - TICK_NS
         t_prev = t
-        site.accept(sample, 0)
+        msg = site.accept(sample, 0)
+        if msg is None and (sig.stop_requested or orphaned()):  # (a state is no news for these)
+            return False
         still = missing(k)
         if len(still) < len(waiting):
-            waited(blocked, waiting, still, sample, t_block, t)
+            waited(blocked, waiting, still, msg, t_block, t)
         if time.monotonic() - last_status[0] > 1.0 / STATUS_HZ:
             last_status[0] = time.monotonic()
             link.status(**progress(site, link, 0), waiting_for=still)
@@ -369,19 +373,17 @@ def block_for_inputs(
     return True
 
 
-def waited(blocked: list[int], waiting: list[int], still: list[int], sample, t_block: int, t: int) -> None:
+def waited(
+    blocked: list[int], waiting: list[int], still: list[int], msg: StateMessage | None, t_block: int, t: int
+) -> None:
     """Add to ``blocked[j]`` how long this step waited for each neighbour j that just came in.
 
     The wait for j ends when j *sent* the state (its ``send_ns``), not when this loop woke:
     a peer stopped (SIGSTOP) while it blocks would otherwise blame a neighbour that had
     long answered. Peer clocks share the Unix-epoch time base (network.wire.timebase).
     """
-    sender, send_ns = -1, t
-    try:
-        msg = decode_state(sample.payload.to_bytes())
-        sender, send_ns = msg.sender, msg.send_ns
-    except CodecError:
-        pass  # a WAKE poke, or garbage: the neighbour came in some other way (declared gone)
+    # msg None: a WAKE poke, or garbage: the neighbour came in some other way (declared gone)
+    sender, send_ns = (msg.sender, msg.send_ns) if msg is not None else (-1, t)
     for j in waiting:
         if j not in still:
             end = min(t, send_ns) if j == sender else t
