@@ -22,8 +22,11 @@ import sys
 import time
 from pathlib import Path
 
+from orchestrator.analysis import stability
 from orchestrator.config import load, resolved
+from orchestrator.config.variant import variant
 from orchestrator.engine.run import execute
+from orchestrator.engine.scale import SAFE_MASS_FACTOR
 from peer.process.main import peak_rss_kb
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -39,6 +42,10 @@ def cpu_ticks() -> tuple[int, int]:
 
 def one(n: int, duration_s: float) -> dict:
     cfg = resolved(load(str(CONFIG), [f"users.count={n}", "clock=lockstep", f"duration_s={duration_s}"]))
+    # The config's 0.15 kg is unstable from N = 5 on: the run would only compare infinities.
+    # 1.5 × the exact minimum mass, as the capacity runs of `orchestrator scale` do.
+    if not stability.is_stable(cfg):
+        cfg = variant(cfg, {"svo.mass_kg": SAFE_MASS_FACTOR * stability.boundary(cfg, "svo.mass_kg").value})
     load_before = os.getloadavg()[0]
     ticks0 = cpu_ticks()
     t = time.monotonic()
@@ -52,6 +59,8 @@ def one(n: int, duration_s: float) -> dict:
         "exit_status": s["exit_status"],
         "error": s["error"],
         "completed": s["exit_status"] == 0,
+        "mass_kg": float(cfg["svo"]["mass_kg"]),
+        "stable": s["stable"],
         "steps": s["steps"],
         "reference_max_error_m": s["reference_max_error_m"],
         "wall_s_total": wall,  # launch to the last peer reaped
@@ -77,7 +86,8 @@ def main() -> int:
             r = one(n, args.duration)
             tries.append(r)
             print(
-                f"N={n} try {k + 1}: exit {r['exit_status']}, {r['steps']} steps, error vs reference "
+                f"N={n} try {k + 1}: exit {r['exit_status']}, m_O {r['mass_kg']:.3f} kg, stable {r['stable']}, "
+                f"{r['steps']} steps, error vs reference "
                 f"{r['reference_max_error_m']}, {r['wall_s_total']:.1f} s ({r['wall_s_stepping']:.1f} s stepping), "
                 f"peer peak RSS median {r['peer_peak_rss_mb_median']:.0f} MB max {r['peer_peak_rss_mb_max']:.0f} MB, "
                 f"load {r['load_avg_1min_before']:.1f}, steal {r['cpu_steal_fraction'] or 0:.1%}"

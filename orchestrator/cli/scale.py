@@ -26,7 +26,7 @@ import sys
 
 from orchestrator.analysis import scaling
 from orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
-from orchestrator.engine.scale import analyse
+from orchestrator.engine.scale import CAPACITY_FACTOR, analyse
 from orchestrator.report.analysis_files import write_scale
 
 
@@ -96,6 +96,8 @@ def _realtime_table(result: dict):
     for c in (
         "N",
         "misses [%]",
+        "floor [%]",
+        "× floor",
         "late p99 [µs]",
         "late max [µs]",
         "CPU/peer [%]",
@@ -110,6 +112,8 @@ def _realtime_table(result: dict):
         t.add_row(
             str(r["n"]),
             _fmt(None if r["deadline_miss_rate"] is None else 100 * r["deadline_miss_rate"], ".2f"),
+            _fmt(None if r.get("floor_miss_rate") is None else 100 * r["floor_miss_rate"], ".2f"),
+            _fmt(r.get("miss_rate_vs_floor"), ".2f"),
             _fmt(r["lateness_us_p99_max"], ".0f"),
             _fmt(r["lateness_us_max"], ".0f"),
             _fmt(None if r["cpu_per_peer"] is None else 100 * r["cpu_per_peer"], ".1f"),
@@ -139,6 +143,11 @@ def print_tables(result: dict) -> None:
         )
     if result.get("realtime"):
         print_table(_realtime_table(result))
+        con.print(
+            f"realtime capacity: N = {_fmt(result.get('realtime_capacity_n'), 'd')} "
+            f"(the largest N whose steady miss rate is ≤ {CAPACITY_FACTOR:g}× that of N bare loops "
+            "measured just before it)"
+        )
 
 
 def command(args) -> int:

@@ -16,6 +16,7 @@ from orchestrator.analysis import scaling, stability
 from orchestrator.config import ConfigError
 from orchestrator.config.variant import variant
 from orchestrator.engine.distributed_stability import DistributedError, verdict
+from orchestrator.engine.floor import floor_miss_rate
 from orchestrator.engine.host import cpu_ticks, steal_between
 from orchestrator.engine.run import execute
 
@@ -23,6 +24,9 @@ CONFIRM_OFFSET = 0.02  # lockstep confirmations at min mass × (1 ± this)
 SAFE_MASS_FACTOR = 1.5  # realtime runs: at least this × the minimum mass
 CPU_SAMPLE_S = 0.1
 WARMUP_S = 0.5  # realtime runs: the steady miss rate leaves out the loop's first 0.5 s
+# Capacity: the largest N whose steady miss rate is at most this many times the floor's (N
+# bare loops, orchestrator.engine.floor, measured just before the run).
+CAPACITY_FACTOR = 2.0
 
 # ---------------------------------------------------------------- lockstep confirmation of one row
 
@@ -172,6 +176,8 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     import psutil
 
     c = realtime_config(cfg, n, scheme, duration_s)
+    run_s, rate = float(c["duration_s"]), float(c["rate_hz"])
+    floor = floor_miss_rate(n=n, duration_s=run_s, rate_hz=rate, warmup_s=WARMUP_S)
     load_before = os.getloadavg()[0]
     ticks0 = cpu_ticks()
     with CpuSampler() as sampler:
@@ -181,7 +187,7 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     s = res.summary
     peers = s.get("peers") or []
     cpu = peer_cpu(res.results, sampler)
-    run_s = float(c["duration_s"])
+    steady = steady_miss_rate(res.results, rate)
     sent = sum(p.get("messages_sent") or 0 for p in peers)
     received = sum(p.get("messages_received") or 0 for p in peers)
     p99 = [p["lateness_us_p99"] for p in peers if p.get("lateness_us_p99") is not None]
@@ -196,7 +202,9 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
         "deadline_miss_rate": s.get("deadline_miss_rate"),
         "deadline_misses": sum(p.get("deadline_misses") or 0 for p in peers),
         # the same after the first WARMUP_S of the loop (lateness > one period, from the peers' lateness records)
-        "deadline_miss_rate_steady": steady_miss_rate(res.results, float(c["rate_hz"])),
+        "deadline_miss_rate_steady": steady,
+        "floor_miss_rate": floor,  # N bare loops at the same rate, just before (after their first WARMUP_S)
+        "miss_rate_vs_floor": vs_floor(steady, floor, n * max(1, int((run_s - WARMUP_S) * rate))),
         "peer_steps_total": sum(p.get("steps") or 0 for p in peers),  # over every peer (a run's "steps" is per peer)
         "lateness_us_p99_max": max(p99) if p99 else None,
         "lateness_us_p99_median": float(np.median(p99)) if p99 else None,
@@ -215,6 +223,19 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
         "used_step_differences": s.get("used_step_differences"),
         "wall_s": s.get("wall_s"),
     }
+
+
+def vs_floor(rate: float | None, floor: float, ticks: int) -> float | None:
+    """``rate`` / ``floor``, both with one miss added over ``ticks`` (so a floor of 0 gives a finite ratio)."""
+    if rate is None:
+        return None
+    return (rate + 1.0 / ticks) / (floor + 1.0 / ticks)
+
+
+def capacity(realtime_rows: Sequence[Mapping[str, Any]]) -> int | None:
+    """The largest N whose run held: steady miss rate ≤ CAPACITY_FACTOR × the floor's (None: none held)."""
+    held = [r["n"] for r in realtime_rows if (r.get("miss_rate_vs_floor") or float("inf")) <= CAPACITY_FACTOR]
+    return max(held) if held else None
 
 
 # ---------------------------------------------------------------- figures
@@ -251,9 +272,10 @@ def analyse(
         out["realtime"].append(capacity_run(cfg, n, schemes[0], duration))
         r = out["realtime"][-1]
         say(
-            f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} %, p99 {r['lateness_us_p99_max']} µs, "
-            f"CPU/peer {r['cpu_per_peer']}"
+            f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} % (floor {100 * r['floor_miss_rate']:.2f} %), "
+            f"p99 {r['lateness_us_p99_max'] or 0:.0f} µs, CPU/peer {r['cpu_per_peer'] or 0:.2f} core"
         )
+    out["realtime_capacity_n"] = capacity(out["realtime"])
     out["wall_s"] = time.monotonic() - t0
     return out
 
