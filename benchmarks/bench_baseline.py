@@ -43,6 +43,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from orchestrator.engine.host import cpu_ticks, steal_between
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "scaling.yaml"
 SPIN_NS = 200_000
@@ -62,17 +64,6 @@ def free_ports(n: int) -> list[int]:
     finally:
         for s in socks:
             s.close()
-
-
-def cpu_ticks() -> tuple[int, int]:
-    """(steal, total) jiffies of all CPUs (Linux /proc/stat)."""
-    with open("/proc/stat") as f:
-        fields = [int(x) for x in f.readline().split()[1:]]
-    return fields[7], sum(fields[:8])
-
-
-def steal_between(a: tuple[int, int], b: tuple[int, int]) -> float | None:
-    return (b[0] - a[0]) / (b[1] - a[1]) if b[1] > a[1] else None
 
 
 def wait_until(deadline_ns: int) -> int:

@@ -22,16 +22,11 @@ from pathlib import Path
 import psutil
 
 from orchestrator.config import load, resolved
+from orchestrator.engine.host import cpu_ticks, steal_between
 from orchestrator.engine.run import execute
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "three_users_avg.yaml"
-
-
-def cpu_ticks() -> tuple[int, int]:
-    with open("/proc/stat") as f:
-        fields = [int(x) for x in f.readline().split()[1:]]
-    return fields[7], sum(fields[:8])
 
 
 def one(duration_s: float, after_s: float) -> dict:
@@ -60,7 +55,7 @@ def one(duration_s: float, after_s: float) -> dict:
         "duration_s": duration_s,
         "rss_mib": rss,
         "lateness_step1_us": first,
-        "steal": (t1[0] - t0[0]) / max(1, t1[1] - t0[1]),
+        "steal": steal_between(t0, t1) or 0.0,
     }
 
 

@@ -25,19 +25,13 @@ from pathlib import Path
 from orchestrator.analysis import stability
 from orchestrator.config import load, resolved
 from orchestrator.config.variant import variant
+from orchestrator.engine.host import cpu_ticks, steal_between
 from orchestrator.engine.run import execute
 from orchestrator.engine.scale import SAFE_MASS_FACTOR
 from peer.process.main import peak_rss_kb
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "scaling.yaml"
-
-
-def cpu_ticks() -> tuple[int, int]:
-    """(steal, total) jiffies of all CPUs (Linux /proc/stat)."""
-    with open("/proc/stat") as f:
-        fields = [int(x) for x in f.readline().split()[1:]]
-    return fields[7], sum(fields[:8])
 
 
 def one(n: int, duration_s: float) -> dict:
@@ -69,7 +63,7 @@ def one(n: int, duration_s: float) -> dict:
         "peer_peak_rss_mb_max": max(rss) if rss else None,
         "orchestrator_peak_rss_mb": peak_rss_kb() / 1024,  # this process, over every try so far
         "load_avg_1min_before": load_before,
-        "cpu_steal_fraction": (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1]) if ticks1[1] > ticks0[1] else None,
+        "cpu_steal_fraction": steal_between(ticks0, ticks1),
     }
 
 

@@ -381,6 +381,16 @@ class Inbox:
                 out.append(link.src)
         return out
 
+    def is_missing(self, sender: int, k: int) -> bool:
+        """Lockstep: whether ``sender``'s newest non-lost message with usable_step <= k has not
+        arrived (:meth:`missing` for one sender, O(1): a loop that blocks re-checks only the
+        sender of what just came in, not all N − 1)."""
+        kk = min(max(int(k), 0), self.n_steps)
+        with self._cond:
+            link = self._links[sender]
+            e = link.expected_at(kk)
+            return e >= 0 and not link.arrived(e)
+
     def missing(self, k: int) -> list[int]:
         """Lockstep: live senders whose newest non-lost message with usable_step <= k has not arrived.
 

@@ -346,14 +346,21 @@ def block_for_inputs(
     sending the status with ``waiting_for`` ~10 times a second meanwhile; False if told to
     stop or orphaned. ``last_status[0]``: when the last status went [monotonic s], updated.
 
-    A wake later than NOT_RUNNING_NS after the previous one (the ticker pokes every TICK_S)
-    means this process was not running (stopped, or starved of the CPU): that time is not
-    counted as waiting for a neighbour, or a stopped peer would blame the ones it stopped."""
-    sig, missing, recv = link.signals, site.inbox.missing, link.recv
-    waiting = missing(k)
-    t_block = t_prev = now_ns() if waiting else 0
-    if waiting and (sig.stop_requested or orphaned()):
+    ``blocked[j]`` grows by how long this step waited for neighbour j's state, until it came
+    in. A wake later than NOT_RUNNING_NS after the previous one (the ticker pokes every
+    TICK_S) means this process was not running (stopped, or starved of the CPU): that time
+    is not counted, or a peer stopped while it blocked would blame the neighbours it stopped.
+    (The sender's ``send_ns`` would not do: a sender stopped between encoding a state and
+    its transmission sent it "early", and its wait would be blamed on the next in the chain.)
+    A state re-checks only its own sender (O(1)); a wake that is not a state (a neighbour
+    declared gone) re-checks all."""
+    sig, inbox, recv = link.signals, site.inbox, link.recv
+    waiting = set(inbox.missing(k))
+    if not waiting:
+        return True
+    if sig.stop_requested or orphaned():
         return False
+    t_block = t_prev = now_ns()
     while waiting and k < site.next_event:  # a needed state is still on its way: block for it
         sample = recv()  # woken by a state, a WAKE poke (the ticker every TICK_S, a signal, ctl/stop)
         t = now_ns()
@@ -361,33 +368,20 @@ def block_for_inputs(
             t_block += t - t_prev - TICK_NS
         t_prev = t
         msg = site.accept(sample, 0)
-        if msg is None and (sig.stop_requested or orphaned()):  # (a state is no news for these)
-            return False
-        still = missing(k)
-        if len(still) < len(waiting):
-            waited(blocked, waiting, still, msg, t_block, t)
+        if msg is None:
+            if sig.stop_requested or orphaned():
+                return False
+            still = set(inbox.missing(k))
+            for j in waiting - still:
+                blocked[j] += max(0, t - t_block)
+            waiting = still
+        elif msg.sender in waiting and not inbox.is_missing(msg.sender, k):
+            waiting.discard(msg.sender)
+            blocked[msg.sender] += max(0, t - t_block)
         if time.monotonic() - last_status[0] > 1.0 / STATUS_HZ:
             last_status[0] = time.monotonic()
-            link.status(**progress(site, link, 0), waiting_for=still)
-        waiting = still
+            link.status(**progress(site, link, 0), waiting_for=sorted(waiting))
     return True
-
-
-def waited(
-    blocked: list[int], waiting: list[int], still: list[int], msg: StateMessage | None, t_block: int, t: int
-) -> None:
-    """Add to ``blocked[j]`` how long this step waited for each neighbour j that just came in.
-
-    The wait for j ends when j *sent* the state (its ``send_ns``), not when this loop woke:
-    a peer stopped (SIGSTOP) while it blocks would otherwise blame a neighbour that had
-    long answered. Peer clocks share the Unix-epoch time base (network.wire.timebase).
-    """
-    # msg None: a WAKE poke, or garbage: the neighbour came in some other way (declared gone)
-    sender, send_ns = (msg.sender, msg.send_ns) if msg is not None else (-1, t)
-    for j in waiting:
-        if j not in still:
-            end = min(t, send_ns) if j == sender else t
-            blocked[j] += max(0, end - t_block)
 
 
 def progress(site: Site, link: PeerLink, misses: int) -> dict[str, Any]:
