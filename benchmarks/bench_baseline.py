@@ -224,13 +224,17 @@ def miss_stats(results: list[dict]) -> dict[str, float]:
 
 def project_run(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) -> dict[str, Any]:
     """One run of N real peers; speed from the peers' own wall_s, CPU per step from psutil samples."""
+    from orchestrator.analysis import stability
     from orchestrator.config import load, resolved
+    from orchestrator.config.variant import variant
     from orchestrator.engine.run import execute
-    from orchestrator.engine.scale import CpuSampler, peer_cpu
+    from orchestrator.engine.scale import SAFE_MASS_FACTOR, CpuSampler, peer_cpu
 
     cfg = resolved(
         load(CONFIG, [f"users.count={n}", f"clock={clock}", f"duration_s={duration_s}", f"network.delay_ms={delay_ms}"])
     )
+    if not stability.is_stable(cfg):  # 0.15 kg is unstable from N = 8 (averaged): a run of infinities says less
+        cfg = variant(cfg, {"svo.mass_kg": SAFE_MASS_FACTOR * stability.boundary(cfg, "svo.mass_kg").value})
     with CpuSampler(interval_s=0.05) as sampler:
         res = execute(cfg, join_timeout_s=120)
     s = res.summary

@@ -1,6 +1,6 @@
 """Realtime drift with stale neighbour states held (the paper) or dead-reckoned (network.stale).
 
-    python benchmarks/bench_stale.py [--pairs 3] [--duration 3] [--delay-ms 5] [--json FILE]
+    python benchmarks/bench_stale.py [--pairs 3] [--duration 3] [--delay-ms 5] [--pause-ms 0] [--json FILE]
 
 A realtime run of configs/three_users_avg.yaml, at a delay of ``--delay-ms`` and twice
 the exact minimum mass of the slower policy (both stable), with ``network.stale: hold``
@@ -8,15 +8,21 @@ the exact minimum mass of the slower policy (both stable), with ``network.stale:
 ``reference_max_error_m`` (messages that missed their step make a realtime run depart
 from the seeded reference; the replay of what was used stays exact), the messages that
 were late and the deadline misses, with the host's CPU steal. Both policies see the same
-machine in the same minutes; what differs is how a late state is used.
+machine in the same minutes; what differs is how a late state is used. ``--pause-ms P``
+makes the host busy on purpose, the same for both: one peer at a time, in turn, is stopped
+(SIGSTOP) for P ms every 250 ms, so its states come late to the others.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import statistics
 import sys
+import threading
+import time
 from pathlib import Path
 
 from orchestrator.analysis import stability
@@ -38,9 +44,33 @@ def configs(duration_s: float, delay_ms: float) -> dict[str, dict]:
     return {p: variant(base, {"network.stale": p, "svo.mass_kg": mass}) for p in POLICIES}
 
 
-def one(cfg: dict) -> dict:
+def pauser(pause_ms: float, duration_s: float, every_s: float = 0.25):
+    """An ``on_started`` hook stopping one peer at a time, in turn, for ``pause_ms`` every ``every_s``
+    during the run's ``duration_s``."""
+
+    def on_started(group, plane) -> None:
+        def run() -> None:
+            k, end = 0, time.monotonic() + duration_s
+            while time.monotonic() < end:
+                time.sleep(every_s)
+                pid = group.peers[k % len(group.peers)].pid
+                k += 1
+                try:
+                    os.kill(pid, signal.SIGSTOP)
+                    time.sleep(pause_ms / 1e3)
+                    os.kill(pid, signal.SIGCONT)
+                except ProcessLookupError:
+                    return
+
+        threading.Thread(target=run, daemon=True).start()
+
+    return on_started
+
+
+def one(cfg: dict, pause_ms: float = 0.0) -> dict:
     t0 = cpu_ticks()
-    s = execute(cfg, join_timeout_s=60.0).summary
+    hook = pauser(pause_ms, float(cfg["duration_s"])) if pause_ms > 0 else None
+    s = execute(cfg, join_timeout_s=60.0, on_started=hook).summary
     late = sum(int(link.get("late_by_transport") or 0) for link in s.get("links") or [])
     return {
         "stale": cfg["network"]["stale"],
@@ -59,13 +89,14 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=3, help="A B pairs (≥ 3 for a median)")
     ap.add_argument("--duration", type=float, default=3.0, help="seconds per run")
     ap.add_argument("--delay-ms", type=float, default=5.0, help="one-way delay [ms]")
+    ap.add_argument("--pause-ms", type=float, default=0.0, help="stop one peer at a time this long every 250 ms")
     ap.add_argument("--json", help="write every run to this file")
     a = ap.parse_args()
     cfgs = configs(a.duration, a.delay_ms)
     runs = []
     for k in range(a.pairs):
         for p in POLICIES:
-            r = one(cfgs[p])
+            r = one(cfgs[p], a.pause_ms)
             runs.append(r)
             print(
                 f"pair {k + 1} {p:11s}: drift {r['reference_max_error_m']:.3g} m, "
