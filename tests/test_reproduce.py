@@ -73,9 +73,10 @@ def test_paper_numbers_match_shared_json():
         t1 = shared["table1_min_mass_at_stiffness_2000"][s]
         t2 = shared["table2_max_stiffness_at_mass_0_15"][s]
         t3 = shared["table3_delta_m"][s]
-        assert PAPER["table1"][s] == {"min_mass_kg": t1["min_mass_kg"], "positions_final_m": t1["positions_final_m"]}
+        # (the shared file says positions_m; this project's one name for them is positions_final_m)
+        assert PAPER["table1"][s] == {"min_mass_kg": t1["min_mass_kg"], "positions_final_m": t1["positions_m"]}
         assert PAPER["table2"][s]["max_stiffness_n_per_m"] == t2["max_stiffness_n_per_m"]
-        assert PAPER["table2"][s]["positions_final_m"] == t2["positions_final_m"]
+        assert PAPER["table2"][s]["positions_final_m"] == t2["positions_m"]
         assert PAPER["table3"][s] == {
             "delta_fixed_stiffness_m": t3["fixed_stiffness"],
             "delta_fixed_mass_m": t3["fixed_mass"],

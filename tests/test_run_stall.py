@@ -117,6 +117,7 @@ def test_a_12s_pause_of_the_orchestrator_costs_nothing(tmp_path):
 def test_peers_wait_for_an_orchestrator_that_comes_back(tmp_path):
     """A pause longer than the lease (2 s here): every link to the orchestrator is lost, its
     token goes; the peers go on, keep their results, and serve them once it is back."""
-    s = _pause_the_orchestrator(tmp_path, 5.0, 8.0, 'zenoh.options={"transport.link.tx.lease": 2000}')
+    # 20 000 steps: the peers still run when the lease has run out (~2.5 s into the pause), at any speed
+    s = _pause_the_orchestrator(tmp_path, 5.0, 20.0, 'zenoh.options={"transport.link.tx.lease": 2000}')
     # (counted until each peer packed its result, which may be before the orchestrator came back)
     assert all(p["orchestrator_absent_s"] > 0.0 for p in s["peers"]), [p["orchestrator_absent_s"] for p in s["peers"]]
