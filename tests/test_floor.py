@@ -35,7 +35,7 @@ def test_capacity_is_the_largest_n_within_the_factor_of_its_floor():
     ticks = 10_000
     assert vs_floor(0.0, 0.0, ticks) == 1.0  # nothing missed either way
     assert vs_floor(0.01, 0.004, ticks) == (0.01 + 1e-4) / (0.004 + 1e-4)
-    assert vs_floor(None, 0.0, ticks) is None
+    assert vs_floor(None, 0.0, ticks) is None and vs_floor(0.01, None, ticks) is None  # a failed floor
     rows = [
         {"n": 2, "miss_rate_vs_floor": 1.0},
         {"n": 4, "miss_rate_vs_floor": CAPACITY_FACTOR},

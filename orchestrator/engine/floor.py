@@ -21,10 +21,10 @@ GRACE_S = 30.0  # beyond the run: a loop not back by then is killed
 __all__ = ["floor_miss_rate"]
 
 
-def floor_miss_rate(*, n: int, duration_s: float, rate_hz: float, warmup_s: float = 0.0) -> float:
+def floor_miss_rate(*, n: int, duration_s: float, rate_hz: float, warmup_s: float = 0.0) -> float | None:
     """The deadline-miss rate (lateness > one period) of ``n`` bare loops at ``rate_hz`` [Hz] for
-    ``duration_s`` [s], over every loop's ticks after its first ``warmup_s`` [s]. No loop
-    outlives the call."""
+    ``duration_s`` [s], over every loop's ticks after its first ``warmup_s`` [s]; None if a loop
+    failed or did not come back in time. No loop outlives the call."""
     lead_s = START_LEAD_S + 0.1 * n
     args = [
         sys.executable,
@@ -38,11 +38,13 @@ def floor_miss_rate(*, n: int, duration_s: float, rate_hz: float, warmup_s: floa
     procs = [subprocess.Popen(args, stdout=subprocess.PIPE, text=True) for _ in range(n)]
     try:
         outs = [p.communicate(timeout=lead_s + duration_s + GRACE_S)[0] for p in procs]
+        counts = [json.loads(o) for o in outs]
+    except (subprocess.TimeoutExpired, ValueError):
+        return None
     finally:
         for p in procs:
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    counts = [json.loads(o) for o in outs]
     ticks = sum(c["ticks"] for c in counts)
     return sum(c["misses"] for c in counts) / ticks if ticks else 0.0

@@ -225,9 +225,9 @@ def capacity_run(cfg: Mapping[str, Any], n: int, scheme: str, duration_s: float)
     }
 
 
-def vs_floor(rate: float | None, floor: float, ticks: int) -> float | None:
+def vs_floor(rate: float | None, floor: float | None, ticks: int) -> float | None:
     """``rate`` / ``floor``, both with one miss added over ``ticks`` (so a floor of 0 gives a finite ratio)."""
-    if rate is None:
+    if rate is None or floor is None:
         return None
     return (rate + 1.0 / ticks) / (floor + 1.0 / ticks)
 
@@ -272,7 +272,8 @@ def analyse(
         out["realtime"].append(capacity_run(cfg, n, schemes[0], duration))
         r = out["realtime"][-1]
         say(
-            f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} % (floor {100 * r['floor_miss_rate']:.2f} %), "
+            f"  → misses {100 * (r['deadline_miss_rate'] or 0):.2f} % "
+            f"(floor {100 * (r['floor_miss_rate'] or 0):.2f} %), "
             f"p99 {r['lateness_us_p99_max'] or 0:.0f} µs, CPU/peer {r['cpu_per_peer'] or 0:.2f} core"
         )
     out["realtime_capacity_n"] = capacity(out["realtime"])
