@@ -172,6 +172,16 @@ def one_cut(k: int, clock: str, duration: float, rnd: random.Random, lab, lease_
     }
 
 
+def report(a, rows: list[dict], total: dict) -> int:
+    """Every run (--json) or the totals, on stdout; 0 if every run completed as documented and left nothing."""
+    if a.json:
+        json.dump({"runs": rows, "total": total}, sys.stdout, indent=2)
+        print()
+    else:
+        print(json.dumps(total))
+    return 0 if total["processes_left"] == 0 and total["completed"] == total["runs"] else 1
+
+
 def cut_runs(a, rnd: random.Random) -> int:
     sys.path.insert(0, TESTS)
     import _netlab
@@ -205,12 +215,7 @@ def cut_runs(a, rnd: random.Random) -> int:
         "collateral": [r["run"] for r in rows if r["exit_status"] == 3 and not r["completed"]],
         "load_avg_1min": os.getloadavg()[0],
     }
-    if a.json:
-        json.dump({"runs": rows, "total": total}, sys.stdout, indent=2)
-        print()
-    else:
-        print(json.dumps(total))
-    return 0 if total["processes_left"] == 0 and total["completed"] == total["runs"] else 1
+    return report(a, rows, total)
 
 
 def main() -> int:
@@ -255,12 +260,7 @@ def main() -> int:
         ),
         "load_avg_1min": os.getloadavg()[0],
     }
-    if a.json:
-        json.dump({"runs": rows, "total": total}, sys.stdout, indent=2)
-        print()
-    else:
-        print(json.dumps(total))
-    return 0 if total["processes_left"] == 0 and total["completed"] == total["runs"] else 1
+    return report(a, rows, total)
 
 
 if __name__ == "__main__":

@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from network.wire.codec import decode_state, encode_state
+from orchestrator.engine.host import cpu_ticks, steal_between
 
 TESTS = Path(__file__).resolve().parents[1] / "tests"  # the lab helper (tests/_netlab.py)
 CLONE_NEWNET = 0x40000000
@@ -227,18 +228,6 @@ def bench_zenoh(samples: int, interval_s: float, lowlatency: bool = False) -> np
 # ---------------------------------------------------------------- across network namespaces
 
 
-def cpu_times() -> list[int]:
-    """The aggregate ``cpu`` line of /proc/stat (jiffies: user nice system idle iowait irq softirq steal …)."""
-    with open("/proc/stat") as f:
-        return [int(x) for x in f.readline().split()[1:]]
-
-
-def steal_fraction(before: list[int], after: list[int]) -> float:
-    delta = [b - a for a, b in zip(before, after, strict=False)]
-    total = sum(delta[:8])  # guest time is already counted in user
-    return delta[7] / total if total else 0.0
-
-
 def bridge_rx_bytes(bridge: str) -> int:
     """Bytes the bridge passed up to this machine's own stack (not those it forwarded between ports)."""
     return int(Path(f"/sys/class/net/{bridge}/statistics/rx_bytes").read_text())
@@ -256,7 +245,7 @@ def bench_hosts(pairs: int, samples: int, interval_s: float) -> dict:
         raise SystemExit(f"--hosts: {reason}")
     _netlab.remove_stale()
     arms: dict[str, list[dict]] = {"loopback": [], "netns-peer": [], "netns-router": []}
-    steal0, load0 = cpu_times(), os.getloadavg()[0]
+    steal0, load0 = cpu_ticks(), os.getloadavg()[0]
     with _netlab.Lab(2) as lab:
         a0, a1 = lab.addresses
         for _ in range(pairs):
@@ -280,7 +269,7 @@ def bench_hosts(pairs: int, samples: int, interval_s: float) -> dict:
                 if router is not None:
                     router.close()
                 arms[arm].append({**summary(lat), "bridge_rx_bytes_per_message": rx / max(1, lat.size)})
-    steal = steal_fraction(steal0, cpu_times())
+    steal = steal_between(steal0, cpu_ticks()) or 0.0
     ratios = {
         arm: [r["p50_us"] / base["p50_us"] for r, base in zip(arms[arm], arms["loopback"], strict=True)]
         for arm in ("netns-peer", "netns-router")

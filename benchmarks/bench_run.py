@@ -24,6 +24,7 @@ import sys
 import numpy as np
 
 from orchestrator.config import load, resolved
+from orchestrator.engine.host import cpu_ticks, steal_between
 from orchestrator.engine.run import execute
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
@@ -78,7 +79,6 @@ def hosts(repeats: int, duration: float) -> list[dict]:
     """--hosts: loopback / netns-peer / netns-client, both clocks, alternated within every repeat."""
     sys.path.insert(0, TESTS)
     import _netlab
-    from bench_latency import cpu_times, steal_fraction
 
     reason = _netlab.unavailable()
     if reason:
@@ -92,11 +92,11 @@ def hosts(repeats: int, duration: float) -> list[dict]:
             "netns-client": ("hosts=" + json.dumps(lab.hosts()), "zenoh.mode=client"),
         }
         for k in range(repeats):
-            t0 = cpu_times()
+            t0 = cpu_ticks()
             for arm, extra in arms.items():
                 for run in (realtime, lockstep):
                     rows.append({"arm": arm, "repeat": k, **run(duration, extra)})
-            rows.append({"clock": "steal", "repeat": k, "cpu_steal_fraction": steal_fraction(t0, cpu_times())})
+            rows.append({"clock": "steal", "repeat": k, "cpu_steal_fraction": steal_between(t0, cpu_ticks()) or 0.0})
     speed = {(r["arm"], r["repeat"]): r["steps_per_s"] for r in rows if r["clock"] == "lockstep" and not r["error"]}
     for arm in ("netns-peer", "netns-client"):
         ratios = [

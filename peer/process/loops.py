@@ -298,7 +298,7 @@ def run_lockstep(
     The loop thread is woken at least every TICK_S while it blocks (PeerLink.start_ticker)
     and then sends its status with ``waiting_for``, so the orchestrator sees who waits for
     whom; ``blocked_ns`` (one entry per user, if given) accumulates, per neighbour, how long
-    this peer was blocked for its state (:func:`waited`).
+    this peer was blocked for its state (:func:`block_for_inputs`).
     """
     sig, rec = link.signals, site.rec
     try_recv = link.try_recv
