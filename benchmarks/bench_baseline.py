@@ -1,6 +1,7 @@
 """Baselines beside every speed figure: what N naive processes over the same Zenoh transport do.
 
     python benchmarks/bench_baseline.py lockstep --n 3 [--steps 5000] [--delay-ms 1] [--pairs 3]
+    python benchmarks/bench_baseline.py pipelining --n 3 --delay-ms 5 [--steps 5000] [--pairs 3]
     python benchmarks/bench_baseline.py realtime --n 3 [--duration 5] [--pairs 3]
     python benchmarks/bench_baseline.py capacity --n 2,3,4,6,8 [--duration 3] [--pairs 3]
     ... [--json FILE]
@@ -27,6 +28,8 @@ speed is the peers' own (steps over each peer's wall_s); CPU per step is each pe
 process's CPU time (psutil, sampled from outside over the peer's own loop span) over its
 steps. Lockstep speed ratio: project steps/s ÷ naive steps/s (≥ 0.9 is the aim at N = 3);
 CPU ratio: project CPU/step ÷ naive CPU/step; realtime: project miss rate ÷ floor miss rate.
+``pipelining`` alternates the project with d = 1 step (A) and with ``--delay-ms`` (B): a peer
+that runs ahead of its inputs and batches its puts should be ≥ 2× as fast at d = 5.
 """
 
 from __future__ import annotations
@@ -308,6 +311,27 @@ def lockstep_mode(n: int, steps: int, delay_ms: float, pairs: int) -> dict:
     }
 
 
+def pipelining_mode(n: int, steps: int, delay_ms: float, pairs: int) -> dict:
+    """The project against itself: A = d = 1 step, B = the delay given (pipelined: run ahead, batched puts)."""
+
+    def one_step() -> dict:
+        return project_run(n, "lockstep", steps / 1000.0, 1.0)
+
+    def delayed() -> dict:
+        return project_run(n, "lockstep", steps / 1000.0, delay_ms)
+
+    def ratio(a: dict, b: dict) -> dict:
+        return {"speed_vs_d1": b["steps_per_s"] / a["steps_per_s"]}
+
+    return {
+        "mode": "pipelining",
+        "n": n,
+        "steps": steps,
+        "delay_steps": max(1, round(delay_ms)),
+        **alternate(pairs, one_step, delayed, ratio),
+    }
+
+
 def realtime_mode(n: int, duration_s: float, pairs: int) -> dict:
     def baseline() -> dict:
         floor = miss_stats(run_procs(n, floor_proc, (n, duration_s)))
@@ -333,7 +357,7 @@ def realtime_mode(n: int, duration_s: float, pairs: int) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("mode", choices=["lockstep", "realtime", "capacity"])
+    ap.add_argument("mode", choices=["lockstep", "pipelining", "realtime", "capacity"])
     ap.add_argument("--n", default="3", help="number of processes (capacity: a comma-separated list)")
     ap.add_argument("--steps", type=int, default=5000, help="lockstep: updates per run")
     ap.add_argument("--delay-ms", type=float, default=1.0, help="lockstep: the one-way delay (whole steps at 1 kHz)")
@@ -346,6 +370,8 @@ def main() -> int:
     for n in ns:
         if a.mode == "lockstep":
             r = lockstep_mode(n, a.steps, a.delay_ms, a.pairs)
+        elif a.mode == "pipelining":
+            r = pipelining_mode(n, a.steps, a.delay_ms, a.pairs)
         else:
             r = realtime_mode(n, a.duration, a.pairs)
         results.append(r)

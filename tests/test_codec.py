@@ -11,13 +11,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from network.wire.codec import (
+    BATCH_TAG,
     CHECKSUM_BYTES,
+    MAX_BATCH,
     MAX_RUN_ID_CHARS,
+    MAX_SIZE,
     VERSION,
     CodecError,
     StateMessage,
     decode_state,
+    encode_batch,
     encode_state,
+    split_batch,
     state_size,
 )
 from network.wire.keys import RUN_ID
@@ -216,3 +221,49 @@ def test_diverged_states_travel():
     inf = decode_state(encode_state("run", 1, 2, float("inf"), float("-inf"), 3))
     assert inf.x_copy == float("inf") and inf.v_copy == float("-inf")
     assert math.isnan(decode_state(encode_state("run", 1, 2, float("nan"), 0.0, 3)).x_copy)
+
+
+@given(
+    st.lists(
+        st.tuples(run_ids, st.integers(0, 2**31 - 1), st.integers(0, 2**62), finite, finite, st.integers(0, 2**64 - 1)),
+        min_size=1,
+        max_size=MAX_BATCH,
+    )
+)
+def test_a_batch_carries_its_states_unchanged(states):
+    payloads = [encode_state(*s) for s in states]
+    assert all(p[:1] != BATCH_TAG for p in payloads)  # no state message can be taken for a batch
+    batch = encode_batch(payloads)
+    assert batch[:1] == BATCH_TAG
+    assert split_batch(batch) == payloads
+    assert [decode_state(p) for p in split_batch(batch)] == [StateMessage(*s) for s in states]
+    with pytest.raises(CodecError):
+        decode_state(batch)  # a batch is not a state: only split_batch opens it
+
+
+def test_malformed_batches_are_rejected_whole():
+    good = encode_state("run", 1, 2, 0.5, -0.5, 123)
+    for data in (
+        good,  # not a batch
+        BATCH_TAG,  # nothing in it
+        BATCH_TAG + msgpack.packb([]),
+        BATCH_TAG + msgpack.packb([good] * (MAX_BATCH + 1)),
+        BATCH_TAG + msgpack.packb([good, "text"]),
+        BATCH_TAG + msgpack.packb([good, b"x" * (MAX_SIZE + 1)]),
+        BATCH_TAG + msgpack.packb({"a": good}),
+        BATCH_TAG + msgpack.packb([good]) + b"\x00",  # trailing bytes
+        BATCH_TAG + b"\xc1\xc1",
+    ):
+        with pytest.raises(CodecError) as e:
+            split_batch(data)
+        assert e.value.reason == "bad_batch", data
+
+
+@settings(max_examples=300)
+@given(st.binary(max_size=400))
+def test_arbitrary_batches_raise_only_codec_error(data):
+    try:
+        parts = split_batch(BATCH_TAG + data)
+    except CodecError:
+        return
+    assert 1 <= len(parts) <= MAX_BATCH and all(type(p) is bytes and len(p) <= MAX_SIZE for p in parts)

@@ -12,7 +12,7 @@ import pytest
 
 from network.shim.inbox import Inbox, flip_bit
 from network.shim.schedule import link_schedule, used_steps
-from network.wire.codec import CHECKSUM_BYTES, VERSION, encode_state
+from network.wire.codec import CHECKSUM_BYTES, VERSION, decode_state, encode_batch, encode_state
 
 
 def sealed(body: bytes) -> bytes:
@@ -360,3 +360,27 @@ def test_delay_statistics_are_numpy_s():
     assert stats.std() == pytest.approx(delays.std(), rel=1e-9)
     for q in (0, 50, 90, 99, 100):
         assert stats.percentile(q) == pytest.approx(np.percentile(delays, q), abs=1e-9)
+
+
+@pytest.mark.parametrize("network", [{"delay_ms": 5.0}, ROUGH], ids=["constant", "rough"])
+def test_a_batch_is_its_states_delivered_one_by_one(network):
+    """deliver_all of a batch (with a forged part and a repeat in it) leaves the inbox exactly as
+    delivering its parts alone does: the same takes, link statistics and rejections."""
+    n_steps = 1000
+    alone = Inbox("run", 0, 3, network, RATE, n_steps)
+    batched = Inbox("run", 0, 3, network, RATE, n_steps)
+    for first in range(0, n_steps + 1, 5):
+        for s in (1, 2):
+            parts = [encode_state("run", s, m, _x(s, m), 0.5, 0) for m in range(first, min(first + 5, n_steps + 1))]
+            parts.append(encode_state("other-run", s, first, 0.0, 0.0, 0))  # forged: rejected, the rest kept
+            parts.append(parts[0])  # a repeat
+            for p in parts:
+                alone.deliver(p, 0)
+            assert batched.deliver_all(encode_batch(parts), 0) == (len(parts), [decode_state(p) for p in parts[:-2]])
+        k = first + 1
+        assert alone.missing(k) == batched.missing(k)
+        assert alone.take(k) == batched.take(k)
+    assert alone.link_stats() == batched.link_stats()
+    assert alone.rejected() == batched.rejected() and alone.rejected()["repeated"] > 0
+    assert batched.deliver_all(b"\xc1garbage", 0) == (1, [])
+    assert batched.rejected()["bad_batch"] == 1

@@ -55,6 +55,44 @@ def test_lockstep_equals_reference(name, overrides):
     assert_no_peer_left(s)
 
 
+ASYMMETRIC = 'network.links=[{"src": 0, "dst": 2, "delay_ms": 2}]'  # peer 0 may batch 2 states, the others 5
+
+
+def test_batch_limit_is_the_shortest_constant_outgoing_delay():
+    from peer.process.loops import batch_limit
+
+    assert [batch_limit(config("three_users_avg.yaml", "network.delay_ms=1"), i) for i in range(3)] == [1, 1, 1]
+    assert [batch_limit(config("three_users_avg.yaml", "network.delay_ms=5", ASYMMETRIC), i) for i in range(3)] == [
+        2,
+        5,
+        5,
+    ]
+    assert batch_limit(config("three_users_avg.yaml", "network.delay_ms=5", "network.jitter_ms=1"), 1) == 1
+    assert batch_limit(config("three_users_avg.yaml", "network.delay_ms=500"), 0) == 64  # MAX_BATCH
+
+
+def test_pipelined_lockstep_batches_and_still_equals_the_reference():
+    """With delays of d >= 2 steps a peer runs ahead of its neighbours and sends the states it
+    computed between two waits in one put; every state still arrives, once, and the run is the
+    reference bit for bit."""
+    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=2.0", "network.delay_ms=5", ASYMMETRIC)
+    res = execute(cfg, join_timeout_s=30)
+    s = res.summary
+    assert s["error"] is None, s["error"]
+    assert s["reference_max_error_m"] == 0.0 and s["replay_max_error_m"] == 0.0
+    ref = simulate(cfg)
+    assert np.array_equal(res.trace.x_copy, ref.x_copy)
+    assert np.array_equal(res.trace.used_step, ref.used_step)
+    for p in s["peers"]:
+        # every state it needed came (the last few, needed by no update, may come after its loop)
+        assert p["messages_sent"] == 2001 and 2 * (2001 - 5) <= p["messages_received"] <= 2 * 2001, p
+        # a batch has 2 … limit states (peer 0: 2, the others 5); most states went in one
+        limit = 2 if p["index"] == 0 else 5
+        assert 2001 / (2 * limit) <= p["batches_sent"] <= 2001 / 2, p
+    assert all(link["sent"] >= 2001 - 5 and link["rejected"] == 0 for link in s["links"])
+    assert_no_peer_left(s)
+
+
 @pytest.mark.parametrize("mass_kg, stable", [(0.143, True), (0.139, False), (0.05, False)])
 def test_stability_verdict_of_a_run(mass_kg, stable):
     """The run's own verdict matches the exact boundary (traditional, 0.1410 kg); a run that

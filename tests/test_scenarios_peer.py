@@ -53,7 +53,7 @@ def emulate(cfg: dict, die: dict[int, int] | None = None):
         def put(payload: bytes) -> None:
             for j, other in enumerate(sites):
                 if j != i:
-                    other.inbox.deliver(payload, 0)
+                    other.inbox.deliver_all(payload, 0)  # a state, or a batch of them
 
         return put
 
@@ -75,6 +75,10 @@ def emulate(cfg: dict, die: dict[int, int] | None = None):
                     if site.finished:
                         break
                 missing = site.inbox.missing(k)
+                if missing:  # a peer sends what its outbox holds before it waits (pipelining, d >= 2)
+                    for other in sites:
+                        other.flush_states()
+                    missing = site.inbox.missing(k)
                 if not missing:
                     break
                 dead = [j for j in missing if j in die and (i, j) not in told]

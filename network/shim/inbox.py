@@ -54,7 +54,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from network.shim.schedule import NEVER, LinkSchedule, constant_link, link_schedule, used_steps
-from network.wire.codec import CodecError, StateMessage, decode_state
+from network.wire.codec import BATCH_TAG, CodecError, StateMessage, decode_state, split_batch
 
 
 def flip_bit(payload: bytes, u32: int) -> bytes:
@@ -96,6 +96,15 @@ class DelayStats:
         self.total += delay_ms
         self.total_sq += delay_ms * delay_ms
         self.counts[int(round(delay_ms * 1000.0))] += 1
+
+    def add_many(self, delay_ms: float, count: int) -> None:
+        """``count`` delays of ``delay_ms`` each (a constant link's, in lockstep)."""
+        if delay_ms != delay_ms or count <= 0:
+            return
+        self.n += count
+        self.total += delay_ms * count
+        self.total_sq += delay_ms * delay_ms * count
+        self.counts[int(round(delay_ms * 1000.0))] += count
 
     def mean(self) -> float | None:
         return self.total / self.n if self.n else None
@@ -156,6 +165,7 @@ class _Link:
         "late",
         "rejected",
         "delays",
+        "n_const_delays",
         "gone",
         "after_gone",
     )
@@ -180,6 +190,7 @@ class _Link:
         self.sent = self.n_lost = self.n_duplicated = self.stale = self.late = self.rejected = 0
         self.n_corrupted = self.n_undetected = self.n_reordered = self.n_overlimit = 0
         self.delays = DelayStats()
+        self.n_const_delays = 0  # lockstep, constant link: messages whose delay (const_delay_ms) is not in delays yet
         self.gone = False  # the sender died: its later messages are dropped (the peer drops it from a step)
         self.after_gone = 0  # its messages that came after that (dropped)
 
@@ -255,7 +266,7 @@ class Inbox:
             self._links[s] = _Link(s, sched, constant, self.n_steps, first, x0, v0)
         self._order = [self._links[s] for s in self.senders]
         self._rejected: Counter[str] = Counter()
-        self._cond = threading.Condition(threading.Lock())
+        self._lock = threading.Lock()  # the subscriber side and the loop may be different threads
 
     # ------------------------------------------------------------ subscriber thread
 
@@ -265,45 +276,34 @@ class Inbox:
         try:
             msg = decode_state(payload)
         except CodecError as exc:
-            with self._cond:
-                self._rejected[exc.reason] += 1
+            self._reject(exc.reason)
             return None
         except Exception:  # noqa: BLE001 — the subscriber thread must survive anything
-            with self._cond:
-                self._rejected["undecodable"] += 1
+            self._reject("undecodable")
             return None
-        link = self._links.get(msg.sender)  # None: out of range, or the receiver itself
-        if msg.run_id != self.run_id or link is None:
-            reason = (
+        run_id, sender, m, x, v, send_ns = msg
+        link = self._links.get(sender)  # None: out of range, or the receiver itself
+        if run_id != self.run_id or link is None:
+            self._reject(
                 "foreign_run"
-                if msg.run_id != self.run_id
+                if run_id != self.run_id
                 else "own_sender"
-                if msg.sender == self.receiver
+                if sender == self.receiver
                 else "sender_out_of_range"
             )
-            with self._cond:
-                self._rejected[reason] += 1
             return None
-        m = msg.step
-        with self._cond:
-            if m >= link.n_messages or m < link.first:
-                link.rejected += 1
-                self._rejected["step_out_of_range"] += 1
+        with self._lock:
+            if not self._admit(link, m):
                 return None
-            if link.gone:
-                link.after_gone += 1
-                self._rejected["after_gone"] += 1
-                return None
-            if link.arrived(m):
-                link.rejected += 1
-                self._rejected["repeated"] += 1
-                return None
-            link.mark_arrived(m)
-            link.sent += 1
-            sched, offset = link.sched, link.offset
+            offset = link.offset
             if offset is not None:
                 usable, drawn = m + offset, link.const_delay_ms
+                if self.start_ns is None:  # lockstep: every delay is the drawn one, counted at the end
+                    link.n_const_delays += 1
+                    heapq.heappush(link.pending, (usable, m, x, v, 0))
+                    return msg
             else:
+                sched = link.sched
                 assert sched is not None
                 if link.special[m] and not self._special(link, m, payload):
                     return msg
@@ -311,12 +311,57 @@ class Inbox:
             if self.start_ns is None:
                 link.delays.add(drawn)
             else:
-                link.delays.add(max(drawn, (arrival_ns - msg.send_ns) / 1e6))
+                link.delays.add(max(drawn, (arrival_ns - send_ns) / 1e6))
                 if int(arrival_ns) > self.start_ns + usable * self.period_ns:
                     link.late += 1
-            heapq.heappush(link.pending, (usable, m, msg.x_copy, msg.v_copy, int(arrival_ns)))
-            self._cond.notify_all()
+            heapq.heappush(link.pending, (usable, m, x, v, int(arrival_ns)))
         return msg
+
+    def _reject(self, reason: str) -> None:
+        with self._lock:
+            self._rejected[reason] += 1
+
+    def _admit(self, link: _Link, m: int) -> bool:
+        """Under the lock: whether message m of ``link`` is new and in range (then it has arrived
+        and counts as sent); a rejected one is counted by reason."""
+        if m >= link.n_messages or m < link.first:
+            link.rejected += 1
+            self._rejected["step_out_of_range"] += 1
+            return False
+        if link.gone:
+            link.after_gone += 1
+            self._rejected["after_gone"] += 1
+            return False
+        if m == link.floor and not link.above:  # the next in order, as the transport brings them
+            link.floor = m + 1
+        elif link.arrived(m):
+            link.rejected += 1
+            self._rejected["repeated"] += 1
+            return False
+        else:
+            link.mark_arrived(m)
+        link.sent += 1
+        return True
+
+    def deliver_all(self, payload: bytes, arrival_ns: int) -> tuple[int, list[StateMessage]]:
+        """:meth:`deliver` for a transport message that may be a batch of states
+        (network.wire.codec.encode_batch), each part as if it had come alone, in order:
+        (messages it carried: 1, or the batch's parts; the states of this run among them).
+        A malformed batch is one message, rejected whole (``bad_batch``)."""
+        if payload[:1] != BATCH_TAG:
+            msg = self.deliver(payload, arrival_ns)
+            return 1, [] if msg is None else [msg]
+        try:
+            parts = split_batch(payload)
+        except CodecError as exc:
+            self._reject(exc.reason)
+            return 1, []
+        out = []
+        for part in parts:
+            msg = self.deliver(part, arrival_ns)
+            if msg is not None:
+                out.append(msg)
+        return len(parts), out
 
     def _special(self, link: _Link, m: int, payload) -> bool:
         """Count what the shim did to message m beyond a plain delay; False if no copy is usable.
@@ -353,7 +398,7 @@ class Inbox:
         steps: list[int] = []
         xs: list[float] = []
         vs: list[float] = []
-        with self._cond:
+        with self._lock:
             for link in self._order:
                 heap = link.pending
                 if heap and heap[0][0] <= k:
@@ -377,7 +422,7 @@ class Inbox:
         out = []
         for link in self._order:
             e = link.expected_at(kk)
-            if e >= 0 and not link.arrived(e):
+            if e >= 0 and e >= link.floor and e not in link.above:  # (not link.arrived(e), inlined)
                 out.append(link.src)
         return out
 
@@ -386,27 +431,27 @@ class Inbox:
         arrived (:meth:`missing` for one sender, O(1): a loop that blocks re-checks only the
         sender of what just came in, not all N − 1)."""
         kk = min(max(int(k), 0), self.n_steps)
-        with self._cond:
+        with self._lock:
             link = self._links[sender]
             e = link.expected_at(kk)
-            return e >= 0 and not link.arrived(e)
+            return e >= 0 and e >= link.floor and e not in link.above
 
     def missing(self, k: int) -> list[int]:
         """Lockstep: live senders whose newest non-lost message with usable_step <= k has not arrived.
 
         A dead sender is still waited for while it is live: the peer drops it (:meth:`set_live`)
         from the first step that needs a state of it that never came (:meth:`first_missing`)."""
-        with self._cond:
+        with self._lock:
             return self._missing(k)
 
     def set_live(self, senders) -> None:
         """The senders :meth:`take` and :meth:`missing` cover from now on (ascending; the loop thread)."""
-        with self._cond:
+        with self._lock:
             self._order = [self._links[s] for s in senders]
 
     def gone(self) -> list[int]:
         """The senders declared dead so far (:meth:`mark_gone`), ascending."""
-        with self._cond:
+        with self._lock:
             return [s for s in self.senders if self._links[s].gone]
 
     def first_missing(self, sender: int, k: int) -> int:
@@ -414,7 +459,7 @@ class Inbox:
 
         For a dead sender this is the first step that needs a state it never sent to this
         receiver: a lockstep peer can run every step before it and none from it on."""
-        with self._cond:
+        with self._lock:
             link = self._links[sender]
             for step in range(max(int(k), 1), self.n_steps + 1):
                 e = link.expected_at(step)
@@ -428,12 +473,11 @@ class Inbox:
         will be; the peer then drops the sender from a step of its choosing (:meth:`set_live`,
         :meth:`first_missing`), so nobody is ever coupled to its frozen last state.
         Returns True if this changed anything."""
-        with self._cond:
+        with self._lock:
             link = self._links.get(int(sender)) if isinstance(sender, int) else None
             if link is None or link.gone:
                 return False
             link.gone = True
-            self._cond.notify_all()
             return True
 
     # ------------------------------------------------------------ statistics
@@ -441,9 +485,12 @@ class Inbox:
     def link_stats(self) -> list[dict]:
         """One dict per incoming link src→receiver, ascending src (delays in ms; None if no data)."""
         out = []
-        with self._cond:
+        with self._lock:
             for link in (self._links[s] for s in self.senders):
                 d = link.delays
+                if link.n_const_delays:
+                    d.add_many(link.const_delay_ms, link.n_const_delays)
+                    link.n_const_delays = 0
                 out.append(
                     {
                         "src": link.src,
@@ -472,5 +519,5 @@ class Inbox:
 
     def rejected(self) -> dict[str, int]:
         """Receiver-wide rejected payloads by reason (codec reasons, foreign_run, own_sender, …)."""
-        with self._cond:
+        with self._lock:
             return dict(self._rejected)

@@ -22,13 +22,20 @@ inf and NaN are what a diverged model computes, and the reference computes them 
 they travel like any state (rejecting them would stall a lockstep run on its first
 overflow and hide the divergence in realtime); no trailing bytes; at most
 :data:`MAX_SIZE` bytes. Anything else raises :class:`CodecError`, and only that.
+
+A transport message is one state message, or a *batch* of them (:func:`encode_batch`: the
+byte 0xc1, which msgpack never uses, then a msgpack array of up to :data:`MAX_BATCH`
+payloads): a lockstep peer with a delay of d >= 2 steps computes several states between
+two waits and sends them in one put. Each payload of a batch is a complete state message,
+decoded, checked and shimmed on its own, exactly as if it had come alone.
 """
 
 from __future__ import annotations
 
 import struct
+import threading
 import zlib
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import msgpack
 import numpy as np
@@ -42,6 +49,15 @@ _CRC_RESIDUE = 0x2144DF1C  # zlib.crc32(body + crc32(body) little-endian), for e
 _crc_bytes = struct.Struct("<I").pack
 MAX_RUN_ID_CHARS = 64  # network.wire.keys.RUN_ID (tests/test_codec.py holds the two together)
 _UINT64_MAX = 2**64 - 1
+# A transport message that starts with this byte is a batch of state payloads. msgpack never
+# uses 0xc1, so no state message (a msgpack array) starts with it.
+BATCH_TAG = b"\xc1"
+MAX_BATCH = 64  # payloads in one batch at most
+_SENDER_MAX = 2**31 - 1
+_STEP_MAX = 2**62
+_crc32 = zlib.crc32
+_unpackb = msgpack.unpackb
+_last_run_id = [""]  # the last run id that passed the check (a str: compared, never matched twice)
 
 
 class CodecError(ValueError):
@@ -61,13 +77,48 @@ class StateMessage(NamedTuple):
     send_ns: int  # the sender's clock (peer.process.clock.now_ns) [ns]
 
 
+_tuple_new = tuple.__new__  # StateMessage without its generated __new__'s call (the decoder's hot path)
+
+
+_packers = threading.local()  # one msgpack.Packer per thread (packb builds a new one per call)
+
+
 def encode_state(run_id: str, sender: int, step: int, x_copy: float, v_copy: float, send_ns: int) -> bytes:
-    """The payload of one state message (≈1 µs; packb, not a shared Packer, so any thread may call it).
+    """The payload of one state message (< 1 µs; any thread may call it: each has its own Packer).
 
     Arguments are not validated (the hot path);
     ``float()`` makes numpy scalars and ints travel as msgpack floats."""
-    body = msgpack.packb((VERSION, run_id, sender, step, float(x_copy), float(v_copy), send_ns))
-    return body + _crc_bytes(zlib.crc32(body))
+    try:
+        pack = _packers.pack
+    except AttributeError:
+        pack = _packers.pack = msgpack.Packer().pack
+    body = pack((VERSION, run_id, sender, step, float(x_copy), float(v_copy), send_ns))
+    return body + _crc_bytes(_crc32(body))
+
+
+def encode_batch(payloads: Sequence[bytes]) -> bytes:
+    """Several state payloads in one transport message: :data:`BATCH_TAG`, then a msgpack array
+    of them (bin). A lockstep peer that runs ahead of its neighbours (a delay of d >= 2 steps)
+    sends the states it computed between two waits together (peer.process.loops.Site.publish)."""
+    return BATCH_TAG + msgpack.packb(list(payloads), use_bin_type=True)
+
+
+def split_batch(data: bytes) -> list[bytes]:
+    """The state payloads in a batch (:func:`encode_batch`); each is then decoded on its own
+    (:func:`decode_state`). Raises :class:`CodecError` (``bad_batch``) unless ``data`` is a
+    batch of 1 … :data:`MAX_BATCH` payloads of at most :data:`MAX_SIZE` bytes each."""
+    if data[:1] != BATCH_TAG or len(data) > MAX_BATCH * (MAX_SIZE + 2) + 4:
+        raise CodecError("bad_batch", "not a batch" if data[:1] != BATCH_TAG else f"{len(data)} bytes")
+    try:
+        parts = _unpackb(data[1:], raw=False, use_list=True)
+    except Exception as exc:  # noqa: BLE001 — msgpack raises many kinds
+        raise CodecError("bad_batch", type(exc).__name__) from None
+    if type(parts) is not list or not 1 <= len(parts) <= MAX_BATCH:
+        raise CodecError("bad_batch", "not an array of 1 … MAX_BATCH payloads")
+    for part in parts:
+        if type(part) is not bytes or len(part) > MAX_SIZE:
+            raise CodecError("bad_batch", "a part is not a payload of at most MAX_SIZE bytes")
+    return parts
 
 
 def _uint_size(v: np.ndarray) -> np.ndarray:
@@ -107,10 +158,10 @@ def decode_state(data: bytes) -> StateMessage:
         raise CodecError("too_large", f"{len(data)} bytes")
     if len(data) <= CHECKSUM_BYTES:
         raise CodecError("undecodable", f"{len(data)} bytes")
-    if zlib.crc32(data) != _CRC_RESIDUE:
+    if _crc32(data) != _CRC_RESIDUE:
         raise CodecError("bad_checksum")
     try:
-        obj = msgpack.unpackb(data[:-CHECKSUM_BYTES], raw=False, use_list=True, strict_map_key=True)
+        obj = _unpackb(data[:-CHECKSUM_BYTES], raw=False, use_list=True, strict_map_key=True)
     except Exception as exc:  # msgpack raises many kinds (ExtraData, ValueError, UnicodeDecodeError, ...)
         reason = "trailing_bytes" if isinstance(exc, msgpack.ExtraData) else "undecodable"
         raise CodecError(reason, type(exc).__name__) from None
@@ -121,12 +172,27 @@ def decode_state(data: bytes) -> StateMessage:
     version, run_id, sender, step, x, v, send_ns = obj
     if type(version) is not int or version != VERSION:
         raise CodecError("wrong_version", repr(version)[:40])
-    if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
-        raise CodecError("bad_run_id", repr(run_id)[:80])
+    # Every message of a run has the same id: the last one that passed is not matched again.
+    if run_id != _last_run_id[0]:
+        if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
+            raise CodecError("bad_run_id", repr(run_id)[:80])
+        _last_run_id[0] = run_id
+    if (
+        type(sender) is int
+        and 0 <= sender <= _SENDER_MAX
+        and type(step) is int
+        and 0 <= step <= _STEP_MAX
+        and type(x) is float
+        and type(v) is float
+        and type(send_ns) is int
+        and 0 <= send_ns <= _UINT64_MAX
+    ):
+        return _tuple_new(StateMessage, (run_id, sender, step, x, v, send_ns))
+    # Something is wrong: name the first field that is.
     return StateMessage(
         run_id,
-        _int(sender, "sender", 2**31 - 1),
-        _int(step, "step", 2**62),
+        _int(sender, "sender", _SENDER_MAX),
+        _int(step, "step", _STEP_MAX),
         _float(x, "x_copy"),
         _float(v, "v_copy"),
         _int(send_ns, "send_ns"),

@@ -474,6 +474,7 @@ TRACE_STATS: dict[str, tuple[type, ...]] = {
     "deadline_misses": (int,),
     "messages_sent": (int,),
     "messages_received": (int,),
+    "batches_sent": (int,),  # lockstep with d >= 2: puts that carried several states (network.wire.codec.encode_batch)
     "sched": (str,),
     "wall_s": (int, float),
     "cpu_s": (int, float),  # the process's CPU time during the loop [s]

@@ -43,6 +43,7 @@ PEER_FIELDS = (
     "lateness_us_max",
     "messages_sent",
     "messages_received",
+    "batches_sent",
     "peak_rss_kb",  # the peer process's peak resident memory [kB]
     "orchestrator_absent_s",  # how long the orchestrator's token was away, in all [s]
     "cpu_us_per_step",

@@ -20,8 +20,9 @@ import time
 from typing import Any, Callable
 
 from network.shim.inbox import Inbox
+from network.shim.schedule import constant_link
 from network.wire import control as proto
-from network.wire.codec import StateMessage, encode_state
+from network.wire.codec import BATCH_TAG, MAX_BATCH, encode_batch, encode_state
 from network.wire.timebase import now_ns
 from peer.model.couplers import dead_reckoned, neighbour_mean
 from peer.model.dynamics import SiteState, step
@@ -30,13 +31,30 @@ from peer.model.params import SiteParams, initial_state, site_params, users_of
 from peer.model.profiles import drive
 from peer.process.clock import RealtimeClock
 from peer.process.link import TICK_S, PeerLink
-from peer.process.recorder import ROWS_EVERY, Recorder
+from peer.process.recorder import Recorder
 
 STATUS_HZ = 10.0
+WAKE = proto.WAKE
 TICK_NS = int(TICK_S * 1e9)
 NOT_RUNNING_NS = 5 * TICK_NS  # no wake for this long while blocked: the process was not running
 # After the last update, the neighbours' last states are still on their way: count them too.
 TAIL_S = 0.1
+
+
+def batch_limit(cfg: dict, index: int) -> int:
+    """How many of its states site ``index`` may send in one batch in lockstep: the shortest usable
+    offset [steps] of its outgoing links if every one is constant (network.shim.schedule.constant_link),
+    at most MAX_BATCH; 1 (every state alone) if any link varies (jitter, loss, a schedule …)."""
+    n = len(users_of(cfg))
+    rate_hz = float(cfg["rate_hz"])
+    offsets = []
+    for j in range(n):
+        if j != index:
+            link = constant_link(cfg["network"], index, j, rate_hz)
+            if link is None:
+                return 1
+            offsets.append(link[0])
+    return max(1, min(min(offsets, default=1), MAX_BATCH))
 
 
 class Site:
@@ -88,7 +106,12 @@ class Site:
         self.finished = False  # this site has left: the loop ends
         self._raise_at = raise_at  # fault injection (tests): an exception at this update
         self.sent = 0
-        self.received = 0
+        self.received = 0  # states that came in (a batch counts its parts)
+        # Lockstep pipelining: with every outgoing link d >= 2 steps long, a neighbour needs state k
+        # only at its step k + d, so up to d states (and at most MAX_BATCH) may go out in one put.
+        self.batch_max = batch_limit(cfg, index) if lockstep else 1
+        self._outbox: list[bytes] = []
+        self.batches = 0  # batches sent
 
     def params_for(self, n_live: int, n_coupled: int) -> SiteParams:
         key = (n_live, n_coupled)
@@ -97,17 +120,32 @@ class Site:
         return self._params[key]
 
     def publish(self, k: int, t: int) -> None:
-        self._publish(encode_state(self.run_id, self.index, k, self.state.x_copy, self.state.v_copy, t))
+        """State k to the neighbours: at once, or (lockstep, batch_max > 1) into the outbox,
+        which goes out as one batch when it holds batch_max states or the loop must wait."""
+        payload = encode_state(self.run_id, self.index, k, self.state.x_copy, self.state.v_copy, t)
         self.sent += 1
+        if self.batch_max == 1:
+            self._publish(payload)
+            return
+        out = self._outbox
+        out.append(payload)
+        if len(out) >= self.batch_max:
+            self.flush_states()
 
-    def accept(self, sample, arrival_ns: int) -> StateMessage | None:
-        """One sample of the state FIFO to the inbox, unless it is the local WAKE poke; the
-        state, if the inbox took it as one of this run's."""
+    def flush_states(self) -> None:
+        """Send what the outbox holds (one put: a batch, or the one state alone)."""
+        out = self._outbox
+        if out:
+            self._publish(out[0] if len(out) == 1 else encode_batch(out))
+            self.batches += len(out) > 1
+            out.clear()
+
+    def accept(self, sample, arrival_ns: int) -> None:
+        """One sample of the state FIFO (a state or a batch of them) to the inbox, unless it is the local WAKE poke."""
         payload = sample.payload.to_bytes()
-        if payload == proto.WAKE:
-            return None
-        self.received += 1
-        return self.inbox.deliver(payload, arrival_ns)
+        if payload == WAKE:
+            return
+        self.received += self.inbox.deliver_all(payload, arrival_ns)[0]
 
     def drain(self, try_recv, arrival_ns: int) -> None:
         """Every sample queued in the state FIFO to the inbox, without blocking."""
@@ -276,7 +314,7 @@ def run_realtime(
             late_max = 0
         elif sig.stop_requested:
             break
-        if k % ROWS_EVERY == 0:
+        if k >= rec.next_flush:
             rec.flush()
     if site.finished:
         link.stop_listening()  # left: nothing more to hear (an unread queue would hold the senders back)
@@ -327,13 +365,14 @@ def run_lockstep(
         else:
             site.update(k, t)
         rec.work_ns[rec.slot(k)] = now_ns() - t
-        if k % ROWS_EVERY == 0:
+        if k >= rec.next_flush:
             rec.flush()
         if (k & 7) == 0 and time.monotonic() - last_status[0] > 1.0 / STATUS_HZ:
             last_status[0] = time.monotonic()
             if orphaned():  # (blocked waits check it too; between them, ~10 times a second is enough)
                 break
             link.status(**progress(site, link, 0))
+    site.flush_states()  # the last states (the neighbours still need them)
     if site.finished:
         link.stop_listening()
         site.leave()
@@ -343,8 +382,8 @@ def block_for_inputs(
     site: Site, link: PeerLink, k: int, orphaned: Callable[[], bool], blocked: list[int], last_status: list[float]
 ) -> bool:
     """Block until every input of update k is in (or k reaches the next membership event),
-    sending the status with ``waiting_for`` ~10 times a second meanwhile; False if told to
-    stop or orphaned. ``last_status[0]``: when the last status went [monotonic s], updated.
+    sending the status with ``waiting_for`` ~10 times a second meanwhile (at the ticker's
+    wakes); False if told to stop or orphaned. ``last_status[0]``: when the last status went [monotonic s], updated.
 
     ``blocked[j]`` grows by how long this step waited for neighbour j's state, until it came
     in. A wake later than NOT_RUNNING_NS after the previous one (the ticker pokes every
@@ -354,12 +393,15 @@ def block_for_inputs(
     its transmission sent it "early", and its wait would be blamed on the next in the chain.)
     A state re-checks only its own sender (O(1)); a wake that is not a state (a neighbour
     declared gone) re-checks all."""
-    sig, inbox, recv = link.signals, site.inbox, link.recv
-    waiting = set(inbox.missing(k))
-    if not waiting:
+    inbox = site.inbox
+    missing = inbox.missing(k)
+    if not missing:
         return True
-    if sig.stop_requested or orphaned():
+    sig, recv, is_missing, deliver = link.signals, link.recv, inbox.is_missing, inbox.deliver
+    if sig.stop_requested:  # (orphaning is checked at the next non-state wake: the ticker's, within TICK_S)
         return False
+    site.flush_states()  # everything computed so far goes out before this peer waits (no deadlock)
+    waiting = set(missing)
     t_block = t_prev = now_ns()
     while waiting and k < site.next_event:  # a needed state is still on its way: block for it
         sample = recv()  # woken by a state, a WAKE poke (the ticker every TICK_S, a signal, ctl/stop)
@@ -367,20 +409,30 @@ def block_for_inputs(
         if t - t_prev > NOT_RUNNING_NS:
             t_block += t - t_prev - TICK_NS
         t_prev = t
-        msg = site.accept(sample, 0)
-        if msg is None:
+        payload = sample.payload.to_bytes()
+        if payload == WAKE:
             if sig.stop_requested or orphaned():
                 return False
             still = set(inbox.missing(k))
             for j in waiting - still:
                 blocked[j] += max(0, t - t_block)
             waiting = still
-        elif msg.sender in waiting and not inbox.is_missing(msg.sender, k):
-            waiting.discard(msg.sender)
-            blocked[msg.sender] += max(0, t - t_block)
-        if time.monotonic() - last_status[0] > 1.0 / STATUS_HZ:
-            last_status[0] = time.monotonic()
-            link.status(**progress(site, link, 0), waiting_for=sorted(waiting))
+            if time.monotonic() - last_status[0] > 1.0 / STATUS_HZ:
+                last_status[0] = time.monotonic()
+                link.status(**progress(site, link, 0), waiting_for=sorted(waiting))
+            continue
+        # (Site.accept, inlined: this is the lockstep's hot path)
+        if payload[:1] != BATCH_TAG:
+            site.received += 1
+            msg = deliver(payload, 0)
+            msgs: Any = () if msg is None else (msg,)
+        else:
+            n_parts, msgs = inbox.deliver_all(payload, 0)
+            site.received += n_parts
+        for msg in msgs:
+            if msg.sender in waiting and not is_missing(msg.sender, k):
+                waiting.discard(msg.sender)
+                blocked[msg.sender] += max(0, t - t_block)
     return True
 
 

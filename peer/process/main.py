@@ -323,6 +323,7 @@ class PeerProcess:
             "deadline_misses": self.misses(),
             "messages_sent": site.sent,
             "messages_received": site.received,
+            "batches_sent": site.batches,
             "sched": self.sched_policy,
             "wall_s": wall_s,
             "cpu_s": self.cpu_s,

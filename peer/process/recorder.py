@@ -1,8 +1,9 @@
 """What a peer records at every step, in memory that does not grow with the run, and where the rows go.
 
 The :class:`Recorder` holds only the rows not yet handed to its sink (at most
-:data:`BUFFER_ROWS`); :meth:`Recorder.flush`, called from the loop every ROWS_EVERY steps,
-hands them over and reuses the buffer. The :class:`RowSink` appends them to a local spool
+:data:`BUFFER_ROWS`); :meth:`Recorder.flush`, called from the loop once ``steps_done``
+reaches ``next_flush`` (every SPOOL_EVERY or ROWS_EVERY steps), hands them over and
+reuses the buffer. The :class:`RowSink` appends them to a local spool
 file when the peer shares the orchestrator's file system (launched locally or in a
 network namespace: cheap, and nothing to send), else publishes them on ``rows/<i>``
 (a peer on another host); if the spool cannot be written (a full disk), it publishes
@@ -25,6 +26,9 @@ from network.wire.control import STREAM_COLUMNS, STREAM_FIELDS, rows_message
 # measurable; a dead peer's trace lacks at most its last ROWS_EVERY rows.
 ROWS_EVERY = 10
 ROWS_CHUNK = 64
+# A spool file costs one write per flush and nothing on the network: the loop flushes to it
+# every SPOOL_EVERY steps (a killed peer's spool lacks at most its last SPOOL_EVERY rows).
+SPOOL_EVERY = ROWS_CHUNK
 BUFFER_ROWS = 256  # rows held before a flush is forced (the loop flushes every ROWS_EVERY)
 
 
@@ -46,6 +50,11 @@ class RowSink:
                 self._fd = os.open(spool, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
             except OSError as exc:
                 self.spool_error = f"{spool}: {exc.strerror}"
+
+    @property
+    def every(self) -> int:
+        """Steps between flushes: SPOOL_EVERY to a spool file, ROWS_EVERY when the rows are published."""
+        return SPOOL_EVERY if self._fd is not None else ROWS_EVERY
 
     def write(self, frame: bytes) -> None:
         """One rows message: to the spool (unbuffered: a killed peer loses no flushed row), else published."""
@@ -106,6 +115,7 @@ class Recorder:
         self.base = 0  # run step of buffer row 0
         self.sent_rows = 0  # rows 0 … sent_rows-1 are with the sink
         self.steps_done = 0
+        self.next_flush = self.sink.every  # the loop flushes once steps_done reaches it
         self.complete = False  # the site left: every later row counts as done (and stays NaN)
         if init is not None:
             self.first_row(0, init)
@@ -152,3 +162,4 @@ class Recorder:
         for name, dtype, _ in STREAM_COLUMNS:  # the rows to come start empty (NaN: no state; -1: no step)
             self.columns[name][keep:used] = np.nan if dtype == "f8" else (-1 if name == "used_step" else 0)
         self.base = start
+        self.next_flush = self.steps_done + self.sink.every
