@@ -5,9 +5,13 @@ stopped: ``local`` (a subprocess), ``netns`` (``ip netns exec NAME …``: the sa
 inside a network namespace; ``ip`` execs the peer, so it is still our child) and ``ssh``
 (``ssh [options] [user@]host …`` running the installed peer there under
 ``peer.process.tether``, which ends it when the ssh session's stdin closes). Every launched
-process is in its own session (``start_new_session``: a Ctrl-C in the terminal reaches only
-the orchestrator, which then stops the peers in order and still collects what they
-recorded). A peer whose parent is the orchestrator (local, netns) gets ``--parent-pid``
+process is in its own process group (a Ctrl-C in the terminal reaches only the orchestrator,
+which then stops the peers in order and still collects what they recorded). A local or netns
+peer stays in the orchestrator's session, so that with the kernel's autogroup scheduling
+(``/proc/sys/kernel/sched_autogroup_enabled``, on by default on desktop Linux) the peers share
+one scheduling group, as the processes of one program do: each in its own session (its own
+autogroup) was measured here 1.4-1.7× slower in lockstep, 8 peers on 2 cores, the wake-up of a
+peer whose neighbour's state came in waiting on the group scheduler (docs/distributed.md). A peer whose parent is the orchestrator (local, netns) gets ``--parent-pid``
 (PR_SET_PDEATHSIG + a parent check on its side); an ssh peer's tether does the same for it
 remotely; and every peer leaves when the orchestrator's liveliness token goes.
 :meth:`PeerGroup.kill` (called from ``__exit__``, atexit, and on SIGTERM/SIGHUP via
@@ -104,7 +108,7 @@ class Launcher:
             stdin=subprocess.DEVNULL,
             stdout=out,
             stderr=subprocess.STDOUT,
-            start_new_session=True,
+            process_group=0,  # not a new session: the peers share one autogroup (module docstring)
             env={**BASE_ENV, **os.environ, **env},
             close_fds=True,
         )
