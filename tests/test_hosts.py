@@ -179,6 +179,34 @@ def test_launcher_commands():
     assert ssh.describe_exit(0) is None and Launcher().describe_exit(255) is None
 
 
+@pytest.mark.parametrize("shared", [True, False])
+def test_a_local_peer_gets_its_own_group_and_the_clocks_session(shared):
+    """Lockstep (shared_scheduling): a process group of its own in the orchestrator's session, one
+    autogroup with it; realtime: a session of its own. Either way a terminal's Ctrl-C (sent to the
+    foreground group) does not reach it."""
+    popen = Launcher().start(["--help"], {}, subprocess.DEVNULL, shared_scheduling=shared)
+    try:
+        assert os.getpgid(popen.pid) == popen.pid != os.getpgid(0)
+        assert (os.getsid(popen.pid) == os.getsid(0)) is shared
+    finally:
+        popen.wait(30)
+
+
+def test_a_run_shares_scheduling_in_lockstep_only(monkeypatch):
+    seen = []
+
+    def start(self, peer_args, env, out, files=None, *, shared_scheduling=False):
+        seen.append(shared_scheduling)
+        return subprocess.Popen([sys.executable, "-c", "pass"], stdout=out)  # a peer that ends at once
+
+    monkeypatch.setattr(Launcher, "start", start)
+    from orchestrator.engine.run import execute
+
+    for clock in ("lockstep", "realtime"):
+        execute(config("three_users_avg.yaml", f"clock={clock}", "duration_s=0.1"), join_timeout_s=5)
+    assert seen == [True] * 3 + [False] * 3  # three peers a run
+
+
 def test_only_a_peer_whose_parent_is_the_orchestrator_gets_parent_pid():
     launchers = [Launcher(), NetnsLauncher(netns="lab1"), SshLauncher(destination="x")]
     plans = [PeerPlan(i, launcher) for i, launcher in enumerate(launchers)]

@@ -6,12 +6,15 @@ inside a network namespace; ``ip`` execs the peer, so it is still our child) and
 (``ssh [options] [user@]host …`` running the installed peer there under
 ``peer.process.tether``, which ends it when the ssh session's stdin closes). Every launched
 process is in its own process group (a Ctrl-C in the terminal reaches only the orchestrator,
-which then stops the peers in order and still collects what they recorded). A local or netns
-peer stays in the orchestrator's session, so that with the kernel's autogroup scheduling
-(``/proc/sys/kernel/sched_autogroup_enabled``, on by default on desktop Linux) the peers share
-one scheduling group, as the processes of one program do: each in its own session (its own
-autogroup) was measured here 1.4-1.7× slower in lockstep, 8 peers on 2 cores, the wake-up of a
-peer whose neighbour's state came in waiting on the group scheduler (docs/distributed.md). A peer whose parent is the orchestrator (local, netns) gets ``--parent-pid``
+which then stops the peers in order and still collects what they recorded). With the kernel's
+autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``, on by default on desktop
+Linux) a session is a scheduling group, and which is better depends on the clock (measured
+here, 2 cores, docs/distributed.md): in lockstep, where a peer waits for its neighbours'
+states every step, local peers share the orchestrator's session (``shared_scheduling``): each
+in a session of its own made 8 peers 1.4-1.7× slower, a woken peer waiting on the group
+scheduler; in realtime each keeps a session, and so a fair share, of its own (4 peers in one
+group missed 0.4-3.8 % of their deadlines, in their own 0.07-1.0 %).
+A peer whose parent is the orchestrator (local, netns) gets ``--parent-pid``
 (PR_SET_PDEATHSIG + a parent check on its side); an ssh peer's tether does the same for it
 remotely; and every peer leaves when the orchestrator's liveliness token goes.
 :meth:`PeerGroup.kill` (called from ``__exit__``, atexit, and on SIGTERM/SIGHUP via
@@ -101,16 +104,21 @@ class Launcher:
         env: Mapping[str, str],
         out: IO[bytes] | int,
         files: Mapping[str, str] | None = None,
+        *,
+        shared_scheduling: bool = False,
     ) -> subprocess.Popen:
-        """``files``: {variable: content} for a peer that cannot read this machine's files (unused here)."""
+        """``files``: {variable: content} for a peer that cannot read this machine's files (unused here).
+        ``shared_scheduling``: a process group in this session (one autogroup with the orchestrator),
+        else a session of its own (module docstring)."""
+        group: dict[str, Any] = {"process_group": 0} if shared_scheduling else {"start_new_session": True}
         return subprocess.Popen(
             self.command(peer_args),
             stdin=subprocess.DEVNULL,
             stdout=out,
             stderr=subprocess.STDOUT,
-            process_group=0,  # not a new session: the peers share one autogroup (module docstring)
             env={**BASE_ENV, **os.environ, **env},
             close_fds=True,
+            **group,
         )
 
     def terminate(self, popen: subprocess.Popen) -> None:
@@ -172,8 +180,11 @@ class SshLauncher(Launcher):
         env: Mapping[str, str],
         out: IO[bytes] | int,
         files: Mapping[str, str] | None = None,
+        *,
+        shared_scheduling: bool = False,
     ) -> subprocess.Popen:
-        """``files``: {variable: content}: the tether writes each to a private file, its path in the variable."""
+        """``files``: {variable: content}: the tether writes each to a private file, its path in the variable.
+        (``shared_scheduling`` does not apply: the ssh client is not the peer; the peer runs on its host.)"""
         popen = subprocess.Popen(
             self.command(peer_args),
             stdin=subprocess.PIPE,
@@ -304,7 +315,8 @@ class PeerGroup:
 
     ``plans``: one :class:`PeerPlan` per user (launcher, endpoints). ``external``: indices
     started by hand elsewhere (``--remote``). ``extra_args`` / ``per_peer``: more peer options
-    (for every peer / by index)."""
+    (for every peer / by index). ``shared_scheduling``: local peers in this session (lockstep;
+    the module docstring says why)."""
 
     def __init__(
         self,
@@ -315,8 +327,10 @@ class PeerGroup:
         external: Sequence[int] = (),
         extra_args: Sequence[str] = (),
         per_peer: dict[int, Sequence[str]] | None = None,
+        shared_scheduling: bool = False,
     ):
         self.run_id = run_id
+        self.shared_scheduling = shared_scheduling  # local peers in this session (lockstep), see the module docstring
         self.peers: list[PeerProcess] = []
         for plan in plans:
             i = plan.index
@@ -351,7 +365,9 @@ class PeerGroup:
         for p in self.peers:
             if p.external:
                 continue
-            p.popen = p.launcher.start(p.args, p.env, subprocess.PIPE, p.files)
+            p.popen = p.launcher.start(
+                p.args, p.env, subprocess.PIPE, p.files, shared_scheduling=self.shared_scheduling
+            )
             assert p.popen.stdout is not None
             self.logs.add(p.index, p.popen.stdout, p.log_path)
 

@@ -298,6 +298,7 @@ class Run:
             self.log_dir,
             external=self.external,
             per_peer=per_peer,
+            shared_scheduling=self.cfg.get("clock") == "lockstep",
         )
         try:
             self.run_phases()

@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         args,
         stdin=subprocess.DEVNULL,
         env={**os.environ, **extra},
-        process_group=0,  # its own group, in the tether's session: peers on one host share an autogroup
+        start_new_session=True,
         preexec_fn=_die_with_parent,
     )
     ending = threading.Event()
