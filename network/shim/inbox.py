@@ -422,7 +422,7 @@ class Inbox:
         out = []
         for link in self._order:
             e = link.expected_at(kk)
-            if e >= 0 and e >= link.floor and e not in link.above:  # (not link.arrived(e), inlined)
+            if e >= 0 and not link.arrived(e):
                 out.append(link.src)
         return out
 
@@ -434,7 +434,7 @@ class Inbox:
         with self._lock:
             link = self._links[sender]
             e = link.expected_at(kk)
-            return e >= 0 and e >= link.floor and e not in link.above
+            return e >= 0 and not link.arrived(e)
 
     def missing(self, k: int) -> list[int]:
         """Lockstep: live senders whose newest non-lost message with usable_step <= k has not arrived.

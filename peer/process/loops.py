@@ -22,7 +22,7 @@ from typing import Any, Callable
 from network.shim.inbox import Inbox
 from network.shim.schedule import constant_link
 from network.wire import control as proto
-from network.wire.codec import BATCH_TAG, MAX_BATCH, encode_batch, encode_state
+from network.wire.codec import MAX_BATCH, encode_batch, encode_state
 from network.wire.timebase import now_ns
 from peer.model.couplers import dead_reckoned, neighbour_mean
 from peer.model.dynamics import SiteState, step
@@ -397,7 +397,7 @@ def block_for_inputs(
     missing = inbox.missing(k)
     if not missing:
         return True
-    sig, recv, is_missing, deliver = link.signals, link.recv, inbox.is_missing, inbox.deliver
+    sig, recv, is_missing, deliver_all = link.signals, link.recv, inbox.is_missing, inbox.deliver_all
     if sig.stop_requested:  # (orphaning is checked at the next non-state wake: the ticker's, within TICK_S)
         return False
     site.flush_states()  # everything computed so far goes out before this peer waits (no deadlock)
@@ -421,14 +421,8 @@ def block_for_inputs(
                 last_status[0] = time.monotonic()
                 link.status(**progress(site, link, 0), waiting_for=sorted(waiting))
             continue
-        # (Site.accept, inlined: this is the lockstep's hot path)
-        if payload[:1] != BATCH_TAG:
-            site.received += 1
-            msg = deliver(payload, 0)
-            msgs: Any = () if msg is None else (msg,)
-        else:
-            n_parts, msgs = inbox.deliver_all(payload, 0)
-            site.received += n_parts
+        n_parts, msgs = deliver_all(payload, 0)  # (Site.accept, but the states are needed here)
+        site.received += n_parts
         for msg in msgs:
             if msg.sender in waiting and not is_missing(msg.sender, k):
                 waiting.discard(msg.sender)
