@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 
@@ -53,3 +54,36 @@ def test_without_an_orchestrator_it_says_so(cfg_file):
     assert p.returncode == PeerExit.ERROR, p.stderr
     assert p.stderr.strip().count("\n") == 0, p.stderr
     assert "peer 0: error:" in p.stderr and "cannot reach the orchestrator" in p.stderr and "credentials" in p.stderr
+
+
+# A shutdown that hangs (here: a handler that never returns; in life a session close or a lock
+# held when SIGTERM came) still ends the process: the watchdog is armed by the signal itself.
+HANGING_SHUTDOWN = """
+import signal, sys, time
+from peer.process import main
+main.EXIT_GRACE_S = 0.5
+signal.signal(signal.SIGTERM, main._terminate)
+print("ready", flush=True)
+try:
+    time.sleep(60)
+except SystemExit:
+    print("leaving", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_a_peer_told_to_go_is_gone_within_the_grace_even_if_its_shutdown_hangs():
+    p = subprocess.Popen(
+        [sys.executable, "-c", HANGING_SHUTDOWN], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    assert p.stdout is not None and p.stdout.readline() == "ready\n"
+    p.send_signal(signal.SIGTERM)
+    try:
+        rc = p.wait(20)  # the hang itself is 60 s
+    finally:
+        p.kill()
+    out, err = p.communicate()
+    assert "leaving" in out  # the orderly path ran, and then hung
+    lines = HANGING_SHUTDOWN.splitlines()
+    hang_line = len(lines) - lines[::-1].index("    time.sleep(60)")  # the second sleep's line number
+    assert rc == 1 and "Timeout" in err and f"line {hang_line} in <module>" in err  # faulthandler: where, then _exit(1)

@@ -241,7 +241,17 @@ def test_orchestrator_killed_leaves_nothing_in_any_namespace(ssh_lab, tmp_path):
     deadline = time.monotonic() + 10
     while (lab.pids(0) or lab.pids(1) or sshd.session_pids()) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert lab.pids(0) == lab.pids(1) == sshd.session_pids() == []
+    left = {"netns 0": lab.pids(0), "netns 1": lab.pids(1), "sshd's namespace": sshd.session_pids()}
+    assert not any(left.values()), {where: [_cmdline(p) for p in pids] for where, pids in left.items() if pids}
+
+
+def _cmdline(pid: int) -> str:
+    """A process as ``pid: command line`` (for a failure message)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f"{pid}: " + f.read().replace(b"\0", b" ").decode(errors="replace")[:200]
+    except OSError:
+        return f"{pid}: (gone)"
 
 
 # ---------------------------------------------------------------- the lab itself

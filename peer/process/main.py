@@ -29,12 +29,18 @@ The peer exits by itself when the orchestrator is gone: at once when (launched l
 check); after :data:`ORCHESTRATOR_WAIT_S` when only its liveliness token went (it may be
 paused or cut off: the peer keeps running, keeps its result and serves it if the
 orchestrator comes back in time).
+
+Once it is leaving (its run is over, or SIGTERM came), a peer is gone within
+:data:`EXIT_GRACE_S` whatever its shutdown does: a hung session close or a lock held when the
+signal came ends with every thread's traceback in its log and exit status 1, not a process
+that outlives its orchestrator.
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
+import faulthandler
 import gc
 import json
 import math
@@ -61,6 +67,9 @@ JOIN_STATUS_S = 0.1  # status period while joining and lingering [s]
 # A peer whose orchestrator's token went away waits this long for it to come back before
 # giving up [s]: a paused (SIGSTOP) or briefly unreachable orchestrator does not cost the run.
 ORCHESTRATOR_WAIT_S = 60.0
+# From the moment a peer leaves to its end, at most this long [s] (a clean close takes well under
+# a second; the tether's SIGTERM → SIGKILL grace is shorter, so a remote peer is ended by that first).
+EXIT_GRACE_S = 5.0
 
 
 class UsageError(ValueError):
@@ -470,7 +479,17 @@ def _set_parent_death_signal(parent_pid: int) -> None:
         sys.exit(proto.PeerExit.ORPHANED)
 
 
+def leave_within(grace_s: float | None = None) -> None:
+    """Make sure this process ends within ``grace_s`` (None: :data:`EXIT_GRACE_S`).
+
+    faulthandler's watchdog is a C thread that needs neither the GIL nor the main thread, so it
+    also ends a process stuck in native code (tracebacks of every thread to stderr, then
+    ``_exit(1)``). Arming it again restarts the count."""
+    faulthandler.dump_traceback_later(EXIT_GRACE_S if grace_s is None else grace_s, exit=True)
+
+
 def _terminate(signum, frame):
+    leave_within()
     raise SystemExit(128 + signum)
 
 
@@ -506,6 +525,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         return proto.PeerExit.ERROR
     finally:
+        leave_within()  # the close and the interpreter's own exit included
         peer.close()
 
 
