@@ -132,6 +132,10 @@ class Site:
         if len(out) >= self.batch_max:
             self.flush_states()
 
+    def holds_states(self) -> bool:
+        """States wait in the outbox (lockstep pipelining)."""
+        return bool(self._outbox)
+
     def flush_states(self) -> None:
         """Send what the outbox holds (one put: a batch, or the one state alone)."""
         out = self._outbox
@@ -339,7 +343,6 @@ def run_lockstep(
     this peer was blocked for its state (:func:`block_for_inputs`).
     """
     sig, rec = link.signals, site.rec
-    try_recv = link.try_recv
     blocked = blocked_ns if blocked_ns is not None else [0] * link.n_users
     last_status = [time.monotonic()]
     if site.membership.has_state(site.index, 0):
@@ -353,7 +356,6 @@ def run_lockstep(
                 site.prepare(k)
                 if site.finished:
                     break
-            site.drain(try_recv, 0)  # everything queued, without blocking
             stop = not block_for_inputs(site, link, k, orphaned, blocked, last_status)
             if k < site.next_event or stop:
                 break
@@ -392,7 +394,10 @@ def block_for_inputs(
     (The sender's ``send_ns`` would not do: a sender stopped between encoding a state and
     its transmission sent it "early", and its wait would be blamed on the next in the chain.)
     A state re-checks only its own sender (O(1)); a wake that is not a state (a neighbour
-    declared gone) re-checks all."""
+    declared gone) re-checks all. The state FIFO is read only while an input is missing, one
+    recv() per sample, as a bare loop reads it (a try_recv() that finds nothing costs a trip
+    through Zenoh every step); only a peer holding batched states drains first, so that a
+    state already here does not make it flush early."""
     inbox = site.inbox
     missing = inbox.missing(k)
     if not missing:
@@ -400,6 +405,11 @@ def block_for_inputs(
     sig, recv, is_missing, deliver_all = link.signals, link.recv, inbox.is_missing, inbox.deliver_all
     if sig.stop_requested:  # (orphaning is checked at the next non-state wake: the ticker's, within TICK_S)
         return False
+    if site.holds_states():  # what is queued first: a needed state already here saves flushing early
+        site.drain(link.try_recv, 0)
+        missing = inbox.missing(k)
+        if not missing:
+            return True
     site.flush_states()  # everything computed so far goes out before this peer waits (no deadlock)
     waiting = set(missing)
     t_block = t_prev = now_ns()
