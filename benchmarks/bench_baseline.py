@@ -83,6 +83,9 @@ def wait_until(deadline_ns: int) -> int:
 
 def _mesh(index: int, ports: list[int]):
     """The naive peer's Zenoh session, FIFO subscriber and publisher, as the project configures them."""
+    from network.transport import use_site_runtime
+
+    use_site_runtime()  # the same transport as a peer's (before this process's first session)
     import zenoh
 
     conf = zenoh.Config()

@@ -22,11 +22,21 @@ few lines like zenoh-python's examples/z_pub.py:
 * the SVO state publisher: express (no batching), priority REAL_TIME, reliable, congestion
   control BLOCK (lockstep must never lose a message in the transport: the only losses are
   the shim's seeded ones).
+* a user site's runtime: Zenoh's async runtimes (tx, rx, net, acc, app: six worker threads by
+  default) on two worker threads, :data:`SITE_RUNTIME` (``$ZENOH_RUNTIME``, unless the user
+  set it). A site sends one small message per step and receives N − 1: its Zenoh work is a
+  chain of short wake-ups, cheaper on few threads than handed between six on a host whose
+  cores the peers share. Two, not one: a worker can block on a dead neighbour's full queue
+  (congestion control BLOCK, until ``wait_before_close``), and with one worker the site's
+  keep-alives to everyone else stopped too, so that the orchestrator lost it
+  (tests/test_run_hosts.py, a namespace cut off, failed 5 runs in 5). Measured
+  (benchmarks/bench_baseline.py ``runtime``, docs/distributed.md).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import socket
 from typing import Any, Iterable, Mapping
 
@@ -41,6 +51,13 @@ from network.wire.topology import listens, session_mode
 LEASE_MS = 30_000
 
 GOSSIP_AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
+
+# Every Zenoh runtime of a user site's process handed over to ``app``, two worker threads (RON,
+# read by Zenoh once, when the process first uses a runtime: see use_site_runtime).
+RUNTIME_ENV = "ZENOH_RUNTIME"
+SITE_RUNTIME = (
+    "(tx: (handover: app), rx: (handover: app), net: (handover: app), acc: (handover: app), app: (worker_threads: 2))"
+)
 
 _LOG_INITIALISED = False
 
@@ -122,6 +139,14 @@ def session_config(
     for key, value in (zc.get("options") or {}).items():
         conf.insert_json5(_option_key(key), json.dumps(value))
     return conf
+
+
+def use_site_runtime() -> None:
+    """A user site's Zenoh runtime, :data:`SITE_RUNTIME`, unless ``$ZENOH_RUNTIME`` is set already.
+
+    A process-wide setting: the peer process's entry calls it before it opens its session
+    (Zenoh reads the variable once, at its first use of a runtime)."""
+    os.environ.setdefault(RUNTIME_ENV, SITE_RUNTIME)
 
 
 def open_session(

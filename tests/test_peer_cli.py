@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 from _runhelp import config
 
+from network.transport import RUNTIME_ENV
 from network.wire.control import PeerExit
 
 pytestmark = pytest.mark.processes
@@ -54,6 +57,42 @@ def test_without_an_orchestrator_it_says_so(cfg_file):
     assert p.returncode == PeerExit.ERROR, p.stderr
     assert p.stderr.strip().count("\n") == 0, p.stderr
     assert "peer 0: error:" in p.stderr and "cannot reach the orchestrator" in p.stderr and "credentials" in p.stderr
+
+
+def _zenoh_threads(env: dict[str, str], cfg_file) -> set[str]:
+    """The names of the Zenoh worker threads (``<runtime>-<k>``, from /proc) of a peer waiting, run with ``env``."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "peer", "--run-id", "r1", "--index", "0", "--config", str(cfg_file)]
+        + ["--join-timeout", "20"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
+    try:
+        deadline = time.monotonic() + 20
+        names: set[str] = set()
+        while time.monotonic() < deadline:  # its session open (the first worker seen), and 1 s more
+            time.sleep(0.1)
+            if names and deadline - time.monotonic() > 1:
+                deadline = time.monotonic() + 1
+            for task in os.listdir(f"/proc/{p.pid}/task"):
+                with open(f"/proc/{p.pid}/task/{task}/comm") as f:
+                    name = f.read().strip()
+                if name.rpartition("-")[0] in ("app", "acc", "tx", "rx", "net"):
+                    names.add(name)
+        return names
+    finally:
+        p.kill()
+        p.wait()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_peer_runs_zenoh_on_the_site_runtime_unless_the_user_says_otherwise(cfg_file):
+    env = {k: v for k, v in os.environ.items() if k != RUNTIME_ENV}
+    own = _zenoh_threads(env, cfg_file)
+    theirs = _zenoh_threads({**env, RUNTIME_ENV: "(app: (worker_threads: 3))"}, cfg_file)
+    assert own == {"app-0", "app-1"}, own  # SITE_RUNTIME: every runtime handed over to two app workers
+    assert {"app-2", "net-0"} <= theirs, theirs  # the user's ZENOH_RUNTIME wins (and hands nothing over)
 
 
 # A shutdown that hangs (here: a handler that never returns; in life a session close or a lock

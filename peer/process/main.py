@@ -52,7 +52,7 @@ import time
 
 from network.auth import CREDENTIALS_ENV, CredentialsError
 from network.shim.inbox import Inbox, period_ns
-from network.transport import free_port, loopback_endpoint
+from network.transport import free_port, loopback_endpoint, use_site_runtime
 from network.wire import control as proto
 from network.wire import keys
 from peer.model.membership import membership
@@ -494,6 +494,7 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
+    use_site_runtime()
     args = build_parser().parse_args(argv)
     if args.parent_pid is not None:
         _set_parent_death_signal(args.parent_pid)
