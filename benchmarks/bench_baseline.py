@@ -2,6 +2,7 @@
 
     python benchmarks/bench_baseline.py lockstep --n 3 [--steps 5000] [--delay-ms 1] [--pairs 3]
     python benchmarks/bench_baseline.py pipelining --n 3 --delay-ms 5 [--steps 5000] [--pairs 3]
+    python benchmarks/bench_baseline.py runtime --n 3 [--steps 5000] [--pairs 3]
     python benchmarks/bench_baseline.py realtime --n 3 [--duration 5] [--pairs 3]
     python benchmarks/bench_baseline.py capacity --n 2,3,4,6,8 [--duration 3] [--pairs 3]
     ... [--json FILE]
@@ -30,6 +31,9 @@ steps. Lockstep speed ratio: project steps/s ÷ naive steps/s (≥ 0.9 is the ai
 CPU ratio: project CPU/step ÷ naive CPU/step; realtime: project miss rate ÷ floor miss rate.
 ``pipelining`` alternates the project with d = 1 step (A) and with ``--delay-ms`` (B): a peer
 that runs ahead of its inputs and batches its puts should be ≥ 2× as fast at d = 5.
+``runtime`` alternates the project with Zenoh's default runtimes in every peer (A) and with
+network.transport.SITE_RUNTIME (B), the peers' default; the naive processes use SITE_RUNTIME
+too, so that every baseline runs on the transport the peers run on.
 """
 
 from __future__ import annotations
@@ -335,6 +339,36 @@ def pipelining_mode(n: int, steps: int, delay_ms: float, pairs: int) -> dict:
     }
 
 
+# Zenoh's own defaults, spelled out (ZENOH_RUNTIME set to anything keeps a peer off SITE_RUNTIME).
+ZENOH_DEFAULT_RUNTIME = "(rx: (worker_threads: 2))"
+
+
+def runtime_mode(n: int, steps: int, pairs: int) -> dict:
+    """The project against itself in lockstep: A = Zenoh's default runtimes in every peer, B = SITE_RUNTIME.
+    (This process's own orchestrator session keeps whichever its first run had: it is idle while the peers step.)"""
+    import os
+
+    from network.transport import RUNTIME_ENV
+
+    def default_runtime() -> dict:
+        os.environ[RUNTIME_ENV] = ZENOH_DEFAULT_RUNTIME
+        try:
+            return project_run(n, "lockstep", steps / 1000.0)
+        finally:
+            del os.environ[RUNTIME_ENV]
+
+    def site_runtime() -> dict:
+        return project_run(n, "lockstep", steps / 1000.0)
+
+    def ratio(a: dict, b: dict) -> dict:
+        return {
+            "speed": b["steps_per_s"] / a["steps_per_s"],
+            "cpu_per_step": b["cpu_per_step_us"] / a["cpu_per_step_us"],
+        }
+
+    return {"mode": "runtime", "n": n, "steps": steps, **alternate(pairs, default_runtime, site_runtime, ratio)}
+
+
 def realtime_mode(n: int, duration_s: float, pairs: int) -> dict:
     def baseline() -> dict:
         floor = miss_stats(run_procs(n, floor_proc, (n, duration_s)))
@@ -360,7 +394,7 @@ def realtime_mode(n: int, duration_s: float, pairs: int) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("mode", choices=["lockstep", "pipelining", "realtime", "capacity"])
+    ap.add_argument("mode", choices=["lockstep", "pipelining", "runtime", "realtime", "capacity"])
     ap.add_argument("--n", default="3", help="number of processes (capacity: a comma-separated list)")
     ap.add_argument("--steps", type=int, default=5000, help="lockstep: updates per run")
     ap.add_argument("--delay-ms", type=float, default=1.0, help="lockstep: the one-way delay (whole steps at 1 kHz)")
@@ -375,6 +409,8 @@ def main() -> int:
             r = lockstep_mode(n, a.steps, a.delay_ms, a.pairs)
         elif a.mode == "pipelining":
             r = pipelining_mode(n, a.steps, a.delay_ms, a.pairs)
+        elif a.mode == "runtime":
+            r = runtime_mode(n, a.steps, a.pairs)
         else:
             r = realtime_mode(n, a.duration, a.pairs)
         results.append(r)

@@ -298,3 +298,33 @@ def test_the_lab_says_why_it_cannot_be_made(monkeypatch):
     assert _netlab.unavailable() == "no `ip` command (install iproute2)"
     monkeypatch.setattr(_netlab, "SSHD", "/nonexistent/sshd")
     assert _netlab.sshd_unavailable().startswith("no /nonexistent/sshd (apt-get install -y openssh-server")
+
+
+def test_the_last_words_of_an_exited_process_are_read_before_they_are_quoted():
+    """A process seen to exit may still have its last output in the pipe (``ip netns exec`` saying
+    why it could not enter a namespace): ``wait_end`` waits for the pipe's end, and only then is
+    everything it wrote in the tail."""
+    from orchestrator.engine.logs import LogPump, error_line
+
+    pump = LogPump()
+    try:
+        words = [f"line {k}" for k in range(30)] + ["peer 0: error: Cannot open network namespace"]
+        p = subprocess.Popen(
+            [sys.executable, "-c", f"import sys, time; time.sleep(0.3); print(*{words!r}, sep='\\n')"],
+            stdout=subprocess.PIPE,
+        )
+        assert p.stdout is not None
+        pump.add(0, p.stdout, None)
+        p.wait(20)
+        assert pump.wait_end(0, 10)
+        assert pump.tail(0)[-len(words) :] == words
+        assert error_line(pump.tail(0), 0) == words[-1]
+        held = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"], stdout=subprocess.PIPE)
+        assert held.stdout is not None
+        pump.add(1, held.stdout, None)
+        t0 = time.monotonic()
+        assert not pump.wait_end(1, 0.3) and time.monotonic() - t0 >= 0.3  # still open: it waited, then said so
+        held.kill()
+        held.wait()
+    finally:
+        pump.close()

@@ -59,6 +59,8 @@ SSH_FAILED = 255  # ssh's own status when it could not connect or the connection
 # Every peer's log is line by line; Zenoh's own log is errors only unless the user's RUST_LOG
 # says otherwise (it stays in the log file; error messages quote the peer's own line).
 BASE_ENV = {"PYTHONUNBUFFERED": "1", "RUST_LOG": "error"}
+# How long an exited peer's last output may take to come through its pipe before its error is quoted [s].
+LAST_WORDS_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -450,7 +452,9 @@ class PeerGroup:
         return " | ".join(self.logs.tail(index)[-lines:])
 
     def error_line(self, index: int) -> str:
-        """Peer ``index``'s own error line (``peer i: error: …``), else its last non-Zenoh lines."""
+        """The exited peer ``index``'s own error line (``peer i: error: …``), else its last non-Zenoh
+        lines, once its output is read to the end (up to LAST_WORDS_S: what it left running may hold the pipe)."""
+        self.logs.wait_end(index, LAST_WORDS_S)
         return error_line(self.logs.tail(index), index)
 
     def close_logs(self) -> dict[int, dict]:

@@ -37,6 +37,7 @@ class _Stream:
         self.lost_bytes = 0
         self.tail: deque[str] = deque(maxlen=TAIL_LINES)
         self.partial = b""
+        self.ended = threading.Event()  # the pipe's EOF was read (or the pump stopped)
         if path is not None:
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -61,6 +62,7 @@ class _Stream:
             self.close()
 
     def close(self) -> None:
+        self.ended.set()
         if self.partial:
             self.tail.append(self.partial.decode(errors="replace").rstrip())
             self.partial = b""
@@ -127,6 +129,13 @@ class LogPump:
         with self._lock:
             stream = self._streams.get(index)
             return list(stream.tail) if stream else []
+
+    def wait_end(self, index: int, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until peer ``index``'s output has been read to its end (a
+        process seen to exit may still have bytes in the pipe: its last words); True if it has."""
+        with self._lock:
+            stream = self._streams.get(index)
+        return stream is None or stream.ended.wait(timeout_s)
 
     def problems(self) -> dict[int, dict]:
         """{index: {"log", "error", "lost_bytes"}} of the peers whose log could not be written whole."""
