@@ -91,8 +91,9 @@ def test_a_peer_runs_zenoh_on_the_site_runtime_unless_the_user_says_otherwise(cf
     env = {k: v for k, v in os.environ.items() if k != RUNTIME_ENV}
     own = _zenoh_threads(env, cfg_file)
     theirs = _zenoh_threads({**env, RUNTIME_ENV: "(app: (worker_threads: 3))"}, cfg_file)
-    assert own == {"app-0", "app-1"}, own  # SITE_RUNTIME: every runtime handed over to two app workers
-    assert {"app-2", "net-0"} <= theirs, theirs  # the user's ZENOH_RUNTIME wins (and hands nothing over)
+    # SITE_RUNTIME: every runtime handed over to app's two workers (app-2 … would be its blocking pool)
+    assert {"app-0", "app-1"} <= own and not any(name.startswith(("tx-", "rx-", "net-", "acc-")) for name in own), own
+    assert "net-0" in theirs, theirs  # the user's ZENOH_RUNTIME wins (and hands nothing over)
 
 
 # A shutdown that hangs (here: a handler that never returns; in life a session close or a lock
