@@ -241,6 +241,17 @@ def test_a_batch_carries_its_states_unchanged(states):
         decode_state(batch)  # a batch is not a state: only split_batch opens it
 
 
+def test_the_largest_batch_is_a_batch():
+    """MAX_BATCH parts of MAX_SIZE bytes each: msgpack writes each with a 3-byte bin16 header
+    (and the array with a 3-byte array16 header), so the size bound must allow for them."""
+    parts = [bytes([k]) * MAX_SIZE for k in range(MAX_BATCH)]
+    batch = encode_batch(parts)
+    assert len(batch) == 1 + 3 + MAX_BATCH * (3 + MAX_SIZE)  # msgpack's own arithmetic
+    assert split_batch(batch) == parts
+    with pytest.raises(CodecError):
+        split_batch(batch + b"\x00")
+
+
 def test_malformed_batches_are_rejected_whole():
     good = encode_state("run", 1, 2, 0.5, -0.5, 123)
     for data in (

@@ -53,6 +53,9 @@ _UINT64_MAX = 2**64 - 1
 # uses 0xc1, so no state message (a msgpack array) starts with it.
 BATCH_TAG = b"\xc1"
 MAX_BATCH = 64  # payloads in one batch at most
+# The largest batch: the tag, msgpack's array header (array16: 3 bytes) and every part with its
+# bin header (bin16 for 256 bytes and more: 3 bytes).
+_MAX_BATCH_BYTES = 1 + 3 + MAX_BATCH * (3 + MAX_SIZE)
 _SENDER_MAX = 2**31 - 1
 _STEP_MAX = 2**62
 _crc32 = zlib.crc32
@@ -107,7 +110,7 @@ def split_batch(data: bytes) -> list[bytes]:
     """The state payloads in a batch (:func:`encode_batch`); each is then decoded on its own
     (:func:`decode_state`). Raises :class:`CodecError` (``bad_batch``) unless ``data`` is a
     batch of 1 … :data:`MAX_BATCH` payloads of at most :data:`MAX_SIZE` bytes each."""
-    if data[:1] != BATCH_TAG or len(data) > MAX_BATCH * (MAX_SIZE + 2) + 4:
+    if data[:1] != BATCH_TAG or len(data) > _MAX_BATCH_BYTES:
         raise CodecError("bad_batch", "not a batch" if data[:1] != BATCH_TAG else f"{len(data)} bytes")
     try:
         parts = _unpackb(data[1:], raw=False, use_list=True)
