@@ -22,7 +22,7 @@ from typing import Any, Callable
 from network.shim.inbox import Inbox
 from network.shim.schedule import constant_link
 from network.wire import control as proto
-from network.wire.codec import MAX_BATCH, encode_batch, encode_state
+from network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state
 from network.wire.timebase import now_ns
 from peer.model.couplers import dead_reckoned, neighbour_mean
 from peer.model.dynamics import SiteState, step
@@ -144,12 +144,15 @@ class Site:
             self.batches += len(out) > 1
             out.clear()
 
-    def accept(self, sample, arrival_ns: int) -> None:
-        """One sample of the state FIFO (a state or a batch of them) to the inbox, unless it is the local WAKE poke."""
+    def accept(self, sample, arrival_ns: int) -> list[StateMessage] | None:
+        """One sample of the state FIFO (a state or a batch of them) to the inbox: the states of
+        this run it carried; None if it was the local WAKE poke."""
         payload = sample.payload.to_bytes()
         if payload == WAKE:
-            return
-        self.received += self.inbox.deliver_all(payload, arrival_ns)[0]
+            return None
+        n_parts, msgs = self.inbox.deliver_all(payload, arrival_ns)
+        self.received += n_parts
+        return msgs
 
     def drain(self, try_recv, arrival_ns: int) -> None:
         """Every sample queued in the state FIFO to the inbox, without blocking."""
@@ -402,7 +405,7 @@ def block_for_inputs(
     missing = inbox.missing(k)
     if not missing:
         return True
-    sig, recv, is_missing, deliver_all = link.signals, link.recv, inbox.is_missing, inbox.deliver_all
+    sig, recv, is_missing, accept = link.signals, link.recv, inbox.is_missing, site.accept
     if sig.stop_requested:  # (orphaning is checked at the next non-state wake: the ticker's, within TICK_S)
         return False
     if site.holds_states():  # what is queued first: a needed state already here saves flushing early
@@ -419,8 +422,8 @@ def block_for_inputs(
         if t - t_prev > NOT_RUNNING_NS:
             t_block += t - t_prev - TICK_NS
         t_prev = t
-        payload = sample.payload.to_bytes()
-        if payload == WAKE:
+        msgs = accept(sample, 0)
+        if msgs is None:  # the WAKE poke
             if sig.stop_requested or orphaned():
                 return False
             still = set(inbox.missing(k))
@@ -431,8 +434,6 @@ def block_for_inputs(
                 last_status[0] = time.monotonic()
                 link.status(**progress(site, link, 0), waiting_for=sorted(waiting))
             continue
-        n_parts, msgs = deliver_all(payload, 0)  # (Site.accept, but the states are needed here)
-        site.received += n_parts
         for msg in msgs:
             if msg.sender in waiting and not is_missing(msg.sender, k):
                 waiting.discard(msg.sender)

@@ -29,7 +29,7 @@ ROWS_CHUNK = 64
 # A spool file costs one write per flush and nothing on the network: the loop flushes to it
 # every SPOOL_EVERY steps (a killed peer's spool lacks at most its last SPOOL_EVERY rows).
 SPOOL_EVERY = ROWS_CHUNK
-BUFFER_ROWS = 256  # rows held before a flush is forced (the loop flushes every ROWS_EVERY)
+BUFFER_ROWS = 256  # rows held before a flush is forced (the loop flushes every RowSink.every steps)
 
 
 def _empty(dtype: str, n_users: int | None = None):
