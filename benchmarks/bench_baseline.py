@@ -3,6 +3,8 @@
     python benchmarks/bench_baseline.py lockstep --n 3 [--steps 5000] [--delay-ms 1] [--pairs 3]
     python benchmarks/bench_baseline.py pipelining --n 3 --delay-ms 5 [--steps 5000] [--pairs 3]
     python benchmarks/bench_baseline.py runtime --n 3 [--steps 5000] [--pairs 3]
+    python benchmarks/bench_baseline.py overhead --n 3 [--busy-us 10,20,35] [--steps 5000] [--pairs 3]
+    python benchmarks/bench_baseline.py hot --n 3 [--steps 5000] [--pairs 3]
     python benchmarks/bench_baseline.py realtime --n 3 [--duration 5] [--pairs 3]
     python benchmarks/bench_baseline.py capacity --n 2,3,4,6,8 [--duration 3] [--pairs 3]
     ... [--json FILE]
@@ -34,6 +36,12 @@ that runs ahead of its inputs and batches its puts should be ≥ 2× as fast at 
 ``runtime`` alternates the project with Zenoh's default runtimes in every peer (A) and with
 network.transport.SITE_RUNTIME (B), the peers' default; the naive processes use SITE_RUNTIME
 too, so that every baseline runs on the transport the peers run on.
+``overhead`` alternates the naive lockstep (A) with itself plus ``--busy-us`` µs of Python per
+update, before its put (B): the speed a loop loses per µs of its own per-step work, the scale
+on which the project's lockstep ratio reads (docs/distributed.md, "Where the lockstep time goes").
+``hot`` alternates the naive process's Python (A) with the project's lockstep update (B), N of
+each in this one process, states handed over in lists, no transport: the Python each adds to a
+step with warm caches (µs per process-step, and B − A).
 """
 
 from __future__ import annotations
@@ -148,10 +156,12 @@ def _await_mesh(session, sub, pub, index: int, n: int, barrier) -> None:
 # ---------------------------------------------------------------- the naive processes
 
 
-def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, barrier, out) -> None:
+def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, busy_us: float, barrier, out) -> None:
+    """``busy_us``: Python work [µs] added to every update before its put (the ``overhead`` mode)."""
     from network.wire.codec import decode_state, encode_state
 
     n = len(ports)
+    busy_ns, clock = int(busy_us * 1000), time.perf_counter_ns
     session, sub, pub, _token = _mesh(index, ports)
     _await_mesh(session, sub, pub, index, n, barrier)
     newest = {j: -1 for j in range(n) if j != index}
@@ -166,6 +176,10 @@ def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, ba
             while newest[j] < need:
                 msg = decode_state(recv().payload.to_bytes())
                 newest[msg.sender] = max(newest[msg.sender], msg.step)
+        if busy_ns:
+            end = clock() + busy_ns
+            while clock() < end:
+                x = x + 0.0
         x, v = x + 1e-3 * v, v - 1e-3 * x  # a token update
         pub.put(encode_state(RUN, index, k, x, v, time.time_ns()))
     out.put({"index": index, "wall_s": time.monotonic() - t0, "cpu_s": time.process_time() - cpu0, "steps": steps})
@@ -232,19 +246,27 @@ def miss_stats(results: list[dict]) -> dict[str, float]:
 # ---------------------------------------------------------------- the project
 
 
-def project_run(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) -> dict[str, Any]:
-    """One run of N real peers; speed from the peers' own wall_s, CPU per step from psutil samples."""
+def bench_config(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) -> dict:
+    """configs/scaling.yaml with N users, resolved; its SVO mass raised where N makes it unstable."""
     from orchestrator.analysis import stability
     from orchestrator.config import load, resolved
     from orchestrator.config.variant import variant
-    from orchestrator.engine.run import execute
-    from orchestrator.engine.scale import SAFE_MASS_FACTOR, CpuSampler, peer_cpu
+    from orchestrator.engine.scale import SAFE_MASS_FACTOR
 
     cfg = resolved(
         load(CONFIG, [f"users.count={n}", f"clock={clock}", f"duration_s={duration_s}", f"network.delay_ms={delay_ms}"])
     )
     if not stability.is_stable(cfg):  # 0.15 kg is unstable from N = 8 (averaged): a run of infinities says less
         cfg = variant(cfg, {"svo.mass_kg": SAFE_MASS_FACTOR * stability.boundary(cfg, "svo.mass_kg").value})
+    return cfg
+
+
+def project_run(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) -> dict[str, Any]:
+    """One run of N real peers; speed from the peers' own wall_s, CPU per step from psutil samples."""
+    from orchestrator.engine.run import execute
+    from orchestrator.engine.scale import CpuSampler, peer_cpu
+
+    cfg = bench_config(n, clock, duration_s, delay_ms)
     with CpuSampler(interval_s=0.05) as sampler:
         res = execute(cfg, join_timeout_s=120)
     s = res.summary
@@ -263,6 +285,73 @@ def project_run(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) ->
     if cpu:
         out["cpu_per_step_us"] = float(np.mean(cpu)) * max(walls) / steps * 1e6
     return out
+
+
+def hot_sites(n: int, steps: int, spool_dir: str) -> float:
+    """The project's lockstep update without a transport, in this process: N sites (the peer's
+    Site, Inbox and Recorder, rows to a spool file) hand their states over in lists, each step
+    as run_lockstep takes it (inputs delivered and checked, update, work time, flush) [µs per site-step]."""
+    from network.shim.inbox import Inbox
+    from network.wire.timebase import now_ns
+    from peer.model.params import initial_state
+    from peer.process.loops import Site
+    from peer.process.recorder import Recorder, RowSink
+
+    cfg = bench_config(n, "lockstep", steps / 1000.0)
+    queues: list[list[bytes]] = [[] for _ in range(n)]
+    sites = []
+    for i in range(n):
+        init = initial_state(cfg, i)
+        inbox = Inbox(RUN, i, n, cfg["network"], cfg["rate_hz"], steps, initial=(init[2], init[3]))
+        rec = Recorder(steps, n, i, init, RowSink(f"{spool_dir}/{i}.spool", None))
+        site = Site(run_id=RUN, index=i, cfg=cfg, inbox=inbox, recorder=rec, publish=None, lockstep=True)
+        site._publish = lambda payload, i=i: [queues[j].append(payload) for j in range(n) if j != i]
+        sites.append(site)
+    for site in sites:
+        site.publish(0, 0)
+    t0 = time.perf_counter()
+    for k in range(1, steps + 1):
+        for i, site in enumerate(sites):
+            for payload in queues[i]:
+                site.received += site.inbox.deliver_all(payload, 0)[0]
+            queues[i].clear()
+            if site.inbox.missing(k):
+                raise RuntimeError(f"site {i} lacks an input of step {k}")
+            t = now_ns()
+            if k >= site.next_event:
+                site.prepare(k)
+                site.slow_update(k, t)
+            else:
+                site.update(k, t)
+            rec = site.rec
+            rec.work_ns[rec.slot(k)] = now_ns() - t
+            if k >= rec.next_flush:
+                rec.flush()
+    return (time.perf_counter() - t0) / (steps * n) * 1e6
+
+
+def hot_naive(n: int, steps: int) -> float:
+    """The naive lockstep process's Python per step (its decodes, token update, encode), N of them
+    in this process, states handed over in lists [µs per process-step]."""
+    from network.wire.codec import decode_state, encode_state
+
+    queues: list[list[bytes]] = [[] for _ in range(n)]
+    newest = [{j: -1 for j in range(n) if j != i} for i in range(n)]
+    state = [(0.0, 0.0)] * n
+    t0 = time.perf_counter()
+    for k in range(1, steps + 1):
+        for i in range(n):
+            for payload in queues[i]:
+                msg = decode_state(payload)
+                newest[i][msg.sender] = max(newest[i][msg.sender], msg.step)
+            queues[i].clear()
+            x, v = state[i]
+            x, v = state[i] = x + 1e-3 * v, v - 1e-3 * x
+            payload = encode_state(RUN, i, k, x, v, time.time_ns())
+            for j in range(n):
+                if j != i:
+                    queues[j].append(payload)
+    return (time.perf_counter() - t0) / (steps * n) * 1e6
 
 
 # ---------------------------------------------------------------- modes
@@ -292,29 +381,56 @@ def alternate(pairs: int, a: Callable[[], dict], b: Callable[[], dict], ratio: C
     return {"pairs": rows, "median_ratios": medians, "steal_range": [min(steal), max(steal)] if steal else None}
 
 
+def naive_lockstep(n: int, steps: int, delay: int, busy_us: float = 0.0) -> dict:
+    """One naive lockstep run: steps/s (the slowest process's) and the mean CPU per step [µs]."""
+    res = run_procs(n, naive_lockstep_proc, (free_ports(n), steps, delay, busy_us))
+    wall = max(r["wall_s"] for r in res)
+    return {"steps_per_s": steps / wall, "cpu_per_step_us": float(np.mean([r["cpu_s"] for r in res])) / steps * 1e6}
+
+
+def speed_and_cpu(a: dict, b: dict) -> dict:
+    return {
+        "speed": b["steps_per_s"] / a["steps_per_s"],
+        "cpu_per_step": b["cpu_per_step_us"] / a["cpu_per_step_us"] if "cpu_per_step_us" in b else None,
+    }
+
+
 def lockstep_mode(n: int, steps: int, delay_ms: float, pairs: int) -> dict:
     delay = max(1, round(delay_ms))
-
-    def baseline() -> dict:
-        res = run_procs(n, naive_lockstep_proc, (free_ports(n), steps, delay))
-        wall = max(r["wall_s"] for r in res)
-        return {"steps_per_s": steps / wall, "cpu_per_step_us": float(np.mean([r["cpu_s"] for r in res])) / steps * 1e6}
-
-    def project() -> dict:
-        return project_run(n, "lockstep", steps / 1000.0, delay_ms)
-
-    def ratio(a: dict, b: dict) -> dict:
-        return {
-            "speed": b["steps_per_s"] / a["steps_per_s"],
-            "cpu_per_step": b["cpu_per_step_us"] / a["cpu_per_step_us"] if "cpu_per_step_us" in b else None,
-        }
-
     return {
         "mode": "lockstep",
         "n": n,
         "steps": steps,
         "delay_steps": delay,
-        **alternate(pairs, baseline, project, ratio),
+        **alternate(
+            pairs,
+            lambda: naive_lockstep(n, steps, delay),
+            lambda: project_run(n, "lockstep", steps / 1000.0, delay_ms),
+            speed_and_cpu,
+        ),
+    }
+
+
+def overhead_mode(n: int, steps: int, busy_us: list[float], pairs: int) -> dict:
+    """The naive lockstep (A) against itself with ``busy`` µs of Python added to every update
+    before its put (B), for each value: the speed a loop loses to its own per-step work on this
+    host (d = 1: every µs one process spends is a µs the others wait, or CPU they cannot have)."""
+    curve = {}
+    for busy in busy_us:
+        curve[f"{busy:g}"] = alternate(
+            pairs,
+            lambda: naive_lockstep(n, steps, 1),
+            lambda busy=busy: naive_lockstep(n, steps, 1, busy),
+            speed_and_cpu,
+        )
+    steal = [x for c in curve.values() if c["steal_range"] for x in c["steal_range"]]
+    return {
+        "mode": "overhead",
+        "n": n,
+        "steps": steps,
+        "busy_us": curve,
+        "median_ratios": {f"{b}us": c["median_ratios"] for b, c in curve.items()},
+        "steal_range": [min(steal), max(steal)] if steal else None,
     }
 
 
@@ -369,6 +485,26 @@ def runtime_mode(n: int, steps: int, pairs: int) -> dict:
     return {"mode": "runtime", "n": n, "steps": steps, **alternate(pairs, default_runtime, site_runtime, ratio)}
 
 
+def hot_mode(n: int, steps: int, pairs: int) -> dict:
+    """The naive loop's Python (A) against the project's lockstep update (B), both without a
+    transport and in one process, caches warm: the work per step each adds to the transport's."""
+    import tempfile
+
+    def project() -> dict:
+        with tempfile.TemporaryDirectory() as spool:
+            return {"us_per_step": hot_sites(n, steps, spool)}
+
+    def ratio(a: dict, b: dict) -> dict:
+        return {"us_per_step": b["us_per_step"] / a["us_per_step"], "extra_us": b["us_per_step"] - a["us_per_step"]}
+
+    return {
+        "mode": "hot",
+        "n": n,
+        "steps": steps,
+        **alternate(pairs, lambda: {"us_per_step": hot_naive(n, steps)}, project, ratio),
+    }
+
+
 def realtime_mode(n: int, duration_s: float, pairs: int) -> dict:
     def baseline() -> dict:
         floor = miss_stats(run_procs(n, floor_proc, (n, duration_s)))
@@ -394,11 +530,12 @@ def realtime_mode(n: int, duration_s: float, pairs: int) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("mode", choices=["lockstep", "pipelining", "runtime", "realtime", "capacity"])
+    ap.add_argument("mode", choices=["lockstep", "pipelining", "runtime", "overhead", "hot", "realtime", "capacity"])
     ap.add_argument("--n", default="3", help="number of processes (capacity: a comma-separated list)")
     ap.add_argument("--steps", type=int, default=5000, help="lockstep: updates per run")
     ap.add_argument("--delay-ms", type=float, default=1.0, help="lockstep: the one-way delay (whole steps at 1 kHz)")
     ap.add_argument("--duration", type=float, default=5.0, help="realtime / capacity: seconds per run")
+    ap.add_argument("--busy-us", default="10,20,35", help="overhead: µs of work added per update (comma-separated)")
     ap.add_argument("--pairs", type=int, default=3, help="A B pairs (≥ 3 for a median)")
     ap.add_argument("--json", help="write every measurement to this file")
     a = ap.parse_args()
@@ -411,6 +548,10 @@ def main() -> int:
             r = pipelining_mode(n, a.steps, a.delay_ms, a.pairs)
         elif a.mode == "runtime":
             r = runtime_mode(n, a.steps, a.pairs)
+        elif a.mode == "hot":
+            r = hot_mode(n, a.steps, a.pairs)
+        elif a.mode == "overhead":
+            r = overhead_mode(n, a.steps, [float(x) for x in a.busy_us.split(",")], a.pairs)
         else:
             r = realtime_mode(n, a.duration, a.pairs)
         results.append(r)
