@@ -207,12 +207,17 @@ class _Link:
         else:
             self.above.add(m)
 
-    def expected_at(self, k: int) -> int:
-        """The newest message usable at update k (-1: none), as used_steps gives it."""
-        if self.offset is None:
-            return int(self.expected[k])
-        m = k - self.offset
-        return m if m >= self.first else -1
+    def missing_at(self, k: int) -> bool:
+        """Whether the newest message usable at update k (as used_steps gives it) exists and has
+        not arrived: lockstep waits for it. One call, as the blocking loop asks it of every state."""
+        offset = self.offset
+        if offset is None:
+            m = int(self.expected[k])  # -1: none usable yet
+        else:
+            m = k - offset
+            if m < self.first:
+                return False
+        return m >= 0 and m >= self.floor and m not in self.above
 
 
 def period_ns(rate_hz: float) -> int:
@@ -266,7 +271,10 @@ class Inbox:
             self._links[s] = _Link(s, sched, constant, self.n_steps, first, x0, v0)
         self._order = [self._links[s] for s in self.senders]
         self._rejected: Counter[str] = Counter()
-        self._lock = threading.Lock()  # the subscriber side and the loop may be different threads
+        # The subscriber side and the loop may be different threads. The per-message methods take
+        # it with acquire()/release() in try/finally rather than `with`: 77 ns against 159 here,
+        # paid once or twice for every state a peer receives.
+        self._lock = threading.Lock()
 
     # ------------------------------------------------------------ subscriber thread
 
@@ -292,7 +300,9 @@ class Inbox:
                 else "sender_out_of_range"
             )
             return None
-        with self._lock:
+        lock = self._lock
+        lock.acquire()
+        try:
             if not self._admit(link, m):
                 return None
             offset = link.offset
@@ -315,6 +325,8 @@ class Inbox:
                 if int(arrival_ns) > self.start_ns + usable * self.period_ns:
                     link.late += 1
             heapq.heappush(link.pending, (usable, m, x, v, int(arrival_ns)))
+        finally:
+            lock.release()
         return msg
 
     def _reject(self, reason: str) -> None:
@@ -398,7 +410,9 @@ class Inbox:
         steps: list[int] = []
         xs: list[float] = []
         vs: list[float] = []
-        with self._lock:
+        lock = self._lock
+        lock.acquire()
+        try:
             for link in self._order:
                 heap = link.pending
                 if heap and heap[0][0] <= k:
@@ -415,14 +429,19 @@ class Inbox:
                 steps.append(link.newest)
                 xs.append(link.x)
                 vs.append(link.v)
+        finally:
+            lock.release()
         return steps, xs, vs
 
+    def _step_in_run(self, k: int) -> int:
+        """k clamped to 0 … n_steps (the cheap test first: it is nearly always inside)."""
+        return k if 0 <= k <= self.n_steps else min(max(int(k), 0), self.n_steps)
+
     def _missing(self, k: int) -> list[int]:
-        kk = min(max(int(k), 0), self.n_steps)
+        kk = self._step_in_run(k)
         out = []
         for link in self._order:
-            e = link.expected_at(kk)
-            if e >= 0 and not link.arrived(e):
+            if link.missing_at(kk):
                 out.append(link.src)
         return out
 
@@ -430,19 +449,25 @@ class Inbox:
         """Lockstep: whether ``sender``'s newest non-lost message with usable_step <= k has not
         arrived (:meth:`missing` for one sender, O(1): a loop that blocks re-checks only the
         sender of what just came in, not all N − 1)."""
-        kk = min(max(int(k), 0), self.n_steps)
-        with self._lock:
-            link = self._links[sender]
-            e = link.expected_at(kk)
-            return e >= 0 and not link.arrived(e)
+        kk = self._step_in_run(k)
+        lock = self._lock
+        lock.acquire()
+        try:
+            return self._links[sender].missing_at(kk)
+        finally:
+            lock.release()
 
     def missing(self, k: int) -> list[int]:
         """Lockstep: live senders whose newest non-lost message with usable_step <= k has not arrived.
 
         A dead sender is still waited for while it is live: the peer drops it (:meth:`set_live`)
         from the first step that needs a state of it that never came (:meth:`first_missing`)."""
-        with self._lock:
+        lock = self._lock
+        lock.acquire()
+        try:
             return self._missing(k)
+        finally:
+            lock.release()
 
     def set_live(self, senders) -> None:
         """The senders :meth:`take` and :meth:`missing` cover from now on (ascending; the loop thread)."""
@@ -462,8 +487,7 @@ class Inbox:
         with self._lock:
             link = self._links[sender]
             for step in range(max(int(k), 1), self.n_steps + 1):
-                e = link.expected_at(step)
-                if e >= 0 and not link.arrived(e):
+                if link.missing_at(step):
                     return step
             return self.n_steps + 1
 
