@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import threading
+import time
+from typing import Callable
 
 import psutil
 
@@ -25,3 +28,18 @@ def assert_no_peer_left(summary: dict) -> None:
             except psutil.NoSuchProcess:
                 alive = False
             assert not alive, f"peer {p['index']} (pid {pid}) outlived the run"
+
+
+def when_step(plane, index: int, step: int, action: Callable[[], object], timeout_s: float = 60.0) -> threading.Thread:
+    """Run ``action()`` once peer ``index`` reports ``step`` (on a thread: the run goes on). A fault
+    placed by step, not by time, lands inside the run however fast the peers step."""
+
+    def wait() -> None:
+        deadline = time.monotonic() + timeout_s
+        while (plane.statuses().get(index, {}).get("step") or 0) < step and time.monotonic() < deadline:
+            time.sleep(0.005)
+        action()
+
+    t = threading.Thread(target=wait, daemon=True)
+    t.start()
+    return t

@@ -22,14 +22,13 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
 import yaml
 from _netlab import Lab, Sshd, netns_pids, remove_stale, sockets, sshd_unavailable, unavailable
-from _runhelp import CONFIGS, assert_no_peer_left, config
+from _runhelp import CONFIGS, assert_no_peer_left, config, when_step
 
 from orchestrator.analysis.reference import simulate
 from orchestrator.engine.run import execute
@@ -117,25 +116,11 @@ def test_a_namespace_that_cannot_be_entered_is_named(netlab, tmp_path):
     assert lab.pids() == []
 
 
-def _when_step(plane, index: int, step: int, action, timeout_s: float = 60.0) -> threading.Thread:
-    """Run ``action()`` once peer ``index`` reports ``step`` (on a thread: the run goes on)."""
-
-    def wait():
-        deadline = time.monotonic() + timeout_s
-        while (plane.statuses().get(index, {}).get("step") or 0) < step and time.monotonic() < deadline:
-            time.sleep(0.005)
-        action()
-
-    t = threading.Thread(target=wait, daemon=True)
-    t.start()
-    return t
-
-
 def test_a_namespace_cut_off_mid_run_is_a_dead_peer(netlab):
     lab = netlab(3)
     victim = 1
     cfg = _cfg(lab.hosts(), "duration_s=4.0", "zenoh.options=" + json.dumps(FAST_FAILURE))
-    res = execute(cfg, on_started=lambda group, plane: _when_step(plane, victim, 300, lambda: lab.link_down(victim)))
+    res = execute(cfg, on_started=lambda group, plane: when_step(plane, victim, 300, lambda: lab.link_down(victim)))
     s = res.summary
     assert s["exit_status"] == ExitStatus.PEER_FAILED == 3, s["error"]
     assert s["failed_peers"] == [victim]
@@ -200,7 +185,7 @@ def test_ssh_client_killed_mid_run_ends_the_remote_peer(ssh_lab):
 
     def on_started(group, plane):
         info["remote"] = sshd.session_pids()
-        _when_step(plane, 2, 300, lambda: os.kill(group.peers[2].pid, signal.SIGKILL))
+        when_step(plane, 2, 300, lambda: os.kill(group.peers[2].pid, signal.SIGKILL))
 
     s = execute(cfg, on_started=on_started).summary
     assert s["exit_status"] == 3 and s["failed_peers"] == [2], s["error"]

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 import pytest
-from _runhelp import CONFIGS, assert_no_peer_left, config
+from _runhelp import CONFIGS, assert_no_peer_left, config, when_step
 
 import orchestrator.engine.run as run_mod
 from orchestrator.analysis.reference import simulate
@@ -65,7 +65,11 @@ def test_a_straggler_is_named_and_the_result_is_still_exact():
 def test_a_stalled_peer_is_told_from_a_dead_one(clock, monkeypatch):
     monkeypatch.setattr(run_mod, "STALL_S", 3.0)
     cfg = config("three_users_avg.yaml", f"clock={clock}", "duration_s=5.0")
-    res = run_mod.execute(cfg, on_started=lambda g, p: _stop_later(g.peers[1].pid, [(0.8, None)]))
+
+    def stop(group, plane) -> None:  # at its step 500 of 5000, not after a time: lockstep runs them in ~1 s
+        when_step(plane, 1, 500, lambda: os.kill(group.peers[1].pid, signal.SIGSTOP))
+
+    res = run_mod.execute(cfg, on_started=stop)
     s = res.summary
     assert s["exit_status"] == ExitStatus.PEER_FAILED and s["failed_peers"] == [1], s["error"]
     p = s["peers"][1]
