@@ -106,7 +106,7 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     rnd = random.Random()
     victim = rnd.randrange(3)
     out = tmp_path / "run"
-    steps = 12000 if clock == "lockstep" else 3000  # lockstep: ~5 s at ~2 300 steps/s, past the kill
+    steps = 30000 if clock == "lockstep" else 3000  # lockstep: ≥ 6 s at up to 5 000 steps/s, past the kill
     orch = _orchestrator(out, "--clock", clock, "--set", f"duration_s={steps / 1000}")
     procs = _wait_running(orch, out)
     pids = [p.pid for p in procs.values()]

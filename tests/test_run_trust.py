@@ -151,8 +151,8 @@ def test_an_outsider_gets_no_session_and_changes_nothing():
 )
 def test_an_insider_forgery_is_never_ok(what, status, kind, monkeypatch):
     monkeypatch.setattr(run_mod, "FETCH_WAIT_S", 1.0)  # a forged "done": the real traces are not waited for
-    # the forger's session must be up mid-run (lockstep runs ~2 300 steps/s); a forged "done" ends it early
-    duration = {"done": 20.0, "states": 12.0}.get(what, 4.0)
+    # the forger's session must be up mid-run (lockstep runs up to ~5 000 steps/s); a forged "done" ends it early
+    duration = {"done": 20.0, "states": 12.0}.get(what, 10.0)
     cfg = config("three_users_avg.yaml", "clock=lockstep", f"duration_s={duration}")
     n_steps = int(duration * 1000)
     stop = threading.Event()
