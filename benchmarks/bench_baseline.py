@@ -299,14 +299,23 @@ def hot_sites(n: int, steps: int, spool_dir: str) -> float:
 
     cfg = bench_config(n, "lockstep", steps / 1000.0)
     queues: list[list[bytes]] = [[] for _ in range(n)]
+
+    def to_the_others(i: int) -> Callable[[bytes], None]:
+        def put(payload: bytes) -> None:
+            for j in range(n):
+                if j != i:
+                    queues[j].append(payload)
+
+        return put
+
     sites = []
     for i in range(n):
         init = initial_state(cfg, i)
         inbox = Inbox(RUN, i, n, cfg["network"], cfg["rate_hz"], steps, initial=(init[2], init[3]))
         rec = Recorder(steps, n, i, init, RowSink(f"{spool_dir}/{i}.spool", None))
-        site = Site(run_id=RUN, index=i, cfg=cfg, inbox=inbox, recorder=rec, publish=None, lockstep=True)
-        site._publish = lambda payload, i=i: [queues[j].append(payload) for j in range(n) if j != i]
-        sites.append(site)
+        sites.append(
+            Site(run_id=RUN, index=i, cfg=cfg, inbox=inbox, recorder=rec, publish=to_the_others(i), lockstep=True)
+        )
     for site in sites:
         site.publish(0, 0)
     t0 = time.perf_counter()
