@@ -485,13 +485,7 @@ def runtime_mode(n: int, steps: int, pairs: int) -> dict:
     def site_runtime() -> dict:
         return project_run(n, "lockstep", steps / 1000.0)
 
-    def ratio(a: dict, b: dict) -> dict:
-        return {
-            "speed": b["steps_per_s"] / a["steps_per_s"],
-            "cpu_per_step": b["cpu_per_step_us"] / a["cpu_per_step_us"],
-        }
-
-    return {"mode": "runtime", "n": n, "steps": steps, **alternate(pairs, default_runtime, site_runtime, ratio)}
+    return {"mode": "runtime", "n": n, "steps": steps, **alternate(pairs, default_runtime, site_runtime, speed_and_cpu)}
 
 
 def hot_mode(n: int, steps: int, pairs: int) -> dict:
