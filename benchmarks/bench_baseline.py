@@ -58,7 +58,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "scaling.yaml"
@@ -95,7 +95,7 @@ def wait_until(deadline_ns: int) -> int:
 
 def _mesh(index: int, ports: list[int]):
     """The naive peer's Zenoh session, FIFO subscriber and publisher, as the project configures them."""
-    from network.transport import use_site_runtime
+    from haptic_coop.network.transport import use_site_runtime
 
     use_site_runtime()  # the same transport as a peer's (before this process's first session)
     import zenoh
@@ -128,7 +128,7 @@ def _await_mesh(session, sub, pub, index: int, n: int, barrier) -> None:
     would fall silent before the slower ones heard it."""
     import threading
 
-    from network.wire.codec import decode_state, encode_state
+    from haptic_coop.network.wire.codec import decode_state, encode_state
 
     passed = threading.Event()
 
@@ -158,7 +158,7 @@ def _await_mesh(session, sub, pub, index: int, n: int, barrier) -> None:
 
 def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, busy_us: float, barrier, out) -> None:
     """``busy_us``: Python work [µs] added to every update before its put (the ``overhead`` mode)."""
-    from network.wire.codec import decode_state, encode_state
+    from haptic_coop.network.wire.codec import decode_state, encode_state
 
     n = len(ports)
     busy_ns, clock = int(busy_us * 1000), time.perf_counter_ns
@@ -188,7 +188,7 @@ def naive_lockstep_proc(index: int, ports: list[int], steps: int, delay: int, bu
 
 
 def naive_realtime_proc(index: int, ports: list[int], duration_s: float, barrier, out) -> None:
-    from network.wire.codec import decode_state, encode_state
+    from haptic_coop.network.wire.codec import decode_state, encode_state
 
     n = len(ports)
     session, sub, pub, _token = _mesh(index, ports)
@@ -248,10 +248,10 @@ def miss_stats(results: list[dict]) -> dict[str, float]:
 
 def bench_config(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) -> dict:
     """configs/scaling.yaml with N users, resolved; its SVO mass raised where N makes it unstable."""
-    from orchestrator.analysis import stability
-    from orchestrator.config import load, resolved
-    from orchestrator.config.variant import variant
-    from orchestrator.engine.scale import SAFE_MASS_FACTOR
+    from haptic_coop.orchestrator.analysis import stability
+    from haptic_coop.orchestrator.config import load, resolved
+    from haptic_coop.orchestrator.config.variant import variant
+    from haptic_coop.orchestrator.engine.scale import SAFE_MASS_FACTOR
 
     cfg = resolved(
         load(CONFIG, [f"users.count={n}", f"clock={clock}", f"duration_s={duration_s}", f"network.delay_ms={delay_ms}"])
@@ -263,8 +263,8 @@ def bench_config(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) -
 
 def project_run(n: int, clock: str, duration_s: float, delay_ms: float = 1.0) -> dict[str, Any]:
     """One run of N real peers; speed from the peers' own wall_s, CPU per step from psutil samples."""
-    from orchestrator.engine.run import execute
-    from orchestrator.engine.scale import CpuSampler, peer_cpu
+    from haptic_coop.orchestrator.engine.run import execute
+    from haptic_coop.orchestrator.engine.scale import CpuSampler, peer_cpu
 
     cfg = bench_config(n, clock, duration_s, delay_ms)
     with CpuSampler(interval_s=0.05) as sampler:
@@ -291,11 +291,11 @@ def hot_sites(n: int, steps: int, spool_dir: str) -> float:
     """The project's lockstep update without a transport, in this process: N sites (the peer's
     Site, Inbox and Recorder, rows to a spool file) hand their states over in lists, each step
     as run_lockstep takes it (inputs delivered and checked, update, work time, flush) [µs per site-step]."""
-    from network.shim.inbox import Inbox
-    from network.wire.timebase import now_ns
-    from peer.model.params import initial_state
-    from peer.process.loops import Site
-    from peer.process.recorder import Recorder, RowSink
+    from haptic_coop.network.shim.inbox import Inbox
+    from haptic_coop.network.wire.timebase import now_ns
+    from haptic_coop.peer.model.params import initial_state
+    from haptic_coop.peer.process.loops import Site
+    from haptic_coop.peer.process.recorder import Recorder, RowSink
 
     cfg = bench_config(n, "lockstep", steps / 1000.0)
     queues: list[list[bytes]] = [[] for _ in range(n)]
@@ -342,7 +342,7 @@ def hot_sites(n: int, steps: int, spool_dir: str) -> float:
 def hot_naive(n: int, steps: int) -> float:
     """The naive lockstep process's Python per step (its decodes, token update, encode), N of them
     in this process, states handed over in lists [µs per process-step]."""
-    from network.wire.codec import decode_state, encode_state
+    from haptic_coop.network.wire.codec import decode_state, encode_state
 
     queues: list[list[bytes]] = [[] for _ in range(n)]
     newest = [{j: -1 for j in range(n) if j != i} for i in range(n)]
@@ -473,7 +473,7 @@ def runtime_mode(n: int, steps: int, pairs: int) -> dict:
     (This process's own orchestrator session keeps whichever its first run had: it is idle while the peers step.)"""
     import os
 
-    from network.transport import RUNTIME_ENV
+    from haptic_coop.network.transport import RUNTIME_ENV
 
     def default_runtime() -> dict:
         os.environ[RUNTIME_ENV] = ZENOH_DEFAULT_RUNTIME

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import psutil
 
-from orchestrator.config import load, resolved
-from orchestrator.engine.host import cpu_ticks, steal_between
-from orchestrator.engine.run import execute
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.orchestrator.engine.run import execute
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "three_users_avg.yaml"

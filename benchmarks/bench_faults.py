@@ -31,10 +31,10 @@ import time
 
 import psutil
 
-from orchestrator.config import load, resolved
-from orchestrator.engine.run import execute
-from orchestrator.exit_status import ExitStatus
-from peer.model.params import n_steps as config_steps
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.orchestrator.exit_status import ExitStatus
+from haptic_coop.peer.model.params import n_steps as config_steps
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
 TESTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests")  # tests/_netlab.py

@@ -47,8 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from network.wire.codec import decode_state, encode_state
-from orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.network.wire.codec import decode_state, encode_state
+from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
 
 TESTS = Path(__file__).resolve().parents[1] / "tests"  # the lab helper (tests/_netlab.py)
 CLONE_NEWNET = 0x40000000

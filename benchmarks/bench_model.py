@@ -16,9 +16,9 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from orchestrator.analysis import stability
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import load, resolved
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import load, resolved
 
 ROOT = Path(__file__).resolve().parents[1]
 

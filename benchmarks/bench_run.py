@@ -23,9 +23,9 @@ import sys
 
 import numpy as np
 
-from orchestrator.config import load, resolved
-from orchestrator.engine.host import cpu_ticks, steal_between
-from orchestrator.engine.run import execute
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.orchestrator.engine.run import execute
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "three_users_avg.yaml")
 

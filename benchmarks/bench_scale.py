@@ -24,13 +24,13 @@ import sys
 import time
 from pathlib import Path
 
-from orchestrator.analysis import scaling, sweep
-from orchestrator.config import load, resolved
-from orchestrator.engine import distributed_stability as ds
-from orchestrator.engine import scale as scale_runs
-from orchestrator.engine.launch import install_signal_handlers
-from orchestrator.report import analysis_plots
-from orchestrator.report.analysis_files import write_scale
+from haptic_coop.orchestrator.analysis import scaling, sweep
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.engine import distributed_stability as ds
+from haptic_coop.orchestrator.engine import scale as scale_runs
+from haptic_coop.orchestrator.engine.launch import install_signal_handlers
+from haptic_coop.orchestrator.report import analysis_plots
+from haptic_coop.orchestrator.report.analysis_files import write_scale
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"

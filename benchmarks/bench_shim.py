@@ -13,8 +13,13 @@ alternate the two commands).
 from __future__ import annotations
 
 import argparse
+import atexit
+import importlib
+import shutil
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 _RATE = {"packet_overhead": 0, "cell_size": 0, "cell_overhead": 0}
 _SLOT = {"max_delay_ms": None, "distribution": None, "delay_ms": None, "jitter_ms": None, "packets": 0, "bytes": 0}
@@ -51,15 +56,31 @@ NEW = {
 }
 
 
+def _link_schedule(repo: str | None):
+    """link_schedule from the installed package, or from the checkout ``repo``: one whose root is the
+    package (a view named haptic_coop on sys.path), or an older one with network/ at its top."""
+    if repo is None:
+        from haptic_coop.network.shim.schedule import link_schedule
+
+        return link_schedule
+    root = Path(repo).resolve()
+    if (root / "__init__.py").exists():
+        view = Path(tempfile.mkdtemp(prefix="bench-shim-"))
+        atexit.register(shutil.rmtree, view, True)
+        (view / "haptic_coop").symlink_to(root)
+        sys.path.insert(0, str(view))
+        return importlib.import_module("haptic_coop.network.shim.schedule").link_schedule
+    sys.path.insert(0, str(root))
+    return importlib.import_module("network.shim.schedule").link_schedule
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--new", action="store_true", help="time netem's newer options instead")
     ap.add_argument("--repo", help="import network.shim from this checkout")
     args = ap.parse_args()
-    if args.repo:
-        sys.path.insert(0, args.repo)
-    from network.shim.schedule import link_schedule
+    link_schedule = _link_schedule(args.repo)
 
     for name, network in (NEW if args.new else CLASSIC).items():
         best = float("inf")

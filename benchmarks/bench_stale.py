@@ -25,11 +25,11 @@ import threading
 import time
 from pathlib import Path
 
-from orchestrator.analysis import stability
-from orchestrator.config import load, resolved
-from orchestrator.config.variant import variant
-from orchestrator.engine.host import cpu_ticks, steal_between
-from orchestrator.engine.run import execute
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.orchestrator.engine.run import execute
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "three_users_avg.yaml"

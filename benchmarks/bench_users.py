@@ -22,13 +22,13 @@ import sys
 import time
 from pathlib import Path
 
-from orchestrator.analysis import stability
-from orchestrator.config import load, resolved
-from orchestrator.config.variant import variant
-from orchestrator.engine.host import cpu_ticks, steal_between
-from orchestrator.engine.run import execute
-from orchestrator.engine.scale import SAFE_MASS_FACTOR
-from peer.process.main import peak_rss_kb
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.orchestrator.engine.scale import SAFE_MASS_FACTOR
+from haptic_coop.peer.process.main import peak_rss_kb
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "scaling.yaml"

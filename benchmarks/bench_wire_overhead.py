@@ -23,9 +23,9 @@ import threading
 import time
 import timeit
 
-from network.transport import free_ports, open_session, state_publisher
-from network.wire import keys
-from network.wire.codec import decode_state, encode_state
+from haptic_coop.network.transport import free_ports, open_session, state_publisher
+from haptic_coop.network.wire import keys
+from haptic_coop.network.wire.codec import decode_state, encode_state
 
 
 class Relay:

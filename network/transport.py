@@ -42,8 +42,8 @@ from typing import Any, Iterable, Mapping
 
 import zenoh
 
-from network import auth
-from network.wire.topology import listens, session_mode
+from haptic_coop.network import auth
+from haptic_coop.network.wire.topology import listens, session_mode
 
 # Zenoh closes a link after this long without hearing from the other side (keep-alives are
 # sent every lease/4): 30 s, so that a 12 s pause of the orchestrator or of a peer is

@@ -1,7 +1,7 @@
-"""``python -m orchestrator``: the command line (same as the ``orchestrator`` console script)."""
+"""``python -m haptic_coop.orchestrator``: the command line (same as the ``orchestrator`` console script)."""
 
 import sys
 
-from orchestrator.cli.main import main
+from haptic_coop.orchestrator.cli.main import main
 
 sys.exit(main())

@@ -1,7 +1,7 @@
-"""``python -m peer``: the peer process (same as the ``peer`` console script)."""
+"""``python -m haptic_coop.peer``: the peer process (same as the ``peer`` console script)."""
 
 import sys
 
-from peer.process.main import main
+from haptic_coop.peer.process.main import main
 
 sys.exit(main())

@@ -9,7 +9,7 @@ from typing import Callable
 
 import psutil
 
-from orchestrator.config import load, resolved
+from haptic_coop.orchestrator.config import load, resolved
 
 CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
 

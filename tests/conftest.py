@@ -21,7 +21,7 @@ class Cli:
 
     def __call__(self, *args: str, cwd: Path | None = None, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
         return subprocess.run(
-            [sys.executable, "-m", "orchestrator", *map(str, args)],
+            [sys.executable, "-m", "haptic_coop.orchestrator", *map(str, args)],
             capture_output=True,
             text=True,
             cwd=cwd or self.cwd,

@@ -7,15 +7,22 @@
   the orchestrator never imports the peer's process (it speaks network.wire.control).
 * no function is over 60 lines unless its docstring says why ("Long because"); no class
   creates attributes outside ``__init__``.
+* the folders are one package, ``haptic_coop``: every import of them says so (``haptic_coop.peer…``,
+  never a bare ``peer``), and pyproject.toml installs every one of their packages.
+
+The rules name modules by folder (``peer.process``); an import of ``haptic_coop.peer.process``
+is checked as ``peer.process``.
 """
 
 import ast
+import tomllib
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("peer", "network", "orchestrator", "configs")
+TOP = "haptic_coop"
 IMPURE = {
     "zenoh",
     "socket",
@@ -47,10 +54,10 @@ def _modules(folder: str) -> list[Path]:
     return sorted((ROOT / folder).rglob("*.py"))
 
 
-def _imports(path: Path) -> set[str]:
-    """Every module name imported by ``path``, absolute, lazy imports included."""
+def _raw_imports(path: Path) -> set[str]:
+    """Every module name imported by ``path``, absolute (``haptic_coop.…``), lazy imports included."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
-    package = ".".join(path.relative_to(ROOT).parent.parts)
+    package = ".".join((TOP, *path.relative_to(ROOT).parent.parts))
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -63,6 +70,11 @@ def _imports(path: Path) -> set[str]:
             names.add(base)
             names |= {f"{base}.{a.name}" for a in node.names}
     return names
+
+
+def _imports(path: Path) -> set[str]:
+    """The names of :func:`_raw_imports`, the project's own by folder (``haptic_coop.peer.x`` → ``peer.x``)."""
+    return {n.removeprefix(TOP + ".") for n in _raw_imports(path)}
 
 
 def _hits(names: set[str], forbidden: set[str]) -> set[str]:
@@ -82,6 +94,28 @@ def test_nothing_imports_the_cli():
         if rel.startswith("orchestrator/cli/") or rel in CLI_ENTRY:
             continue
         assert not _hits(_imports(path), {"orchestrator.cli"}), f"{rel} imports the CLI"
+
+
+def test_the_folders_are_imported_as_one_package():
+    """A bare ``import peer`` would load a second copy of a module (or another distribution's ``peer``)."""
+    for path in [p for pkg in (*PACKAGES, "benchmarks", "tests") for p in _modules(pkg)]:
+        bare = {n for n in _raw_imports(path) for pkg in PACKAGES if n == pkg or n.startswith(pkg + ".")}
+        assert not bare, f"{path.relative_to(ROOT)} imports {sorted(bare)} (say haptic_coop.…)"
+
+
+def test_pyproject_installs_every_package():
+    setup = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]
+    folders = {TOP} | {
+        ".".join((TOP, *init.parent.relative_to(ROOT).parts))
+        for pkg in PACKAGES
+        for init in (ROOT / pkg).rglob("__init__.py")
+    }
+    assert set(setup["packages"]) == folders
+    assert setup["package-dir"] == {TOP: "."}
+    view = ROOT / ".ci" / "mypy_path" / TOP  # mypy's view of the package (pyproject.toml's [tool.mypy])
+    assert {p.name: p.resolve() for p in view.iterdir()} == {
+        n: (ROOT / n).resolve() for n in ("__init__.py", *PACKAGES)
+    }
 
 
 def test_the_checker_sees_lazy_and_relative_imports(tmp_path):

@@ -9,9 +9,9 @@ import subprocess
 
 import pytest
 
-from orchestrator.analysis import stability
-from orchestrator.analysis.sweep import parse_spec, parse_varies
-from orchestrator.config import ConfigError, load, resolved, variant
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.analysis.sweep import parse_spec, parse_varies
+from haptic_coop.orchestrator.config import ConfigError, load, resolved, variant
 
 CFG = "configs/three_users_avg.yaml"
 
@@ -138,7 +138,9 @@ def test_piped_tables_are_whole(cli):
 def test_every_option_has_help():
     import argparse
 
-    from orchestrator.cli.main import build_parser  # the test may look at the parser; nothing else imports the CLI
+    from haptic_coop.orchestrator.cli.main import (
+        build_parser,  # the test may look at the parser; nothing else imports the CLI
+    )
 
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
@@ -164,7 +166,7 @@ def _in_a_terminal(*args: str, timeout: float = 120) -> str:
 
     leader, follower = pty.openpty()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "orchestrator", *args],
+        [sys.executable, "-m", "haptic_coop.orchestrator", *args],
         stdout=follower,
         stderr=follower,
         stdin=subprocess.DEVNULL,
@@ -219,7 +221,7 @@ def test_compare_and_plot_saved_runs(cli, tmp_path):
 
 
 def test_live_snapshot_rows_and_delta():
-    from orchestrator.report.live import snapshot
+    from haptic_coop.orchestrator.report.live import snapshot
 
     def status(step, x, **over):
         return {"phase": "running", "step": step, "n_steps": 1000, "misses": 5, "x_copy": x, "v_copy": 0.0, **over}

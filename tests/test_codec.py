@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from network.wire.codec import (
+from haptic_coop.network.wire.codec import (
     BATCH_TAG,
     CHECKSUM_BYTES,
     MAX_BATCH,
@@ -25,7 +25,7 @@ from network.wire.codec import (
     split_batch,
     state_size,
 )
-from network.wire.keys import RUN_ID
+from haptic_coop.network.wire.keys import RUN_ID
 
 
 def sealed(body: bytes) -> bytes:

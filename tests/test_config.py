@@ -8,7 +8,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from orchestrator.config import ConfigError, apply_override, load, parse_override, resolved, validate
+from haptic_coop.orchestrator.config import ConfigError, apply_override, load, parse_override, resolved, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = yaml.safe_load((ROOT / "configs/three_users_avg.yaml").read_text())

@@ -6,9 +6,9 @@ import json
 import subprocess
 import sys
 
-from network.wire.timebase import now_ns
-from orchestrator.engine.scale import CAPACITY_FACTOR, capacity, vs_floor
-from peer.process.floor import bare_loop
+from haptic_coop.network.wire.timebase import now_ns
+from haptic_coop.orchestrator.engine.scale import CAPACITY_FACTOR, capacity, vs_floor
+from haptic_coop.peer.process.floor import bare_loop
 
 
 def test_a_loop_started_in_the_past_misses_every_counted_tick():
@@ -24,7 +24,13 @@ def test_a_slow_loop_misses_nothing():
 
 
 def test_the_process_prints_its_counts_and_rejects_bad_values():
-    args = [sys.executable, "-m", "peer.process.floor", f"--start-ns={now_ns() - 10**9}", "--period-ns=1000000"]
+    args = [
+        sys.executable,
+        "-m",
+        "haptic_coop.peer.process.floor",
+        f"--start-ns={now_ns() - 10**9}",
+        "--period-ns=1000000",
+    ]
     done = subprocess.run([*args, "--ticks=5"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and json.loads(done.stdout) == {"misses": 5, "ticks": 5}
     bad = subprocess.run([*args, "--ticks=-1"], capture_output=True, text=True, timeout=60)

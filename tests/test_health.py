@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from orchestrator.report.health import health
+from haptic_coop.orchestrator.report.health import health
 
 
 def _summary(clock="realtime", misses=0.0, late=0, delivered=1000):
@@ -89,7 +89,7 @@ def test_a_busy_machine_makes_a_degraded_run(tmp_path):
     for strict, expected in ((False, 0), (True, 4)):
         args = ["run", "configs/three_users_avg.yaml", "--out", tmp_path / str(strict), "--json", "--no-plots"]
         args += ["--strict"] * strict + ["--set", "duration_s=2"]
-        cmd = [sys.executable, "-m", "orchestrator", *map(str, args)]
+        cmd = [sys.executable, "-m", "haptic_coop.orchestrator", *map(str, args)]
         with subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
             with concurrent.futures.ThreadPoolExecutor(1) as pool:
                 pauses = pool.submit(_pause_peers_while, proc)

@@ -15,12 +15,12 @@ import psutil
 import pytest
 from _runhelp import config
 
-from network.transport import session_config
-from network.wire.topology import TOPOLOGIES, session_mode
-from orchestrator.config import ConfigError
-from orchestrator.config.hosts import LAUNCHES
-from orchestrator.engine.endpoints import plan, reachable, route_source, split_endpoint
-from orchestrator.engine.launch import (
+from haptic_coop.network.transport import session_config
+from haptic_coop.network.wire.topology import TOPOLOGIES, session_mode
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.config.hosts import LAUNCHES
+from haptic_coop.orchestrator.engine.endpoints import plan, reachable, route_source, split_endpoint
+from haptic_coop.orchestrator.engine.launch import (
     LAUNCHERS,
     SSH_DEFAULT_OPTIONS,
     Launcher,
@@ -149,7 +149,7 @@ def test_route_source_and_reachable_endpoints():
 
 
 def test_an_unresolvable_host_ends_the_run_with_a_clear_error():
-    from orchestrator.engine.run import execute
+    from haptic_coop.orchestrator.engine.run import execute
 
     ssh = {"launch": "ssh", "address": "no-such-host.invalid", "ssh": {"destination": "pc3"}}
     res = execute(config("three_users_avg.yaml", "zenoh.mode=client", _hosts([{}, {}, ssh])))
@@ -162,9 +162,9 @@ def test_an_unresolvable_host_ends_the_run_with_a_clear_error():
 
 def test_launcher_commands():
     args = ["--run-id", "r1", "--index", "2", "--zenoh", '{"mode":"peer"}']
-    assert Launcher().command(args) == [sys.executable, "-m", "peer", *args]
+    assert Launcher().command(args) == [sys.executable, "-m", "haptic_coop.peer", *args]
     netns = NetnsLauncher(netns="lab2").command(args)
-    assert netns == ["ip", "netns", "exec", "lab2", sys.executable, "-m", "peer", *args]
+    assert netns == ["ip", "netns", "exec", "lab2", sys.executable, "-m", "haptic_coop.peer", *args]
     ssh = SshLauncher(destination="me@pc3", options=("-p", "2222"), python="/opt/hc/bin/python")
     cmd = ssh.command(args)
     assert cmd[:3] == ["ssh", "-p", "2222"] and cmd[3 : 3 + len(SSH_DEFAULT_OPTIONS)] == list(SSH_DEFAULT_OPTIONS)
@@ -172,7 +172,7 @@ def test_launcher_commands():
     # the remote command is one shell word list: the tether, then the peer, quoting intact
     remote = shlex.split(cmd[-1])
     py = "/opt/hc/bin/python"
-    assert remote == [py, "-m", "peer.process.tether", "--", py, "-m", "peer", *args]
+    assert remote == [py, "-m", "haptic_coop.peer.process.tether", "--", py, "-m", "haptic_coop.peer", *args]
     assert SshLauncher(destination="pc3").interpreter() == "python3"
     assert ssh.describe_exit(255).startswith("ssh me@pc3 failed (status 255")
     assert ssh.describe_exit(-9) == "the ssh client to me@pc3 was killed by SIGKILL"
@@ -200,7 +200,7 @@ def test_a_run_shares_scheduling_in_lockstep_only(monkeypatch):
         return subprocess.Popen([sys.executable, "-c", "pass"], stdout=out)  # a peer that ends at once
 
     monkeypatch.setattr(Launcher, "start", start)
-    from orchestrator.engine.run import execute
+    from haptic_coop.orchestrator.engine.run import execute
 
     for clock in ("lockstep", "realtime"):
         execute(config("three_users_avg.yaml", f"clock={clock}", "duration_s=0.1"), join_timeout_s=5)
@@ -224,7 +224,7 @@ CHILD = (
 
 def _tether(*child_args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "peer.process.tether", "--", sys.executable, "-c", CHILD, *child_args],
+        [sys.executable, "-m", "haptic_coop.peer.process.tether", "--", sys.executable, "-c", CHILD, *child_args],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -304,7 +304,7 @@ def test_the_last_words_of_an_exited_process_are_read_before_they_are_quoted():
     """A process seen to exit may still have its last output in the pipe (``ip netns exec`` saying
     why it could not enter a namespace): ``wait_end`` waits for the pipe's end, and only then is
     everything it wrote in the tail."""
-    from orchestrator.engine.logs import LogPump, error_line
+    from haptic_coop.orchestrator.engine.logs import LogPump, error_line
 
     pump = LogPump()
     try:

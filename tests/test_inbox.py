@@ -10,9 +10,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from network.shim.inbox import Inbox, flip_bit
-from network.shim.schedule import link_schedule, used_steps
-from network.wire.codec import CHECKSUM_BYTES, VERSION, decode_state, encode_batch, encode_state
+from haptic_coop.network.shim.inbox import Inbox, flip_bit
+from haptic_coop.network.shim.schedule import link_schedule, used_steps
+from haptic_coop.network.wire.codec import CHECKSUM_BYTES, VERSION, decode_state, encode_batch, encode_state
 
 
 def sealed(body: bytes) -> bytes:
@@ -349,7 +349,7 @@ def test_a_constant_link_needs_no_arrays_and_acts_as_the_schedule():
 
 
 def test_delay_statistics_are_numpy_s():
-    from network.shim.inbox import DelayStats
+    from haptic_coop.network.shim.inbox import DelayStats
 
     rng = np.random.default_rng(1)
     delays = np.round(rng.gamma(4.0, 0.7, 5000), 3)  # whole µs, as the stats keep them

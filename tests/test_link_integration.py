@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from _runhelp import assert_no_peer_left, config
 
-from network.shim.schedule import link_schedule, wire_bytes
-from orchestrator.engine.run import execute
+from haptic_coop.network.shim.schedule import link_schedule, wire_bytes
+from haptic_coop.orchestrator.engine.run import execute
 
 pytestmark = pytest.mark.processes
 

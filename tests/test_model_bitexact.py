@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from orchestrator.analysis.reference import scheduled_used_steps, simulate
-from orchestrator.config import load, resolved
-from peer.model.couplers import neighbour_mean
-from peer.model.dynamics import SiteState, step
-from peer.model.params import initial_state, site_params
-from peer.model.profiles import drive
+from haptic_coop.orchestrator.analysis.reference import scheduled_used_steps, simulate
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.peer.model.couplers import neighbour_mean
+from haptic_coop.peer.model.dynamics import SiteState, step
+from haptic_coop.peer.model.params import initial_state, site_params
+from haptic_coop.peer.model.profiles import drive
 
 
 def peer_by_peer(cfg, used_step):

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.analysis.reference import Trace, simulate
-from orchestrator.config import load, resolved
-from orchestrator.report.traces import csv_header, read_npz, write_traces
+from haptic_coop.orchestrator.analysis.reference import Trace, simulate
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.report.traces import csv_header, read_npz, write_traces
 
 ROOT = Path(__file__).resolve().parents[1]
 

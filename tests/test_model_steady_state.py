@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from orchestrator.analysis.metrics import delta
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import load, resolved, variant
+from haptic_coop.orchestrator.analysis.metrics import delta
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import load, resolved, variant
 
 
 @pytest.mark.parametrize(
@@ -49,8 +49,8 @@ def closed_form(scheme, forces, x0, k_t, k_vc):
 @pytest.mark.parametrize("n", [2, 3, 4, 5, 6])
 @pytest.mark.parametrize("scheme", ["traditional", "averaged"])
 def test_closed_form_steady_state_any_n(n, scheme):
-    from orchestrator.analysis import stability
-    from orchestrator.analysis.paper import settled_positions
+    from haptic_coop.orchestrator.analysis import stability
+    from haptic_coop.orchestrator.analysis.paper import settled_positions
 
     path = f"configs/three_users_{'trad' if scheme == 'traditional' else 'avg'}.yaml"
     cfg = resolved(load(path, [f"users={{count: {n}}}"]))

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from test_netem_kernel import Crnd, KernelNetem, Prandom, Skb, _resolved
 
-from network.shim.netem import (
+from haptic_coop.network.shim.netem import (
     INT_MAX,
     NETEM_DIST_SCALE,
     crandom,
@@ -26,7 +26,7 @@ from network.shim.netem import (
     table_moments,
     tabledist,
 )
-from network.shim.schedule import draws, link_schedule, wire_bytes
+from haptic_coop.network.shim.schedule import draws, link_schedule, wire_bytes
 
 N = 100_000
 RATE = 1000.0

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from network.shim.schedule import (
+from haptic_coop.network.shim.schedule import (
     CONDITION_KEYS,
     DEFAULT_CONDITIONS,
     GEMODEL_DEFAULTS,
@@ -18,7 +18,7 @@ from network.shim.schedule import (
     SLOT_DEFAULTS,
     link_conditions,
 )
-from orchestrator.config import ConfigError, resolved, validate
+from haptic_coop.orchestrator.config import ConfigError, resolved, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = str(Path(sys.executable).with_name("orchestrator"))

@@ -31,9 +31,9 @@ from collections import deque
 import numpy as np
 import pytest
 
-from network.shim import schedule as S
-from network.shim.netem import dist_table
-from network.shim.schedule import link_conditions, link_fates, wire_bytes
+from haptic_coop.network.shim import schedule as S
+from haptic_coop.network.shim.netem import dist_table
+from haptic_coop.network.shim.schedule import link_conditions, link_fates, wire_bytes
 
 RATE_HZ = 1000.0
 UINT32_MAX = 0xFFFFFFFF
@@ -552,7 +552,7 @@ CASES = {
 
 
 def _resolved(network: dict) -> dict:
-    from orchestrator.config import resolved, validate
+    from haptic_coop.orchestrator.config import resolved, validate
 
     return resolved(validate({"users": {"count": 2}, "network": network}))["network"]
 

@@ -94,7 +94,7 @@ def test_the_doc_parses_into_every_command_and_file():
 
 
 def test_trace_csv_columns_are_documented():
-    from orchestrator.report.traces import csv_header
+    from haptic_coop.orchestrator.report.traces import csv_header
 
     doc = {p[0] for p in documented()["trace.csv"]}
     assert {re.sub(r"_1(_|$)", r"_i\1", c) for c in csv_header(2) if not c.endswith("_0") and "_0_" not in c} == doc

@@ -12,15 +12,18 @@ import time
 import pytest
 from _runhelp import config
 
-from network.transport import RUNTIME_ENV
-from network.wire.control import PeerExit
+from haptic_coop.network.transport import RUNTIME_ENV
+from haptic_coop.network.wire.control import PeerExit
 
 pytestmark = pytest.mark.processes
 
 
 def _peer(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "peer", "--run-id", "r1", *args], capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "haptic_coop.peer", "--run-id", "r1", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 
@@ -62,7 +65,7 @@ def test_without_an_orchestrator_it_says_so(cfg_file):
 def _zenoh_threads(env: dict[str, str], cfg_file) -> set[str]:
     """The names of the Zenoh worker threads (``<runtime>-<k>``, from /proc) of a peer waiting, run with ``env``."""
     p = subprocess.Popen(
-        [sys.executable, "-m", "peer", "--run-id", "r1", "--index", "0", "--config", str(cfg_file)]
+        [sys.executable, "-m", "haptic_coop.peer", "--run-id", "r1", "--index", "0", "--config", str(cfg_file)]
         + ["--join-timeout", "20"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -100,7 +103,7 @@ def test_a_peer_runs_zenoh_on_the_site_runtime_unless_the_user_says_otherwise(cf
 # held when SIGTERM came) still ends the process: the watchdog is armed by the signal itself.
 HANGING_SHUTDOWN = """
 import signal, sys, time
-from peer.process import main
+from haptic_coop.peer.process import main
 main.EXIT_GRACE_S = 0.5
 signal.signal(signal.SIGTERM, main._terminate)
 print("ready", flush=True)

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orchestrator.config import ConfigError, load, resolved, validate
-from peer.model.profiles import FORCE, TARGET, Table, first_update_at, profile, update_time
+from haptic_coop.orchestrator.config import ConfigError, load, resolved, validate
+from haptic_coop.peer.model.profiles import FORCE, TARGET, Table, first_update_at, profile, update_time
 
 RATE = 1000.0
 K = np.arange(1, 3001)

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from _runhelp import config
 
-from network import auth
-from network.transport import session_config
-from network.wire import control as proto
+from haptic_coop.network import auth
+from haptic_coop.network.transport import session_config
+from haptic_coop.network.wire import control as proto
 
 N = 3
 
@@ -195,7 +195,7 @@ def test_the_tether_writes_a_handed_file_privately_and_removes_it():
         "open(p).read().strip(), flush=True)"
     )
     t = subprocess.Popen(
-        [sys.executable, "-m", "peer.process.tether", "--", sys.executable, "-c", child],
+        [sys.executable, "-m", "haptic_coop.peer.process.tether", "--", sys.executable, "-c", child],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
     )

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from network.wire.control import parse_rows
-from peer.process.recorder import BUFFER_ROWS, Recorder, RowSink
+from haptic_coop.network.wire.control import parse_rows
+from haptic_coop.peer.process.recorder import BUFFER_ROWS, Recorder, RowSink
 
 N_USERS, INDEX = 4, 1
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.analysis.metrics import delta
-from orchestrator.analysis.paper import PAPER, json_shape, reproduce
+from haptic_coop.orchestrator.analysis.metrics import delta
+from haptic_coop.orchestrator.analysis.paper import PAPER, json_shape, reproduce
 
 PAPER_JSON = Path(__file__).resolve().parents[2] / "shared" / "paper_tables.json"
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from _runhelp import CONFIGS, assert_no_peer_left
 
-from orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.exit_status import ExitStatus
 
 pytestmark = pytest.mark.processes
 

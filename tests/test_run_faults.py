@@ -25,8 +25,8 @@ import psutil
 import pytest
 from _runhelp import CONFIGS, assert_no_peer_left, config
 
-from orchestrator.engine.run import execute
-from orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.orchestrator.exit_status import ExitStatus
 
 pytestmark = pytest.mark.processes
 
@@ -144,7 +144,7 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     if clock == "lockstep":
         # the survivors' trace is the reference with that leave, bit for bit
         assert s["reference_max_error_m"] == 0.0 and s["replay_max_error_m"] == 0.0
-        from orchestrator.analysis.reference import simulate
+        from haptic_coop.orchestrator.analysis.reference import simulate
 
         ref = simulate(s["config"], drops={(r, victim): f for r, f in by.items()})
         survivors = [i for i in range(3) if i != victim]
@@ -172,7 +172,7 @@ def test_exception_in_a_peer_loop(tmp_path):
     assert s["replay_max_error_m"] == 0.0 and s["reference_max_error_m"] == 0.0 and s["stable"] is True
     # it published its states up to 399: both survivors drop it from 401, the first update needing its state 400
     assert s["leaves"] == [{"peer": 2, "from_step": 401, "from_step_by_survivor": {"0": 401, "1": 401}}]
-    from orchestrator.analysis.reference import simulate
+    from haptic_coop.orchestrator.analysis.reference import simulate
 
     ref = simulate(cfg, drops={(0, 2): 401, (1, 2): 401})
     assert np.array_equal(res.trace.x_copy[:400, 2], ref.x_copy[:400, 2])
@@ -306,7 +306,7 @@ def test_run_bad_config_file_exits_2(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("users: [1, 2\n  svo: {")
     p = subprocess.run(
-        [sys.executable, "-m", "orchestrator", "run", str(bad), "--out", str(tmp_path / "o")],
+        [sys.executable, "-m", "haptic_coop.orchestrator", "run", str(bad), "--out", str(tmp_path / "o")],
         capture_output=True,
         timeout=60,
         cwd=ROOT,

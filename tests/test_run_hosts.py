@@ -30,9 +30,9 @@ import yaml
 from _netlab import Lab, Sshd, netns_pids, remove_stale, sockets, sshd_unavailable, unavailable
 from _runhelp import CONFIGS, assert_no_peer_left, config, when_step
 
-from orchestrator.analysis.reference import simulate
-from orchestrator.engine.run import execute
-from orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.orchestrator.exit_status import ExitStatus
 
 pytestmark = pytest.mark.processes
 
@@ -203,7 +203,7 @@ def test_orchestrator_killed_leaves_nothing_in_any_namespace(ssh_lab, tmp_path):
     path.write_text(yaml.safe_dump(raw))
     out = tmp_path / "run"
     orch = subprocess.Popen(
-        [sys.executable, "-m", "orchestrator", "run", str(path), "--out", str(out), "--no-plots", "--json"],
+        [sys.executable, "-m", "haptic_coop.orchestrator", "run", str(path), "--out", str(out), "--no-plots", "--json"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         cwd=ROOT,

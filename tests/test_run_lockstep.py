@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from _runhelp import CONFIGS, assert_no_peer_left, config
 
-from orchestrator.analysis.reference import simulate
-from orchestrator.engine.run import execute
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.engine.run import execute
 
 pytestmark = pytest.mark.processes
 
@@ -59,7 +59,7 @@ ASYMMETRIC = 'network.links=[{"src": 0, "dst": 2, "delay_ms": 2}]'  # peer 0 may
 
 
 def test_batch_limit_is_the_shortest_constant_outgoing_delay():
-    from peer.process.loops import batch_limit
+    from haptic_coop.peer.process.loops import batch_limit
 
     assert [batch_limit(config("three_users_avg.yaml", "network.delay_ms=1"), i) for i in range(3)] == [1, 1, 1]
     assert [batch_limit(config("three_users_avg.yaml", "network.delay_ms=5", ASYMMETRIC), i) for i in range(3)] == [

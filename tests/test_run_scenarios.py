@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from _runhelp import assert_no_peer_left
 
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import load, resolved
-from orchestrator.engine.run import execute
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.engine.run import execute
 
 pytestmark = pytest.mark.processes
 

@@ -7,8 +7,8 @@ import json
 import pytest
 from _runhelp import assert_no_peer_left, config
 
-from orchestrator.engine.run import execute
-from orchestrator.report.run_files import write_outputs
+from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.orchestrator.report.run_files import write_outputs
 
 pytestmark = pytest.mark.processes
 

@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 from _runhelp import CONFIGS, assert_no_peer_left, config, when_step
 
-import orchestrator.engine.run as run_mod
-from orchestrator.analysis.reference import simulate
-from orchestrator.exit_status import ExitStatus
+import haptic_coop.orchestrator.engine.run as run_mod
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.exit_status import ExitStatus
 
 pytestmark = pytest.mark.processes
 
@@ -83,7 +83,15 @@ def test_a_stalled_peer_is_told_from_a_dead_one(clock, monkeypatch):
 def _pause_the_orchestrator(tmp_path, pause_s: float, duration_s: float, *sets: str) -> dict:
     """A lockstep CLI run whose orchestrator is stopped for ``pause_s`` once its peers run; its summary."""
     out = tmp_path / "run"
-    argv = [sys.executable, "-m", "orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml", "--clock", "lockstep"]
+    argv = [
+        sys.executable,
+        "-m",
+        "haptic_coop.orchestrator",
+        "run",
+        f"{CONFIGS}/three_users_avg.yaml",
+        "--clock",
+        "lockstep",
+    ]
     argv += ["--set", f"duration_s={duration_s}", "--out", str(out), "--no-plots", "--json"]
     for item in sets:
         argv += ["--set", item]

@@ -24,14 +24,14 @@ import psutil
 import pytest
 from _runhelp import CONFIGS, assert_no_peer_left, config
 
-import orchestrator.engine.run as run_mod
-from network.transport import open_session
-from network.wire import control as proto
-from network.wire import keys
-from network.wire.codec import encode_state
-from orchestrator.analysis.reference import simulate
-from orchestrator.engine.run import execute
-from orchestrator.exit_status import ExitStatus
+import haptic_coop.orchestrator.engine.run as run_mod
+from haptic_coop.network.transport import open_session
+from haptic_coop.network.wire import control as proto
+from haptic_coop.network.wire import keys
+from haptic_coop.network.wire.codec import encode_state
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.orchestrator.exit_status import ExitStatus
 
 pytestmark = pytest.mark.processes
 
@@ -200,7 +200,7 @@ def test_an_insider_forgery_is_never_ok(what, status, kind, monkeypatch):
 
 
 def _hand_peer(plane, index: int, *extra: str) -> subprocess.Popen:
-    argv = [sys.executable, "-m", "peer", "--run-id", plane.run_id, "--index", str(index)]
+    argv = [sys.executable, "-m", "haptic_coop.peer", "--run-id", plane.run_id, "--index", str(index)]
     argv += ["--connect", plane.listen[0], "--credentials", plane.credentials_file, "--join-timeout", "60", *extra]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
 

@@ -19,12 +19,12 @@ import psutil
 import pytest
 from _runhelp import CONFIGS, assert_no_peer_left, config
 
-from network.transport import open_session, session_config
-from network.wire import keys
-from network.wire.codec import CHECKSUM_BYTES, VERSION, encode_state
-from orchestrator.analysis.reference import simulate
-from orchestrator.engine.endpoints import plan
-from orchestrator.engine.run import execute
+from haptic_coop.network.transport import open_session, session_config
+from haptic_coop.network.wire import keys
+from haptic_coop.network.wire.codec import CHECKSUM_BYTES, VERSION, encode_state
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.engine.endpoints import plan
+from haptic_coop.orchestrator.engine.run import execute
 
 pytestmark = pytest.mark.processes
 
@@ -192,7 +192,7 @@ LOCAL_HOSTS = "hosts=[{launch: local}, {launch: local, port: 0}, {launch: local,
 
 @pytest.mark.parametrize("overrides", [(), (LOCAL_HOSTS,), (LOCAL_HOSTS, "zenoh.mode=client")])
 def test_default_session_configs_listen_on_loopback_only(overrides):
-    from peer.process.main import PeerProcess, build_parser
+    from haptic_coop.peer.process.main import PeerProcess, build_parser
 
     peer = PeerProcess(build_parser().parse_args(["--run-id", "r1", "--index", "0", "--connect", "tcp/127.0.0.1:7447"]))
     zc, listen, connect = peer.session_args()

@@ -13,11 +13,11 @@ from types import SimpleNamespace
 import pytest
 from _runhelp import CONFIGS, config
 
-from orchestrator.analysis import scaling, stability, sweep
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import ConfigError
-from orchestrator.config.variant import variant
-from orchestrator.engine import distributed_stability as ds
+from haptic_coop.orchestrator.analysis import scaling, stability, sweep
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.orchestrator.engine import distributed_stability as ds
 
 SCALING = f"{CONFIGS}/scaling.yaml"
 
@@ -217,7 +217,7 @@ def test_stiffness_cases_cap_and_zero(cfg, monkeypatch):
 
 
 def test_cpu_fraction_interpolates_over_the_loop_span():
-    from orchestrator.engine.scale import CpuSampler
+    from haptic_coop.orchestrator.engine.scale import CpuSampler
 
     s = CpuSampler(interval_s=0.1)
     s.samples[0] = [(100.0 + 0.1 * k, 0.5 + (0.03 * k if k >= 10 else 0.0)) for k in range(60)]  # busy 30 % from t=101

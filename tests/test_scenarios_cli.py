@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from orchestrator.report.traces import csv_header, read_npz
+from haptic_coop.orchestrator.report.traces import csv_header, read_npz
 
 
 def test_simulate_membership_scenario(tmp_path, cli):

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from test_model_steady_state import closed_form
 
-from orchestrator.analysis import stability as st
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import load, resolved, validate
-from orchestrator.config.variant import variant
-from peer.model.params import n_steps
+from haptic_coop.orchestrator.analysis import stability as st
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import load, resolved, validate
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model.params import n_steps
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 

@@ -13,15 +13,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from network.shim.inbox import Inbox
-from network.wire.control import SITE_COLUMNS, STREAM_COLUMNS, parse_spool
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import resolved, validate
-from peer.model.membership import membership
-from peer.model.params import initial_state
-from peer.model.params import n_steps as config_steps
-from peer.process.loops import Site
-from peer.process.recorder import Recorder, RowSink
+from haptic_coop.network.shim.inbox import Inbox
+from haptic_coop.network.wire.control import SITE_COLUMNS, STREAM_COLUMNS, parse_spool
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import resolved, validate
+from haptic_coop.peer.model.membership import membership
+from haptic_coop.peer.model.params import initial_state
+from haptic_coop.peer.model.params import n_steps as config_steps
+from haptic_coop.peer.process.loops import Site
+from haptic_coop.peer.process.recorder import Recorder, RowSink
 
 
 def emulate(cfg: dict, die: dict[int, int] | None = None):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from network.shim.schedule import NEVER, delay_steps, link_conditions, link_schedule, used_steps
-from orchestrator.config import resolved, validate
+from haptic_coop.network.shim.schedule import NEVER, delay_steps, link_conditions, link_schedule, used_steps
+from haptic_coop.orchestrator.config import resolved, validate
 
 RATE = 1000.0
 
@@ -136,7 +136,7 @@ def test_gemodel_in_config_and_schedule():
 
 
 def test_reference_uses_the_shim():
-    from orchestrator.analysis.reference import scheduled_used_steps
+    from haptic_coop.orchestrator.analysis.reference import scheduled_used_steps
 
     cfg = resolved(
         validate(
@@ -199,7 +199,7 @@ def test_schedule_keeps_the_chain_across_a_boundary():
 
 def test_new_features_reach_the_reference():
     """The reference's used_step table is the shim's, so it replays reorder, rate, slot, limit and corrupt."""
-    from orchestrator.analysis.reference import scheduled_used_steps
+    from haptic_coop.orchestrator.analysis.reference import scheduled_used_steps
 
     cfg = resolved(
         validate(
@@ -229,7 +229,7 @@ def test_new_features_reach_the_reference():
 def test_a_shorter_reference_table_is_the_runs_prefix():
     """An interrupted run is compared over fewer steps; with slots, later messages change when earlier
     ones leave, so the reference schedules the whole run (as the peers do) and cuts the table."""
-    from orchestrator.analysis.reference import scheduled_used_steps
+    from haptic_coop.orchestrator.analysis.reference import scheduled_used_steps
 
     cfg = resolved(
         validate(

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from orchestrator.analysis import stability as st
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import load, resolved
-from orchestrator.config.variant import variant
-from peer.model.params import n_steps
+from haptic_coop.orchestrator.analysis import stability as st
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model.params import n_steps
 
 # Unstable runs overflow on purpose.
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
@@ -142,7 +142,7 @@ def test_diverges_on_settled_and_exploding_runs():
 def test_history_mode_ignores_a_late_kick_but_not_growth():
     """A realtime run is kicked when a message is late: the kick must not read as divergence."""
     cfg = cfg_of("averaged", 3, 1, "duration_s=2")
-    from orchestrator.analysis.reference import scheduled_used_steps
+    from haptic_coop.orchestrator.analysis.reference import scheduled_used_steps
 
     used = scheduled_used_steps(cfg)
     used[1850, 0, 1] = 100  # once, near the end, peer 0 used a state of peer 1 from the transient

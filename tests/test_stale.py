@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from orchestrator.analysis import stability as st
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import load, resolved, variant
-from peer.model.couplers import dead_reckoned
-from peer.model.params import n_steps
+from haptic_coop.orchestrator.analysis import stability as st
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import load, resolved, variant
+from haptic_coop.peer.model.couplers import dead_reckoned
+from haptic_coop.peer.model.params import n_steps
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from orchestrator.report.summary import max_error
+from haptic_coop.orchestrator.report.summary import max_error
 
 
 def test_equal_non_finite_values_count_zero():

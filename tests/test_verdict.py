@@ -14,10 +14,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from orchestrator.engine.collect import PeerResult
-from orchestrator.engine.logs import error_line
-from orchestrator.exit_status import ExitStatus
-from orchestrator.report import run_files, verdict
+from haptic_coop.orchestrator.engine.collect import PeerResult
+from haptic_coop.orchestrator.engine.logs import error_line
+from haptic_coop.orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.report import run_files, verdict
 
 DIGEST = "d" * 32
 N_STEPS = 100
@@ -109,7 +109,7 @@ def test_the_peers_own_error_line_is_quoted_not_zenohs_log():
 
 
 def _res(steps=20):
-    from orchestrator.analysis.reference import Trace
+    from haptic_coop.orchestrator.analysis.reference import Trace
 
     rows, n = steps + 1, 3
     trace = Trace(
@@ -168,7 +168,7 @@ def test_a_spool_that_fills_up_mid_frame_publishes_that_frame(tmp_path, monkeypa
     still reach the orchestrator, by the publisher, and so must every later one."""
     import os
 
-    from peer.process.recorder import RowSink
+    from haptic_coop.peer.process.recorder import RowSink
 
     sent: list[bytes] = []
     sink = RowSink(str(tmp_path / "peer-0.rows"), sent.append)

@@ -53,8 +53,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from network.shim.schedule import NEVER, LinkSchedule, constant_link, link_schedule, used_steps
-from network.wire.codec import BATCH_TAG, CodecError, StateMessage, decode_state, split_batch
+from haptic_coop.network.shim.schedule import NEVER, LinkSchedule, constant_link, link_schedule, used_steps
+from haptic_coop.network.wire.codec import BATCH_TAG, CodecError, StateMessage, decode_state, split_batch
 
 
 def flip_bit(payload: bytes, u32: int) -> bytes:

@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from network.shim.netem import crandom
+from haptic_coop.network.shim.netem import crandom
 
 GOOD, BAD = 0, 1  # the kernel's GOOD_STATE, BAD_STATE
 TX_GAP, TX_BURST, LOST_BURST, LOST_GAP = 0, 1, 2, 3  # TX_IN_GAP_PERIOD … LOST_IN_GAP_PERIOD

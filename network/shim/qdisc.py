@@ -27,9 +27,9 @@ from collections import deque
 
 import numpy as np
 
-from network.shim.loss import BAD, GE_START, GI_START, GOOD, LOST_BURST, LOST_GAP, TX_BURST, TX_GAP
-from network.shim.netem import crandom1, packet_time_ns, tabledist1
-from network.shim.schedule import (
+from haptic_coop.network.shim.loss import BAD, GE_START, GI_START, GOOD, LOST_BURST, LOST_GAP, TX_BURST, TX_GAP
+from haptic_coop.network.shim.netem import crandom1, packet_time_ns, tabledist1
+from haptic_coop.network.shim.schedule import (
     _CORRUPT,
     _CORRUPT_BIT,
     _DELAY,

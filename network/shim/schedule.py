@@ -77,8 +77,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from network.shim.loss import GE_START, GI_START, chain_with_clones, ge_step, gi_step, random_loss
-from network.shim.netem import (
+from haptic_coop.network.shim.loss import GE_START, GI_START, chain_with_clones, ge_step, gi_step, random_loss
+from haptic_coop.network.shim.netem import (
     INT_MAX,
     NSEC_PER_SEC,
     UINT32_MAX,
@@ -91,7 +91,7 @@ from network.shim.netem import (
     percent_to_u32,
     tabledist,
 )
-from network.wire.codec import MAX_RUN_ID_CHARS, state_size
+from haptic_coop.network.wire.codec import MAX_RUN_ID_CHARS, state_size
 
 DEFAULT_CONDITIONS: dict[str, Any] = {
     "delay_ms": 1.0,
@@ -701,7 +701,7 @@ def _vector_fates(k: Link) -> Fates | None:
 
 def link_fates(network: Mapping[str, Any], src: int, dst: int, n_messages: int, rate_hz: float, exact: bool = False):
     """(Link, Fates) of link src→dst; ``exact`` forces the event-by-event queue simulation."""
-    from network.shim.qdisc import simulate
+    from haptic_coop.network.shim.qdisc import simulate
 
     k = _link(network, src, dst, int(n_messages), rate_hz)
     fates = None if exact else _vector_fates(k)

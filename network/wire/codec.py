@@ -40,7 +40,7 @@ from typing import NamedTuple, Sequence
 import msgpack
 import numpy as np
 
-from network.wire.keys import RUN_ID
+from haptic_coop.network.wire.keys import RUN_ID
 
 VERSION = 2  # 2: the CRC-32 trailer
 MAX_SIZE = 256  # bytes; a valid message is ~40-110 bytes

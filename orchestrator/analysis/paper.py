@@ -14,11 +14,11 @@ from typing import Callable
 
 import numpy as np
 
-from orchestrator.analysis import stability
-from orchestrator.analysis.metrics import delta
-from orchestrator.analysis.reference import simulate
-from orchestrator.config import ConfigError, load, resolved
-from orchestrator.config.variant import variant
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.analysis.metrics import delta
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import ConfigError, load, resolved
+from haptic_coop.orchestrator.config.variant import variant
 
 # The paper's two setups, as shipped configs (orchestrator.config.find_config finds them from any folder).
 PAPER_CONFIGS = {"traditional": "three_users_trad.yaml", "averaged": "three_users_avg.yaml"}

@@ -17,14 +17,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from network.shim.inbox import sent_from
-from network.shim.schedule import link_schedule, used_steps
-from peer.model.couplers import dead_reckoned, neighbour_mean
-from peer.model.dynamics import SiteState, step
-from peer.model.membership import IDLE, JOIN, UPDATE, Membership, held, join_state, membership
-from peer.model.params import initial_state, site_params, stacked_params, users_of
-from peer.model.params import n_steps as config_steps
-from peer.model.profiles import drive
+from haptic_coop.network.shim.inbox import sent_from
+from haptic_coop.network.shim.schedule import link_schedule, used_steps
+from haptic_coop.peer.model.couplers import dead_reckoned, neighbour_mean
+from haptic_coop.peer.model.dynamics import SiteState, step
+from haptic_coop.peer.model.membership import IDLE, JOIN, UPDATE, Membership, held, join_state, membership
+from haptic_coop.peer.model.params import initial_state, site_params, stacked_params, users_of
+from haptic_coop.peer.model.params import n_steps as config_steps
+from haptic_coop.peer.model.profiles import drive
 
 
 @dataclass

@@ -29,10 +29,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
-from orchestrator.analysis import stability
-from orchestrator.config import ConfigError, UserPattern
-from orchestrator.config.variant import variant
-from peer.model.params import SCHEMES, coordination_gain
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.config import ConfigError, UserPattern
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model.params import SCHEMES, coordination_gain
 
 # The ceiling of stability.boundary's scan along coordination.stiffness [N/m].
 STIFFNESS_CAP_N_PER_M = 1e12

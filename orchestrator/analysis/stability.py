@@ -39,13 +39,13 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from network.shim.schedule import delay_steps, link_conditions
-from orchestrator.analysis.bisection import bisect_geometric
-from orchestrator.config import ConfigError
-from orchestrator.config.variant import variant
-from peer.model.membership import Phase, constant, membership
-from peer.model.params import n_steps, site_params, users_of
-from peer.model.profiles import drive
+from haptic_coop.network.shim.schedule import delay_steps, link_conditions
+from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model.membership import Phase, constant, membership
+from haptic_coop.peer.model.params import n_steps, site_params, users_of
+from haptic_coop.peer.model.profiles import drive
 
 VARIABLES = ("svo.mass_kg", "coordination.stiffness")
 METHODS = ("eigen", "simulate")
@@ -379,7 +379,7 @@ def simulate_stable(cfg: Mapping[str, Any], duration_s: float = 10.0) -> bool:
     live sites are simulated on their own for ``duration_s`` and every one must be stable.
     Resolves |ρ - 1| down to a few times 1/(duration_s · rate_hz).
     """
-    from orchestrator.analysis.reference import simulate  # late: the reference imports nothing from here
+    from haptic_coop.orchestrator.analysis.reference import simulate  # late: the reference imports nothing from here
 
     run = variant(excited(constant_inputs(cfg)), {"duration_s": float(duration_s)}, validate_result=False)
     mem = membership(cfg)
@@ -399,7 +399,7 @@ def simulate_stable(cfg: Mapping[str, Any], duration_s: float = 10.0) -> bool:
 
 def _columns(trace, sites: list[int]):
     """The Trace of ``sites`` only (their columns)."""
-    from orchestrator.analysis.reference import Trace
+    from haptic_coop.orchestrator.analysis.reference import Trace
 
     per_site = {k: v[:, sites] for k, v in trace.arrays().items() if k not in ("t_s", "used_step")}
     return Trace(t_s=trace.t_s, used_step=trace.used_step[:, sites][:, :, sites], **per_site)

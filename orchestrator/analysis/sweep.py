@@ -16,10 +16,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from orchestrator.analysis import scaling, stability
-from orchestrator.config import ConfigError
-from orchestrator.config.variant import variant
-from peer.model.params import SCHEMES
+from haptic_coop.orchestrator.analysis import scaling, stability
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model.params import SCHEMES
 
 MAX_DELAY_MS = 1000.0
 MAX_DELAY_SCAN_STEPS = 500
@@ -202,8 +202,8 @@ def evaluate_simulate(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The reference simulation at one grid point: final copy positions [m], Δ final [m], stable (detector), ρ."""
     import numpy as np
 
-    from orchestrator.analysis.metrics import delta_live
-    from orchestrator.analysis.reference import simulate
+    from haptic_coop.orchestrator.analysis.metrics import delta_live
+    from haptic_coop.orchestrator.analysis.reference import simulate
 
     with np.errstate(over="ignore", invalid="ignore"):
         trace = simulate(cfg)

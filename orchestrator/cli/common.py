@@ -10,8 +10,8 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
-from orchestrator.config import ConfigError, load, resolved
-from orchestrator.report.jsonable import jsonable
+from haptic_coop.orchestrator.config import ConfigError, load, resolved
+from haptic_coop.orchestrator.report.jsonable import jsonable
 
 
 def load_config(args, **extra_overrides: Any) -> dict:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from orchestrator.cli.common import console, output_dir, print_json, print_table, quiet
-from orchestrator.config import ConfigError
-from orchestrator.report.compare import COMPARE_COLUMNS, compare_rows, plot_compare, read_run
+from haptic_coop.orchestrator.cli.common import console, output_dir, print_json, print_table, quiet
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.report.compare import COMPARE_COLUMNS, compare_rows, plot_compare, read_run
 
 
 def _cell(value) -> str:

@@ -6,8 +6,8 @@ import sys
 
 import yaml
 
-from orchestrator.cli.common import load_config, print_json
-from orchestrator.config import ConfigError, shipped_configs
+from haptic_coop.orchestrator.cli.common import load_config, print_json
+from haptic_coop.orchestrator.config import ConfigError, shipped_configs
 
 
 def command(args) -> int:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from orchestrator.report.live import Snapshot, snapshot
+from haptic_coop.orchestrator.report.live import Snapshot, snapshot
 
 REFRESH_HZ = 10.0
 

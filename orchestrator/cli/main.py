@@ -12,11 +12,11 @@ import os
 import sys
 from importlib import metadata
 
-from orchestrator.analysis.stability import METHODS, VARIABLES
-from orchestrator.config import ConfigError
-from orchestrator.exit_status import ExitStatus
-from orchestrator.report.health import DEFAULT_MAX_MISS_RATE
-from peer.model.params import CLOCKS
+from haptic_coop.orchestrator.analysis.stability import METHODS, VARIABLES
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE
+from haptic_coop.peer.model.params import CLOCKS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -219,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     keep_stdout_for_results()
     try:
-        module = importlib.import_module(f"orchestrator.cli.{args.module}")
+        module = importlib.import_module(f".{args.module}", __package__)
         return int(module.command(args) or 0)
     except ConfigError as exc:
         print(f"orchestrator {args.command}: error: {exc}", file=sys.stderr)

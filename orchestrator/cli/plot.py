@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from orchestrator.cli.common import console, output_dir, print_json, quiet
-from orchestrator.report.compare import read_run
-from orchestrator.report.plots import plot_delta, plot_positions
+from haptic_coop.orchestrator.cli.common import console, output_dir, print_json, quiet
+from haptic_coop.orchestrator.report.compare import read_run
+from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions
 
 
 def command(args) -> int:

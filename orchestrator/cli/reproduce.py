@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from orchestrator.analysis.paper import (
+from haptic_coop.orchestrator.analysis.paper import (
     LABEL,
     PAPER_CONFIGS,
     STEPS_PER_SCHEME,
@@ -13,9 +13,9 @@ from orchestrator.analysis.paper import (
     reproduce,
     rows,
 )
-from orchestrator.analysis.reference import simulate
-from orchestrator.cli.common import console, output_dir, print_json, print_table, progress, quiet
-from orchestrator.report.plots import plot_delta, plot_positions
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.cli.common import console, output_dir, print_json, print_table, progress, quiet
+from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions
 
 
 def command(args) -> int:

@@ -10,14 +10,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-from network.wire.control import PeerExit
-from orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
-from orchestrator.cli.live import LiveView
-from orchestrator.engine.launch import ignore_interrupts, install_signal_handlers
-from orchestrator.engine.run import execute, new_run_id
-from orchestrator.exit_status import ExitStatus
-from orchestrator.report.run_files import write_outputs
-from peer.model.params import n_steps as config_steps
+from haptic_coop.network.wire.control import PeerExit
+from haptic_coop.orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
+from haptic_coop.orchestrator.cli.live import LiveView
+from haptic_coop.orchestrator.engine.launch import ignore_interrupts, install_signal_handlers
+from haptic_coop.orchestrator.engine.run import execute, new_run_id
+from haptic_coop.orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.report.run_files import write_outputs
+from haptic_coop.peer.model.params import n_steps as config_steps
 
 
 def _num(value, spec: str, unit: str = "") -> str:

@@ -24,10 +24,10 @@ from __future__ import annotations
 
 import sys
 
-from orchestrator.analysis import scaling
-from orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
-from orchestrator.engine.scale import CAPACITY_FACTOR, analyse
-from orchestrator.report.analysis_files import write_scale
+from haptic_coop.orchestrator.analysis import scaling
+from haptic_coop.orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
+from haptic_coop.orchestrator.engine.scale import CAPACITY_FACTOR, analyse
+from haptic_coop.orchestrator.report.analysis_files import write_scale
 
 
 def say_line(text: str) -> None:
@@ -156,7 +156,7 @@ def command(args) -> int:
     cfg = load_config(args)
     out = output_dir(args.out)
     if args.distributed:
-        from orchestrator.engine.launch import install_signal_handlers
+        from haptic_coop.orchestrator.engine.launch import install_signal_handlers
 
         install_signal_handlers()
     result = analyse(cfg, ns, schemes, distributed=args.distributed, progress=None if quiet(args) else say_line)

@@ -8,16 +8,24 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.analysis import stability
-from orchestrator.analysis.metrics import delta_live
-from orchestrator.analysis.reference import simulate
-from orchestrator.cli.common import ConfigError, console, load_config, output_dir, print_json, print_table, quiet
-from orchestrator.cli.run import rounding_notes
-from orchestrator.engine.run import new_run_id
-from orchestrator.report.atomic import write_text_atomic
-from orchestrator.report.plots import plot_delta, plot_positions
-from orchestrator.report.summary import membership_summary
-from orchestrator.report.traces import write_traces
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.analysis.metrics import delta_live
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.cli.common import (
+    ConfigError,
+    console,
+    load_config,
+    output_dir,
+    print_json,
+    print_table,
+    quiet,
+)
+from haptic_coop.orchestrator.cli.run import rounding_notes
+from haptic_coop.orchestrator.engine.run import new_run_id
+from haptic_coop.orchestrator.report.atomic import write_text_atomic
+from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions
+from haptic_coop.orchestrator.report.summary import membership_summary
+from haptic_coop.orchestrator.report.traces import write_traces
 
 
 def summarise(cfg: dict, trace, wall_s: float) -> dict:

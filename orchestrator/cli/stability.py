@@ -6,13 +6,13 @@ import sys
 import time
 from dataclasses import asdict
 
-from orchestrator.analysis import stability
-from orchestrator.cli.common import console, load_config, print_json, print_table, progress, quiet
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.cli.common import console, load_config, print_json, print_table, progress, quiet
 
 
 def command(args) -> int:
     if args.vary == "network.delay_ms":  # the largest stable delay, by delay steps
-        from orchestrator.cli.sweep import max_delay_command
+        from haptic_coop.orchestrator.cli.sweep import max_delay_command
 
         return max_delay_command(args)
     if args.method == "distributed":  # bisection over lockstep runs of real peers
@@ -102,13 +102,13 @@ def _phase_table(phases: list[dict]):
 
 def distributed_command(args) -> int:
     """The ``--method distributed`` branch of ``orchestrator stability``: prints a table or JSON; exit 0/1."""
-    from orchestrator.engine.distributed_stability import (
+    from haptic_coop.orchestrator.engine.distributed_stability import (
         DEFAULT_DURATION_S,
         DistributedError,
         RunVerdict,
         distributed_boundary,
     )
-    from orchestrator.engine.launch import install_signal_handlers
+    from haptic_coop.orchestrator.engine.launch import install_signal_handlers
 
     cfg = load_config(args)
     install_signal_handlers()

@@ -19,12 +19,20 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Sequence
 
-from orchestrator.analysis import stability
-from orchestrator.analysis import sweep as grid_sweep
-from orchestrator.analysis.sweep import SweepRow, max_stable_delay_steps, parse_delays, sweep_rows
-from orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, progress, quiet
-from orchestrator.config import ConfigError
-from orchestrator.report.analysis_plots import plot_grid, plot_sweep
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.analysis import sweep as grid_sweep
+from haptic_coop.orchestrator.analysis.sweep import SweepRow, max_stable_delay_steps, parse_delays, sweep_rows
+from haptic_coop.orchestrator.cli.common import (
+    console,
+    load_config,
+    output_dir,
+    print_json,
+    print_table,
+    progress,
+    quiet,
+)
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.report.analysis_plots import plot_grid, plot_sweep
 
 
 def _print(rows: Sequence[SweepRow], title: str) -> None:
@@ -61,8 +69,8 @@ def grid_command(args, texts: list[str]) -> int:
     varies = grid_sweep.parse_varies(texts)
     points = grid_sweep.grid(cfg, varies)
     if args.method == "lockstep":
-        from orchestrator.engine.launch import install_signal_handlers
-        from orchestrator.engine.sweep import evaluate_lockstep as evaluate
+        from haptic_coop.orchestrator.engine.launch import install_signal_handlers
+        from haptic_coop.orchestrator.engine.sweep import evaluate_lockstep as evaluate
 
         install_signal_handlers()
     else:

@@ -1,8 +1,8 @@
 """Experiment configs: the schema (pydantic, one model per section), loading with ``--set``
 overrides, one-line errors naming the key path, and derived configs."""
 
-from orchestrator.config.errors import ConfigError
-from orchestrator.config.load import (
+from haptic_coop.orchestrator.config.errors import ConfigError
+from haptic_coop.orchestrator.config.load import (
     apply_override,
     find_config,
     load,
@@ -12,8 +12,8 @@ from orchestrator.config.load import (
     shipped_configs,
     validate,
 )
-from orchestrator.config.schema import Config, UserConfig, UserPattern
-from orchestrator.config.variant import variant
+from haptic_coop.orchestrator.config.schema import Config, UserConfig, UserPattern
+from haptic_coop.orchestrator.config.variant import variant
 
 __all__ = [
     "Config",

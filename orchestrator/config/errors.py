@@ -6,7 +6,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from peer.model.profiles import KINDS
+from haptic_coop.peer.model.profiles import KINDS
 
 
 class ConfigError(ValueError):

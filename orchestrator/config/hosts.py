@@ -14,11 +14,11 @@ from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from orchestrator.config.errors import ConfigError
-from orchestrator.config.fields import _NoBool, _Strict
+from haptic_coop.orchestrator.config.errors import ConfigError
+from haptic_coop.orchestrator.config.fields import _NoBool, _Strict
 
 if TYPE_CHECKING:
-    from orchestrator.config.schema import Config
+    from haptic_coop.orchestrator.config.schema import Config
 
 LAUNCHES = ("local", "netns", "ssh")  # how a peer is started; engine.launch has one launcher per name
 DEFAULT_ADDRESS = "127.0.0.1"  # a local peer listens here unless its host says otherwise

@@ -14,9 +14,9 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
-from orchestrator.config.errors import ConfigError, first_error
-from orchestrator.config.scenario import load_csv_samples
-from orchestrator.config.schema import Config
+from haptic_coop.orchestrator.config.errors import ConfigError, first_error
+from haptic_coop.orchestrator.config.scenario import load_csv_samples
+from haptic_coop.orchestrator.config.schema import Config
 
 
 def validate(raw: Any, base_dir: Path | None = None) -> Config:
@@ -102,7 +102,7 @@ def apply_override(raw: dict, text: str) -> dict:
 
 def shipped_configs() -> dict[str, Path]:
     """The configs shipped with the package (the repository's configs/ folder): {file name: path}."""
-    folder = Path(str(resources.files("configs")))
+    folder = Path(str(resources.files("haptic_coop.configs")))
     return {p.name: p for p in sorted(folder.glob("*.yaml"))}
 
 

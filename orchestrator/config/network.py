@@ -10,8 +10,8 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from network.shim.netem import DISTRIBUTIONS, JITTER_CORRELATION_MODES, TABLE_DISTRIBUTIONS
-from network.shim.schedule import (
+from haptic_coop.network.shim.netem import DISTRIBUTIONS, JITTER_CORRELATION_MODES, TABLE_DISTRIBUTIONS
+from haptic_coop.network.shim.schedule import (
     DEFAULT_CONDITIONS,
     GEMODEL_DEFAULTS,
     LOSS_MODELS,
@@ -21,9 +21,9 @@ from network.shim.schedule import (
     SLOT_DEFAULTS,
     WIRE_OVERHEAD_BYTES,
 )
-from network.wire.codec import state_size
-from orchestrator.config.fields import Index, NonNegative, Percent, Positive, _NoBool, _Strict
-from peer.model.couplers import STALE_POLICIES
+from haptic_coop.network.wire.codec import state_size
+from haptic_coop.orchestrator.config.fields import Index, NonNegative, Percent, Positive, _NoBool, _Strict
+from haptic_coop.peer.model.couplers import STALE_POLICIES
 
 Distribution = Literal[DISTRIBUTIONS]  # type: ignore[valid-type]  # the shim's enumeration, one place
 Stale = Literal[STALE_POLICIES]  # type: ignore[valid-type]  # the model's enumeration

@@ -16,10 +16,10 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import Field, create_model, model_validator
 
-from orchestrator.config.errors import ConfigError
-from orchestrator.config.fields import Finite, NonNegative, Positive, _Strict
-from peer.model.membership import event_step
-from peer.model.profiles import FORCE, TARGET, Quantity
+from haptic_coop.orchestrator.config.errors import ConfigError
+from haptic_coop.orchestrator.config.fields import Finite, NonNegative, Positive, _Strict
+from haptic_coop.peer.model.membership import event_step
+from haptic_coop.peer.model.profiles import FORCE, TARGET, Quantity
 
 # A csv profile's samples travel in the resolved config (JSON, to every peer, into summary.json):
 # a longer recording must be resampled or cut first.

@@ -10,14 +10,14 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from network.wire.topology import TOPOLOGIES
-from orchestrator.config.errors import ConfigError
-from orchestrator.config.fields import Finite, NonNegative, Positive, _NoBool, _Strict
-from orchestrator.config.hosts import HostConfig, check_hosts
-from orchestrator.config.network import NetworkConfig
-from orchestrator.config.scenario import ForceProfile, HandConfig, check_users
-from peer.model.dynamics import INTEGRATORS
-from peer.model.params import CLOCKS, SCHEMES
+from haptic_coop.network.wire.topology import TOPOLOGIES
+from haptic_coop.orchestrator.config.errors import ConfigError
+from haptic_coop.orchestrator.config.fields import Finite, NonNegative, Positive, _NoBool, _Strict
+from haptic_coop.orchestrator.config.hosts import HostConfig, check_hosts
+from haptic_coop.orchestrator.config.network import NetworkConfig
+from haptic_coop.orchestrator.config.scenario import ForceProfile, HandConfig, check_users
+from haptic_coop.peer.model.dynamics import INTEGRATORS
+from haptic_coop.peer.model.params import CLOCKS, SCHEMES
 
 
 class SvoConfig(_Strict):

@@ -14,7 +14,7 @@ from __future__ import annotations
 import copy
 from typing import Any, Mapping
 
-from orchestrator.config.load import resolved, validate
+from haptic_coop.orchestrator.config.load import resolved, validate
 
 
 def _set(node: Any, path: str, value: Any) -> None:

@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from network.wire.control import SITE_COLUMNS, drops_of
-from orchestrator.analysis.reference import Trace, live_rows
-from peer.model.membership import membership
+from haptic_coop.network.wire.control import SITE_COLUMNS, drops_of
+from haptic_coop.orchestrator.analysis.reference import Trace, live_rows
+from haptic_coop.peer.model.membership import membership
 
 
 @dataclass

@@ -23,11 +23,11 @@ from typing import Callable, Iterable
 import numpy as np
 import zenoh
 
-from network.transport import control_publisher, open_session
-from network.wire import control as proto
-from network.wire import keys
-from network.wire.timebase import now_ns
-from orchestrator.engine.collect import PeerResult
+from haptic_coop.network.transport import control_publisher, open_session
+from haptic_coop.network.wire import control as proto
+from haptic_coop.network.wire import keys
+from haptic_coop.network.wire.timebase import now_ns
+from haptic_coop.orchestrator.engine.collect import PeerResult
 
 START_LEAD_S = 0.3  # the common start is this far ahead of ctl/start, so every peer hears it in time
 

@@ -29,10 +29,10 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Mapping
 
-from orchestrator.analysis import stability
-from orchestrator.analysis.bisection import bisect_geometric
-from orchestrator.config import ConfigError
-from orchestrator.config.variant import variant
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.config.variant import variant
 
 BRACKET = 0.05  # initial half-width of the bracket around the eigen boundary (relative)
 RESOLUTION = 0.005  # stop when (stable, unstable) is narrower than this (relative)
@@ -69,7 +69,7 @@ Runner = Callable[[dict], Any]  # resolved config -> RunResult (summary dict, tr
 
 
 def _default_runner(cfg: dict):
-    from orchestrator.engine.run import execute
+    from haptic_coop.orchestrator.engine.run import execute
 
     return execute(cfg, join_timeout_s=60.0)
 

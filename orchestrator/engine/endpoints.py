@@ -18,9 +18,9 @@ import ipaddress
 import socket
 from dataclasses import dataclass
 
-from network.transport import free_port
-from network.wire.topology import listens
-from orchestrator.config.hosts import DEFAULT_ADDRESS, is_loopback, is_unspecified
+from haptic_coop.network.transport import free_port
+from haptic_coop.network.wire.topology import listens
+from haptic_coop.orchestrator.config.hosts import DEFAULT_ADDRESS, is_loopback, is_unspecified
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The floor of a realtime measurement: N bare loops on this machine, no network, no model.
 
-Each is a process running the peer's own clock alone (``python -m peer.process.floor``:
+Each is a process running the peer's own clock alone (``python -m haptic_coop.peer.process.floor``:
 the same scheduling policy, timer slack and sleep-then-spin), ticking absolute deadlines
 for ``duration_s`` and doing nothing else. Their deadline-miss rate is what this machine
 gives any N processes at that rate right now; a realtime run's miss rate is judged against
@@ -13,8 +13,9 @@ import json
 import subprocess
 import sys
 
-from network.wire.timebase import now_ns
+from haptic_coop.network.wire.timebase import now_ns
 
+FLOOR_MODULE = "haptic_coop.peer.process.floor"  # a bare loop with the peer's clock
 START_LEAD_S = 1.0  # the common first deadline, after every interpreter is up (+ 0.1 s per loop)
 GRACE_S = 30.0  # beyond the run: a loop not back by then is killed
 
@@ -29,7 +30,7 @@ def floor_miss_rate(*, n: int, duration_s: float, rate_hz: float, warmup_s: floa
     args = [
         sys.executable,
         "-m",
-        "peer.process.floor",
+        FLOOR_MODULE,
         f"--start-ns={now_ns() + int(lead_s * 1e9)}",
         f"--period-ns={round(1e9 / rate_hz)}",
         f"--ticks={int(duration_s * rate_hz)}",

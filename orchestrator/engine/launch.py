@@ -47,13 +47,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, ClassVar, Mapping, Sequence
 
-from network.auth import CREDENTIALS_ENV
-from orchestrator.config.hosts import LAUNCHES
-from orchestrator.engine.logs import LogPump, error_line
+from haptic_coop.network.auth import CREDENTIALS_ENV
+from haptic_coop.orchestrator.config.hosts import LAUNCHES
+from haptic_coop.orchestrator.engine.logs import LogPump, error_line
 
 # After the user's own ssh options (ssh keeps an option's first value, so theirs win): no
 # password prompt (there is no terminal), and a dead connection ends ssh within ~6 s, which
 # the orchestrator then sees as the launcher's exit.
+# The modules a host runs (``python -m …``): the peer, and over ssh the tether around it.
+PEER_MODULE = "haptic_coop.peer"
+TETHER_MODULE = "haptic_coop.peer.process.tether"
 SSH_DEFAULT_OPTIONS = ("-o", "BatchMode=yes", "-o", "ServerAliveInterval=2", "-o", "ServerAliveCountMax=3")
 SSH_FAILED = 255  # ssh's own status when it could not connect or the connection dropped
 # Every peer's log is line by line; Zenoh's own log is errors only unless the user's RUST_LOG
@@ -94,8 +97,8 @@ class Launcher:
         return "this machine"
 
     def peer_argv(self, peer_args: Sequence[str]) -> list[str]:
-        """The peer's own argv on its host (``python -m peer ...``; ``peer ...`` by hand is the same)."""
-        return [self.interpreter(), "-m", "peer", *peer_args]
+        """The peer's own argv on its host (``python -m haptic_coop.peer ...``; ``peer ...`` by hand is the same)."""
+        return [self.interpreter(), "-m", PEER_MODULE, *peer_args]
 
     def command(self, peer_args: Sequence[str]) -> list[str]:
         return self.peer_argv(peer_args)
@@ -132,7 +135,7 @@ class Launcher:
 
 @dataclass(frozen=True)
 class NetnsLauncher(Launcher):
-    """``ip netns exec NAME python -m peer …``: a local peer inside network namespace NAME
+    """``ip netns exec NAME python -m haptic_coop.peer …``: a local peer inside network namespace NAME
     (``ip`` switches namespace and execs the peer: the process, its pid and its exit status
     are the peer's own). Needs root (CAP_SYS_ADMIN)."""
 
@@ -153,7 +156,7 @@ class NetnsLauncher(Launcher):
 
 @dataclass(frozen=True)
 class SshLauncher(Launcher):
-    """``ssh [options] -- [user@]host 'python -m peer.process.tether -- python -m peer …'``.
+    """``ssh [options] -- [user@]host 'python -m haptic_coop.peer.process.tether -- python -m haptic_coop.peer …'``.
 
     The ssh client is our child; its stdin is a pipe the orchestrator holds open (never
     written after the first line), so the remote tether ends the peer when the orchestrator
@@ -173,7 +176,7 @@ class SshLauncher(Launcher):
         return f"ssh {self.destination}"
 
     def command(self, peer_args: Sequence[str]) -> list[str]:
-        remote = [self.interpreter(), "-m", "peer.process.tether", "--", *self.peer_argv(peer_args)]
+        remote = [self.interpreter(), "-m", TETHER_MODULE, "--", *self.peer_argv(peer_args)]
         return ["ssh", *self.options, *SSH_DEFAULT_OPTIONS, "--", self.destination, shlex.join(remote)]
 
     def start(
@@ -251,7 +254,7 @@ def peer_args(
     parent_pid: int | None = None,
     extra: Sequence[str] = (),
 ) -> list[str]:
-    """The options of one peer (after ``python -m peer``)."""
+    """The options of one peer (after ``python -m haptic_coop.peer``)."""
     argv = ["--run-id", run_id, "--index", str(index)]
     for ep in connect:
         argv += ["--connect", ep]

@@ -39,19 +39,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from network import auth
-from network.wire.control import PeerExit
-from network.wire.timebase import now_ns
-from orchestrator.analysis.reference import Trace
-from orchestrator.engine.collect import PeerResult, assemble, timing_stats
-from orchestrator.engine.control import ControlPlane
-from orchestrator.engine.endpoints import Endpoints, plan
-from orchestrator.engine.host import cpu_ticks, steal_between
-from orchestrator.engine.launch import PeerGroup, PeerPlan, ignore_interrupts, launcher_for
-from orchestrator.exit_status import ExitStatus
-from orchestrator.report import summary as summary_mod
-from orchestrator.report import verdict
-from orchestrator.report.health import DEFAULT_MAX_MISS_RATE, health
+from haptic_coop.network import auth
+from haptic_coop.network.wire.control import PeerExit
+from haptic_coop.network.wire.timebase import now_ns
+from haptic_coop.orchestrator.analysis.reference import Trace
+from haptic_coop.orchestrator.engine.collect import PeerResult, assemble, timing_stats
+from haptic_coop.orchestrator.engine.control import ControlPlane
+from haptic_coop.orchestrator.engine.endpoints import Endpoints, plan
+from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.orchestrator.engine.launch import PeerGroup, PeerPlan, ignore_interrupts, launcher_for
+from haptic_coop.orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.report import summary as summary_mod
+from haptic_coop.orchestrator.report import verdict
+from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE, health
 
 DETECT_POLL_S = 0.05  # how often the orchestrator checks its peers during the run
 # A launched peer that cannot reach the orchestrator's session gives up after this [s]: a

@@ -12,13 +12,13 @@ import time
 from dataclasses import asdict
 from typing import Any, Mapping, Sequence
 
-from orchestrator.analysis import scaling, stability
-from orchestrator.config import ConfigError
-from orchestrator.config.variant import variant
-from orchestrator.engine.distributed_stability import DistributedError, verdict
-from orchestrator.engine.floor import floor_miss_rate
-from orchestrator.engine.host import cpu_ticks, steal_between
-from orchestrator.engine.run import execute
+from haptic_coop.orchestrator.analysis import scaling, stability
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.orchestrator.engine.distributed_stability import DistributedError, verdict
+from haptic_coop.orchestrator.engine.floor import floor_miss_rate
+from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.orchestrator.engine.run import execute
 
 CONFIRM_OFFSET = 0.02  # lockstep confirmations at min mass × (1 ± this)
 SAFE_MASS_FACTOR = 1.5  # realtime runs: at least this × the minimum mass

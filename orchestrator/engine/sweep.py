@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from orchestrator.config.variant import variant
-from orchestrator.engine.run import execute
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.orchestrator.engine.run import execute
 
 
 def evaluate_lockstep(cfg: Mapping[str, Any]) -> dict[str, Any]:

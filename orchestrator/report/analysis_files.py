@@ -6,8 +6,8 @@ import csv
 import json
 from pathlib import Path
 
-from orchestrator.analysis import scaling
-from orchestrator.report.analysis_plots import plot_mass, plot_realtime
+from haptic_coop.orchestrator.analysis import scaling
+from haptic_coop.orchestrator.report.analysis_plots import plot_mass, plot_realtime
 
 
 def write_scale(out: Path, result: dict) -> list[Path]:

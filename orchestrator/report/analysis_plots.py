@@ -6,8 +6,8 @@ import textwrap
 from pathlib import Path
 from typing import Sequence
 
-from orchestrator.analysis import scaling
-from orchestrator.analysis.sweep import SweepRow
+from haptic_coop.orchestrator.analysis import scaling
+from haptic_coop.orchestrator.analysis.sweep import SweepRow
 
 WARMUP_S = 0.5  # realtime runs: the steady miss rate leaves out the loop's first 0.5 s (engine.scale)
 

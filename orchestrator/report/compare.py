@@ -11,10 +11,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-from orchestrator.analysis.metrics import delta_live
-from orchestrator.analysis.reference import Trace
-from orchestrator.config import ConfigError
-from orchestrator.report.traces import read_npz
+from haptic_coop.orchestrator.analysis.metrics import delta_live
+from haptic_coop.orchestrator.analysis.reference import Trace
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.report.traces import read_npz
 
 # The columns of the comparison table: (summary key, header with unit).
 COMPARE_COLUMNS = (

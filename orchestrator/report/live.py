@@ -15,7 +15,7 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
-from orchestrator.analysis.metrics import delta
+from haptic_coop.orchestrator.analysis.metrics import delta
 
 
 class LiveRow(NamedTuple):

@@ -15,8 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
-from orchestrator.analysis.metrics import delta_live  # noqa: E402
-from orchestrator.report.atomic import write_atomic  # noqa: E402
+from haptic_coop.orchestrator.analysis.metrics import delta_live  # noqa: E402
+from haptic_coop.orchestrator.report.atomic import write_atomic  # noqa: E402
 
 _WHAT = {"join": "joins", "leave": "leaves", "dropped": "dropped"}
 

@@ -17,13 +17,13 @@ from typing import Callable
 
 import numpy as np
 
-from orchestrator.analysis.reference import simulate
-from orchestrator.exit_status import ExitStatus
-from orchestrator.report.atomic import write_atomic, write_text_atomic
-from orchestrator.report.jsonable import jsonable
-from orchestrator.report.plots import plot_delta, plot_positions, run_title
-from orchestrator.report.summary import drops_of
-from orchestrator.report.traces import write_csv, write_npz
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.report.atomic import write_atomic, write_text_atomic
+from haptic_coop.orchestrator.report.jsonable import jsonable
+from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions, run_title
+from haptic_coop.orchestrator.report.summary import drops_of
+from haptic_coop.orchestrator.report.traces import write_csv, write_npz
 
 TIMING_FIELDS = ("lateness_ns", "work_ns", "t_ns")
 _REPLACED_BY_WRITE_FAILED = {ExitStatus.OK, ExitStatus.PEER_FAILED, ExitStatus.INVALID_RESULT}

@@ -27,13 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from network.wire.control import SITE_COLUMNS, drops_of
-from orchestrator.analysis.metrics import delta_live
-from orchestrator.analysis.reference import Trace, simulate
-from orchestrator.analysis.stability import constant_delays, phase_verdicts, trace_verdict
-from orchestrator.config import ConfigError
-from peer.model.membership import membership, notes
-from peer.model.params import n_steps as config_steps
+from haptic_coop.network.wire.control import SITE_COLUMNS, drops_of
+from haptic_coop.orchestrator.analysis.metrics import delta_live
+from haptic_coop.orchestrator.analysis.reference import Trace, simulate
+from haptic_coop.orchestrator.analysis.stability import constant_delays, phase_verdicts, trace_verdict
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.peer.model.membership import membership, notes
+from haptic_coop.peer.model.params import n_steps as config_steps
 
 PEER_FIELDS = (
     "steps",

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from network.wire.control import SITE_COLUMNS, UNITS
-from orchestrator.report.atomic import write_atomic
+from haptic_coop.network.wire.control import SITE_COLUMNS, UNITS
+from haptic_coop.orchestrator.report.atomic import write_atomic
 
 # Per-user columns of trace.csv, in this order for every user i: the physical ones, then the live mask.
 CSV_FIELDS = (*SITE_COLUMNS, "live")

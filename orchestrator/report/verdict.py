@@ -24,7 +24,7 @@ from __future__ import annotations
 import statistics
 from typing import Any, Mapping, Sequence
 
-from peer.model.membership import membership
+from haptic_coop.peer.model.membership import membership
 
 STRAGGLER_SHARE = 0.3  # of the others' wall time spent waiting for one peer
 # ... and this many times what the others are waited for (median). Waiting cascades: a peer

@@ -14,8 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from peer.model.couplers import coordination_force, virtual_coupler_force
-from peer.model.params import SiteParams
+from haptic_coop.peer.model.couplers import coordination_force, virtual_coupler_force
+from haptic_coop.peer.model.params import SiteParams
 
 INTEGRATORS = ("forward_euler", "semi_implicit_euler")
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 from bisect import bisect_right
 from typing import Any, Mapping, NamedTuple, Sequence
 
-from peer.model.couplers import neighbour_mean
+from haptic_coop.peer.model.couplers import neighbour_mean
 
 NEVER = 1 << 62  # a leave step past any run: the site stays
 

@@ -18,7 +18,7 @@ import os
 import sys
 import time
 
-from network.wire.timebase import now_ns
+from haptic_coop.network.wire.timebase import now_ns
 
 
 def tune_for_realtime(rt_priority: int | None = None) -> str:

@@ -1,6 +1,6 @@
 """A bare loop: the peer's clock alone, ticking absolute deadlines and doing nothing else.
 
-    python -m peer.process.floor --start-ns NS --period-ns NS --ticks K [--warm W]
+    python -m haptic_coop.peer.process.floor --start-ns NS --period-ns NS --ticks K [--warm W]
 
 prints one JSON line, {"misses": …, "ticks": …}: the ticks after the first W that started
 more than one period late. The orchestrator runs N of them side by side as the floor of a
@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from peer.process.clock import RealtimeClock, tune_for_realtime
+from haptic_coop.peer.process.clock import RealtimeClock, tune_for_realtime
 
 
 def bare_loop(*, start_ns: int, period_ns: int, ticks: int, warm: int = 0) -> dict[str, int]:
@@ -28,7 +28,7 @@ def bare_loop(*, start_ns: int, period_ns: int, ticks: int, warm: int = 0) -> di
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m peer.process.floor", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m haptic_coop.peer.process.floor", description=__doc__.split("\n")[0])
     ap.add_argument("--start-ns", type=int, required=True, help="the first deadline's base (peer clock) [ns]")
     ap.add_argument("--period-ns", type=int, required=True, help="1/rate_hz [ns]")
     ap.add_argument("--ticks", type=int, required=True, help="ticks to run")

@@ -29,17 +29,17 @@ from typing import Any, Callable
 
 import zenoh
 
-from network.auth import CredentialsError
-from network.transport import (
+from haptic_coop.network.auth import CredentialsError
+from haptic_coop.network.transport import (
     control_publisher,
     local_publisher,
     open_session,
     query_one,
     state_publisher,
 )
-from network.wire import control as proto
-from network.wire import keys
-from network.wire.timebase import now_ns
+from haptic_coop.network.wire import control as proto
+from haptic_coop.network.wire import keys
+from haptic_coop.network.wire.timebase import now_ns
 
 STATE_FIFO_SIZE = 1 << 16
 TICK_S = 0.1  # the loop thread is woken at least this often while it blocks (lockstep): status, checks

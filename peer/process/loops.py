@@ -19,19 +19,19 @@ from __future__ import annotations
 import time
 from typing import Any, Callable
 
-from network.shim.inbox import Inbox
-from network.shim.schedule import constant_link
-from network.wire import control as proto
-from network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state
-from network.wire.timebase import now_ns
-from peer.model.couplers import dead_reckoned, neighbour_mean
-from peer.model.dynamics import SiteState, step
-from peer.model.membership import IDLE, JOIN, UPDATE, View, held, join_state, membership
-from peer.model.params import SiteParams, initial_state, site_params, users_of
-from peer.model.profiles import drive
-from peer.process.clock import RealtimeClock
-from peer.process.link import TICK_S, PeerLink
-from peer.process.recorder import Recorder
+from haptic_coop.network.shim.inbox import Inbox
+from haptic_coop.network.shim.schedule import constant_link
+from haptic_coop.network.wire import control as proto
+from haptic_coop.network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state
+from haptic_coop.network.wire.timebase import now_ns
+from haptic_coop.peer.model.couplers import dead_reckoned, neighbour_mean
+from haptic_coop.peer.model.dynamics import SiteState, step
+from haptic_coop.peer.model.membership import IDLE, JOIN, UPDATE, View, held, join_state, membership
+from haptic_coop.peer.model.params import SiteParams, initial_state, site_params, users_of
+from haptic_coop.peer.model.profiles import drive
+from haptic_coop.peer.process.clock import RealtimeClock
+from haptic_coop.peer.process.link import TICK_S, PeerLink
+from haptic_coop.peer.process.recorder import Recorder
 
 STATUS_HZ = 10.0
 WAKE = proto.WAKE

@@ -50,18 +50,18 @@ import signal
 import sys
 import time
 
-from network.auth import CREDENTIALS_ENV, CredentialsError
-from network.shim.inbox import Inbox, period_ns
-from network.transport import free_port, loopback_endpoint, use_site_runtime
-from network.wire import control as proto
-from network.wire import keys
-from peer.model.membership import membership
-from peer.model.params import initial_state, users_of
-from peer.model.params import n_steps as config_steps
-from peer.process.clock import RealtimeClock, tune_for_realtime
-from peer.process.link import PeerLink
-from peer.process.loops import Site, progress, run_lockstep, run_realtime
-from peer.process.recorder import Recorder, RowSink
+from haptic_coop.network.auth import CREDENTIALS_ENV, CredentialsError
+from haptic_coop.network.shim.inbox import Inbox, period_ns
+from haptic_coop.network.transport import free_port, loopback_endpoint, use_site_runtime
+from haptic_coop.network.wire import control as proto
+from haptic_coop.network.wire import keys
+from haptic_coop.peer.model.membership import membership
+from haptic_coop.peer.model.params import initial_state, users_of
+from haptic_coop.peer.model.params import n_steps as config_steps
+from haptic_coop.peer.process.clock import RealtimeClock, tune_for_realtime
+from haptic_coop.peer.process.link import PeerLink
+from haptic_coop.peer.process.loops import Site, progress, run_lockstep, run_realtime
+from haptic_coop.peer.process.recorder import Recorder, RowSink
 
 JOIN_STATUS_S = 0.1  # status period while joining and lingering [s]
 # A peer whose orchestrator's token went away waits this long for it to come back before

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from network.wire.control import STREAM_COLUMNS, STREAM_FIELDS, rows_message
+from haptic_coop.network.wire.control import STREAM_COLUMNS, STREAM_FIELDS, rows_message
 
 # Rows go to the sink every ROWS_EVERY steps, ROWS_CHUNK rows per message at most (~1 kB
 # with 3 users). Small and often, because measured here a put of ~9 kB or more from the

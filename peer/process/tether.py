@@ -1,6 +1,6 @@
 """Run a command tied to this process's stdin: when stdin closes, the command's process group ends.
 
-    python -m peer.process.tether -- python -m peer --run-id R --index 2 ...
+    python -m haptic_coop.peer.process.tether -- python -m haptic_coop.peer --run-id R --index 2 ...
 
 The orchestrator's ssh launcher runs every remote peer under it. A remote command has no
 ``--parent-pid`` to watch (its parent is sshd), and sshd does not signal a command without
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     if args[:1] == ["--"]:
         args = args[1:]
     if not args:
-        print("usage: python -m peer.process.tether -- COMMAND [ARG ...]", file=sys.stderr)
+        print("usage: python -m haptic_coop.peer.process.tether -- COMMAND [ARG ...]", file=sys.stderr)
         return USAGE
     try:
         extra = read_preamble(sys.stdin.buffer)
