@@ -48,18 +48,30 @@ def _endpoints(group, plane) -> list[str]:
     return eps
 
 
-def _forge(sess, run_id: str, n_steps: int, what: str, digest: str = "") -> None:
+def _publisher(sess, key: str, insider: bool, timeout_s: float = 10.0):
+    """A publisher on ``key``; an insider's once a subscriber's declaration has reached its session:
+    a put made before that (right after the session opened) reaches nobody, and the forgery would
+    be a no-op. An outsider's session reaches no subscriber ever: it publishes at once."""
+    pub = sess.declare_publisher(key)
+    deadline = time.monotonic() + timeout_s
+    while insider and not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert pub.matching_status.matching or not insider, f"no subscriber of {key} reached the forger"
+    return pub
+
+
+def _forge(sess, run_id: str, n_steps: int, what: str, insider: bool = True) -> None:
     """Publish what a forger would on the run's keys: well-formed, so only authentication or the verdict stops it."""
     if what in ("states", "everything"):
-        pub = sess.declare_publisher(keys.svo_state(run_id, 1))
+        pub = _publisher(sess, keys.svo_state(run_id, 1), insider)
         for k in range(n_steps + 1):  # every step of sender 1, ahead of the real ones: used, if received
             pub.put(encode_state(run_id, 1, k, 0.5, 0.0, time.time_ns()))
     if what in ("gone", "everything"):
-        sess.put(keys.control(run_id, "gone"), proto.gone_message(1, 0))
+        _publisher(sess, keys.control(run_id, "gone"), insider).put(proto.gone_message(1, 0))
     if what in ("stop", "everything"):
-        sess.put(keys.control(run_id, "stop"), proto.stop_message())
+        _publisher(sess, keys.control(run_id, "stop"), insider).put(proto.stop_message())
     if what in ("exit", "everything"):
-        sess.put(keys.control(run_id, "exit"), proto.exit_message())
+        _publisher(sess, keys.control(run_id, "exit"), insider).put(proto.exit_message())
 
 
 def _forge_done(sess, run_id: str, n: int, n_steps: int, digest: str, stop: threading.Event) -> None:
@@ -111,7 +123,7 @@ def test_an_outsider_gets_no_session_and_changes_nothing():
         for s in with_creds:
             s.close()
         for s in without:
-            _forge(s, run_id, 2000, "everything")
+            _forge(s, run_id, 2000, "everything", insider=False)
         seen["replies"] = [  # answers from anyone but the outsider's own queryable
             str(r.replier_id.zid)
             for s in without
