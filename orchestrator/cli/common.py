@@ -6,11 +6,10 @@ from __future__ import annotations
 import contextlib
 import json
 import sys
-import tempfile
-from pathlib import Path
 from typing import Any, Iterator
 
 from haptic_coop.orchestrator.config import ConfigError, load, resolved
+from haptic_coop.orchestrator.report.folders import output_dir
 from haptic_coop.orchestrator.report.jsonable import jsonable
 
 
@@ -18,28 +17,6 @@ def load_config(args, **extra_overrides: Any) -> dict:
     """The resolved config dict of ``args.config`` with ``--set`` overrides (and extra key=value pairs)."""
     overrides = list(args.overrides) + [f"{k}={json.dumps(v)}" for k, v in extra_overrides.items() if v is not None]
     return resolved(load(args.config, overrides))
-
-
-def output_dir(path: str | Path | None, default: str | Path | None = None) -> Path | None:
-    """The output folder ``path`` (or ``default``), created and proven writable now, before any work.
-
-    ConfigError (exit 2, one line) if it cannot be: under a file, on a read-only or special
-    filesystem, without permission. None if neither is given.
-    """
-    chosen = path if path is not None else default
-    if chosen is None:
-        return None
-    out = Path(chosen)
-    option = "--out" if path is not None else "the output folder"
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{option} {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-check-"):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"{option} {out}: cannot write there ({exc.strerror or type(exc).__name__})") from None
-    return out
 
 
 def console(stderr: bool = False):
@@ -102,10 +79,12 @@ def markdown_table(table) -> str:
 
 
 @contextlib.contextmanager
-def progress(total: int | None, description: str, enabled: bool = True) -> Iterator:
+def progress(total: int | None, description: str, enabled: bool = True, ticking: bool = True) -> Iterator:
     """A rich progress bar on stderr while the block runs, when stderr is a terminal and ``enabled``.
 
-    Yields ``advance(text="")``: one unit done (``text``: what is being done now).
+    Yields ``advance(text="")``: one unit done (``text``: what is being done now). ``ticking=False``:
+    the bar is redrawn at each unit only, by the caller's thread, so no thread of rich's runs (a
+    sweep forks its workers inside the block: orchestrator.engine.executors).
     """
     if not (enabled and sys.stderr.isatty()):
         yield lambda text="": None
@@ -120,10 +99,11 @@ def progress(total: int | None, description: str, enabled: bool = True) -> Itera
         TextColumn("{task.fields[now]}"),
         console=console(stderr=True),
         transient=True,
+        auto_refresh=ticking,
     )
     task = bar.add_task(description, total=total, now="")
     with bar:
-        yield lambda text="": bar.update(task, advance=1, now=text)
+        yield lambda text="": bar.update(task, advance=1, now=text, refresh=not ticking)
 
 
 def print_json(data: Any) -> None:

@@ -45,6 +45,20 @@ def validate(raw: Any, base_dir: Path | None = None) -> Config:
 _PIECE = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_]*)?(?P<idx>(\[-?[0-9]+\])*)$")
 
 
+def key_parts(key: str, where: str) -> list[str | int]:
+    """``users[1].force_n`` → ["users", 1, "force_n"]; ``where`` names the key's origin in the error
+    (``--set users[1].force_n=-7``)."""
+    parts: list[str | int] = []
+    for piece in key.split("."):
+        match = _PIECE.match(piece)
+        if not piece or match is None or (not match["name"] and not parts):
+            raise ConfigError(f"{where}: malformed key path (expected e.g. svo.mass_kg or users[1].force_n)")
+        if match["name"]:
+            parts.append(match["name"])
+        parts.extend(int(i) for i in re.findall(r"-?[0-9]+", match["idx"]))
+    return parts
+
+
 def parse_override(text: str) -> tuple[list[str | int], Any]:
     """``key.path=value`` → (path parts, YAML-parsed value). ``users[1].force_n=-7`` indexes lists."""
     if "=" not in text:
@@ -53,14 +67,7 @@ def parse_override(text: str) -> tuple[list[str | int], Any]:
     key = key.strip()
     if not key:
         raise ConfigError(f"--set {text}: empty key")
-    parts: list[str | int] = []
-    for piece in key.split("."):
-        match = _PIECE.match(piece)
-        if not piece or match is None or (not match["name"] and not parts):
-            raise ConfigError(f"--set {text}: malformed key path (expected e.g. svo.mass_kg or users[1].force_n)")
-        if match["name"]:
-            parts.append(match["name"])
-        parts.extend(int(i) for i in re.findall(r"-?[0-9]+", match["idx"]))
+    parts = key_parts(key, f"--set {text}")
     try:
         parsed = yaml.safe_load(value) if value.strip() else None
     except yaml.YAMLError:
@@ -71,7 +78,12 @@ def parse_override(text: str) -> tuple[list[str | int], Any]:
 def apply_override(raw: dict, text: str) -> dict:
     """Apply one ``--set key.path=value`` to a raw config mapping (in place; returns it)."""
     parts, value = parse_override(text)
-    key = text.split("=", 1)[0].strip()
+    return set_value(raw, text.split("=", 1)[0].strip(), parts, value)
+
+
+def set_value(raw: dict, key: str, parts: list[str | int], value: Any) -> dict:
+    """Set ``value`` at the key path ``parts`` (``key`` as written, for the error) of a raw config
+    mapping, creating the mappings and lists on the way (in place; returns it)."""
     node: Any = raw
     for depth, part in enumerate(parts[:-1]):
         nxt = parts[depth + 1]
