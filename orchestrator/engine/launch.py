@@ -477,7 +477,9 @@ _INTERRUPTS_HELD = 0
 _INTERRUPT_PENDING = False
 
 
-def _interrupt(signum, frame):
+def interrupt_handler(signum, frame):
+    """The handler :func:`install_signal_handlers` installs: KeyboardInterrupt, unless inside
+    :func:`ignore_interrupts` (then remembered). Also a sweep's lockstep worker's (orchestrator.engine.executors)."""
     global _INTERRUPT_PENDING
     if _INTERRUPTS_HELD:  # inside the clean-up: remember it, do not cut it short
         _INTERRUPT_PENDING = True
@@ -491,7 +493,7 @@ def install_signal_handlers() -> None:
     clean-up (:func:`ignore_interrupts`) further signals are held, not raised."""
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
-            signal.signal(sig, _interrupt)
+            signal.signal(sig, interrupt_handler)
         except (ValueError, OSError):  # not the main thread
             pass
 
