@@ -1,4 +1,4 @@
-"""Shared fixtures: the command line run as a user runs it (``python -m orchestrator``), the repo's paths."""
+"""Shared fixtures: the command line as a user runs it (``python -m haptic_coop.orchestrator``), the repo's paths."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ CONFIGS = ROOT / "configs"
 
 
 class Cli:
-    """Runs ``python -m orchestrator ARGS`` (the interpreter running the tests, so no console
+    """Runs ``python -m haptic_coop.orchestrator ARGS`` (the interpreter running the tests, so no console
     script beside it is needed) and returns the CompletedProcess (text stdout and stderr)."""
 
     def __init__(self, cwd: Path):

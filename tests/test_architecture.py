@@ -5,7 +5,7 @@
   import no sockets, Zenoh, processes or the impure layers; the model reads no clock and no file.
 * nothing imports the CLI (orchestrator/cli) but the CLI itself and ``python -m orchestrator``;
   the orchestrator never imports the peer's process (it speaks network.wire.control).
-* no function is over 60 lines unless its docstring says why ("Long because"); no class
+* no function is over 60 lines (its docstring aside) unless its docstring says why ("Long because"); no class
   creates attributes outside ``__init__``.
 * the folders are one package, ``haptic_coop``: every import of them says so (``haptic_coop.peer…``,
   never a bare ``peer``), and pyproject.toml installs every one of their packages.
@@ -131,6 +131,14 @@ def test_the_checker_sees_lazy_and_relative_imports(tmp_path):
         src.unlink()
 
 
+def _docstring_lines(fn) -> int:
+    """The lines of ``fn``'s docstring: a numpy-style Parameters/Returns block is not code."""
+    first = fn.body[0] if fn.body else None
+    if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+        return first.end_lineno - first.lineno + 1
+    return 0
+
+
 def _functions(tree):
     return [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
 
@@ -139,7 +147,7 @@ def _functions(tree):
 def test_functions_are_short_or_say_why(package):
     for path in _modules(package):
         for fn in _functions(ast.parse(path.read_text(encoding="utf-8"))):
-            length = fn.end_lineno - fn.lineno + 1
+            length = fn.end_lineno - fn.lineno + 1 - _docstring_lines(fn)
             why = "Long because" in (ast.get_docstring(fn) or "")
             assert length <= MAX_FUNCTION_LINES or why, (
                 f"{path.relative_to(ROOT)}:{fn.lineno} {fn.name}: {length} lines"

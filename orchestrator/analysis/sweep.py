@@ -167,6 +167,13 @@ def parse_varies(texts: Sequence[str]) -> list[tuple[str, list[Any]]]:
     return out
 
 
+def grid_size(varies: Mapping[str, Sequence[Any]]) -> int:
+    """The number of points of a grid: the product of the value counts."""
+    import math
+
+    return math.prod(len(v) for v in varies.values())
+
+
 def grid(cfg: Mapping[str, Any], varies: Sequence[tuple[str, list[Any]]]) -> list[tuple[dict[str, Any], dict]]:
     """Every combination of the varied values (the first key outermost), each with its validated config.
 

@@ -14,6 +14,7 @@ from importlib import metadata
 
 from haptic_coop.orchestrator.analysis.stability import METHODS, VARIABLES
 from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.engine.executors import check_jobs
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE
 from haptic_coop.peer.model.params import CLOCKS
@@ -46,6 +47,13 @@ def package_version() -> str:
         return metadata.version("haptic-coop")
     except metadata.PackageNotFoundError:
         return "unknown"
+
+
+def _jobs(text: str) -> int:
+    try:
+        return check_jobs(int(text))
+    except (ValueError, ConfigError):
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -156,6 +164,19 @@ def _add_sweep(sub) -> None:
         help="per grid point: the exact verdict, the reference simulation, or a lockstep run of real peers",
     )
     p.add_argument("--boundary", choices=VARIABLES, help="also the exact stability boundary along this key per point")
+    p.add_argument(
+        "--jobs",
+        type=_jobs,
+        default=None,
+        metavar="N",
+        help="local worker processes (default: every core for eigen/simulate points; for lockstep, "
+        "the cores divided by N peers)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="evaluate the points on this Dask cluster instead (pip install 'haptic-coop[cluster]')",
+    )
     p.add_argument("--delays", default=None, help="the earlier form: delay_ms values, 'a:b' (1 ms steps) or a list")
     p.add_argument("--out", help="output folder for sweep.json, sweep.csv and sweep.png")
     p.set_defaults(module="sweep")

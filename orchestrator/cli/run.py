@@ -1,22 +1,21 @@
 """`orchestrator run CONFIG`: N peer processes over Zenoh, traces collected, checked against the model.
 
-The run itself is orchestrator.engine.run.execute; this module parses, shows the live view
+The run itself is orchestrator.api.run (the engine's execute, then the files); this module parses, shows the live view
 (orchestrator.cli.live), writes the files (orchestrator.report.run_files) and prints the table.
 """
 
 from __future__ import annotations
 
 import sys
-import tempfile
 from pathlib import Path
 
 from haptic_coop.network.wire.control import PeerExit
+from haptic_coop.orchestrator.api.run import degraded_line, execute_run, write_run
 from haptic_coop.orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
 from haptic_coop.orchestrator.cli.live import LiveView
-from haptic_coop.orchestrator.engine.launch import ignore_interrupts, install_signal_handlers
-from haptic_coop.orchestrator.engine.run import execute, new_run_id
+from haptic_coop.orchestrator.engine.launch import install_signal_handlers
+from haptic_coop.orchestrator.engine.run import new_run_id
 from haptic_coop.orchestrator.exit_status import ExitStatus
-from haptic_coop.orchestrator.report.run_files import write_outputs
 from haptic_coop.peer.model.params import n_steps as config_steps
 
 
@@ -126,10 +125,8 @@ def deviation_cause(s: dict) -> str | None:
 
 def health_warning(s: dict) -> str | None:
     """One line when the machine could not keep up (summary.json's health), else None."""
-    h = s.get("health") or {}
-    if h.get("verdict") != "degraded":
-        return None
-    return "warning: degraded run (the machine could not keep up): " + "; ".join(h.get("reasons") or [])
+    line = degraded_line(s)
+    return None if line is None else f"warning: {line}"
 
 
 def rounding_notes(cfg: dict) -> list[str]:
@@ -165,11 +162,10 @@ def command(args) -> int:
         table=not getattr(args, "no_live", False),
     )
     try:
-        res = execute(
+        res = execute_run(
             cfg,
             run_id=run_id,
-            log_dir=out / "logs",
-            run_dir=out,
+            out=out,
             join_timeout_s=300.0 if external else 30.0,
             external=external,
             announce=lambda text: print(text, file=sys.stderr),
@@ -178,13 +174,7 @@ def command(args) -> int:
         )
     finally:
         view.close()
-    with ignore_interrupts():
-        written = write_outputs(
-            out,
-            res,
-            plots=not getattr(args, "no_plots", False) and not res.summary.get("interrupted"),
-            fallback=Path(tempfile.gettempdir()) / f"haptic-coop-{run_id}",
-        )
+    written = write_run(out, res, run_id=run_id, plots=not getattr(args, "no_plots", False))
     if args.json:
         print_json(res.summary)
     elif not quiet(args):

@@ -3,51 +3,28 @@
 from __future__ import annotations
 
 import sys
-import time
-from dataclasses import asdict
 
-from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.api.errors import RunNotMade
+from haptic_coop.orchestrator.api.stability import DELAY, stability
 from haptic_coop.orchestrator.cli.common import console, load_config, print_json, print_table, progress, quiet
 
 
 def command(args) -> int:
-    if args.vary == "network.delay_ms":  # the largest stable delay, by delay steps
+    if args.vary == DELAY:  # the largest stable delay, by delay steps
         from haptic_coop.orchestrator.cli.sweep import max_delay_command
 
         return max_delay_command(args)
     if args.method == "distributed":  # bisection over lockstep runs of real peers
         return distributed_command(args)
     cfg = load_config(args)
-    start = time.perf_counter()
     unit = "kg" if args.vary == "svo.mass_kg" else "N/m"
     with progress(None, f"{args.vary} ({args.method})", enabled=not quiet(args) and args.method != "eigen") as advance:
-        b = stability.boundary(
+        result = stability(
             cfg,
             args.vary,
             method=args.method,
             on_verdict=lambda v, ok: advance(f"{v:.6g} {unit}: {'stable' if ok else 'unstable'}"),
-        )
-    wall = time.perf_counter() - start
-    section, key = args.vary.split(".")
-    result = {
-        "vary": args.vary,
-        "method": args.method,
-        "boundary": b.value,
-        "stable_side": b.stable_side,
-        "bracket": list(b.bracket) if b.bracket else None,
-        "resolution": b.resolution,
-        "evaluations": b.evaluations,
-        "note": b.note,
-        "config_value": float(cfg[section][key]),
-        "spectral_radius": stability.spectral_radius(cfg),
-        "stable": stability.is_stable(cfg),
-        "n_users": len(cfg["users"]),
-        "scheme": cfg["scheme"],
-        "integrator": cfg["integrator"],
-        "delay_steps": int(stability.link_delay_steps(cfg).max()),
-        "phases": stability.phase_verdicts(cfg),
-        "wall_s": wall,
-    }
+        ).summary
     if args.json:
         print_json(result)
     elif not quiet(args):
@@ -102,17 +79,11 @@ def _phase_table(phases: list[dict]):
 
 def distributed_command(args) -> int:
     """The ``--method distributed`` branch of ``orchestrator stability``: prints a table or JSON; exit 0/1."""
-    from haptic_coop.orchestrator.engine.distributed_stability import (
-        DEFAULT_DURATION_S,
-        DistributedError,
-        RunVerdict,
-        distributed_boundary,
-    )
+    from haptic_coop.orchestrator.engine.distributed_stability import RunVerdict
     from haptic_coop.orchestrator.engine.launch import install_signal_handlers
 
     cfg = load_config(args)
     install_signal_handlers()
-    duration = max(float(cfg["duration_s"]), DEFAULT_DURATION_S)
     unit = "kg" if args.vary == "svo.mass_kg" else "N/m"
     try:
         with progress(None, f"{args.vary} (lockstep runs)", enabled=not quiet(args)) as advance:
@@ -122,25 +93,15 @@ def distributed_command(args) -> int:
                     f"{r.value:.6g} {unit}: {'stable' if r.stable else 'unstable'} ({r.steps} steps, {r.wall_s:.1f} s)"
                 )
 
-            b = distributed_boundary(cfg, args.vary, duration_s=duration, on_run=show)
-    except DistributedError as exc:
+            result = stability(cfg, args.vary, method="distributed", on_verdict=show).summary
+    except RunNotMade as exc:
         print(f"orchestrator stability: error: {exc}", file=sys.stderr)
         return 1
-    section, key = args.vary.split(".")
-    result = {
-        "method": "distributed",
-        "boundary": b.value,
-        "n_users": len(cfg["users"]),
-        "scheme": cfg["scheme"],
-        "config_value": float(cfg[section][key]),
-        **b.as_dict(),
-    }
-    result["runs"] = [asdict(r) for r in b.runs]
     if args.json:
         print_json(result)
     elif not quiet(args):
         _print_distributed(result)
-    return 0 if b.value is not None else 1
+    return 0 if result["boundary"] is not None else 1
 
 
 def _print_distributed(r: dict) -> None:

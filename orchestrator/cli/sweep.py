@@ -14,14 +14,16 @@ from __future__ import annotations
 
 import csv
 import json
+import sys
 import time
 from dataclasses import asdict
-from pathlib import Path
 from typing import Sequence
 
-from haptic_coop.orchestrator.analysis import stability
 from haptic_coop.orchestrator.analysis import sweep as grid_sweep
-from haptic_coop.orchestrator.analysis.sweep import SweepRow, max_stable_delay_steps, parse_delays, sweep_rows
+from haptic_coop.orchestrator.analysis.sweep import SweepRow, parse_delays, sweep_rows
+from haptic_coop.orchestrator.api.errors import Interrupted
+from haptic_coop.orchestrator.api.stability import max_delay_summary
+from haptic_coop.orchestrator.api.sweep import failed_line, sweep, sweep_title
 from haptic_coop.orchestrator.cli.common import (
     console,
     load_config,
@@ -32,7 +34,9 @@ from haptic_coop.orchestrator.cli.common import (
     quiet,
 )
 from haptic_coop.orchestrator.config import ConfigError
-from haptic_coop.orchestrator.report.analysis_plots import plot_grid, plot_sweep
+from haptic_coop.orchestrator.engine.launch import install_signal_handlers
+from haptic_coop.orchestrator.exit_status import ExitStatus
+from haptic_coop.orchestrator.report.analysis_plots import plot_sweep
 
 
 def _print(rows: Sequence[SweepRow], title: str) -> None:
@@ -59,6 +63,8 @@ def command(args) -> int:
         raise ConfigError("--vary: use KEY=SPEC grids, or the earlier --delays with --vary svo.mass_kg, not both")
     if varies:
         return grid_command(args, varies)
+    if args.jobs is not None or args.scheduler is not None:
+        raise ConfigError("--jobs/--scheduler: for --vary KEY=SPEC grids (the earlier --delays form runs here)")
     return delay_command(args, legacy[-1] if legacy else "svo.mass_kg")
 
 
@@ -66,57 +72,39 @@ def grid_command(args, texts: list[str]) -> int:
     """The general sweep (module docstring)."""
     out = output_dir(args.out)
     cfg = load_config(args)
-    varies = grid_sweep.parse_varies(texts)
-    points = grid_sweep.grid(cfg, varies)
-    if args.method == "lockstep":
-        from haptic_coop.orchestrator.engine.launch import install_signal_handlers
-        from haptic_coop.orchestrator.engine.sweep import evaluate_lockstep as evaluate
-
-        install_signal_handlers()
-    else:
-        evaluate = grid_sweep.evaluate_simulate if args.method == "simulate" else grid_sweep.evaluate_eigen
-    keys = [k for k, _ in varies]
-    rows = []
-    start = time.perf_counter()
-    with progress(len(points), f"sweep ({args.method})", enabled=not quiet(args)) as advance:
-        for values, c in points:
-            row = {**values, **evaluate(c)}
-            if args.boundary:
-                row.update(grid_sweep.evaluate_boundary(c, args.boundary))
-            rows.append(row)
-            advance(", ".join(f"{k}={v}" for k, v in values.items()))
-    metric = "boundary" if args.boundary else "delta_final_m" if args.method != "eigen" else "spectral_radius"
-    result = {
-        "method": args.method,
-        "keys": keys,
-        "boundary_along": args.boundary,
-        "metric": metric,
-        "n_points": len(rows),
-        "rows": rows,
-        "wall_s": time.perf_counter() - start,
-    }
-    title = f"{cfg['name']}: {metric} over {' × '.join(keys)} ({args.method}, N = {len(cfg['users'])})"
-    if out is not None:
-        result["files"] = [str(p) for p in _write_grid(out, result, title)]
+    varies = dict(grid_sweep.parse_varies(texts))
+    install_signal_handlers()  # SIGTERM and SIGHUP end the sweep as Ctrl-C does: the points done are written
+    status = ExitStatus.OK
+    total = grid_sweep.grid_size(varies)
+    with progress(total, f"sweep ({args.method})", enabled=not quiet(args), ticking=False) as advance:
+        try:
+            result = sweep(
+                cfg,
+                varies,
+                method=args.method,
+                boundary=args.boundary,
+                jobs=args.jobs,
+                scheduler=args.scheduler,
+                out=out,
+                on_point=lambda done, total, row: advance(", ".join(f"{k}={row[k]}" for k in varies)),
+            )
+        except Interrupted as exc:
+            result, status = exc.result, ExitStatus.INTERRUPTED
+    s = result.summary
     if args.json:
-        print_json(result)
+        print_json(s)
     elif not quiet(args):
-        _print_grid(result, title)
-    return 0
-
-
-def _write_grid(out: Path, result: dict, title: str) -> list[Path]:
-    paths = [out / "sweep.json", out / "sweep.csv"]
-    paths[0].write_text(json.dumps(result, indent=2) + "\n")
-    columns = list(dict.fromkeys(k for r in result["rows"] for k in r))
-    with open(paths[1], "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=columns)
-        w.writeheader()
-        w.writerows(result["rows"])
-    along = result["boundary_along"]
-    label = None if not along else "minimum stable m_O [kg]" if along == "svo.mass_kg" else "maximum stable K_T [N/m]"
-    paths.append(plot_grid(result["rows"], result["keys"], result["metric"], out / "sweep.png", title, label))
-    return paths
+        _print_grid(s, sweep_title(cfg, s))
+    if status == ExitStatus.INTERRUPTED:
+        where = f"; written to {out}/" if out is not None else ""
+        done = f"{len(s['rows'])} of {s['n_points']} points"
+        print(f"orchestrator sweep: interrupted after {done}{where}", file=sys.stderr)
+        return status
+    line = failed_line(result)
+    if line:
+        print(f"orchestrator sweep: error: {line}", file=sys.stderr)
+        return ExitStatus.RUN_FAILED
+    return status
 
 
 def _cell(value) -> str:
@@ -200,30 +188,9 @@ def max_delay_command(args) -> int:
             f"(for the curve against delay see `orchestrator sweep`)"
         )
     cfg = load_config(args)
-    start = time.perf_counter()
     with progress(None, "scanning delay steps", enabled=not quiet(args)) as advance:
-        last, scanned = max_stable_delay_steps(cfg, on_step=lambda d: advance(f"{d} steps"))
-    rate = float(cfg["rate_hz"])
-    result = {
-        "vary": "network.delay_ms",
-        "method": "eigen",
-        "boundary": None if last is None else last * 1000.0 / rate,
-        "boundary_steps": last,
-        "first_unstable_steps": scanned if last is None or last < scanned else None,
-        "stable_side": "below",
-        "config_value": float(cfg["network"]["delay_ms"]),
-        "stable": stability.is_stable(cfg),
-        "n_users": len(cfg["users"]),
-        "scheme": cfg["scheme"],
-        "wall_s": time.perf_counter() - start,
-        "note": (
-            "unstable already at 1 step"
-            if last is None
-            else f"stable at every delay up to the scan's end ({scanned} steps)"
-            if last == scanned
-            else ""
-        ),
-    }
+        result = max_delay_summary(cfg, on_step=lambda d: advance(f"{d} steps"))
+    last = result["boundary_steps"]
     if args.json:
         print_json(result)
     elif not quiet(args):

@@ -1,0 +1,108 @@
+"""``simulate``: the in-process reference model alone (``orchestrator simulate``'s computation)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.analysis.metrics import delta_live
+from haptic_coop.orchestrator.analysis.reference import simulate as reference
+from haptic_coop.orchestrator.api.config import ConfigSource, config_dict
+from haptic_coop.orchestrator.api.results import Result
+from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.report.folders import output_dir
+from haptic_coop.orchestrator.report.summary import membership_summary
+
+__all__ = ["simulate", "simulation_summary", "write_simulation"]
+
+
+def simulation_summary(cfg: dict, trace, wall_s: float) -> dict[str, Any]:
+    """The simulation's summary (docs/outputs.md, "simulate"): final positions [m] (None: a user
+    not live at the end), Δ final over the live ones [m], both stability verdicts (the trace's
+    with its basis), the membership phases and events, wall time [s]. No ``config``, no ``files``."""
+    try:
+        rho = stability.spectral_radius(cfg)
+    except ConfigError:  # too long a delay line for a dense eigenvalue solve: no exact verdict
+        rho = None
+    members = membership_summary(cfg, {})
+    live = trace.live[-1]
+    with np.errstate(all="ignore"):
+        final_delta = float(delta_live(trace.x_copy[-1], live))
+        stable, basis = stability.trace_verdict(cfg, trace) if rho is not None else (not stability.diverges(trace), "")
+        return {
+            "name": cfg["name"],
+            "scheme": cfg["scheme"],
+            "n_users": trace.n_users,
+            "steps": trace.n_steps,
+            "duration_s": float(trace.t_s[-1]),
+            "delay_steps": int(stability.link_delay_steps(cfg).max()),
+            "positions_final_m": [float(x) if on else None for x, on in zip(trace.x_copy[-1], live, strict=True)],
+            "device_positions_final_m": [
+                float(x) if on else None for x, on in zip(trace.x_device[-1], live, strict=True)
+            ],
+            "delta_final_m": final_delta if np.isfinite(final_delta) else None,
+            "spectral_radius": rho,
+            "stable_eigen": None if rho is None else rho < 1.0,
+            "stable": stable,
+            "stable_basis": basis,
+            "membership": members,
+            "wall_s": wall_s,
+        }
+
+
+def write_simulation(out: Path, cfg: dict, trace, summary: dict[str, Any], *, plots: bool = True) -> list[Path]:
+    """trace.npz, trace.csv, positions.png and delta.png (``plots``), then summary.json (the summary
+    with ``files`` and ``config``) into ``out``; sets ``summary["files"]``; returns the paths."""
+    from haptic_coop.orchestrator.report.atomic import write_text_atomic
+    from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions
+    from haptic_coop.orchestrator.report.traces import write_traces
+
+    files = write_traces(out, trace)
+    if plots:
+        label = (
+            f"{cfg['name']}: {cfg['scheme']}, N={trace.n_users}, m_O={cfg['svo']['mass_kg']:g} kg, "
+            f"K_T={cfg['coordination']['stiffness']:g} N/m"
+        )
+        events = summary["membership"]["events"]
+        files += [
+            plot_positions(trace, out / "positions.png", label, events),
+            plot_delta(trace, out / "delta.png", label, events),
+        ]
+    summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
+    body = {k: v for k, v in summary.items() if k != "config"}
+    write_text_atomic(out / "summary.json", json.dumps({**body, "config": cfg}, indent=2) + "\n")
+    return [*files, out / "summary.json"]
+
+
+def simulate(config: ConfigSource, *, out: str | Path | None = None, plots: bool = True) -> Result:
+    """The reference simulation of ``config``, in this process (no peers, no network: the shim's
+    seeded decisions are applied as the peers apply them).
+
+    Parameters
+    ----------
+    config : Config, str, os.PathLike or Mapping
+        What :func:`haptic_coop.load_config` accepts.
+    out : str or os.PathLike, optional
+        A folder for summary.json, trace.npz, trace.csv and (``plots``) positions.png and delta.png.
+        None (default): nothing is written.
+
+    Returns
+    -------
+    Result
+        ``summary`` is summary.json's content (with ``config``); ``trace`` the (n_steps+1,) columns.
+    """
+    cfg = config_dict(config)
+    folder = output_dir(out, option="out")
+    start = time.perf_counter()
+    with np.errstate(over="ignore", invalid="ignore"):
+        trace = reference(cfg)
+    summary = simulation_summary(cfg, trace, time.perf_counter() - start)
+    if folder is not None:
+        write_simulation(folder, cfg, trace, summary, plots=plots)
+    summary["config"] = cfg
+    return Result(summary=summary, config=cfg, out=folder, _trace=trace)
