@@ -188,3 +188,35 @@ def test_a_run_that_fails_raises_with_its_result():
     err = caught.value
     assert isinstance(err, hc.RunNotMade) and err.exit_status == 1 and "did not start" in str(err)
     assert err.result.summary["exit_status"] == 1 and err.result.trace == {}
+
+
+@pytest.mark.processes
+def test_run_is_the_clis_run_and_the_models(cli, tmp_path):
+    cfg = hc.load_config("three_users_avg", {"duration_s": 0.5})
+    res = hc.run(cfg, clock="lockstep", out=tmp_path / "api")
+    proc = cli("run", "three_users_avg.yaml", "--set", "duration_s=0.5", "--clock", "lockstep", "--json", "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    assert res.summary.keys() == json.loads(proc.stdout).keys()
+    assert res.exit_status == 0 and res.summary["reference_max_error_m"] == 0.0 and res.health["verdict"] == "ok"
+    model = hc.simulate(hc.load_config(cfg, {"clock": "lockstep"}))
+    for name in ("x_copy_0_m", "x_copy_1_m", "x_device_2_m", "f_coordination_1_N"):
+        np.testing.assert_array_equal(res.trace[name], model.trace[name], err_msg=name)
+    assert (tmp_path / "api" / "summary.json").exists() and (tmp_path / "api" / "trace.csv").exists()
+
+
+@pytest.mark.processes
+def test_an_interrupted_run_raises_with_what_was_collected():
+    """A KeyboardInterrupt inside the run (here from its progress callback, as a Ctrl-C would land):
+    the peers are stopped, Interrupted carries the partial result."""
+    calls = []
+
+    def interrupt(statuses: dict) -> None:
+        calls.append(statuses)
+        if any((s.get("step") or 0) > 200 for s in statuses.values()):
+            raise KeyboardInterrupt
+
+    with pytest.raises(hc.Interrupted) as caught:
+        hc.run(hc.load_config("three_users_avg", {"duration_s": 30}), clock="realtime", on_progress=interrupt)
+    s = caught.value.result.summary
+    assert isinstance(caught.value, KeyboardInterrupt) and caught.value.exit_status == 130
+    assert s["interrupted"] is True and s["exit_status"] == 130 and 0 < s["steps"] < 30_000

@@ -64,9 +64,11 @@ def test_a_straggler_is_named_and_the_result_is_still_exact():
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_a_stalled_peer_is_told_from_a_dead_one(clock, monkeypatch):
     monkeypatch.setattr(run_mod, "STALL_S", 3.0)
-    cfg = config("three_users_avg.yaml", f"clock={clock}", "duration_s=5.0")
+    # lockstep runs ~5 000 steps/s: 20 000 of them, so that the stop lands mid-run on a loaded machine too
+    steps = 20_000 if clock == "lockstep" else 5_000
+    cfg = config("three_users_avg.yaml", f"clock={clock}", f"duration_s={steps / 1000}")
 
-    def stop(group, plane) -> None:  # at its step 500 of 5000, not after a time: lockstep runs them in ~1 s
+    def stop(group, plane) -> None:  # at its step 500, not after a time
         when_step(plane, 1, 500, lambda: os.kill(group.peers[1].pid, signal.SIGSTOP))
 
     res = run_mod.execute(cfg, on_started=stop)
@@ -76,7 +78,7 @@ def test_a_stalled_peer_is_told_from_a_dead_one(clock, monkeypatch):
     assert p["stalled"] is True and p["exit"] == -signal.SIGKILL
     assert p["exit_how"].startswith("stalled: no status for 3 s, its process is stopped (SIGSTOP"), p["exit_how"]
     assert "killed by the orchestrator" in p["exit_how"] and "killed by SIGKILL" not in p["exit_how"]
-    assert [q["steps"] for i, q in enumerate(s["peers"]) if i != 1] == [5000, 5000]  # the others finished
+    assert [q["steps"] for i, q in enumerate(s["peers"]) if i != 1] == [steps, steps]  # the others finished
     assert_no_peer_left(s)
 
 

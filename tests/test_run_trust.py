@@ -60,18 +60,30 @@ def _publisher(sess, key: str, insider: bool, timeout_s: float = 10.0):
     return pub
 
 
+def _put_for(pub, payload: bytes, insider: bool, seconds: float = 0.5) -> None:
+    """``payload`` every 10 ms for ``seconds`` (once for an outsider): the first subscriber matched does
+    not mean every peer's declaration has arrived, and a control message is idempotent."""
+    deadline = time.monotonic() + (seconds if insider else 0.0)
+    while True:
+        pub.put(payload)
+        if time.monotonic() >= deadline:
+            return
+        time.sleep(0.01)
+
+
 def _forge(sess, run_id: str, n_steps: int, what: str, insider: bool = True) -> None:
     """Publish what a forger would on the run's keys: well-formed, so only authentication or the verdict stops it."""
     if what in ("states", "everything"):
         pub = _publisher(sess, keys.svo_state(run_id, 1), insider)
         for k in range(n_steps + 1):  # every step of sender 1, ahead of the real ones: used, if received
             pub.put(encode_state(run_id, 1, k, 0.5, 0.0, time.time_ns()))
-    if what in ("gone", "everything"):
-        _publisher(sess, keys.control(run_id, "gone"), insider).put(proto.gone_message(1, 0))
-    if what in ("stop", "everything"):
-        _publisher(sess, keys.control(run_id, "stop"), insider).put(proto.stop_message())
-    if what in ("exit", "everything"):
-        _publisher(sess, keys.control(run_id, "exit"), insider).put(proto.exit_message())
+    for name, message in (
+        ("gone", lambda: proto.gone_message(1, 0)),
+        ("stop", proto.stop_message),
+        ("exit", proto.exit_message),
+    ):
+        if what in (name, "everything"):
+            _put_for(_publisher(sess, keys.control(run_id, name), insider), message(), insider)
 
 
 def _forge_done(sess, run_id: str, n: int, n_steps: int, digest: str, stop: threading.Event) -> None:

@@ -32,6 +32,7 @@ import secrets
 import signal
 import sys
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -149,14 +150,19 @@ def _context() -> Any:
 
 
 def _stop(workers: set) -> None:
-    """SIGTERM every worker, wait for them (a lockstep one stops its peers), SIGKILL the rest."""
-    for w in workers:
-        w.terminate()
-    for w in workers:
-        w.join(TERMINATE_GRACE_S)
-        if w.is_alive():
-            w.kill()
-            w.join(1.0)
+    """SIGTERM every worker, wait for them (a lockstep one stops its peers), SIGKILL the rest; a
+    second Ctrl-C meanwhile does not cut this short (orchestrator.engine.launch.ignore_interrupts)."""
+    from haptic_coop.orchestrator.engine.launch import ignore_interrupts
+
+    with ignore_interrupts():
+        for w in workers:
+            w.terminate()
+        deadline = time.monotonic() + TERMINATE_GRACE_S
+        for w in workers:
+            w.join(max(0.0, deadline - time.monotonic()))
+            if w.is_alive():
+                w.kill()
+                w.join(1.0)
 
 
 def _chunks(points: list[Point], jobs: int, chunked: bool) -> list[list[Point]]:
