@@ -86,6 +86,20 @@ def _forge(sess, run_id: str, n_steps: int, what: str, insider: bool = True) -> 
             _put_for(_publisher(sess, keys.control(run_id, name), insider), message(), insider)
 
 
+def _forge_states(sess, plane, run_id: str, n_steps: int, stop: threading.Event) -> None:
+    """Sender 1's states just ahead of the run, for as long as it runs: a state that arrives before
+    the real one is the one used (the inbox keeps the first), wherever the run is when the forger's
+    routes to the peers are up (a one-shot burst could land before them, or after the run)."""
+    pub = sess.declare_publisher(keys.svo_state(run_id, 1))
+    forged = 0  # every step below this one is forged already: each step once, ahead of the run
+    while not stop.is_set():
+        now = max([s.get("step") or 0 for s in plane.statuses().values()], default=0)  # every 100 steps
+        for k in range(max(forged, now + 100), min(now + 400, n_steps + 1)):
+            pub.put(encode_state(run_id, 1, k, 0.5, 0.0, time.time_ns()))
+            forged = k + 1
+        stop.wait(0.005)
+
+
 def _forge_done(sess, run_id: str, n: int, n_steps: int, digest: str, stop: threading.Event) -> None:
     pubs = [sess.declare_publisher(keys.status(run_id, i)) for i in range(n)]
     while not stop.is_set():
@@ -191,6 +205,8 @@ def test_an_insider_forgery_is_never_ok(what, status, kind, monkeypatch):
             threading.Thread(
                 target=_forge_done, args=(sess, plane.run_id, 3, n_steps, plane.digest, stop), daemon=True
             ).start()
+        elif what == "states":
+            threading.Thread(target=_forge_states, args=(sess, plane, plane.run_id, n_steps, stop), daemon=True).start()
         elif what == "trace":
             fake = _fake_trace(1, n_steps, 3)
             keep.append(sess.declare_queryable(keys.trace(plane.run_id, 1), lambda q: q.reply(q.key_expr, fake)))
