@@ -39,7 +39,8 @@ class Cluster:
         for _ in range(workers):
             self.procs.append(self._start(["worker", self.address, "--nthreads", "1", *common], folder))
         self.client = distributed.Client(self.address, timeout="30s", set_as_default=False)
-        self.client.wait_for_workers(workers, timeout=60)
+        if workers:
+            self.client.wait_for_workers(workers, timeout=60)
 
     def _start(self, args: list[str], folder: Path) -> subprocess.Popen:
         log = open(folder / f"{args[0]}-{len(getattr(self, 'procs', []))}.log", "w")
@@ -165,3 +166,16 @@ def test_a_scheduler_that_does_not_answer_is_one_line_and_exit_2(cli):
     assert lines[-1].startswith(f"orchestrator sweep: error: --scheduler {address}: no Dask scheduler answers there")
     assert "Traceback" not in proc.stderr
     assert executors.CONNECT_TIMEOUT_S <= 5
+
+
+def test_a_cluster_without_workers_is_one_line_and_exit_2(tmp_path, cli):
+    c = Cluster(tmp_path, workers=0)
+    try:
+        proc = cli("sweep", "three_users_avg.yaml", "--vary", "svo.mass_kg=0.1,0.2", "--scheduler", c.address)
+    finally:
+        c.close()
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip().splitlines()[-1]
+    assert line == f"orchestrator sweep: error: --scheduler {c.address}: the cluster has no workers " + (
+        "(none joined within 5 s)"
+    )

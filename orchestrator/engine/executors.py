@@ -42,7 +42,7 @@ from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.engine.sweep import Point, evaluate_point
 from haptic_coop.orchestrator.exit_status import ExitStatus
 
-CONNECT_TIMEOUT_S = 5.0  # a --scheduler that has not answered by then does not exist (exit 2)
+CONNECT_TIMEOUT_S = 5.0  # a --scheduler not answering by then, or without a worker by then: exit 2
 TERMINATE_GRACE_S = 10.0  # stopped local workers not gone by then are killed
 CHUNK_SHARE = 2  # eigen/simulate: a chunk is 1/(CHUNK_SHARE·jobs) of the points left …
 MAX_CHUNK = 16  # … at most this many (lockstep points go one by one)
@@ -236,10 +236,18 @@ def _connect(address: str) -> Any:
             f"--scheduler {address}: needs dask's distributed package: pip install 'haptic-coop[cluster]'"
         ) from None
     try:
-        return Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
+        client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ConfigError(f"--scheduler {address}: no Dask scheduler answers there ({why})") from None
+    try:  # a cluster without workers would take the tasks and never run them
+        client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+    except TimeoutError:
+        client.close()
+        raise ConfigError(
+            f"--scheduler {address}: the cluster has no workers (none joined within {CONNECT_TIMEOUT_S:g} s)"
+        ) from None
+    return client
 
 
 def _dask(points: list[Point], address: str, on_done) -> dict[int, Outcome]:
