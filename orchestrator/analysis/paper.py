@@ -20,8 +20,10 @@ from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.config import ConfigError, load, resolved
 from haptic_coop.orchestrator.config.variant import variant
 
-# The paper's two setups, as shipped configs (orchestrator.config.find_config finds them from any folder).
+# The paper's two setups, as shipped configs (orchestrator.config.find_config finds them from any folder):
+# the schemes it compares, S_1N and S_2N (peer.model.schemes), in the paper's order.
 PAPER_CONFIGS = {"traditional": "three_users_trad.yaml", "averaged": "three_users_avg.yaml"}
+PAPER_SCHEMES = tuple(PAPER_CONFIGS)
 LABEL = {"traditional": "S_13", "averaged": "S_23"}
 MASS_STEP_KG = 0.001
 STIFFNESS_STEP_N_PER_M = 100.0

@@ -19,6 +19,7 @@ import numpy as np
 
 from haptic_coop.network.shim.inbox import sent_from
 from haptic_coop.network.shim.schedule import link_schedule, used_steps
+from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.couplers import dead_reckoned, neighbour_mean
 from haptic_coop.peer.model.dynamics import SiteState, step
 from haptic_coop.peer.model.membership import IDLE, JOIN, UPDATE, Membership, held, join_state, membership
@@ -370,7 +371,7 @@ class Run:
         base = stacked_params(self.cfg)
         mass = float(self.cfg["svo"]["mass_kg"])
         k_t, b_t = float(self.cfg["coordination"]["stiffness"]), float(self.cfg["coordination"]["damping"])
-        traditional = self.cfg["scheme"] == "traditional"
+        scheme = schemes.get(self.cfg["scheme"])
         x0_copy = float(self.cfg["svo"].get("x0_m", 0.0))
         drives = self.drive_rows()
         state = SiteState(xd[0].copy(), vd[0].copy(), xo[0].copy(), vo[0].copy())
@@ -378,8 +379,8 @@ class Run:
         for k in range(1, rows):
             cnt, live = count[k], n_live[k]
             if key is None or not (np.array_equal(cnt, key[0]) and np.array_equal(live, key[1])):
-                # site_params' arithmetic, elementwise: g = gain_for(scheme, count), m_Oi = m_O / N_live
-                g = np.where(cnt > 0, cnt.astype(float) if traditional else 1.0, 0.0)
+                # site_params' arithmetic, per site: g = the scheme's gain for its count, m_Oi = m_O / N_live
+                g = np.array([scheme.coordination_gain(c) for c in cnt.tolist()])
                 p = replace(base, copy_mass=mass / live, coordination_stiffness=g * k_t, coordination_damping=g * b_t)
                 key = (cnt, live)
             held_k = coupled[k]

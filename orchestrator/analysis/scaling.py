@@ -30,10 +30,13 @@ from dataclasses import asdict, dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
 from haptic_coop.orchestrator.analysis import stability
+from haptic_coop.orchestrator.analysis.paper import PAPER_SCHEMES
 from haptic_coop.orchestrator.config import ConfigError, UserPattern
 from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.peer.model.params import SCHEMES, coordination_gain
 
+# The paper's comparison, scale's mass ratio: the traditional scheme's minimum mass over the averaged one's.
+RATIO_SCHEMES = PAPER_SCHEMES
 # The ceiling of stability.boundary's scan along coordination.stiffness [N/m].
 STIFFNESS_CAP_N_PER_M = 1e12
 MAX_USERS = 256
@@ -173,12 +176,20 @@ def scale_rows(cfg: Mapping[str, Any], ns: Iterable[int], schemes: Iterable[str]
     return [scale_row(cfg, n, s) for n in ns for s in schemes]
 
 
+def ratio_key() -> str:
+    """scale's JSON key of :func:`mass_ratios`: ``mass_ratio_traditional_over_averaged``."""
+    numerator, denominator = RATIO_SCHEMES
+    return f"mass_ratio_{numerator}_over_{denominator}"
+
+
 def mass_ratios(rows: Sequence[ScaleRow]) -> dict[int, float | None]:
-    """N → min_mass(traditional) / min_mass(averaged) (the same ratio for the copies); None if either is missing."""
+    """N → min_mass / min_mass of the paper's two schemes (:data:`RATIO_SCHEMES`, the same ratio for
+    the copies); None if either is missing."""
     by = {(r.n, r.scheme): r.min_mass_kg for r in rows}
+    numerator, denominator = RATIO_SCHEMES
     out: dict[int, float | None] = {}
     for n in sorted({r.n for r in rows}):
-        t, a = by.get((n, "traditional")), by.get((n, "averaged"))
+        t, a = by.get((n, numerator)), by.get((n, denominator))
         out[n] = t / a if t and a else None
     return out
 
@@ -229,6 +240,7 @@ __all__ = [
     "ScaleRow",
     "config_for",
     "mass_ratios",
+    "ratio_key",
     "parse_n_values",
     "parse_schemes",
     "pattern_of",

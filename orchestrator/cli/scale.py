@@ -136,10 +136,11 @@ def print_tables(result: dict) -> None:
             "¹ the config's mass is unstable at every K_T, K_T = 0 included (the coordination damping "
             "g·B_T on the light copy alone destabilises it)"
         )
-    ratios = result["mass_ratio_traditional_over_averaged"]
+    ratios = result[scaling.ratio_key()]
     if any(ratios.values()):
+        numerator, denominator = scaling.RATIO_SCHEMES
         con.print(
-            "min mass traditional / averaged: " + ", ".join(f"N={n}: {_fmt(v, '.3f')}" for n, v in ratios.items())
+            f"min mass {numerator} / {denominator}: " + ", ".join(f"N={n}: {_fmt(v, '.3f')}" for n, v in ratios.items())
         )
     if result.get("realtime"):
         print_table(_realtime_table(result))

@@ -20,6 +20,7 @@ from dataclasses import asdict
 from typing import Sequence
 
 from haptic_coop.orchestrator.analysis import sweep as grid_sweep
+from haptic_coop.orchestrator.analysis.scaling import RATIO_SCHEMES
 from haptic_coop.orchestrator.analysis.sweep import SweepRow, parse_delays, sweep_rows
 from haptic_coop.orchestrator.api.errors import Interrupted
 from haptic_coop.orchestrator.api.stability import max_delay_summary
@@ -40,19 +41,27 @@ from haptic_coop.orchestrator.report.analysis_plots import plot_sweep
 
 
 def _print(rows: Sequence[SweepRow], title: str) -> None:
+    """The earlier form's table: a column per scheme (in the given order), and the paper's ratio of
+    its two schemes where both were swept."""
     from rich.table import Table
 
     unit = "kg" if rows[0].vary == "svo.mass_kg" else "N/m"
+    swept = list(dict.fromkeys(r.scheme for r in rows))
+    pair = RATIO_SCHEMES if all(s in swept for s in RATIO_SCHEMES) else None
     t = Table(title=title)
-    for col in ("delay [ms]", "steps", f"traditional [{unit}]", f"averaged [{unit}]", "trad / avg"):
+    columns = ["delay [ms]", "steps", *(f"{s} [{unit}]" for s in swept)] + ([" / ".join(pair)] if pair else [])
+    for col in columns:
         t.add_column(col, justify="right")
     by = {(r.delay_ms, r.scheme): r for r in rows}
+    cell = lambda r: "-" if r is None else (f"{r.boundary:.6g}" if r.boundary is not None else r.boundary_case)  # noqa: E731
     for d in sorted({r.delay_ms for r in rows}):
-        tr, av = by.get((d, "traditional")), by.get((d, "averaged"))
-        cell = lambda r: "-" if r is None else (f"{r.boundary:.6g}" if r.boundary is not None else r.boundary_case)  # noqa: E731
-        ratio = tr.boundary / av.boundary if tr and av and tr.boundary and av.boundary else None
-        steps = (tr or av).delay_steps
-        t.add_row(f"{d:g}", str(steps), cell(tr), cell(av), "-" if ratio is None else f"{ratio:.3f}")
+        here = [by.get((d, s)) for s in swept]
+        cells = [f"{d:g}", str(next(r for r in here if r).delay_steps), *(cell(r) for r in here)]
+        if pair:
+            a, b = by.get((d, pair[0])), by.get((d, pair[1]))
+            ratio = a.boundary / b.boundary if a and b and a.boundary and b.boundary else None
+            cells.append("-" if ratio is None else f"{ratio:.3f}")
+        t.add_row(*cells)
     print_table(t)
 
 

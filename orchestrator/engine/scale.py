@@ -253,7 +253,7 @@ def analyse(
         "n_values": list(ns),
         "schemes": list(schemes),
         "rows": [r.as_dict() for r in rows],
-        "mass_ratio_traditional_over_averaged": {str(k): v for k, v in scaling.mass_ratios(rows).items()},
+        scaling.ratio_key(): {str(k): v for k, v in scaling.mass_ratios(rows).items()},
         "eigen_wall_s": time.monotonic() - t0,
     }
     if not distributed:

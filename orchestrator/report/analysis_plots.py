@@ -8,6 +8,7 @@ from typing import Sequence
 
 from haptic_coop.orchestrator.analysis import scaling
 from haptic_coop.orchestrator.analysis.sweep import SweepRow
+from haptic_coop.orchestrator.report.styles import scheme_style
 
 WARMUP_S = 0.5  # realtime runs: the steady miss rate leaves out the loop's first 0.5 s (engine.scale)
 
@@ -20,16 +21,10 @@ def plot_sweep(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
 
     vary = rows[0].vary
     fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=110)
-    for scheme, style in (("traditional", "o-"), ("averaged", "s-")):
+    for scheme in dict.fromkeys(r.scheme for r in rows):
         pts = [(r.delay_ms, r.boundary) for r in rows if r.scheme == scheme and r.boundary is not None]
         if pts:
-            ax.plot(
-                *zip(*pts, strict=False),
-                style,
-                ms=4,
-                lw=1.3,
-                label=f"{scheme} ({'S_1N' if scheme == 'traditional' else 'S_2N'})",
-            )
+            ax.plot(*zip(*pts, strict=False), ls="-", ms=4, lw=1.3, **scheme_style(scheme))
     ax.set_xlabel("one-way delay T_d [ms]")
     ax.set_ylabel("minimum stable SVO mass m_O [kg]" if vary == "svo.mass_kg" else "maximum stable K_T [N/m]")
     ax.set_yscale("log")
@@ -44,7 +39,8 @@ def plot_sweep(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
 
 
 def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
-    """Minimum total mass m_O and copy mass m_O/N against N (log-log), and the traditional/averaged ratio."""
+    """Minimum total mass m_O and copy mass m_O/N against N (log-log), per scheme, and the paper's
+    ratio of its two schemes' masses (orchestrator.analysis.scaling.mass_ratios)."""
     import matplotlib
     import matplotlib.ticker
 
@@ -52,14 +48,14 @@ def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
 
     fig, (ax, ax_r) = plt.subplots(1, 2, figsize=(11, 4.3), dpi=110, gridspec_kw={"width_ratios": [3, 2]})
-    for scheme, colour in (("traditional", "tab:red"), ("averaged", "tab:blue")):
+    for scheme in dict.fromkeys(r.scheme for r in rows):
         pts = [(r.n, r.min_mass_kg, r.min_copy_mass_kg) for r in rows if r.scheme == scheme and r.min_mass_kg]
         if not pts:
             continue
         n, m, mc = zip(*pts, strict=False)
-        label = "S_1N traditional" if scheme == "traditional" else "S_2N averaged"
-        ax.plot(n, m, "o-", color=colour, label=f"{label}: m_O")
-        ax.plot(n, mc, "s--", color=colour, label=f"{label}: copy m_O/N")
+        style = scheme_style(scheme)
+        ax.plot(n, m, "o-", color=style["color"], label=f"{style['label']}: m_O")
+        ax.plot(n, mc, "s--", color=style["color"], label=f"{style['label']}: copy m_O/N")
     ax.set(xscale="log", yscale="log", xlabel="number of users N", ylabel="minimum stable mass [kg]", title=title)
     ns = sorted({r.n for r in rows})
     ax.set_xticks(ns, [str(n) for n in ns])
@@ -72,7 +68,8 @@ def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
         ax_r.plot(*zip(*pts, strict=False), "o-", color="k")
         ax_r.plot(ns, [n - 1 for n in ns], ":", color="grey", label="N − 1 (the gain ratio)")
         ax_r.legend(fontsize=8)
-    ax_r.set(xlabel="number of users N", ylabel="min mass traditional / averaged", title="ratio")
+    numerator, denominator = scaling.RATIO_SCHEMES
+    ax_r.set(xlabel="number of users N", ylabel=f"min mass {numerator} / {denominator}", title="ratio")
     ax_r.set_xticks(ns, [str(n) for n in ns])
     ax_r.grid(True, alpha=0.3)
     fig.tight_layout()

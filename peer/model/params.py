@@ -12,7 +12,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-SCHEMES = ("traditional", "averaged")
+from haptic_coop.peer.model import schemes
+
+SCHEMES = schemes.names()  # the registered coordination schemes (peer.model.schemes)
 # How a site's updates are paced: the process's business, listed here with the config's other enumerations.
 CLOCKS = ("realtime", "lockstep")
 
@@ -22,7 +24,7 @@ class SiteParams:
     """Everything one site's step needs; fields are floats, or arrays of shape (N,) when stacked.
 
     The coordination gains are already scaled by the scheme (see :func:`coordination_gain`),
-    so the step code has one coupler law for both schemes. What drives the device each
+    so the step code has one coupler law for every mean-coupled scheme. What drives the device each
     update (a force, or a hand's target) is not here but an argument of the step
     (peer.model.profiles). Stacked, ``hand`` is True or False when every site agrees and a
     bool array of shape (N,) otherwise.
@@ -43,24 +45,16 @@ class SiteParams:
 
 
 def coordination_gain(scheme: str, n_users: int) -> float:
-    """Gain multiplier g of the coordination coupler at one site of N coupled users.
-
-    traditional (S_1N): N-1 couplers, F_T = Σ_j [K_T (x_i - x_j) + B_T (v_i - v_j)]
-        = (N-1) [K_T (x_i - x̄_others) + B_T (v_i - v̄_others)], so g = N - 1;
-    averaged (S_2N): one coupler to the mean of the others, g = 1, whatever N.
-    """
+    """Gain multiplier g of the coordination coupler at one site of N coupled users (the scheme's
+    law: peer.model.schemes)."""
     if n_users < 2:
         raise ValueError(f"need at least 2 users, got {n_users}")
     return gain_for(scheme, n_users - 1)
 
 
 def gain_for(scheme: str, n_coupled: int) -> float:
-    """g for a site coupled to ``n_coupled`` other copies: traditional n_coupled, averaged 1; 0 when alone."""
-    if scheme not in SCHEMES:
-        raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
-    if n_coupled <= 0:
-        return 0.0  # nobody to coordinate with: no coordination force
-    return float(n_coupled) if scheme == "traditional" else 1.0
+    """g for a site coupled to ``n_coupled`` other copies under ``scheme``; 0 when alone."""
+    return schemes.get(scheme).coordination_gain(n_coupled)
 
 
 def n_steps(cfg: Mapping[str, Any]) -> int:
@@ -81,7 +75,7 @@ def site_params(
     Per-user ``device`` / ``coupling`` entries override the config-wide defaults.
     ``n_live``: the live copies the SVO mass is split over (m_Oi = m_O / n_live; default:
     every user); ``n_coupled``: the other copies this site coordinates with (default
-    n_live − 1), which sets the traditional scheme's gain (see :func:`gain_for`).
+    n_live − 1), which sets the scheme's coordination gain (see :func:`gain_for`).
     """
     users = users_of(cfg)
     n = len(users) if n_live is None else int(n_live)

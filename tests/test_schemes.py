@@ -1,0 +1,89 @@
+"""Every registered coordination scheme (peer.model.schemes) against the same truths: the registry
+names it once, the config takes it, lockstep peers equal the reference bit for bit with delay,
+jitter and loss, the exact state matrix steps as the simulator does, and the eigenvalue boundary
+agrees with the simulated one within 1 %."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _runhelp import assert_no_peer_left, config
+
+from haptic_coop.orchestrator.analysis import stability as st
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import ConfigError, load, resolved
+from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model import schemes
+from haptic_coop.peer.model.params import n_steps
+
+REGISTERED = schemes.names()
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")  # unstable runs overflow on purpose
+
+
+def test_the_registry_names_each_scheme_once():
+    assert len(set(REGISTERED)) == len(REGISTERED) >= 2
+    for name in REGISTERED:
+        s = schemes.get(name)
+        assert s.name == name and s.description
+    with pytest.raises(ValueError, match=r"scheme must be one of \['traditional', 'averaged'"):
+        schemes.get("central")
+
+
+@pytest.mark.parametrize("name", REGISTERED)
+def test_the_config_takes_every_registered_scheme(name):
+    assert resolved(load("configs/scaling.yaml", [f"scheme={name}"]))["scheme"] == name
+
+
+def test_the_config_refuses_an_unknown_scheme_in_one_line():
+    with pytest.raises(ConfigError) as caught:
+        load("configs/scaling.yaml", ["scheme=central"])
+    assert str(caught.value).startswith("scheme: must be one of") and "\n" not in str(caught.value)
+
+
+def _cfg(name: str, *sets: str) -> dict:
+    return resolved(load("configs/scaling.yaml", [f"scheme={name}", *sets]))
+
+
+def _state(trace, k: int, lags: int) -> np.ndarray:
+    """stability.state_matrix's state vector at step k, read off a trace."""
+    parts = [trace.x_device[k], trace.v_device[k], trace.x_copy[k], trace.v_copy[k]]
+    for lag in range(1, lags):
+        parts += [trace.x_copy[k - lag], trace.v_copy[k - lag]]
+    return np.concatenate(parts)
+
+
+@pytest.mark.parametrize("name", REGISTERED)
+def test_the_state_matrix_steps_as_the_simulator(name):
+    """With constant inputs the change of state e[k] = s[k] − s[k−1] obeys e[k+1] = A e[k]."""
+    cfg = _cfg(name, "users={count: 4}", "network.delay_ms=3", "duration_s=0.1", "svo.mass_kg=0.6")
+    a, lags, trace = st.state_matrix(cfg), int(st.link_delay_steps(cfg).max()), simulate(cfg)
+    for k in range(lags + 2, n_steps(cfg)):
+        e_now = _state(trace, k, lags) - _state(trace, k - 1, lags)
+        e_next = _state(trace, k + 1, lags) - _state(trace, k, lags)
+        assert np.allclose(a @ e_now, e_next, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", REGISTERED)
+def test_the_eigen_boundary_is_the_simulated_one_within_1_percent(name):
+    cfg = _cfg(name, "users={count: 4}", "network.delay_ms=3")
+    b = st.boundary(cfg, "svo.mass_kg")
+    assert b.value is not None
+    assert st.simulate_stable(variant(cfg, {"svo.mass_kg": b.value * 1.01}), duration_s=10)
+    assert not st.simulate_stable(variant(cfg, {"svo.mass_kg": b.value * 0.99}), duration_s=10)
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("name", REGISTERED)
+def test_lockstep_peers_are_the_reference_bit_for_bit(name):
+    from haptic_coop.orchestrator.engine.run import execute
+
+    sets = ["network.delay_ms=3", "network.jitter_ms=2", "network.loss=15", "network.seed=11"]
+    cfg = config("scaling.yaml", f"scheme={name}", "clock=lockstep", "duration_s=0.6", *sets)
+    res = execute(cfg, join_timeout_s=30)
+    s = res.summary
+    assert s["error"] is None and s["reference_max_error_m"] == 0.0 and s["replay_max_error_m"] == 0.0, s["error"]
+    ref = simulate(cfg)
+    assert np.array_equal(res.trace.x_copy, ref.x_copy) and np.array_equal(res.trace.used_step, ref.used_step)
+    assert sum(link["lost"] for link in s["links"]) > 0  # the shim did drop messages
+    assert_no_peer_left(s)
