@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 from haptic_coop.orchestrator.analysis import scaling, stability
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.config.variant import variant
-from haptic_coop.peer.model.params import SCHEMES
+from haptic_coop.peer.model.schemes import names as scheme_names
 
 MAX_DELAY_MS = 1000.0
 MAX_DELAY_SCAN_STEPS = 500
@@ -78,10 +78,12 @@ def sweep_rows(
     cfg: Mapping[str, Any],
     delays_ms: Iterable[float],
     vary: str = "svo.mass_kg",
-    schemes: Sequence[str] = SCHEMES,
+    schemes: Sequence[str] | None = None,
     on_row: Callable[[SweepRow], None] | None = None,
 ) -> list[SweepRow]:
-    """The exact boundary along ``vary`` for every delay [ms] × scheme, delay outer (``on_row``: progress)."""
+    """The exact boundary along ``vary`` for every delay [ms] × scheme (default: every registered one),
+    delay outer (``on_row``: progress)."""
+    schemes = scheme_names() if schemes is None else schemes
     if vary not in stability.VARIABLES:
         raise ConfigError(f"--vary: must be one of {list(stability.VARIABLES)}, got {vary!r}")
     rows = []

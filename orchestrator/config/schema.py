@@ -17,7 +17,8 @@ from haptic_coop.orchestrator.config.hosts import HostConfig, check_hosts
 from haptic_coop.orchestrator.config.network import NetworkConfig
 from haptic_coop.orchestrator.config.scenario import ForceProfile, HandConfig, check_users
 from haptic_coop.peer.model.dynamics import INTEGRATORS
-from haptic_coop.peer.model.params import CLOCKS, SCHEMES
+from haptic_coop.peer.model.params import CLOCKS
+from haptic_coop.peer.model.schemes import names as scheme_names
 
 
 class SvoConfig(_Strict):
@@ -109,7 +110,7 @@ class ZenohConfig(_Strict):
 
 class Config(_Strict):
     name: str = "experiment"
-    scheme: Literal[SCHEMES] = "averaged"  # type: ignore[valid-type]   # S_2N (proposed) or S_1N
+    scheme: Literal[scheme_names()] = "averaged"  # type: ignore[valid-type]   # S_2N (proposed) or S_1N
     clock: Literal[CLOCKS] = "realtime"  # type: ignore[valid-type]
     integrator: Literal[INTEGRATORS] = "forward_euler"  # type: ignore[valid-type]
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0

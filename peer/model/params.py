@@ -12,9 +12,6 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from haptic_coop.peer.model import schemes
-
-SCHEMES = schemes.names()  # the registered coordination schemes (peer.model.schemes)
 # How a site's updates are paced: the process's business, listed here with the config's other enumerations.
 CLOCKS = ("realtime", "lockstep")
 
@@ -54,6 +51,8 @@ def coordination_gain(scheme: str, n_users: int) -> float:
 
 def gain_for(scheme: str, n_coupled: int) -> float:
     """g for a site coupled to ``n_coupled`` other copies under ``scheme``; 0 when alone."""
+    from haptic_coop.peer.model import schemes  # (the schemes' modules import this one)
+
     return schemes.get(scheme).coordination_gain(n_coupled)
 
 

@@ -24,11 +24,10 @@ from haptic_coop.network.shim.schedule import constant_link
 from haptic_coop.network.wire import control as proto
 from haptic_coop.network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state
 from haptic_coop.network.wire.timebase import now_ns
-from haptic_coop.peer.model.couplers import dead_reckoned, neighbour_mean
-from haptic_coop.peer.model.dynamics import SiteState, step
-from haptic_coop.peer.model.membership import IDLE, JOIN, UPDATE, View, held, join_state, membership
-from haptic_coop.peer.model.params import SiteParams, initial_state, site_params, users_of
-from haptic_coop.peer.model.profiles import drive
+from haptic_coop.peer.model.dynamics import SiteState
+from haptic_coop.peer.model.membership import IDLE, UPDATE, View, membership
+from haptic_coop.peer.model.params import users_of
+from haptic_coop.peer.model.site import SiteModel
 from haptic_coop.peer.process.clock import RealtimeClock
 from haptic_coop.peer.process.link import TICK_S, PeerLink
 from haptic_coop.peer.process.recorder import Recorder
@@ -83,21 +82,12 @@ class Site:
         self.cfg = cfg
         self.membership = membership(cfg)
         n = len(users_of(cfg))
-        init = initial_state(cfg, index)
-        self.x0_device, self.x0_copy = init[0], init[2]
-        nan = float("nan")
-        self.state = SiteState(*init) if self.membership.has_state(index, 0) else SiteState(nan, nan, nan, nan)
-        self._drive = drive(users_of(cfg)[index], float(cfg["rate_hz"]))[0].value
-        self.integrator = cfg.get("integrator", "forward_euler")
-        self._reckon = cfg["network"].get("stale", "hold") == "extrapolate"  # dead reckoning of stale states
-        self._timestep = 1.0 / float(cfg["rate_hz"])
-        self._params: dict[tuple[int, int], SiteParams] = {}
-        self.params = self.params_for(n, n - 1)
+        self.model = SiteModel(cfg, index, self.membership)  # the state and the step: the reference's own code
+        self._model_update = self.model.update
         self.inbox = inbox
         self.rec = recorder
         self._publish = publish
         self.lockstep = lockstep
-        self._late = [self.membership.late(s) for s in range(n)]
         self._senders: tuple[int, ...] = tuple(s for s in range(n) if s != index)
         self.view = View(UPDATE, self._senders, n)
         self.next_event = 1  # the first update goes through prepare()
@@ -113,16 +103,16 @@ class Site:
         self._outbox: list[bytes] = []
         self.batches = 0  # batches sent
 
-    def params_for(self, n_live: int, n_coupled: int) -> SiteParams:
-        key = (n_live, n_coupled)
-        if key not in self._params:
-            self._params[key] = site_params(self.cfg, self.index, n_live, n_coupled)
-        return self._params[key]
+    @property
+    def state(self) -> SiteState:
+        """The site's (x_HD, ẋ_HD, x_O, ẋ_O) after its last update (the model's)."""
+        return self.model.state
 
     def publish(self, k: int, t: int) -> None:
         """State k to the neighbours: at once, or (lockstep, batch_max > 1) into the outbox,
         which goes out as one batch when it holds batch_max states or the loop must wait."""
-        payload = encode_state(self.run_id, self.index, k, self.state.x_copy, self.state.v_copy, t)
+        state = self.model.state
+        payload = encode_state(self.run_id, self.index, k, state.x_copy, state.v_copy, t)
         self.sent += 1
         if self.batch_max == 1:
             self._publish(payload)
@@ -167,10 +157,8 @@ class Site:
         """The update producing state k, started at ``t`` (peer clock, ns), between events."""
         rec = self.rec
         steps, xs, vs = self.inbox.take(k)
-        if self._reckon:
-            xs = self.reckoned(k, steps, xs, vs)
-        s, f = step(self.params, self.state, neighbour_mean(xs), neighbour_mean(vs), self._drive(k), self.integrator)
-        self.state = s
+        f = self._model_update(k, steps, xs, vs)
+        s = self.model.state
         self.publish(k, t)
         r = rec.slot(k)
         rec.x_device[r], rec.v_device[r], rec.x_copy[r], rec.v_copy[r] = s
@@ -180,12 +168,6 @@ class Site:
             row[j] = used
         rec.t_ns[r] = t
         rec.steps_done = k
-
-    def reckoned(self, k: int, steps: list[int], xs: list[float], vs: list[float]) -> list[float]:
-        """The neighbours' positions dead-reckoned to update k (network.stale: extrapolate)."""
-        return [
-            dead_reckoned(x, v, k - (m if m > 0 else 0), self._timestep) for x, v, m in zip(xs, vs, steps, strict=True)
-        ]
 
     # ------------------------------------------------------------ events
 
@@ -240,31 +222,17 @@ class Site:
             rec.steps_done = k
             return
         steps, xs, vs = self.inbox.take(k)
-        coupled = steps  # the steps of the states coupled to (steps itself is recorded whole)
-        if any(self._late[s] for s in view.senders):
-            keep = [c for c, s in enumerate(view.senders) if held(self._late[s], steps[c])]
-            xs, vs, coupled = [xs[c] for c in keep], [vs[c] for c in keep], [steps[c] for c in keep]
-        if self._reckon and view.kind != JOIN:
-            xs = self.reckoned(k, coupled, xs, vs)
-        if view.kind == JOIN:
-            self.state = SiteState(*join_state(self.x0_device, xs, vs, self.x0_copy))
-            self.publish(k, t)
-            rec.first_row(k, self.state)
+        forces, every = self.model.advance(k, view, steps, xs, vs)
+        self.publish(k, t)
+        if forces is None:  # a join: the initial state from the held states
+            rec.first_row(k, self.model.state)
             self._record(k, t, steps)
             return
-        p = self.params_for(view.n_live, len(xs))
-        old = self.state
-        x_ref, v_ref = (neighbour_mean(xs), neighbour_mean(vs)) if xs else (old.x_copy, old.v_copy)
-        s, f = step(p, old, x_ref, v_ref, self._drive(k), self.integrator)
-        self.state = s
-        self.publish(k, t)
         r = rec.slot(k)
-        rec.x_device[r], rec.v_device[r], rec.x_copy[r], rec.v_copy[r] = s
-        rec.f_coupling[r], rec.f_coordination[r], rec.f_human[r] = f
+        rec.x_device[r], rec.v_device[r], rec.x_copy[r], rec.v_copy[r] = self.model.state
+        rec.f_coupling[r], rec.f_coordination[r], rec.f_human[r] = forces
         self._record(k, t, steps)
-        if xs and len(xs) == len(view.senders):
-            self.params = p  # every sender held: the lean path takes over until the next event
-        else:
+        if not every:  # some sender not held yet (a joiner not heard from): back here next update
             self._set_next(k + 1)
 
     def drops_in_run(self) -> dict[str, int]:

@@ -1,0 +1,97 @@
+"""One user site's model over a run: its state, its parameters for each membership view, and the
+scheme's update from what it took of its senders. Pure: no I/O, no clock.
+
+The peer process wraps one :class:`SiteModel` with its inbox, recorder and publisher
+(peer.process.loops.Site); the reference simulator steps N of them in one loop
+(orchestrator.analysis.reference). Both therefore compute every state with the same calls in
+the same order, and a lockstep run equals the reference to the last bit.
+
+What a site takes at update k is, per sender of its view (ascending), the step m of the newest
+state it holds (-1: the sender's known initial state, not heard from yet) and that state's copy
+position and velocity; :meth:`SiteModel.advance` then applies the membership rules
+(peer.model.membership): a late joiner not heard from yet is not held, a joiner starts from
+the copies it holds, the copy mass and the coordination gain follow N_live and the count held.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from haptic_coop.peer.model import schemes
+from haptic_coop.peer.model.couplers import dead_reckoned
+from haptic_coop.peer.model.dynamics import SiteState, StepForces
+from haptic_coop.peer.model.membership import JOIN, Membership, View, held
+from haptic_coop.peer.model.params import SiteParams, initial_state, site_params, users_of
+from haptic_coop.peer.model.profiles import drive
+
+NAN = float("nan")
+
+__all__ = ["SiteModel"]
+
+
+class SiteModel:
+    """Site ``index`` of a resolved config under membership schedule ``mem``.
+
+    ``state``: its (x_HD, ẋ_HD, x_O, ẋ_O) after the last update (NaN before it has one);
+    ``params``: the parameters of the lean path (:meth:`update`), every sender held.
+    """
+
+    def __init__(self, cfg: dict, index: int, mem: Membership):
+        self.cfg = cfg
+        self.index = index
+        self.scheme = schemes.get(cfg["scheme"])
+        n = len(users_of(cfg))
+        init = initial_state(cfg, index)
+        self.x0_device, self.x0_copy = init[0], init[2]
+        self.state = SiteState(*init) if mem.has_state(index, 0) else SiteState(NAN, NAN, NAN, NAN)
+        self.drive = drive(users_of(cfg)[index], float(cfg["rate_hz"]))[0].value  # F_h [N] or x_t [m] at update k
+        self.integrator = cfg.get("integrator", "forward_euler")
+        self.reckon = cfg["network"].get("stale", "hold") == "extrapolate"  # dead reckoning of stale states
+        self.timestep = 1.0 / float(cfg["rate_hz"])
+        self.late = [mem.late(s) for s in range(n)]
+        self._params: dict[tuple[int, int], SiteParams] = {}
+        self.params = self.params_for(n, n - 1)
+        self._update = self.scheme.update
+
+    def params_for(self, n_live: int, n_coupled: int) -> SiteParams:
+        """The parameters with N_live sites (the copy mass m_O / N_live) and ``n_coupled`` held senders."""
+        key = (n_live, n_coupled)
+        if key not in self._params:
+            self._params[key] = site_params(self.cfg, self.index, n_live, n_coupled)
+        return self._params[key]
+
+    def reckoned(self, k: int, steps: Sequence[int], xs: Sequence[float], vs: Sequence[float]) -> list[float]:
+        """The senders' positions dead-reckoned to update k (network.stale: extrapolate): a state of step
+        m is k − m updates old (m = -1, the initial state, counts as step 0)."""
+        return [
+            dead_reckoned(x, v, k - (m if m > 0 else 0), self.timestep) for x, v, m in zip(xs, vs, steps, strict=True)
+        ]
+
+    def update(self, k: int, steps: Sequence[int], xs: Sequence[float], vs: Sequence[float]) -> StepForces:
+        """The lean update k: every sender of the view held, :attr:`params` as they are. Returns the forces."""
+        if self.reckon:
+            xs = self.reckoned(k, steps, xs, vs)
+        self.state, forces = self._update(self.params, self.state, xs, vs, self.drive(k), self.integrator)
+        return forces
+
+    def advance(
+        self, k: int, view: View, steps: Sequence[int], xs: Sequence[float], vs: Sequence[float]
+    ) -> tuple[StepForces | None, bool]:
+        """Update k as ``view`` says (a JOIN or an UPDATE, not IDLE), from what was taken of each of its
+        senders. Returns (the forces, None for a join; whether every sender was held, so that the lean
+        :meth:`update` may take over with the parameters this update used)."""
+        coupled = steps
+        if any(self.late[s] for s in view.senders):
+            keep = [c for c, s in enumerate(view.senders) if held(self.late[s], steps[c])]
+            xs, vs, coupled = [xs[c] for c in keep], [vs[c] for c in keep], [steps[c] for c in keep]
+        if view.kind == JOIN:
+            self.state = self.scheme.join(self.x0_device, self.x0_copy, xs, vs)
+            return None, False
+        if self.reckon:
+            xs = self.reckoned(k, coupled, xs, vs)
+        p = self.params_for(view.n_live, len(xs))
+        self.state, forces = self._update(p, self.state, xs, vs, self.drive(k), self.integrator)
+        every = len(xs) > 0 and len(xs) == len(view.senders)
+        if every:
+            self.params = p
+        return forces, every
