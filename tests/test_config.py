@@ -227,3 +227,18 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, case, cli):
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("orchestrator simulate: error: ")
     assert proc.stdout == ""
+
+
+def test_a_partial_per_user_override_keeps_the_other_defaults():
+    """users[i].device / .coupling may set one key: the other comes from the config-wide section
+    (a resolved config holds it as null; it was once read as the value and the run crashed)."""
+    from haptic_coop.peer.model.params import site_params
+
+    cfg = resolved(
+        load(
+            ROOT / "configs/three_users_avg.yaml", ["users[1].device={mass_kg: 0.9}", "users[2].coupling={damping: 7}"]
+        )
+    )
+    p1, p2 = site_params(cfg, 1), site_params(cfg, 2)
+    assert (p1.device_mass, p1.device_damping) == (0.9, cfg["device"]["damping"])
+    assert (p2.coupling_stiffness, p2.coupling_damping) == (cfg["coupling"]["stiffness"], 7.0)

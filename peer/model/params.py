@@ -80,8 +80,8 @@ def site_params(
     n = len(users) if n_live is None else int(n_live)
     coupled = n - 1 if n_coupled is None else int(n_coupled)
     user = users[index]
-    device = {**cfg["device"], **(user.get("device") or {})}
-    coupling = {**cfg["coupling"], **(user.get("coupling") or {})}
+    device = {**cfg["device"], **_given(user.get("device"))}
+    coupling = {**cfg["coupling"], **_given(user.get("coupling"))}
     hand = user.get("hand")
     g = gain_for(cfg["scheme"], coupled)
     return SiteParams(
@@ -98,6 +98,11 @@ def site_params(
         hand=hand is not None,
         timestep=1.0 / float(cfg["rate_hz"]),
     )
+
+
+def _given(override: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The keys a per-user override sets (a resolved config holds the others as None)."""
+    return {k: v for k, v in (override or {}).items() if v is not None}
 
 
 def stacked_params(cfg: Mapping[str, Any], sites: list[SiteParams] | None = None) -> SiteParams:
