@@ -1,7 +1,8 @@
 """Every registered coordination scheme (peer.model.schemes) against the same truths: the registry
 names it once, the config takes it, lockstep peers equal the reference bit for bit with delay,
-jitter and loss, the exact state matrix steps as the simulator does, and the eigenvalue boundary
-agrees with the simulated one within 1 %."""
+jitter and loss, the exact state matrix steps as the simulator does, the matrix a scheme writes
+out equals the one probed from its update, and the eigenvalue boundary agrees with the simulated
+one within 1 %."""
 
 from __future__ import annotations
 
@@ -61,6 +62,28 @@ def test_the_state_matrix_steps_as_the_simulator(name):
         e_now = _state(trace, k, lags) - _state(trace, k - 1, lags)
         e_next = _state(trace, k + 1, lags) - _state(trace, k, lags)
         assert np.allclose(a @ e_now, e_next, rtol=1e-9, atol=1e-15)
+
+
+MODEL_CASES = [
+    ("scaling.yaml", ["users={count: 4}", "network.delay_ms=3"]),
+    ("scaling.yaml", ["users={count: 5}", "network.delay_ms=2", "integrator=semi_implicit_euler"]),
+    ("scaling.yaml", ["users={count: 7}", "network.stale=extrapolate", "network.delay_ms=5"]),
+    ("three_users_avg.yaml", ["network.links=[{src: 0, dst: 2, delay_ms: 6}]", "users[1].device={mass_kg: 0.9}"]),
+    ("scenario_forces.yaml", ["network.delay_ms=2"]),  # a hand: its spring and damper on the device
+]
+
+
+@pytest.mark.parametrize("name", REGISTERED)
+@pytest.mark.parametrize("path, sets", MODEL_CASES)
+def test_the_probed_matrix_is_the_written_one(name, path, sets):
+    """A scheme that writes its linear model out (``linear_model``) and the matrix derived by probing
+    its own update with unit vectors (orchestrator.analysis.linear) agree, entry for entry."""
+    cfg = resolved(load(f"configs/{path}", [f"scheme={name}", *sets]))
+    if not hasattr(schemes.get(name), "linear_model"):
+        pytest.skip(f"{name} writes no linear model out: the probed one is its only one")
+    written, probed = st.state_matrix(cfg), st.state_matrix(cfg, derived=True)
+    assert written.shape == probed.shape
+    np.testing.assert_allclose(probed, written, rtol=1e-12, atol=1e-12 * np.abs(written).max())
 
 
 @pytest.mark.slow

@@ -41,11 +41,14 @@ import numpy as np
 
 from haptic_coop.network.shim.schedule import delay_steps, link_conditions
 from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
+from haptic_coop.orchestrator.analysis.linear import probed_matrix
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.membership import Phase, constant, membership
 from haptic_coop.peer.model.params import n_steps, site_params, users_of
 from haptic_coop.peer.model.profiles import drive
+from haptic_coop.peer.model.schemes.mean import layout
 
 VARIABLES = ("svo.mass_kg", "coordination.stiffness")
 METHODS = ("eigen", "simulate")
@@ -77,22 +80,6 @@ def link_delay_steps(cfg: Mapping[str, Any]) -> np.ndarray:
     return d
 
 
-def _layout(n_users: int, max_delay: int):
-    """Index arrays of the state vector blocks: x_HD, ẋ_HD, x_O, ẋ_O, then (x_O, ẋ_O) lag 1 … D-1."""
-    n = n_users
-    base = np.arange(n)
-    xd, vd, xo, vo = (b * n + base for b in range(4))
-
-    def copy_lagged(lag: int):
-        if lag == 0:
-            return xo, vo
-        start = 4 * n + 2 * n * (lag - 1)
-        return start + base, start + n + base
-
-    size = 4 * n + 2 * n * (max_delay - 1)
-    return size, xd, vd, xo, vo, copy_lagged
-
-
 def _live(cfg: Mapping[str, Any], live) -> list[int]:
     return list(range(len(users_of(cfg)))) if live is None else sorted(int(i) for i in live)
 
@@ -106,74 +93,31 @@ def _max_delay(d: np.ndarray) -> int:
     return max(1, int(d.max()) if d.size else 1)
 
 
-def _force_rows(sites, d: np.ndarray, size: int, lagged, reckon: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """F_VC, F_T and a hand's state-dependent F_h of every site as row vectors over the state, (N, n) each [N]."""
-    n = len(sites)
-    _, xd, vd, xo, vo, _ = _layout(n, _max_delay(d))
-    f_vc = np.zeros((n, size))  # F_VC [N]
-    f_t = np.zeros((n, size))  # F_T  [N]
-    f_h = np.zeros((n, size))  # F_h of a hand, its state-dependent part −K_h x_HD − B_h ẋ_HD [N]
-    for i, p in enumerate(sites):
-        f_vc[i, xd[i]] += p.coupling_stiffness
-        f_vc[i, xo[i]] -= p.coupling_stiffness
-        f_vc[i, vd[i]] += p.coupling_damping
-        f_vc[i, vo[i]] -= p.coupling_damping
-        f_h[i, xd[i]] -= p.hand_stiffness
-        f_h[i, vd[i]] -= p.hand_damping
-        f_t[i, xo[i]] += p.coordination_stiffness
-        f_t[i, vo[i]] += p.coordination_damping
-        for j in range(n):
-            if j != i:
-                # x_Od is the mean of the N-1 received copies, each d_ij - 1 steps older than step k;
-                # dead reckoning (network.stale: extrapolate) adds d_ij·T·ẋ_Oj to each position.
-                lag_x, lag_v = lagged(int(d[i, j]) - 1)
-                reckoned = p.coordination_stiffness * int(d[i, j]) * p.timestep if reckon else 0.0
-                f_t[i, lag_x[j]] -= p.coordination_stiffness / (n - 1)
-                f_t[i, lag_v[j]] -= (p.coordination_damping + reckoned) / (n - 1)
-
-    return f_vc, f_t, f_h
-
-
-def state_matrix(cfg: Mapping[str, Any], live=None) -> np.ndarray:
+def state_matrix(cfg: Mapping[str, Any], live=None, *, derived: bool = False) -> np.ndarray:
     """The discrete-time state matrix A of the whole closed loop, shape (n, n), n = 4N + 2N(D-1).
 
     ``live``: the sites taking part (a membership phase; default every user): N = their
     count, in ascending order, each copy m_O / N, gains of N (site_params). Row blocks (each N
     long, site order): x_HD [m], ẋ_HD [m/s], x_O [m], ẋ_O [m/s], then for lag l = 1 … D-1
     the copy position and velocity of step k-l. Per-user device and coupling overrides,
-    hands (K_h, B_h), both schemes (through the coordination gain in SiteParams), both
-    integrators (config key ``integrator``), per-link delays (``network.links``) and dead
-    reckoning of the neighbours' states (``network.stale``) are honoured. Jitter, loss and
-    schedules are not LTI and are ignored (nominal delays).
+    hands (K_h, B_h), every scheme, both integrators (config key ``integrator``), per-link
+    delays (``network.links``) and dead reckoning of the neighbours' states (``network.stale``)
+    are honoured. Jitter, loss and schedules are not LTI and are ignored (nominal delays).
+
+    The scheme's own linear model where it provides one (``linear_model``), else, or with
+    ``derived``, the matrix derived by probing the scheme's update with unit vectors
+    (orchestrator.analysis.linear): the two agree (tests/test_schemes.py).
     """
     live = _live(cfg, live)
     n = len(live)
     sites = [site_params(cfg, i, n, n - 1) for i in live]
     d = _live_delays(cfg, live)
-    size, xd, vd, xo, vo, lagged = _layout(n, _max_delay(d))
+    scheme = schemes.get(cfg["scheme"])
     integrator = cfg.get("integrator", "forward_euler")
     reckon = cfg["network"].get("stale", "hold") == "extrapolate"
-
-    f_vc, f_t, f_h = _force_rows(sites, d, size, lagged, reckon)
-    eye = np.eye(size)
-    a = np.zeros((size, size))
-    for i, p in enumerate(sites):
-        a_device = (f_h[i] - f_vc[i] - p.device_damping * eye[vd[i]]) / p.device_mass
-        a_copy = (f_vc[i] - f_t[i] - p.svo_damping * eye[vo[i]]) / p.copy_mass
-        a[vd[i]] = eye[vd[i]] + p.timestep * a_device
-        a[vo[i]] = eye[vo[i]] + p.timestep * a_copy
-        if integrator == "semi_implicit_euler":
-            a[xd[i]] = eye[xd[i]] + p.timestep * a[vd[i]]
-            a[xo[i]] = eye[xo[i]] + p.timestep * a[vo[i]]
-        else:
-            a[xd[i]] = eye[xd[i]] + p.timestep * eye[vd[i]]
-            a[xo[i]] = eye[xo[i]] + p.timestep * eye[vo[i]]
-    for lag in range(1, _max_delay(d)):
-        src_x, src_v = lagged(lag - 1)
-        dst_x, dst_v = lagged(lag)
-        a[dst_x, src_x] = 1.0
-        a[dst_v, src_v] = 1.0
-    return a
+    if derived or not hasattr(scheme, "linear_model"):
+        return probed_matrix(scheme, sites, d, reckon=reckon, integrator=integrator)
+    return scheme.linear_model(sites, d, reckon=reckon, integrator=integrator)
 
 
 def input_vector(cfg: Mapping[str, Any], user: int, live=None) -> np.ndarray:
@@ -185,7 +129,7 @@ def input_vector(cfg: Mapping[str, Any], user: int, live=None) -> np.ndarray:
     """
     live = _live(cfg, live)
     n = len(live)
-    size, xd, vd, _, _, _ = _layout(n, _max_delay(_live_delays(cfg, live)))
+    size, xd, vd, _, _, _ = layout(n, _max_delay(_live_delays(cfg, live)))
     p = site_params(cfg, user, n, n - 1)
     gain = p.hand_stiffness if p.hand else 1.0
     b = np.zeros(size)
@@ -211,7 +155,7 @@ def translation_mode(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     """Unit vector (n,) of uniform translation: every position (delay line included) equal, velocities 0."""
     live = _live(cfg, live)
     max_delay = _max_delay(_live_delays(cfg, live))
-    size, xd, _, xo, _, lagged = _layout(len(live), max_delay)
+    size, xd, _, xo, _, lagged = layout(len(live), max_delay)
     t = np.zeros(size)
     t[xd] = t[xo] = 1.0
     for lag in range(1, max_delay):
@@ -233,7 +177,7 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     Raises if A t ≠ t then (a model bug). With a hand stiffness the full spectrum, shape (n,).
     """
     live = _live(cfg, live)
-    n_states = _layout(len(live), _max_delay(_live_delays(cfg, live)))[0]
+    n_states = layout(len(live), _max_delay(_live_delays(cfg, live)))[0]
     if n_states > MAX_STATES:
         raise ConfigError(
             f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
