@@ -26,7 +26,7 @@ def test_the_registry_names_each_scheme_once():
     for name in REGISTERED:
         s = schemes.get(name)
         assert s.name == name and s.description
-    with pytest.raises(ValueError, match=r"scheme must be one of \['traditional', 'averaged'"):
+    with pytest.raises(schemes.SchemeError, match=r"^scheme: must be one of .traditional. or .averaged."):
         schemes.get("central")
 
 

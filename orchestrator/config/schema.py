@@ -16,9 +16,9 @@ from haptic_coop.orchestrator.config.fields import Finite, NonNegative, Positive
 from haptic_coop.orchestrator.config.hosts import HostConfig, check_hosts
 from haptic_coop.orchestrator.config.network import NetworkConfig
 from haptic_coop.orchestrator.config.scenario import ForceProfile, HandConfig, check_users
+from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.dynamics import INTEGRATORS
 from haptic_coop.peer.model.params import CLOCKS
-from haptic_coop.peer.model.schemes import names as scheme_names
 
 
 class SvoConfig(_Strict):
@@ -110,7 +110,8 @@ class ZenohConfig(_Strict):
 
 class Config(_Strict):
     name: str = "experiment"
-    scheme: Literal[scheme_names()] = "averaged"  # type: ignore[valid-type]   # S_2N (proposed) or S_1N
+    # the coordination scheme: a built-in or installed one by name, or package.module:ATTRIBUTE (peer.model.schemes)
+    scheme: str = "averaged"
     clock: Literal[CLOCKS] = "realtime"  # type: ignore[valid-type]
     integrator: Literal[INTEGRATORS] = "forward_euler"  # type: ignore[valid-type]
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0
@@ -123,6 +124,15 @@ class Config(_Strict):
     zenoh: ZenohConfig = ZenohConfig()
     hosts: list[HostConfig] | None = None  # one per user, in user order; None: every peer local
     users: list[UserConfig] | UserPattern
+
+    @field_validator("scheme")
+    @classmethod
+    def _scheme(cls, v: str) -> str:
+        try:
+            schemes.get(v)
+        except schemes.SchemeError as exc:
+            raise ValueError(exc.problem) from None
+        return v
 
     @field_validator("users", mode="after")
     @classmethod

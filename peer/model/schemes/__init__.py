@@ -1,31 +1,109 @@
 """Coordination schemes: how the users' SVO copies are held together. One module per scheme, found
 by its config name through this registry; nothing outside a scheme's module names a scheme.
 
-:func:`names` lists them in their order of presentation (tables, figures, sweeps iterate over it);
-:func:`get` returns one. Every scheme has a ``name`` (the config's ``scheme``), the paper's
-``symbol`` where the paper has one, a one-line ``description`` and its coordination law.
+A config's ``scheme`` is one of three things, tried in this order:
+
+* a built-in scheme's name (:data:`BUILT_IN`: ``traditional``, ``averaged``);
+* the name of an installed one: a package that declares an entry point in the group
+  :data:`ENTRY_POINTS` (``[project.entry-points."haptic_coop.schemes"] skyhook = "lab.skyhook:SCHEME"``);
+* an import path ``package.module:ATTRIBUTE`` to a scheme object on the Python path.
+
+The orchestrator and every peer resolve it the same way, each in its own process, so a scheme
+from outside the package must be installed (or on the path) on every host of a run, and the run
+executes its code there (docs/schemes.md: what a scheme is, how to write one, what that means
+for trust). :func:`names` lists the built-in and installed ones in their order of presentation
+(tables, figures, sweeps iterate over it); :func:`get` returns one, checked (:func:`check`).
 """
 
 from __future__ import annotations
 
+import importlib
+from importlib import metadata
+from typing import Any
+
 from haptic_coop.peer.model.schemes import averaged, traditional
 from haptic_coop.peer.model.schemes.mean import MeanCoupled
 
-Scheme = MeanCoupled  # every registered scheme is of the mean-coupled family so far
+Scheme = Any  # any object with the attributes of REQUIRED (MeanCoupled is the built-in family)
 
-_REGISTRY: dict[str, Scheme] = {s.name: s for s in (traditional.SCHEME, averaged.SCHEME)}
+ENTRY_POINTS = "haptic_coop.schemes"
+BUILT_IN: dict[str, Scheme] = {s.name: s for s in (traditional.SCHEME, averaged.SCHEME)}
+# What every scheme has (docs/schemes.md says what each is for).
+REQUIRED = ("description", "message_fields", "coordination_gain", "update", "join", "message")
+# What travels on the wire today: a state message carries the sender's copy state (network.wire.codec).
+WIRE_FIELDS = ("x_copy", "v_copy")
 
-__all__ = ["Scheme", "get", "names"]
+_loaded: dict[str, Scheme] = {}
+_installed: dict[str, metadata.EntryPoint] | None = None
+
+__all__ = ["BUILT_IN", "ENTRY_POINTS", "MeanCoupled", "Scheme", "SchemeError", "check", "get", "names"]
+
+
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    global _installed
+    if _installed is None:
+        _installed = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINTS) if ep.name not in BUILT_IN}
+    return _installed
 
 
 def names() -> tuple[str, ...]:
-    """Every registered scheme's name, in the order tables and figures show them."""
-    return tuple(_REGISTRY)
+    """Every built-in and installed scheme's name, in the order tables and figures show them
+    (the built-in ones first)."""
+    return (*BUILT_IN, *sorted(_entry_points()))
+
+
+class SchemeError(ValueError):
+    """A ``scheme`` that cannot be used; ``problem`` says why in words that follow the key
+    (``scheme: <problem>``, as a config error reads)."""
+
+    def __init__(self, problem: str):
+        super().__init__(f"scheme: {problem}")
+        self.problem = problem
+
+
+def check(scheme: Scheme, name: str) -> Scheme:
+    """``scheme`` if it has what a scheme must have; SchemeError naming what it lacks."""
+    missing = [a for a in REQUIRED if not hasattr(scheme, a)]
+    if missing:
+        raise SchemeError(f"{name!r} is not a scheme: it has no {', '.join(missing)} (docs/schemes.md)")
+    if tuple(scheme.message_fields) != WIRE_FIELDS:
+        raise SchemeError(
+            f"{name!r}: message_fields must be {WIRE_FIELDS} (what a state message carries), "
+            f"got {tuple(scheme.message_fields)}"
+        )
+    return scheme
+
+
+def _import(name: str) -> Scheme:
+    module, _, attribute = name.partition(":")
+    try:
+        obj = importlib.import_module(module)
+    except ImportError as exc:
+        raise SchemeError(f"{name!r}: cannot import {module} ({exc})") from None
+    for part in attribute.split("."):
+        if not hasattr(obj, part):
+            raise SchemeError(f"{name!r}: {module} has no {attribute}")
+        obj = getattr(obj, part)
+    return obj
 
 
 def get(name: str) -> Scheme:
-    """The scheme called ``name``; ValueError naming the registered ones otherwise."""
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"scheme must be one of {list(_REGISTRY)}, got {name!r}") from None
+    """The scheme called ``name`` (module docstring: built-in, installed, or an import path),
+    loaded once per process and checked; SchemeError saying what is wrong otherwise."""
+    if name in BUILT_IN:
+        return BUILT_IN[name]
+    if name in _loaded:
+        return _loaded[name]
+    installed = _entry_points()
+    if name in installed:
+        try:
+            obj = installed[name].load()
+        except Exception as exc:  # noqa: BLE001 — a lab's package can fail to import in any way
+            raise SchemeError(f"{name!r}: its entry point {installed[name].value} fails to load ({exc})") from None
+    elif ":" in name and all(p.isidentifier() for p in name.replace(":", ".").split(".")):
+        obj = _import(name)
+    else:
+        listed = " or ".join(repr(n) for n in names())
+        raise SchemeError(f"must be one of {listed} (or a package.module:ATTRIBUTE), got {name!r}")
+    _loaded[name] = check(obj, name)
+    return _loaded[name]
