@@ -107,3 +107,12 @@ def test_lockstep_peers_running_it_are_the_reference_bit_for_bit(installed, name
     assert s["error"] is None and s["reference_max_error_m"] == 0.0 and s["replay_max_error_m"] == 0.0, s["error"]
     assert np.array_equal(res.trace.x_copy, simulate(cfg).x_copy)
     assert_no_peer_left(s)
+
+
+def test_scale_takes_it_by_name_by_path_and_by_default(installed):
+    from haptic_coop.orchestrator.analysis import scaling
+
+    assert scaling.parse_schemes("averaged,lab_schemes.skyhook:SCHEME") == ["averaged", "lab_schemes.skyhook:SCHEME"]
+    assert scaling.parse_schemes(None) == ["traditional", "averaged", "skyhook"]
+    with pytest.raises(ConfigError, match=r"^--schemes: 'lab_other:X': cannot import lab_other"):
+        scaling.parse_schemes("averaged,lab_other:X")

@@ -22,7 +22,7 @@ from haptic_coop.network.shim.schedule import link_schedule, used_steps
 from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.couplers import dead_reckoned
 from haptic_coop.peer.model.dynamics import SiteState
-from haptic_coop.peer.model.membership import IDLE, UPDATE, Membership, membership
+from haptic_coop.peer.model.membership import IDLE, Membership, membership
 from haptic_coop.peer.model.params import initial_state, stacked_params, users_of
 from haptic_coop.peer.model.params import n_steps as config_steps
 from haptic_coop.peer.model.profiles import drive
@@ -175,13 +175,6 @@ class Run:
         self.cfg, self.n, self.n_steps, self.integrator, self.mem = cfg, n, n_steps, integrator, mem
         self.scheme = schemes.get(cfg["scheme"])
         self.used = used_step
-        rate = float(cfg["rate_hz"])
-        self.drives = [drive(u, rate)[0] for u in users_of(cfg)]
-        self.values = [p.value for p in self.drives]  # the peer's own scalar functions
-        self.init = [initial_state(cfg, i) for i in range(n)]
-        # network.stale: extrapolate dead-reckons every neighbour position by (k − m)·T·v, as the peer does
-        self.reckon = cfg["network"].get("stale", "hold") == "extrapolate"
-        self.timestep = 1.0 / rate
         # Column c of `others` is the c-th other site of each row, in ascending sender order,
         # the order a peer adds its neighbours in.
         self.others = np.array([[j for j in range(n) if j != i] for i in range(n)])
@@ -189,11 +182,14 @@ class Run:
         self.gather = np.maximum(used_step[:, np.arange(n)[:, None], self.others], 0)  # (rows, N, N-1)
 
     def drive_rows(self):
-        """Per update k, the N drives as an array: one fixed array if every drive is constant."""
-        if all(p.settles_at == 1 for p in self.drives):
-            fixed = np.array([v(1) for v in self.values])
+        """Per update k, the N drives as an array (the peers' own scalar functions, per user): one
+        fixed array if every drive is constant."""
+        rate = float(self.cfg["rate_hz"])
+        drives = [drive(u, rate)[0] for u in users_of(self.cfg)]
+        values = [p.value for p in drives]
+        if all(p.settles_at == 1 for p in drives):
+            fixed = np.array([v(1) for v in values])
             return lambda k: fixed
-        values = self.values
         return lambda k: np.array([v(k) for v in values])
 
     def sites(self):
@@ -243,7 +239,6 @@ class Run:
                         forces = model.update(k, steps, xs, vs)
                     else:
                         forces, lean[i] = model.advance(k, view, steps, xs, vs)
-                        lean[i] = lean[i] and view.kind == UPDATE
                 s = model.state
                 extend(s)
                 extend(forces if forces is not None else (0.0, 0.0, 0.0))  # a join's row: its initial state
@@ -268,7 +263,9 @@ class Run:
         p = stacked_params(self.cfg)
         rows = self.n_steps + 1
         xd, vd, xo, vo, fvc, ft, fh = (np.zeros((rows, n)) for _ in range(7))
-        xd[0], vd[0], xo[0], vo[0] = np.array(self.init).T
+        xd[0], vd[0], xo[0], vo[0] = np.array([initial_state(self.cfg, i) for i in range(n)]).T
+        # network.stale: extrapolate dead-reckons every neighbour position by (k − m)·T·v, as the peer does
+        reckon, timestep = self.cfg["network"].get("stale", "hold") == "extrapolate", 1.0 / float(self.cfg["rate_hz"])
         others_t = np.ascontiguousarray(self.others.T)  # (N-1, N): [c, i] = c-th other of site i
         gather_t = np.ascontiguousarray(self.gather.transpose(0, 2, 1))  # (rows, N-1, N)
         same_step = self.same_step()
@@ -278,13 +275,13 @@ class Run:
             m = same_step[k]
             if m >= 0:
                 nb_x, nb_v = xo[m][others_t], vo[m][others_t]
-                if self.reckon:
-                    nb_x = dead_reckoned(nb_x, nb_v, k - m, self.timestep)
+                if reckon:
+                    nb_x = dead_reckoned(nb_x, nb_v, k - m, timestep)
             else:
                 idx = gather_t[k]
                 nb_x, nb_v = xo[idx, others_t], vo[idx, others_t]
-                if self.reckon:
-                    nb_x = dead_reckoned(nb_x, nb_v, k - idx, self.timestep)
+                if reckon:
+                    nb_x = dead_reckoned(nb_x, nb_v, k - idx, timestep)
             state, forces = self.scheme.update(p, state, nb_x, nb_v, drives(k), self.integrator)
             xd[k], vd[k], xo[k], vo[k] = state
             fvc[k], ft[k], fh[k] = forces

@@ -33,8 +33,8 @@ from haptic_coop.orchestrator.analysis import stability
 from haptic_coop.orchestrator.analysis.paper import PAPER_SCHEMES
 from haptic_coop.orchestrator.config import ConfigError, UserPattern
 from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model import schemes as registry
 from haptic_coop.peer.model.params import coordination_gain
-from haptic_coop.peer.model.schemes import names as scheme_names
 
 # The paper's comparison, scale's mass ratio: the traditional scheme's minimum mass over the averaged one's.
 RATIO_SCHEMES = PAPER_SCHEMES
@@ -68,8 +68,8 @@ def config_for(
     user's (+F, -X). Per-user device/coupling overrides are dropped (every site equal).
     Raises ConfigError if the result is not a valid config (e.g. a network.links index ≥ N).
     """
-    if scheme is not None and scheme not in scheme_names():
-        raise ConfigError(f"--schemes: must be among {list(scheme_names())}, got {scheme!r}")
+    if scheme is not None:
+        _check_scheme(scheme)
     f0, x0 = pattern_of(cfg)
     pattern = UserPattern(count=n_users, force_n=f0 if force_n is None else force_n, x0_m=x0 if x0_m is None else x0_m)
     changes: dict[str, Any] = {"users": pattern.model_dump()}
@@ -173,8 +173,8 @@ def scale_row(cfg: Mapping[str, Any], n_users: int, scheme: str) -> ScaleRow:
 
 def scale_rows(cfg: Mapping[str, Any], ns: Iterable[int], schemes: Iterable[str] | None = None) -> list[ScaleRow]:
     """One :class:`ScaleRow` per (N, scheme), N outer, schemes in the given order (default: every registered one)."""
-    schemes = list(scheme_names() if schemes is None else schemes)
-    return [scale_row(cfg, n, s) for n in ns for s in schemes]
+    chosen = list(registry.names() if schemes is None else schemes)
+    return [scale_row(cfg, n, s) for n in ns for s in chosen]
 
 
 def ratio_key() -> str:
@@ -225,13 +225,22 @@ def parse_n_values(text: str) -> list[int]:
     return sorted(values)
 
 
-def parse_schemes(text: str) -> list[str]:
-    """``"traditional,averaged"`` → that list, in order, unique. ConfigError for anything else."""
+def _check_scheme(name: str) -> str:
+    try:
+        registry.get(name)
+    except registry.SchemeError as exc:
+        raise ConfigError(f"--schemes: {exc.problem}") from None
+    return name
+
+
+def parse_schemes(text: str | None) -> list[str]:
+    """``"traditional,averaged"`` → that list, in order, unique; None: every built-in and installed
+    scheme. Each is what a config's ``scheme`` may be (peer.model.schemes); ConfigError otherwise."""
+    if text is None:
+        return list(registry.names())
     out: list[str] = []
     for part in (p.strip() for p in str(text).split(",")):
-        if part not in scheme_names():
-            raise ConfigError(f"--schemes: each must be one of {list(scheme_names())}, got {part!r}")
-        if part not in out:
+        if _check_scheme(part) not in out:
             out.append(part)
     return out
 

@@ -16,31 +16,12 @@ from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE
 __all__ = ["degraded_line", "execute_run", "run", "write_run"]
 
 
-def execute_run(
-    cfg: dict,
-    *,
-    run_id: str,
-    out: Path | None,
-    join_timeout_s: float = 30.0,
-    external: Sequence[int] = (),
-    announce: Callable[[str], None] | None = None,
-    on_progress: Callable[[dict[int, dict]], None] | None = None,
-    max_miss_rate: float = DEFAULT_MAX_MISS_RATE,
-) -> Any:
-    """The run (orchestrator.engine.run.execute), its peers' logs and credentials in ``out``."""
+def execute_run(cfg: dict, *, run_id: str, out: Path | None, **options: Any) -> Any:
+    """The run (orchestrator.engine.run.execute, whose ``options`` these are: join_timeout_s,
+    external, announce, on_progress, max_miss_rate), its peers' logs and credentials in ``out``."""
     from haptic_coop.orchestrator.engine.run import execute
 
-    return execute(
-        cfg,
-        run_id=run_id,
-        log_dir=None if out is None else out / "logs",
-        run_dir=out,
-        join_timeout_s=join_timeout_s,
-        external=external,
-        announce=announce,
-        on_progress=on_progress,
-        max_miss_rate=max_miss_rate,
-    )
+    return execute(cfg, run_id=run_id, log_dir=None if out is None else out / "logs", run_dir=out, **options)
 
 
 def write_run(out: Path, res: Any, *, run_id: str, plots: bool = True) -> Any:

@@ -18,7 +18,7 @@ from haptic_coop.orchestrator.engine.executors import check_jobs
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE
 from haptic_coop.peer.model.params import CLOCKS
-from haptic_coop.peer.model.schemes import names as scheme_names
+from haptic_coop.peer.model.schemes import BUILT_IN
 
 
 class _Parser(argparse.ArgumentParser):
@@ -142,8 +142,8 @@ def _add_scale(sub) -> None:
     p.add_argument("--n", default="2,3,4,8,16", help="the numbers of users: comma-separated, or a:b (inclusive)")
     p.add_argument(
         "--schemes",
-        default=",".join(scheme_names()),
-        help=f"comma-separated coordination schemes (default: {', '.join(scheme_names())})",
+        default=None,
+        help="comma-separated coordination schemes (default: every built-in and installed one)",
     )
     p.add_argument("--distributed", action="store_true", help="also confirm with real peer processes")
     p.add_argument("--out", help="output folder for the table and figures")
@@ -158,7 +158,7 @@ def _add_sweep(sub) -> None:
         action="append",
         default=[],
         metavar="KEY=SPEC",
-        help=f"a config key and its values: a list (1,2,5; {','.join(scheme_names())}) or start:stop:step "
+        help=f"a config key and its values: a list (1,2,5; {','.join(BUILT_IN)}) or start:stop:step "
         "(inclusive); repeat for a grid. Without '=' (svo.mass_kg or coordination.stiffness): the earlier "
         "form, the boundary along it against --delays",
     )

@@ -208,8 +208,7 @@ def _pool_round(
     return []
 
 
-def _local(points: list[Point], jobs: int, lockstep: bool, on_done) -> dict[int, Outcome]:
-    done: dict[int, Outcome] = {}
+def _local(points: list[Point], jobs: int, lockstep: bool, done: dict[int, Outcome], on_done) -> None:
     todo = _pool_round(points, jobs, not lockstep, lockstep, done, on_done)
     if todo:
         todo = _pool_round(todo, jobs, False, lockstep, done, on_done)
@@ -217,7 +216,6 @@ def _local(points: list[Point], jobs: int, lockstep: bool, on_done) -> dict[int,
         if p.index not in done and _pool_round([p], 1, False, lockstep, done, on_done):
             done[p.index] = Outcome(p.index, None, "its worker process died (killed, or crashed) twice")
             on_done(done[p.index])
-    return done
 
 
 # ---------------------------------------------------------------- a Dask cluster
@@ -250,10 +248,9 @@ def _connect(address: str) -> Any:
     return client
 
 
-def _dask(points: list[Point], address: str, on_done) -> dict[int, Outcome]:
+def _dask(points: list[Point], address: str, done: dict[int, Outcome], on_done) -> None:
     from distributed import as_completed as dask_completed
 
-    done: dict[int, Outcome] = {}
     token = secrets.token_hex(4)
     with _connect(address) as client:
         futures = {
@@ -272,7 +269,6 @@ def _dask(points: list[Point], address: str, on_done) -> dict[int, Outcome]:
         except BaseException:
             client.cancel(list(futures))
             raise
-    return done
 
 
 # ---------------------------------------------------------------- the one entry
@@ -294,23 +290,19 @@ def run_points(
     """
     points = list(points)
     report = on_done or (lambda o: None)
-    done: dict[int, Outcome] = {}
+    done: dict[int, Outcome] = {}  # every executor fills it as points end: what an interruption keeps
     lockstep = any(p.method == "lockstep" for p in points)
-
-    def keep(o: Outcome) -> None:
-        done[o.index] = o
-        report(o)
-
     try:
         if scheduler is not None:
-            _dask(points, scheduler, keep)
+            _dask(points, scheduler, done, report)
         elif check_jobs(jobs) > 1 and len(points) > 1:
-            _local(points, jobs, lockstep, keep)
+            _local(points, jobs, lockstep, done, report)
         else:
             with _one_blas_thread():
                 for p in points:
-                    keep(_outcome(p))
-                    if (done[p.index].row or {}).get("exit_status") == ExitStatus.INTERRUPTED:
+                    o = done[p.index] = _outcome(p)
+                    report(o)
+                    if (o.row or {}).get("exit_status") == ExitStatus.INTERRUPTED:
                         raise KeyboardInterrupt  # a lockstep run in this process caught the Ctrl-C
     except KeyboardInterrupt:
         raise SweepInterrupted(dict(done)) from None
