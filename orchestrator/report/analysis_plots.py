@@ -27,8 +27,10 @@ def plot_sweep(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
             ax.plot(*zip(*pts, strict=False), ls="-", ms=4, lw=1.3, **scheme_style(scheme))
     ax.set_xlabel("one-way delay T_d [ms]")
     ax.set_ylabel("minimum stable SVO mass m_O [kg]" if vary == "svo.mass_kg" else "maximum stable K_T [N/m]")
-    ax.set_yscale("log")
-    ax.set_title(title)
+    values = [r.boundary for r in rows if r.boundary]
+    if values and max(values) > 10 * min(values):  # a log axis where the boundaries span a decade or more
+        ax.set_yscale("log")
+    ax.set_title(textwrap.fill(title, 85), fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -195,11 +197,18 @@ def plot_grid(
             ax.legend(fontsize=8, loc="upper right")
     else:
         series = keys[1] if len(keys) >= 2 else None
-        for value in sorted({r[series] for r in rows}, key=str) if series else [None]:
+        values = list(dict.fromkeys(r[series] for r in rows)) if series == "scheme" else None  # the grid's order
+        for value in values or (sorted({r[series] for r in rows}, key=str) if series else [None]):
             pts = [(r[keys[0]], r.get(metric)) for r in rows if series is None or r[series] == value]
             pts = [(x, y) for x, y in pts if y is not None]
+            # a scheme is drawn as in every other figure (report.styles); any other series as matplotlib cycles
+            style = (
+                scheme_style(value)
+                if series == "scheme"
+                else {"marker": "o", "label": None if series is None else f"{series} = {value}"}
+            )
             if pts:
-                ax.plot(*zip(*pts, strict=True), "o-", ms=4, label=None if series is None else f"{series} = {value}")
+                ax.plot(*zip(*pts, strict=True), ls="-", ms=4, **style)
         ax.set(xlabel=keys[0], ylabel=label)
         if metric == "spectral_radius":
             ax.axhline(1.0, color="grey", ls=":", lw=1, label="ρ = 1 (stability limit)")
