@@ -81,7 +81,9 @@ def test_garbage_on_the_run_keys_is_counted_and_never_used():
     cfg = config(
         "three_users_avg.yaml",
         "clock=lockstep",
-        "duration_s=8.0",  # the rogue's session (4 authenticated links) must be up well before the end
+        # the rogue's session (4 authenticated links) must be up well before the end: 20 000 lockstep
+        # steps (~4 s; with 8 000 a loaded machine once ended the run before any garbage arrived)
+        "duration_s=20.0",
         "network.delay_ms=2",
         "network.jitter_ms=1",
         "network.loss=5",
@@ -129,7 +131,7 @@ def test_garbage_on_the_run_keys_is_counted_and_never_used():
     s = res.summary
     assert s["error"] is None and s["exit_status"] == 0, s["error"]
     assert sent[0] > 1000
-    assert s["steps"] == 8000 and s["reference_max_error_m"] == 0.0 and s["used_step_differences"] == 0
+    assert s["steps"] == 20_000 and s["reference_max_error_m"] == 0.0 and s["used_step_differences"] == 0
     ref = simulate(cfg)
     assert np.array_equal(res.trace.x_copy, ref.x_copy)
     # every peer counted garbage of several kinds, and the orchestrator its share
