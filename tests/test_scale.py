@@ -18,6 +18,7 @@ from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.orchestrator.engine import distributed_stability as ds
+from haptic_coop.peer.model import schemes
 
 SCALING = f"{CONFIGS}/scaling.yaml"
 
@@ -127,12 +128,7 @@ def test_scale_cli_json(cli):
     proc = cli("scale", SCALING, "--n", "2,3", "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
-    assert [(r["n"], r["scheme"]) for r in out["rows"]] == [
-        (2, "traditional"),
-        (2, "averaged"),
-        (3, "traditional"),
-        (3, "averaged"),
-    ]
+    assert [(r["n"], r["scheme"]) for r in out["rows"]] == [(n, s) for n in (2, 3) for s in schemes.names()]
     for r in out["rows"]:
         assert {"n", "scheme", "min_mass_kg", "min_copy_mass_kg", "max_stiffness_n_per_m", "stiffness_case"} <= set(r)
     assert out["mass_ratio_traditional_over_averaged"]["2"] == 1.0
@@ -150,7 +146,7 @@ def test_sweep_rows(cfg):
     first = {r.scheme: r.boundary for r in rows if r.delay_ms == 1}
     assert first["traditional"] == scaling.scale_row(cfg, 3, "traditional").min_mass_kg
     assert first["averaged"] == scaling.scale_row(cfg, 3, "averaged").min_mass_kg
-    assert [r.delay_steps for r in rows] == [1, 1, 2, 2, 5, 5]
+    assert [r.delay_steps for r in rows] == [d for d in (1, 2, 5) for _ in schemes.names()]
     for d in (2, 5):  # more delay: a heavier object is needed, with both schemes; traditional always the heavier
         at = {r.scheme: r.boundary for r in rows if r.delay_ms == d}
         assert at["averaged"] > first["averaged"] and at["traditional"] > at["averaged"]

@@ -55,8 +55,24 @@ def _state(trace, k: int, lags: int) -> np.ndarray:
 
 @pytest.mark.parametrize("name", REGISTERED)
 def test_the_state_matrix_steps_as_the_simulator(name):
-    """With constant inputs the change of state e[k] = s[k] − s[k−1] obeys e[k+1] = A e[k]."""
+    """With constant inputs the change of state e[k] = s[k] − s[k−1] obeys e[k+1] = A e[k]. A
+    stateful scheme's state is more than a trace holds (its node, the messages in flight): from
+    a known start, no drive, the rows of A^k s[0] that are the trace's must be the trace."""
     cfg = _cfg(name, "users={count: 4}", "network.delay_ms=3", "duration_s=0.1", "svo.mass_kg=0.6")
+    if getattr(schemes.get(name), "stateful", False):
+        starts = "users=[{force_n: 0, x0_m: 0.01}, {force_n: 0, x0_m: -0.02}, {force_n: 0, x0_m: 0.005}, {force_n: 0}]"
+        cfg = _cfg(name, starts, "network.delay_ms=3", "duration_s=0.2", "svo.mass_kg=0.6")
+        a, trace, n = st.state_matrix(cfg), simulate(cfg), 4
+        s = np.zeros(len(a))
+        s[:n] = trace.x_device[0]
+        s[2 * n : 3 * n] = trace.x_copy[0]
+        s[4 * n : 5 * n] = trace.x_copy[0]  # the junctions start at their copies
+        for k in range(1, n_steps(cfg) + 1):
+            s = a @ s
+            np.testing.assert_allclose(s[:n], trace.x_device[k], rtol=1e-9, atol=1e-15)
+            np.testing.assert_allclose(s[2 * n : 3 * n], trace.x_copy[k], rtol=1e-9, atol=1e-15)
+        assert np.ptp(trace.x_copy[-1]) > 1e-4  # the copies moved apart: the test saw coordination work
+        return
     a, lags, trace = st.state_matrix(cfg), int(st.link_delay_steps(cfg).max()), simulate(cfg)
     for k in range(lags + 2, n_steps(cfg)):
         e_now = _state(trace, k, lags) - _state(trace, k - 1, lags)

@@ -55,7 +55,7 @@ def _cfg(scheme: str, *sets: str) -> dict:
 
 
 def test_an_installed_scheme_is_found_by_name_and_by_path(installed):
-    assert schemes.names()[-1] == "skyhook" and schemes.names()[:2] == tuple(schemes.BUILT_IN)
+    assert schemes.names()[-1] == "skyhook" and schemes.names()[: len(schemes.BUILT_IN)] == tuple(schemes.BUILT_IN)
     by_name, by_path = schemes.get("skyhook"), schemes.get("lab_schemes.skyhook:SCHEME")
     assert by_name is by_path and by_name.description.startswith("the averaged spring")
     assert _cfg("skyhook")["scheme"] == "skyhook"
@@ -113,6 +113,6 @@ def test_scale_takes_it_by_name_by_path_and_by_default(installed):
     from haptic_coop.orchestrator.analysis import scaling
 
     assert scaling.parse_schemes("averaged,lab_schemes.skyhook:SCHEME") == ["averaged", "lab_schemes.skyhook:SCHEME"]
-    assert scaling.parse_schemes(None) == ["traditional", "averaged", "skyhook"]
+    assert scaling.parse_schemes(None) == [*schemes.BUILT_IN, "skyhook"]
     with pytest.raises(ConfigError, match=r"^--schemes: 'lab_other:X': cannot import lab_other"):
         scaling.parse_schemes("averaged,lab_other:X")

@@ -54,7 +54,15 @@ from typing import Any, Mapping
 import numpy as np
 
 from haptic_coop.network.shim.schedule import NEVER, LinkSchedule, constant_link, link_schedule, used_steps
-from haptic_coop.network.wire.codec import BATCH_TAG, CodecError, StateMessage, decode_state, split_batch
+from haptic_coop.network.wire.codec import (
+    BATCH_TAG,
+    MAX_SIZE,
+    MAX_VECTOR_SIZE,
+    CodecError,
+    StateMessage,
+    decode_state,
+    split_batch,
+)
 
 
 def flip_bit(payload: bytes, u32: int) -> bytes:
@@ -237,6 +245,9 @@ class Inbox:
                   in realtime; None for lockstep
     initial:      (x_O0, v_O0) [m, m/s] used for a neighbour not heard from yet (step -1)
     first_steps:  {sender: its first step} for senders that join late (none before it is sent)
+    slot:         None: the senders send version 2 messages (a scheme's broadcast (x_O, ẋ_O));
+                  an int: version 3 ones, and this receiver takes the pair at ``slot`` of each
+                  (network.wire.codec: a per-receiver scheme's messages, slot = receiver)
     """
 
     def __init__(
@@ -250,10 +261,12 @@ class Inbox:
         start_ns: int | None = None,
         initial: tuple[float, float] = (0.0, 0.0),
         first_steps: Mapping[int, int] | None = None,
+        slot: int | None = None,
     ):
         if not 0 <= receiver < n_users:
             raise ValueError(f"receiver must be in 0 … {n_users - 1}, got {receiver}")
         self.run_id, self.receiver, self.n_users = run_id, int(receiver), int(n_users)
+        self.slot = slot
         self.rate_hz, self.n_steps = float(rate_hz), int(n_steps)
         self.start_ns = None if start_ns is None else int(start_ns)
         # Integer ns: deadline of step u = start_ns + u * period_ns, exact at epoch scale
@@ -282,7 +295,7 @@ class Inbox:
         """Accept one payload from the transport, received at ``arrival_ns`` (the peer clock, as
         ``start_ns``). Returns the decoded message if it was a state of this run (None: rejected)."""
         try:
-            msg = decode_state(payload)
+            msg = decode_state(payload, self.slot)
         except CodecError as exc:
             self._reject(exc.reason)
             return None
@@ -364,7 +377,7 @@ class Inbox:
             msg = self.deliver(payload, arrival_ns)
             return 1, [] if msg is None else [msg]
         try:
-            parts = split_batch(payload)
+            parts = split_batch(payload, MAX_SIZE if self.slot is None else MAX_VECTOR_SIZE)
         except CodecError as exc:
             self._reject(exc.reason)
             return 1, []
@@ -391,7 +404,7 @@ class Inbox:
         for u32 in sched.corrupt_bits[m].tolist():
             if u32 >= 0:
                 try:
-                    decode_state(flip_bit(bytes(payload), u32))
+                    decode_state(flip_bit(bytes(payload), u32), self.slot)
                     link.n_undetected += 1
                 except CodecError:
                     link.n_corrupted += 1

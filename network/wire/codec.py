@@ -1,6 +1,7 @@
 """Wire format of a state message: one msgpack array and a CRC-32, sent every step by every peer.
 
-    [version, run_id, sender, step, x_copy, v_copy, send_ns] crc32
+    [version, run_id, sender, step, x_copy, v_copy, send_ns] crc32          version 2
+    [version, run_id, sender, step, [f_0, f_1, …], send_ns] crc32            version 3
 
 version   int, :data:`VERSION` (2); a receiver rejects any other
 run_id    str, the run's id (:func:`network.keys.check_run_id` rules: 1-64 of [A-Za-z0-9_-])
@@ -12,6 +13,15 @@ send_ns   int >= 0, the sender's clock when encoded (peer.process.clock.now_ns: 
 crc32     4 bytes, little-endian: zlib.crc32 of the msgpack bytes before it (so the CRC-32 of
           the whole message is the constant residue 0x2144DF1C: one call checks it)
 
+Version 3 (:func:`encode_vector`) carries what a scheme's message holds (peer.model.schemes:
+``message_fields``) as one msgpack array of floats in place of x_copy and v_copy. A scheme that
+sends every receiver its own values (``per_receiver``, e.g. ``wave``: one wave per line) puts one
+pair per receiver in it, in receiver order, 2·N floats, the sender's own pair 0.0; a receiver
+reads the pair at its own index (:func:`decode_state`'s ``slot``), which it gets as x_copy and
+v_copy of the :class:`StateMessage`. The shim decides per directed link as for version 2, so a
+message the shim loses on link i→j loses exactly j's pair. A receiver expects the one version its
+scheme sends (``slot`` None: version 2) and rejects the other (``wrong_version``).
+
 About 40-110 bytes (:func:`state_size` gives the exact length). The checksum is there for
 the shim's ``corrupt`` (as UDP and TCP have one): a receiver that flips a bit of a payload
 the shim marked corrupted finds it out here, since a CRC-32 detects every single-bit error.
@@ -21,7 +31,7 @@ is not an int); x and v must be msgpack floats (an int is not accepted), any IEE
 inf and NaN are what a diverged model computes, and the reference computes them too, so
 they travel like any state (rejecting them would stall a lockstep run on its first
 overflow and hide the divergence in realtime); no trailing bytes; at most
-:data:`MAX_SIZE` bytes. Anything else raises :class:`CodecError`, and only that.
+:data:`MAX_SIZE` bytes (version 3: :data:`MAX_VECTOR_SIZE`). Anything else raises :class:`CodecError`, and only that.
 
 A transport message is one state message, or a *batch* of them (:func:`encode_batch`: the
 byte 0xc1, which msgpack never uses, then a msgpack array of up to :data:`MAX_BATCH`
@@ -43,7 +53,10 @@ import numpy as np
 from haptic_coop.network.wire.keys import RUN_ID
 
 VERSION = 2  # 2: the CRC-32 trailer
-MAX_SIZE = 256  # bytes; a valid message is ~40-110 bytes
+VECTOR_VERSION = 3  # 3: a vector of floats in place of (x_copy, v_copy)
+MAX_VECTOR = 2 * 256  # floats in a version 3 message: a pair per receiver, at most 256 users
+MAX_SIZE = 256  # bytes; a valid version 2 message is ~40-110 bytes
+MAX_VECTOR_SIZE = 64 + 9 * MAX_VECTOR + 16  # bytes; version 3 is ~60 bytes + 9 per float
 CHECKSUM_BYTES = 4
 _CRC_RESIDUE = 0x2144DF1C  # zlib.crc32(body + crc32(body) little-endian), for every body
 _crc_bytes = struct.Struct("<I").pack
@@ -53,9 +66,14 @@ _UINT64_MAX = 2**64 - 1
 # uses 0xc1, so no state message (a msgpack array) starts with it.
 BATCH_TAG = b"\xc1"
 MAX_BATCH = 64  # payloads in one batch at most
+
+
 # The largest batch: the tag, msgpack's array header (array16: 3 bytes) and every part with its
 # bin header (bin16 for 256 bytes and more: 3 bytes).
-_MAX_BATCH_BYTES = 1 + 3 + MAX_BATCH * (3 + MAX_SIZE)
+def _max_batch_bytes(max_part: int) -> int:
+    return 1 + 3 + MAX_BATCH * (3 + max_part)
+
+
 _SENDER_MAX = 2**31 - 1
 _STEP_MAX = 2**62
 _crc32 = zlib.crc32
@@ -99,6 +117,17 @@ def encode_state(run_id: str, sender: int, step: int, x_copy: float, v_copy: flo
     return body + _crc_bytes(_crc32(body))
 
 
+def encode_vector(run_id: str, sender: int, step: int, values: Sequence[float], send_ns: int) -> bytes:
+    """The payload of one version 3 state message: ``values``, at most :data:`MAX_VECTOR` floats
+    (``float()`` of each: numpy scalars travel as msgpack floats). Not validated (the hot path)."""
+    try:
+        pack = _packers.pack
+    except AttributeError:
+        pack = _packers.pack = msgpack.Packer().pack
+    body = pack((VECTOR_VERSION, run_id, sender, step, [float(v) for v in values], send_ns))
+    return body + _crc_bytes(_crc32(body))
+
+
 def encode_batch(payloads: Sequence[bytes]) -> bytes:
     """Several state payloads in one transport message: :data:`BATCH_TAG`, then a msgpack array
     of them (bin). A lockstep peer that runs ahead of its neighbours (a delay of d >= 2 steps)
@@ -106,11 +135,12 @@ def encode_batch(payloads: Sequence[bytes]) -> bytes:
     return BATCH_TAG + msgpack.packb(list(payloads), use_bin_type=True)
 
 
-def split_batch(data: bytes) -> list[bytes]:
+def split_batch(data: bytes, max_part: int = MAX_SIZE) -> list[bytes]:
     """The state payloads in a batch (:func:`encode_batch`); each is then decoded on its own
     (:func:`decode_state`). Raises :class:`CodecError` (``bad_batch``) unless ``data`` is a
-    batch of 1 … :data:`MAX_BATCH` payloads of at most :data:`MAX_SIZE` bytes each."""
-    if data[:1] != BATCH_TAG or len(data) > _MAX_BATCH_BYTES:
+    batch of 1 … :data:`MAX_BATCH` payloads of at most ``max_part`` bytes each (:data:`MAX_SIZE`;
+    :data:`MAX_VECTOR_SIZE` for version 3 messages)."""
+    if data[:1] != BATCH_TAG or len(data) > _max_batch_bytes(max_part):
         raise CodecError("bad_batch", "not a batch" if data[:1] != BATCH_TAG else f"{len(data)} bytes")
     try:
         parts = _unpackb(data[1:], raw=False, use_list=True)
@@ -119,8 +149,8 @@ def split_batch(data: bytes) -> list[bytes]:
     if type(parts) is not list or not 1 <= len(parts) <= MAX_BATCH:
         raise CodecError("bad_batch", "not an array of 1 … MAX_BATCH payloads")
     for part in parts:
-        if type(part) is not bytes or len(part) > MAX_SIZE:
-            raise CodecError("bad_batch", "a part is not a payload of at most MAX_SIZE bytes")
+        if type(part) is not bytes or len(part) > max_part:
+            raise CodecError("bad_batch", f"a part is not a payload of at most {max_part} bytes")
     return parts
 
 
@@ -153,11 +183,14 @@ def _float(value, name: str) -> float:
     return value
 
 
-def decode_state(data: bytes) -> StateMessage:
-    """Parse and validate one payload. Raises :class:`CodecError` (only) for anything malformed."""
+def decode_state(data: bytes, slot: int | None = None) -> StateMessage:
+    """Parse and validate one payload. Raises :class:`CodecError` (only) for anything malformed.
+
+    ``slot`` None: a version 2 message; an int: a version 3 one, whose pair at ``slot`` (floats
+    2·slot and 2·slot + 1 of its vector) comes back as x_copy and v_copy."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise CodecError("not_bytes", type(data).__name__)
-    if len(data) > MAX_SIZE:
+    if len(data) > (MAX_SIZE if slot is None else MAX_VECTOR_SIZE):
         raise CodecError("too_large", f"{len(data)} bytes")
     if len(data) <= CHECKSUM_BYTES:
         raise CodecError("undecodable", f"{len(data)} bytes")
@@ -170,6 +203,8 @@ def decode_state(data: bytes) -> StateMessage:
         raise CodecError(reason, type(exc).__name__) from None
     if type(obj) is not list:
         raise CodecError("not_array", type(obj).__name__)
+    if slot is not None:
+        return _vector_message(obj, slot)
     if len(obj) != 7:
         raise CodecError("wrong_length", f"{len(obj)} fields")
     version, run_id, sender, step, x, v, send_ns = obj
@@ -198,5 +233,31 @@ def decode_state(data: bytes) -> StateMessage:
         _int(step, "step", _STEP_MAX),
         _float(x, "x_copy"),
         _float(v, "v_copy"),
+        _int(send_ns, "send_ns"),
+    )
+
+
+def _vector_message(obj: list, slot: int) -> StateMessage:
+    """A version 3 message's fields, checked as strictly as version 2's: every value a float."""
+    if len(obj) != 6:
+        raise CodecError("wrong_length", f"{len(obj)} fields")
+    version, run_id, sender, step, values, send_ns = obj
+    if type(version) is not int or version != VECTOR_VERSION:
+        raise CodecError("wrong_version", repr(version)[:40])
+    if run_id != _last_run_id[0]:
+        if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
+            raise CodecError("bad_run_id", repr(run_id)[:80])
+        _last_run_id[0] = run_id
+    if type(values) is not list or not 2 * slot + 2 <= len(values) <= MAX_VECTOR:
+        raise CodecError("wrong_length", f"values must be a list of {2 * slot + 2} … {MAX_VECTOR} floats")
+    for v in values:
+        if type(v) is not float:
+            raise CodecError("wrong_type", f"values must be floats, got {type(v).__name__}")
+    return StateMessage(
+        run_id,
+        _int(sender, "sender", _SENDER_MAX),
+        _int(step, "step", _STEP_MAX),
+        values[2 * slot],
+        values[2 * slot + 1],
         _int(send_ns, "send_ns"),
     )

@@ -24,7 +24,7 @@ from haptic_coop.peer.model.couplers import dead_reckoned
 from haptic_coop.peer.model.dynamics import SiteState
 from haptic_coop.peer.model.params import SiteParams
 
-__all__ = ["probed_matrix"]
+__all__ = ["probed_matrix", "probed_node_matrix"]
 
 
 def probed_matrix(
@@ -63,4 +63,55 @@ def probed_matrix(
         for j in range(n):
             for f, value in enumerate(sent(j, lag - 1)):
                 a[start + f * n + j] = value
+    return a
+
+
+def probed_node_matrix(
+    scheme: Any, terms: Any, sites: Sequence[SiteParams], delays: np.ndarray, *, integrator: str
+) -> np.ndarray:
+    """A (n, n) of N sites under a ``stateful`` scheme (its ``linear_step``), derived by probing.
+
+    The state: per site its state's fields, then the node's linear state (``linear_node``), each
+    block N long in site order; then per lag 0 … D−1 the messages of the directed lines s→r
+    (r ≠ s, ascending s then r), ``linear_fields`` of each pair, one block per field. A message
+    is a product of its update, not a function of the state after it, so lag 0 (this step's) is
+    state too: the link j→i of d steps delivers to the update producing k+1 the message of step
+    k+1−d, lag d−1."""
+    n = len(sites)
+    fields = len(SiteState._fields)
+    node_size = scheme.linear_node(n)
+    n_fields = scheme.linear_fields(terms)
+    max_delay = max(1, int(delays.max()) if delays.size else 1)
+    pairs = [(s, r) for s in range(n) for r in range(n) if s != r]
+    line = {pair: c for c, pair in enumerate(pairs)}
+    base = (fields + node_size) * n
+    size = base + max_delay * n_fields * len(pairs)
+    probes = np.eye(size)
+    zero = np.zeros(size)
+
+    def message(lag: int, f: int, s: int, r: int) -> int:
+        return base + (lag * n_fields + f) * len(pairs) + line[s, r]
+
+    a = np.zeros((size, size))
+    for i, p in enumerate(sites):
+        state = SiteState(*(probes[f * n + i] for f in range(fields)))
+        node = [probes[(fields + q) * n + i] for q in range(node_size)]
+        received = []
+        for j in range(n):
+            if j != i:
+                lag = int(delays[i, j]) - 1
+                position = probes[message(lag, 1, j, i)] if n_fields > 1 else zero
+                received.append((j, probes[message(lag, 0, j, i)], position))
+        new, new_node, sent = scheme.linear_step(p, terms, state, node, received, integrator)
+        for f in range(fields):
+            a[f * n + i] = new[f]
+        for q in range(node_size):
+            a[(fields + q) * n + i] = new_node[q]
+        for (j, _, _), pair in zip(received, sent, strict=True):
+            for f in range(n_fields):
+                a[message(0, f, i, j)] = pair[f]
+    for lag in range(1, max_delay):  # the delay line shifts by one step
+        for s, r in pairs:
+            for f in range(n_fields):
+                a[message(lag, f, s, r), message(lag - 1, f, s, r)] = 1.0
     return a

@@ -26,7 +26,7 @@ from haptic_coop.peer.model.membership import IDLE, Membership, membership
 from haptic_coop.peer.model.params import initial_state, stacked_params, users_of
 from haptic_coop.peer.model.params import n_steps as config_steps
 from haptic_coop.peer.model.profiles import drive
-from haptic_coop.peer.model.site import NAN, SiteModel
+from haptic_coop.peer.model.site import NAN, SiteModel, inbox_terms
 
 
 @dataclass
@@ -42,6 +42,9 @@ class Trace:
         initial state was used), if i did not take j's state at k, and on the diagonal
     t_s: (n_steps+1,) time of each row [s]
     live: (n_steps+1, N) bool, user i has a state at row k (peer.model.membership); default all
+    sent: a per-receiver scheme's messages (rows, N, N): [m, s, r] the first value of the pair
+        site s addressed to r after update m (wave: u_sr [√W]); None for other schemes. Not one of
+        :meth:`arrays` (it is not per-user columns): the energy ledger reads it.
     """
 
     t_s: np.ndarray
@@ -54,6 +57,7 @@ class Trace:
     f_human: np.ndarray
     used_step: np.ndarray
     live: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
+    sent: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.live.shape != self.x_copy.shape:
@@ -68,7 +72,7 @@ class Trace:
         return self.x_copy.shape[0] - 1
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "sent"}
 
 
 def live_rows(mem: Membership, n_steps: int) -> np.ndarray:
@@ -119,6 +123,20 @@ def scheduled_used_steps(
     return table
 
 
+def usable_steps(cfg: Mapping[str, Any], mem: Membership | None = None):
+    """``usable(s, r)``: per message of the run of link s→r, the first update that may use it
+    (network.shim.schedule.NEVER where lost), as the seeded shim schedules it (a late joiner sends
+    nothing before its join step)."""
+    mem = membership(cfg) if mem is None else mem
+    n_messages = config_steps(cfg) + 1
+
+    def usable(src: int, dst: int) -> np.ndarray:
+        sched = link_schedule(cfg["network"], src, dst, n_messages, cfg["rate_hz"])
+        return sent_from(sched, mem.joins[src]).usable_step
+
+    return usable
+
+
 def simulate(
     cfg: Mapping[str, Any],
     used_step: np.ndarray | None = None,
@@ -159,7 +177,7 @@ def simulate(
     run = Run(cfg, n, n_steps, used_step, integrator, mem)
     columns = run.arrays() if backend == "arrays" and vectorized else run.sites()
     t = np.arange(n_steps + 1) / float(cfg["rate_hz"])
-    return Trace(t, *columns, used_step.copy(), live_rows(mem, n_steps))
+    return Trace(t, *columns, used_step.copy(), live_rows(mem, n_steps), sent=run.sent)
 
 
 # Measured crossover (bench_model): per-site float calls win up to about N = 5.
@@ -174,6 +192,8 @@ class Run:
     def __init__(self, cfg, n: int, n_steps: int, used_step: np.ndarray, integrator: str, mem: Membership):
         self.cfg, self.n, self.n_steps, self.integrator, self.mem = cfg, n, n_steps, integrator, mem
         self.scheme = schemes.get(cfg["scheme"])
+        self.per_receiver = bool(getattr(self.scheme, "per_receiver", False))
+        self.sent: np.ndarray | None = None  # per receiver: the messages' first values, (rows, N, N)
         self.used = used_step
         # Column c of `others` is the c-th other site of each row, in ascending sender order,
         # the order a peer adds its neighbours in.
@@ -195,16 +215,26 @@ class Run:
     def sites(self):
         """Long because it is the peer's loop over its updates, N times over, in Python floats: each
         site's model (peer.model.site.SiteModel) takes, per sender of its membership view, the step
-        and the copy state the table names, and steps as a peer does (the lean update while its view
-        holds and every sender is held, else :meth:`SiteModel.advance`: joins, late joiners,
-        parameters for N_live). A row where every site uses one step m of every neighbour takes
-        them as a slice of row m (almost every row of a constant delay)."""
+        and the pair the table names, and steps as a peer does (the lean update while its view holds
+        and every sender is held, else :meth:`SiteModel.advance`: joins, late joiners, parameters for
+        N_live). The pair is the sender's message of that step: its copy state, or (``per_receiver``)
+        the pair it addressed to this site. A row where every site uses one step m of every
+        neighbour takes them as a slice of row m (almost every row of a constant delay)."""
         n, mem, rows = self.n, self.mem, self.n_steps + 1
         models = [SiteModel(self.cfg, i, mem) for i in range(n)]
         nan7 = (NAN,) * 7
         out = [v for i, m in enumerate(models) for v in ((*m.state, 0.0, 0.0, 0.0) if mem.has_state(i, 0) else nan7)]
-        xo_rows = [[m.state.x_copy for m in models]]
-        vo_rows = [[m.state.v_copy for m in models]]
+        per = self.per_receiver
+        # xo_rows[m][s] (broadcast): site s's pair after update m; per receiver, xo_rows[m][r][s]: the
+        # pair s addressed to r. Row 0 is what a receiver holds for a sender not heard from (step -1).
+        unheard = inbox_terms(self.cfg, 0)[0]
+        if per:
+            first = [m.message() if mem.has_state(i, 0) else (unheard * n) for i, m in enumerate(models)]
+            xo_rows = [[[first[s][2 * r] for s in range(n)] for r in range(n)]]
+            vo_rows = [[[first[s][2 * r + 1] for s in range(n)] for r in range(n)]]
+        else:
+            xo_rows = [[m.state.x_copy for m in models]]
+            vo_rows = [[m.state.v_copy for m in models]]
         others = [tuple(j for j in range(n) if j != i) for i in range(n)]
         views = [mem.view(i, 1) for i in range(n)]
         change = [mem.next_change(i, 1) for i in range(n)]
@@ -226,15 +256,19 @@ class Run:
                     continue
                 senders = view.senders
                 if m >= 0 and lean[i] and senders == others[i]:
-                    rx, rv = xo_rows[m], vo_rows[m]
+                    rx, rv = (xo_rows[m][i], vo_rows[m][i]) if per else (xo_rows[m], vo_rows[m])
                     forces = model.update(k, [m] * (n - 1), rx[:i] + rx[i + 1 :], rv[:i] + rv[i + 1 :])
                 else:
                     if used is None:
                         used = self.used[k].tolist()
                     u = used[i]
                     steps = [u[s] for s in senders]
-                    xs = [xo_rows[st if st > 0 else 0][s] for st, s in zip(steps, senders, strict=True)]
-                    vs = [vo_rows[st if st > 0 else 0][s] for st, s in zip(steps, senders, strict=True)]
+                    if per:
+                        xs = [xo_rows[st if st > 0 else 0][i][s] for st, s in zip(steps, senders, strict=True)]
+                        vs = [vo_rows[st if st > 0 else 0][i][s] for st, s in zip(steps, senders, strict=True)]
+                    else:
+                        xs = [xo_rows[st if st > 0 else 0][s] for st, s in zip(steps, senders, strict=True)]
+                        vs = [vo_rows[st if st > 0 else 0][s] for st, s in zip(steps, senders, strict=True)]
                     if lean[i]:
                         forces = model.update(k, steps, xs, vs)
                     else:
@@ -242,11 +276,21 @@ class Run:
                 s = model.state
                 extend(s)
                 extend(forces if forces is not None else (0.0, 0.0, 0.0))  # a join's row: its initial state
-                new_x.append(s.x_copy)
-                new_v.append(s.v_copy)
-            xo_rows.append(new_x)
-            vo_rows.append(new_v)
+                if per:
+                    new_x.append(model.message())
+                else:
+                    new_x.append(s.x_copy)
+                    new_v.append(s.v_copy)
+            if per:
+                sent = [msg if msg is not NAN else (NAN,) * (2 * n) for msg in new_x]
+                xo_rows.append([[sent[s][2 * r] for s in range(n)] for r in range(n)])
+                vo_rows.append([[sent[s][2 * r + 1] for s in range(n)] for r in range(n)])
+            else:
+                xo_rows.append(new_x)
+                vo_rows.append(new_v)
         table = np.array(out).reshape(rows, n, 7)
+        if per:  # [m, s, r]: the first value of the pair s addressed to r after update m (a wave)
+            self.sent = np.array(xo_rows).transpose(0, 2, 1)
         return tuple(np.ascontiguousarray(table[:, :, c]) for c in range(7))
 
     def same_step(self) -> np.ndarray:

@@ -41,10 +41,11 @@ import numpy as np
 
 from haptic_coop.network.shim.schedule import delay_steps, link_conditions
 from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
-from haptic_coop.orchestrator.analysis.linear import probed_matrix
+from haptic_coop.orchestrator.analysis.linear import probed_matrix, probed_node_matrix
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.peer.model import schemes
+from haptic_coop.peer.model.dynamics import SiteState
 from haptic_coop.peer.model.membership import Phase, constant, membership
 from haptic_coop.peer.model.params import n_steps, site_params, users_of
 from haptic_coop.peer.model.profiles import drive
@@ -115,6 +116,8 @@ def state_matrix(cfg: Mapping[str, Any], live=None, *, derived: bool = False) ->
     scheme = schemes.get(cfg["scheme"])
     integrator = cfg.get("integrator", "forward_euler")
     reckon = cfg["network"].get("stale", "hold") == "extrapolate"
+    if getattr(scheme, "stateful", False):
+        return probed_node_matrix(scheme, scheme.terms(cfg), sites, d, integrator=integrator)
     if derived or not hasattr(scheme, "linear_model"):
         return probed_matrix(scheme, sites, d, reckon=reckon, integrator=integrator)
     return scheme.linear_model(sites, d, reckon=reckon, integrator=integrator)
@@ -177,13 +180,16 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     Raises if A t ≠ t then (a model bug). With a hand stiffness the full spectrum, shape (n,).
     """
     live = _live(cfg, live)
-    n_states = layout(len(live), _max_delay(_live_delays(cfg, live)))[0]
+    n_states = state_count(cfg, live)
     if n_states > MAX_STATES:
         raise ConfigError(
             f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
             f"analysis (at most {MAX_STATES}); use --method simulate"
         )
     a = state_matrix(cfg, live)
+    scheme = schemes.get(cfg["scheme"])
+    if getattr(scheme, "stateful", False):
+        return _free_deflated(cfg, scheme, a, live)
     if not translation_is_a_mode(cfg, live):
         return np.linalg.eigvals(a)
     t = translation_mode(cfg, live)
@@ -194,6 +200,55 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     u[0] -= 1.0
     h = np.eye(len(t)) - 2.0 * np.outer(u, u) / (u @ u) if u @ u > 0 else np.eye(len(t))
     return np.linalg.eigvals((h @ a @ h)[1:, 1:])
+
+
+def state_count(cfg: Mapping[str, Any], live=None) -> int:
+    """The states of :func:`state_matrix` for the ``live`` sites, without building it."""
+    live = _live(cfg, live)
+    n, max_delay = len(live), _max_delay(_live_delays(cfg, live))
+    scheme = schemes.get(cfg["scheme"])
+    if getattr(scheme, "stateful", False):
+        per_site = len(SiteState._fields) + scheme.linear_node(n)
+        return per_site * n + max_delay * scheme.linear_fields(scheme.terms(cfg)) * n * (n - 1)
+    return layout(n, max_delay)[0]
+
+
+# Eigenvalues this close to 1 are the free modes a scheme declares; after them, moduli this close
+# to 1 are "marginal" (on the unit circle to rounding: neither decaying nor growing).
+_FREE_TOL = 1e-8
+MARGINAL_TOL = 1e-9
+
+
+def _free_deflated(cfg: Mapping[str, Any], scheme: Any, a: np.ndarray, live: list[int]) -> np.ndarray:
+    """A stateful scheme's deciding eigenvalues: all but its free modes (``free_modes``: the
+    eigenvalues at exactly 1 it leaves, drift and static line forces), which are deflated through
+    the null space of A − I (an orthonormal basis V by SVD: A V = V, so on its complement W the
+    spectrum is that of WᵀAW). A null space larger than the scheme says (a parameter that frees one
+    more mode, K_T = 0 say) keeps its extra modes as eigenvalues 1: marginal, not stable. Raises
+    if it is smaller (a model bug)."""
+    anchored = sum(site_params(cfg, i).hand_stiffness > 0.0 for i in live)
+    expected = scheme.free_modes(scheme.terms(cfg), len(live), anchored)
+    if expected == 0:
+        return np.linalg.eigvals(a)
+    _, sigma, vt = np.linalg.svd(a - np.eye(len(a)))
+    found = int(np.sum(sigma < _FREE_TOL * max(1.0, float(sigma[0]))))
+    if found < expected:
+        raise AssertionError(
+            f"scheme {cfg['scheme']!r}: {found} modes at eigenvalue 1, the scheme leaves {expected} free"
+        )
+    w = vt[: len(a) - found].T  # the orthonormal complement of the null space (its rows of Vᵀ)
+    return np.concatenate([np.linalg.eigvals(w.T @ a @ w), np.ones(found - expected, dtype=complex)])
+
+
+def free_mode_count(cfg: Mapping[str, Any], live=None) -> int:
+    """How many modes the stability verdict sets aside as free (eigenvalue exactly 1): uniform
+    translation for a mean-coupled scheme without a hand spring, what a stateful scheme declares."""
+    live = _live(cfg, live)
+    scheme = schemes.get(cfg["scheme"])
+    if getattr(scheme, "stateful", False):
+        anchored = sum(site_params(cfg, i).hand_stiffness > 0.0 for i in live)
+        return int(scheme.free_modes(scheme.terms(cfg), len(live), anchored))
+    return 1 if translation_is_a_mode(cfg, live) else 0
 
 
 def phases(cfg: Mapping[str, Any]) -> list[Phase]:
@@ -211,6 +266,7 @@ def phase_verdicts(cfg: Mapping[str, Any]) -> list[dict[str, Any]]:
     out = []
     for ph in phases(cfg):
         rho = float(np.max(np.abs(deflated_eigenvalues(cfg, ph.live)))) if ph.live else None
+        marginal = rho is not None and abs(rho - 1.0) <= MARGINAL_TOL
         out.append(
             {
                 "start_step": ph.start,
@@ -221,7 +277,9 @@ def phase_verdicts(cfg: Mapping[str, Any]) -> list[dict[str, Any]]:
                 "n_live": len(ph.live),
                 "copy_mass_kg": float(cfg["svo"]["mass_kg"]) / len(ph.live) if ph.live else None,
                 "spectral_radius": rho,
-                "stable": rho is None or rho < 1.0,
+                "stable": rho is None or (rho < 1.0 and not marginal),
+                "marginal": marginal,
+                "free_modes": free_mode_count(cfg, ph.live) if ph.live else 0,
                 "coordinated": len(ph.live) >= 2,
             }
         )
@@ -236,9 +294,10 @@ def spectral_radius(cfg: Mapping[str, Any]) -> float:
 
 
 def is_stable(cfg: Mapping[str, Any]) -> bool:
-    """Exact verdict: in every membership phase every mode but uniform translation decays
-    (marginal counts as unstable)."""
-    return spectral_radius(cfg) < 1.0
+    """Exact verdict: in every membership phase every mode but the free ones (uniform translation;
+    a stateful scheme's declared free modes) decays; marginal (ρ within MARGINAL_TOL of 1) counts
+    as unstable."""
+    return all(v["stable"] for v in phase_verdicts(cfg))
 
 
 # ---------------------------------------------------------------- the time-domain check

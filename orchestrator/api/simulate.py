@@ -16,7 +16,7 @@ from haptic_coop.orchestrator.api.config import ConfigSource, config_dict
 from haptic_coop.orchestrator.api.results import Result
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.report.folders import output_dir
-from haptic_coop.orchestrator.report.summary import membership_summary
+from haptic_coop.orchestrator.report.summary import membership_summary, scheme_outputs
 
 __all__ = ["simulate", "simulation_summary", "write_simulation"]
 
@@ -47,10 +47,11 @@ def simulation_summary(cfg: dict, trace, wall_s: float) -> dict[str, Any]:
             ],
             "delta_final_m": final_delta if np.isfinite(final_delta) else None,
             "spectral_radius": rho,
-            "stable_eigen": None if rho is None else rho < 1.0,
+            "stable_eigen": None if rho is None else stability.is_stable(cfg),
             "stable": stable,
             "stable_basis": basis,
             "membership": members,
+            **scheme_outputs(cfg, trace),
             "wall_s": wall_s,
         }
 

@@ -19,6 +19,7 @@ from haptic_coop.orchestrator.config.scenario import ForceProfile, HandConfig, c
 from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.dynamics import INTEGRATORS
 from haptic_coop.peer.model.params import CLOCKS
+from haptic_coop.peer.model.schemes.wave import WAVE_LINES
 
 
 class SvoConfig(_Strict):
@@ -30,6 +31,14 @@ class SvoConfig(_Strict):
 class CoordinationConfig(_Strict):
     stiffness: NonNegative = 2000.0  # K_T [N/m]
     damping: NonNegative = 30.0  # B_T [N·s/m]
+    # scheme wave only (peer.model.schemes.wave, docs/schemes.md)
+    wave_impedance: Positive = 30.0  # b [N·s/m]: the junction's total wave impedance (split) or each line's
+    wave_lines: Literal[WAVE_LINES] = "split"  # type: ignore[valid-type]  # split: b_l = b/(N−1); each: b_l = b
+    wave_absorption: Annotated[float, _NoBool, Field(ge=0, le=1, allow_inf_nan=False)] = (
+        0.5  # ε, deviations' reflection
+    )
+    wave_attenuation: Annotated[float, _NoBool, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0  # α, lost per line pass
+    wave_drift_gain: NonNegative = 0.0  # K_c [N/m]: junction to the received junction positions (0: off)
 
 
 class DeviceConfig(_Strict):

@@ -29,9 +29,10 @@ import numpy as np
 
 from haptic_coop.network.wire.control import SITE_COLUMNS, drops_of
 from haptic_coop.orchestrator.analysis.metrics import delta_live
-from haptic_coop.orchestrator.analysis.reference import Trace, simulate
+from haptic_coop.orchestrator.analysis.reference import Trace, simulate, usable_steps
 from haptic_coop.orchestrator.analysis.stability import constant_delays, phase_verdicts, trace_verdict
 from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.membership import membership, notes
 from haptic_coop.peer.model.params import n_steps as config_steps
 
@@ -197,6 +198,7 @@ def compare_with_model(cfg: dict, trace: Trace, steps: int, drops=None) -> dict[
     stable, basis = run_stable(cfg, trace, drops)
     ref_final = final_positions(ref)
     return dict(
+        **scheme_outputs(cfg, replay),
         stable=stable,
         stable_basis=basis,
         **final_positions(trace),
@@ -206,6 +208,13 @@ def compare_with_model(cfg: dict, trace: Trace, steps: int, drops=None) -> dict[
         replay_max_error_m=max_error(trace.x_copy, replay.x_copy),
         used_step_differences=late,  # entries where a peer used another state than the seeded shim says
     )
+
+
+def scheme_outputs(cfg: dict, replay: Trace) -> dict[str, Any]:
+    """What the config's scheme adds to the summary (``outputs``: wave's energy ledger), from the
+    replay of what the peers used (equal to the run to the bit: ``replay_max_error_m``)."""
+    scheme = schemes.get(cfg["scheme"])
+    return scheme.outputs(cfg, replay, usable_steps(cfg)) if hasattr(scheme, "outputs") else {}
 
 
 def compare_with_failures(
@@ -234,6 +243,7 @@ def compare_with_failures(
     stable, basis = run_stable(cfg, sub, drops) if alive else (False, "no survivor")
     final = final_positions(trace)
     return dict(
+        **scheme_outputs(cfg, replay),
         stable=stable,
         stable_basis=basis,
         **final,

@@ -11,6 +11,11 @@ state it holds (-1: the sender's known initial state, not heard from yet) and th
 position and velocity; :meth:`SiteModel.advance` then applies the membership rules
 (peer.model.membership): a late joiner not heard from yet is not held, a joiner starts from
 the copies it holds, the copy mass and the coordination gain follow N_live and the count held.
+
+A ``stateful`` scheme (``wave``) keeps a node beside the site state (:attr:`SiteModel.node`),
+stepped by the scheme with the senders' indices (it tells a new message from one already used),
+and its message comes from the node; the pairs a site takes are then the ones its senders
+addressed to it (``per_receiver``: network.wire.codec version 3, :func:`inbox_terms`).
 """
 
 from __future__ import annotations
@@ -26,7 +31,19 @@ from haptic_coop.peer.model.profiles import drive
 
 NAN = float("nan")
 
-__all__ = ["SiteModel"]
+__all__ = ["SiteModel", "inbox_terms"]
+
+
+def inbox_terms(cfg: dict, index: int) -> tuple[tuple[float, float], int | None]:
+    """What site ``index``'s inbox needs from the scheme: the pair it holds for a sender not heard
+    from yet (a stateless scheme: the initial copy state), and the slot of the pair it takes from a
+    message (None: a broadcast, version 2; its own index for a per-receiver scheme)."""
+    scheme = schemes.get(cfg["scheme"])
+    x0 = float(cfg["svo"].get("x0_m", 0.0))
+    if getattr(scheme, "stateful", False):
+        pair = scheme.initial_received(x0)
+        return (float(pair[0]), float(pair[1])), index if getattr(scheme, "per_receiver", False) else None
+    return (x0, 0.0), None
 
 
 class SiteModel:
@@ -51,7 +68,29 @@ class SiteModel:
         self.late = [mem.late(s) for s in range(n)]
         self._params: dict[tuple[int, int], SiteParams] = {}
         self.params = self.params_for(n, n - 1)
-        self._update = self.scheme.update
+        self.stateful = bool(getattr(self.scheme, "stateful", False))
+        self._others = tuple(s for s in range(n) if s != index)
+        if self.stateful:
+            self.node = self.scheme.start(cfg, index, n, self.x0_copy)
+            self.terms = self.scheme.terms(cfg)  # the scheme's own parameters (wave: b, α, K_c)
+            self._step = self.scheme.step
+            self.update = self._node_update  # type: ignore[method-assign]
+        else:
+            self.node = None
+            self._update = self.scheme.update
+
+    def message(self) -> tuple:
+        """What this site sends after its last update (the scheme's message: a pair, or a pair per receiver)."""
+        if self.stateful:
+            return self.scheme.message(self.state, self.node)
+        return self.scheme.message(self.state)
+
+    def _node_update(self, k: int, steps: Sequence[int], xs: Sequence[float], vs: Sequence[float]) -> StepForces:
+        """The lean update of a stateful scheme: every other site held."""
+        self.state, self.node, forces = self._step(
+            self.params, self.terms, self.state, self.node, self._others, steps, xs, vs, self.drive(k), self.integrator
+        )
+        return forces
 
     def params_for(self, n_live: int, n_coupled: int) -> SiteParams:
         """The parameters with N_live sites (the copy mass m_O / N_live) and ``n_coupled`` held senders."""
@@ -80,17 +119,25 @@ class SiteModel:
         """Update k as ``view`` says (a JOIN or an UPDATE, not IDLE), from what was taken of each of its
         senders. Returns (the forces, None for a join; whether every sender was held, so that the lean
         :meth:`update` may take over with the parameters this update used)."""
-        coupled = steps
+        coupled, senders = steps, view.senders
         if any(self.late[s] for s in view.senders):
             keep = [c for c, s in enumerate(view.senders) if held(self.late[s], steps[c])]
             xs, vs, coupled = [xs[c] for c in keep], [vs[c] for c in keep], [steps[c] for c in keep]
+            senders = tuple(view.senders[c] for c in keep)
         if view.kind == JOIN:
             self.state = self.scheme.join(self.x0_device, self.x0_copy, xs, vs)
+            if self.stateful:
+                self.node = self.scheme.join_node(self.node, self.state, senders, coupled)
             return None, False
-        if self.reckon:
-            xs = self.reckoned(k, coupled, xs, vs)
         p = self.params_for(view.n_live, len(xs))
-        self.state, forces = self._update(p, self.state, xs, vs, self.drive(k), self.integrator)
+        if self.stateful:
+            self.state, self.node, forces = self._step(
+                p, self.terms, self.state, self.node, senders, coupled, xs, vs, self.drive(k), self.integrator
+            )
+        else:
+            if self.reckon:
+                xs = self.reckoned(k, coupled, xs, vs)
+            self.state, forces = self._update(p, self.state, xs, vs, self.drive(k), self.integrator)
         every = len(xs) > 0 and len(xs) == len(view.senders)
         if every:
             self.params = p

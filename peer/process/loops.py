@@ -22,7 +22,7 @@ from typing import Any, Callable
 from haptic_coop.network.shim.inbox import Inbox
 from haptic_coop.network.shim.schedule import constant_link
 from haptic_coop.network.wire import control as proto
-from haptic_coop.network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state
+from haptic_coop.network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state, encode_vector
 from haptic_coop.network.wire.timebase import now_ns
 from haptic_coop.peer.model.dynamics import SiteState
 from haptic_coop.peer.model.membership import IDLE, UPDATE, View, membership
@@ -102,6 +102,7 @@ class Site:
         self.batch_max = batch_limit(cfg, index) if lockstep else 1
         self._outbox: list[bytes] = []
         self.batches = 0  # batches sent
+        self._vector = self.model.stateful  # a stateful scheme's message: the model's, version 3
 
     @property
     def state(self) -> SiteState:
@@ -111,8 +112,11 @@ class Site:
     def publish(self, k: int, t: int) -> None:
         """State k to the neighbours: at once, or (lockstep, batch_max > 1) into the outbox,
         which goes out as one batch when it holds batch_max states or the loop must wait."""
-        state = self.model.state
-        payload = encode_state(self.run_id, self.index, k, state.x_copy, state.v_copy, t)
+        if self._vector:
+            payload = encode_vector(self.run_id, self.index, k, self.model.message(), t)
+        else:
+            state = self.model.state
+            payload = encode_state(self.run_id, self.index, k, state.x_copy, state.v_copy, t)
         self.sent += 1
         if self.batch_max == 1:
             self._publish(payload)

@@ -58,6 +58,7 @@ from haptic_coop.network.wire import keys
 from haptic_coop.peer.model.membership import membership
 from haptic_coop.peer.model.params import initial_state, users_of
 from haptic_coop.peer.model.params import n_steps as config_steps
+from haptic_coop.peer.model.site import inbox_terms
 from haptic_coop.peer.process.clock import RealtimeClock, tune_for_realtime
 from haptic_coop.peer.process.link import PeerLink
 from haptic_coop.peer.process.loops import Site, progress, run_lockstep, run_realtime
@@ -178,6 +179,7 @@ class PeerProcess:
         self.clock_kind = cfg.get("clock", "realtime")
         init = initial_state(cfg, self.index)
         members = membership(cfg)
+        unheard, slot = inbox_terms(cfg, self.index)
         inbox = Inbox(
             self.run_id,
             self.index,
@@ -185,8 +187,9 @@ class PeerProcess:
             cfg["network"],
             float(cfg["rate_hz"]),
             self.n_steps,
-            initial=(init[2], init[3]),
+            initial=unheard,
             first_steps={s: members.joins[s] for s in range(n) if members.late(s)},
+            slot=slot,
         )
         # Rows go to the spool file when there is one (a peer on the orchestrator's machine), else
         # on rows/<i>; the publisher also takes over if the spool cannot be written.

@@ -3,7 +3,7 @@ by its config name through this registry; nothing outside a scheme's module name
 
 A config's ``scheme`` is one of three things, tried in this order:
 
-* a built-in scheme's name (:data:`BUILT_IN`: ``traditional``, ``averaged``);
+* a built-in scheme's name (:data:`BUILT_IN`: ``traditional``, ``averaged``, ``wave``);
 * the name of an installed one: a package that declares an entry point in the group
   :data:`ENTRY_POINTS` (``[project.entry-points."haptic_coop.schemes"] skyhook = "lab.skyhook:SCHEME"``);
 * an import path ``package.module:ATTRIBUTE`` to a scheme object on the Python path.
@@ -21,16 +21,29 @@ import importlib
 from importlib import metadata
 from typing import Any
 
-from haptic_coop.peer.model.schemes import averaged, traditional
+from haptic_coop.peer.model.schemes import averaged, traditional, wave
 from haptic_coop.peer.model.schemes.mean import MeanCoupled
 
 Scheme = Any  # any object with the attributes of REQUIRED (MeanCoupled is the built-in family)
 
 ENTRY_POINTS = "haptic_coop.schemes"
-BUILT_IN: dict[str, Scheme] = {s.name: s for s in (traditional.SCHEME, averaged.SCHEME)}
-# What every scheme has (docs/schemes.md says what each is for).
-REQUIRED = ("description", "message_fields", "coordination_gain", "update", "join", "message")
-# What travels on the wire today: a state message carries the sender's copy state (network.wire.codec).
+BUILT_IN: dict[str, Scheme] = {s.name: s for s in (traditional.SCHEME, averaged.SCHEME, wave.SCHEME)}
+# What every scheme has (docs/schemes.md says what each is for): a stateless one steps the site
+# state from the received pairs (``update``); a ``stateful`` one keeps a node of its own beside it.
+REQUIRED = ("description", "message_fields", "coordination_gain", "join", "message")
+REQUIRED_STATELESS = ("update",)
+REQUIRED_STATEFUL = (
+    "terms",
+    "start",
+    "step",
+    "join_node",
+    "initial_received",
+    "linear_step",
+    "free_sites",
+    "stale_policies",
+)
+# What a state message carries: one pair of floats (network.wire.codec), broadcast (version 2: the
+# sender's copy state) or one per receiver (``per_receiver``: version 3).
 WIRE_FIELDS = ("x_copy", "v_copy")
 
 _loaded: dict[str, Scheme] = {}
@@ -63,13 +76,17 @@ class SchemeError(ValueError):
 
 def check(scheme: Scheme, name: str) -> Scheme:
     """``scheme`` if it has what a scheme must have; SchemeError naming what it lacks."""
-    missing = [a for a in REQUIRED if not hasattr(scheme, a)]
+    extra = REQUIRED_STATEFUL if getattr(scheme, "stateful", False) else REQUIRED_STATELESS
+    missing = [a for a in (*REQUIRED, *extra) if not hasattr(scheme, a)]
     if missing:
         raise SchemeError(f"{name!r} is not a scheme: it has no {', '.join(missing)} (docs/schemes.md)")
-    if tuple(scheme.message_fields) != WIRE_FIELDS:
+    fields = tuple(scheme.message_fields)
+    if getattr(scheme, "per_receiver", False):
+        if len(fields) != 2 or not getattr(scheme, "stateful", False):
+            raise SchemeError(f"{name!r}: a per-receiver scheme is stateful and sends a pair, got {fields}")
+    elif fields != WIRE_FIELDS:
         raise SchemeError(
-            f"{name!r}: message_fields must be {WIRE_FIELDS} (what a state message carries), "
-            f"got {tuple(scheme.message_fields)}"
+            f"{name!r}: message_fields must be {WIRE_FIELDS} (what a state message carries), got {fields}"
         )
     return scheme
 
