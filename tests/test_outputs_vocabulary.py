@@ -12,6 +12,7 @@ from conftest import ROOT
 
 CFG = "configs/three_users_avg.yaml"
 SHORT = ("--set", "duration_s=0.3")
+WAVE = ("--set", "scheme=wave")  # a scheme's own outputs (wave: the energy ledger)
 DOC = ROOT / "docs" / "outputs.md"
 # Keys documented elsewhere, not descended into: the resolved config (configs/README.md).
 OPAQUE = {"config"}
@@ -111,6 +112,8 @@ def test_every_command_speaks_one_vocabulary(cli, tmp_path):
     out = {
         "run": _json(cli, "run", CFG, "--clock", "lockstep", *SHORT, "--out", tmp_path / "run", "--no-plots"),
         "simulate": _json(cli, "simulate", CFG, *SHORT, "--out", tmp_path / "sim", "--no-plots"),
+        "run_wave": _json(cli, "run", CFG, "--clock", "lockstep", *SHORT, *WAVE, "--out", tmp_path / "w", "--no-plots"),
+        "simulate_wave": _json(cli, "simulate", CFG, *SHORT, *WAVE, "--out", tmp_path / "ws", "--no-plots"),
         "stability": _json(cli, "stability", CFG, "--vary", "svo.mass_kg"),
         "stability_delay": _json(cli, "stability", CFG, "--vary", "network.delay_ms", "--set", "svo.mass_kg=0.08"),
         "reproduce": _json(cli, "reproduce"),

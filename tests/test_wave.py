@@ -146,3 +146,12 @@ def test_version_3_carries_each_receiver_its_own_pair():
         body = msgpack.packb([3, "run", 0, 9, [0.0, True], 1 << 40])
         decode_state(body + zlib.crc32(body).to_bytes(4, "little"), 0)  # a bool is not a float
     assert e.value.reason == "wrong_type"
+
+
+def test_dead_reckoning_is_refused_in_one_line():
+    """A wave is used once, never extrapolated: network.stale: extrapolate has no meaning for it."""
+    from haptic_coop.orchestrator.config import ConfigError
+
+    with pytest.raises(ConfigError) as caught:
+        _cfg("network.stale=extrapolate")
+    assert str(caught.value) == "network.stale: scheme 'wave' takes 'hold', got 'extrapolate'"

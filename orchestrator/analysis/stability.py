@@ -221,23 +221,24 @@ MARGINAL_TOL = 1e-9
 
 def _free_deflated(cfg: Mapping[str, Any], scheme: Any, a: np.ndarray, live: list[int]) -> np.ndarray:
     """A stateful scheme's deciding eigenvalues: all but its free modes (``free_modes``: the
-    eigenvalues at exactly 1 it leaves, drift and static line forces), which are deflated through
-    the null space of A − I (an orthonormal basis V by SVD: A V = V, so on its complement W the
-    spectrum is that of WᵀAW). A null space larger than the scheme says (a parameter that frees one
-    more mode, K_T = 0 say) keeps its extra modes as eigenvalues 1: marginal, not stable. Raises
-    if it is smaller (a model bug)."""
+    eigenvalues at exactly 1 it leaves, drift and static line forces). Those are semisimple (a
+    static state per mode), so their eigenvalues come out at 1 to rounding: the ``expected``
+    eigenvalues nearest to 1 are set aside, each checked within _FREE_TOL of it (else the model
+    is not what the scheme says: raises). One more at 1 (a parameter that frees one more mode,
+    K_T = 0 say) stays: marginal, not stable."""
     anchored = sum(site_params(cfg, i).hand_stiffness > 0.0 for i in live)
     expected = scheme.free_modes(scheme.terms(cfg), len(live), anchored)
+    eig = np.linalg.eigvals(a)
     if expected == 0:
-        return np.linalg.eigvals(a)
-    _, sigma, vt = np.linalg.svd(a - np.eye(len(a)))
-    found = int(np.sum(sigma < _FREE_TOL * max(1.0, float(sigma[0]))))
-    if found < expected:
+        return eig
+    order = np.argsort(np.abs(eig - 1.0))
+    free = eig[order[:expected]]
+    if np.max(np.abs(free - 1.0)) > _FREE_TOL:
         raise AssertionError(
-            f"scheme {cfg['scheme']!r}: {found} modes at eigenvalue 1, the scheme leaves {expected} free"
+            f"scheme {cfg['scheme']!r}: {int(np.sum(np.abs(eig - 1.0) <= _FREE_TOL))} eigenvalues at 1, "
+            f"the scheme leaves {expected} free"
         )
-    w = vt[: len(a) - found].T  # the orthonormal complement of the null space (its rows of Vᵀ)
-    return np.concatenate([np.linalg.eigvals(w.T @ a @ w), np.ones(found - expected, dtype=complex)])
+    return eig[order[expected:]]
 
 
 def free_mode_count(cfg: Mapping[str, Any], live=None) -> int:

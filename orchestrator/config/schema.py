@@ -153,6 +153,14 @@ class Config(_Strict):
         return users
 
     @model_validator(mode="after")
+    def _stale_policy_of_the_scheme(self):
+        allowed = getattr(schemes.get(self.scheme), "stale_policies", None)
+        if allowed is not None and self.network.stale not in allowed:
+            takes = " or ".join(map(repr, allowed))
+            raise ConfigError(f"network.stale: scheme {self.scheme!r} takes {takes}, got {self.network.stale!r}")
+        return self
+
+    @model_validator(mode="after")
     def _links_in_range(self):
         n = len(self.users)
         for where, entries in (("network.links", self.network.links), ("network.schedule", self.network.schedule)):

@@ -69,10 +69,10 @@ class SiteModel:
         self._params: dict[tuple[int, int], SiteParams] = {}
         self.params = self.params_for(n, n - 1)
         self.stateful = bool(getattr(self.scheme, "stateful", False))
-        self._others = tuple(s for s in range(n) if s != index)
+        self._senders = tuple(s for s in range(n) if s != index)  # the lean update's: the view's, every one held
         if self.stateful:
             self.node = self.scheme.start(cfg, index, n, self.x0_copy)
-            self.terms = self.scheme.terms(cfg)  # the scheme's own parameters (wave: b, α, K_c)
+            self.terms = self.scheme.terms(cfg)  # the scheme's own parameters (wave: b, ε, α, λ)
             self._step = self.scheme.step
             self.update = self._node_update  # type: ignore[method-assign]
         else:
@@ -86,9 +86,9 @@ class SiteModel:
         return self.scheme.message(self.state)
 
     def _node_update(self, k: int, steps: Sequence[int], xs: Sequence[float], vs: Sequence[float]) -> StepForces:
-        """The lean update of a stateful scheme: every other site held."""
+        """The lean update of a stateful scheme: every sender of the view held."""
         self.state, self.node, forces = self._step(
-            self.params, self.terms, self.state, self.node, self._others, steps, xs, vs, self.drive(k), self.integrator
+            self.params, self.terms, self.state, self.node, self._senders, steps, xs, vs, self.drive(k), self.integrator
         )
         return forces
 
@@ -141,4 +141,5 @@ class SiteModel:
         every = len(xs) > 0 and len(xs) == len(view.senders)
         if every:
             self.params = p
+            self._senders = view.senders
         return forces, every
