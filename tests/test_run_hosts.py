@@ -61,10 +61,10 @@ def _snapshot(group, out: dict) -> None:
     out["orchestrator"] = [s for s in sockets(os.getpid()) if s.state in ("LISTEN", "UDP")]
 
 
-@pytest.mark.parametrize("topology", ["peer", "client"])
-def test_lockstep_one_peer_per_namespace_equals_the_reference(netlab, topology):
+@pytest.mark.parametrize("topology, scheme", [("peer", "averaged"), ("client", "averaged"), ("peer", "wave")])
+def test_lockstep_one_peer_per_namespace_equals_the_reference(netlab, topology, scheme):
     lab = netlab(3)
-    cfg = _cfg(lab.hosts(), f"zenoh.mode={topology}")
+    cfg = _cfg(lab.hosts(), f"zenoh.mode={topology}", f"scheme={scheme}")
     seen: dict = {}
     res = execute(cfg, on_started=lambda group, plane: _snapshot(group, seen))
     s = res.summary

@@ -94,9 +94,9 @@ MODEL_CASES = [
 def test_the_probed_matrix_is_the_written_one(name, path, sets):
     """A scheme that writes its linear model out (``linear_model``) and the matrix derived by probing
     its own update with unit vectors (orchestrator.analysis.linear) agree, entry for entry."""
-    cfg = resolved(load(f"configs/{path}", [f"scheme={name}", *sets]))
     if not hasattr(schemes.get(name), "linear_model"):
         pytest.skip(f"{name} writes no linear model out: the probed one is its only one")
+    cfg = resolved(load(f"configs/{path}", [f"scheme={name}", *sets]))
     written, probed = st.state_matrix(cfg), st.state_matrix(cfg, derived=True)
     assert written.shape == probed.shape
     np.testing.assert_allclose(probed, written, rtol=1e-12, atol=1e-12 * np.abs(written).max())

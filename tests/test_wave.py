@@ -155,3 +155,37 @@ def test_dead_reckoning_is_refused_in_one_line():
     with pytest.raises(ConfigError) as caught:
         _cfg("network.stale=extrapolate")
     assert str(caught.value) == "network.stale: scheme 'wave' takes 'hold', got 'extrapolate'"
+
+
+def test_a_jitter_buffer_plays_every_sample_out_at_one_delay():
+    """network.playout_ms P ≥ the longest drawn delay: every message used at exactly m + P/T, none
+    superseded, so the wave lines lose nothing to jitter (their energy balance is exact again)."""
+    from haptic_coop.network.shim.schedule import link_schedule, used_steps
+
+    cfg = _cfg("network.delay_ms=5", "network.jitter_ms=1", "network.playout_ms=9")
+    raw = link_schedule({**cfg["network"], "playout_ms": 0.0}, 0, 1, 2001, 1000.0)
+    drawn = raw.usable_step - np.arange(2001)
+    assert len(set(drawn)) > 1 and drawn.max() <= 9  # the delays vary, all within the buffer
+    used = used_steps(link_schedule(cfg["network"], 0, 1, 2001, 1000.0), 2000)
+    assert np.array_equal(used[9:], np.arange(2000 - 8))  # update k takes message k − 9, for every k
+    assert st.link_delay_steps(cfg)[1, 0] == 9  # the exact analysis sees the buffer's delay
+    energy = wave.ledger(cfg, simulate(cfg), usable_steps(cfg))
+    assert abs(energy["generated_j"]) <= energy["rounding_j"]
+    unbuffered = _cfg("network.delay_ms=5", "network.jitter_ms=1")
+    assert wave.ledger(unbuffered, simulate(unbuffered), usable_steps(unbuffered))["generated_j"] < -1.0
+
+
+@pytest.mark.processes
+def test_lockstep_peers_behind_a_jitter_buffer_are_the_reference(tmp_path):
+    from _runhelp import assert_no_peer_left, config
+
+    from haptic_coop.orchestrator.engine.run import execute
+
+    sets = ("network.delay_ms=4", "network.jitter_ms=2", "network.playout_ms=6", "network.loss=5")
+    cfg = config("three_users_avg.yaml", "scheme=wave", "clock=lockstep", "duration_s=0.8", *sets)
+    res = execute(cfg, join_timeout_s=30)
+    s = res.summary
+    assert s["error"] is None and s["reference_max_error_m"] == 0.0 and s["replay_max_error_m"] == 0.0
+    assert np.array_equal(res.trace.x_copy, simulate(cfg).x_copy)
+    assert s["energy"]["passive"] and s["energy"]["generated_j"] < 0  # the losses, not the jitter
+    assert_no_peer_left(s)

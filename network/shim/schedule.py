@@ -71,7 +71,7 @@ that arrives uncorrupted; NEVER if none does.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any, Mapping
 
@@ -711,7 +711,24 @@ def link_fates(network: Mapping[str, Any], src: int, dst: int, n_messages: int, 
 def link_schedule(network: Mapping[str, Any], src: int, dst: int, n_messages: int, rate_hz: float) -> LinkSchedule:
     """Every decision for link src→dst over ``n_messages`` messages, from the resolved ``network`` config."""
     k, f = link_fates(network, src, dst, n_messages, rate_hz)
-    return schedule_of(k, f, rate_hz)
+    return played_out(schedule_of(k, f, rate_hz), playout_steps(network, rate_hz))
+
+
+def playout_steps(network: Mapping[str, Any], rate_hz: float) -> int:
+    """The receivers' jitter buffer ``network.playout_ms`` in steps, round(P/T) (0: none)."""
+    return int(round(float(network.get("playout_ms", 0.0)) * float(rate_hz) / 1000.0))
+
+
+def played_out(sched: LinkSchedule, steps: int) -> LinkSchedule:
+    """``sched`` behind a receiver's jitter buffer of ``steps``: message m is usable from
+    max(its own usable step, m + steps), so every message that arrives within the buffer is used
+    at exactly m + steps, in order, none superseded (one that arrives later is used when it
+    arrives, as without a buffer). Unchanged for 0, and for messages the network delays longer."""
+    if steps <= 0:
+        return sched
+    usable = sched.usable_step
+    buffered = np.where(usable < NEVER, np.maximum(usable, _steps(len(usable)) + steps), usable)
+    return replace(sched, usable_step=buffered)
 
 
 def schedule_of(k: Link, f: Fates, rate_hz: float) -> LinkSchedule:

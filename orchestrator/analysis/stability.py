@@ -23,7 +23,8 @@ Public API:
     translation_mode(cfg, live) -> (n,) array
     spectral_radius(cfg) -> float (the worst phase), phase_verdicts(cfg) -> list of dicts
     is_stable(cfg) -> bool
-    diverges(trace) -> bool, simulate_stable(cfg) -> bool, trace_verdict(cfg, trace) -> (bool, str)
+    diverges(trace) -> bool, simulate_stable(cfg) -> bool, trace_verdict(cfg, trace) -> (bool, str),
+    window_against(cfg, lockstep) -> str
     boundary(cfg, vary, method, resolution) -> Boundary
     grid_search(cfg, vary, step) -> GridResult
 
@@ -39,7 +40,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from haptic_coop.network.shim.schedule import delay_steps, link_conditions
+from haptic_coop.network.shim.schedule import delay_steps, link_conditions, playout_steps
 from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
 from haptic_coop.orchestrator.analysis.linear import probed_matrix, probed_node_matrix
 from haptic_coop.orchestrator.config import ConfigError
@@ -68,7 +69,8 @@ def link_delay_steps(cfg: Mapping[str, Any]) -> np.ndarray:
     """(N, N) int array, [i, j] = delay of link j→i in steps; diagonal 0.
 
     Nominal: the link's conditions at t = 0 (network defaults refined by ``network.links``,
-    as the shim resolves them), jitter and loss ignored.
+    as the shim resolves them), jitter and loss ignored; a jitter buffer (``network.playout_ms``)
+    longer than the delay sets it.
     """
     n = len(users_of(cfg))
     delay_ms = np.zeros((n, n))
@@ -76,7 +78,7 @@ def link_delay_steps(cfg: Mapping[str, Any]) -> np.ndarray:
         for j in range(n):
             if i != j:
                 delay_ms[i, j] = float(link_conditions(cfg["network"], j, i)[0][2]["delay_ms"])
-    d = delay_steps(delay_ms, float(cfg["rate_hz"]))
+    d = np.maximum(delay_steps(delay_ms, float(cfg["rate_hz"])), playout_steps(cfg["network"], float(cfg["rate_hz"])))
     np.fill_diagonal(d, 0)
     return d
 
@@ -427,6 +429,14 @@ def constant_delays(cfg: Mapping[str, Any]) -> bool:
     return True
 
 
+def window_against(cfg: Mapping[str, Any], *, lockstep: bool) -> str:
+    """What :func:`diverges` compares the last window with for a trace of ``cfg``: "middle" (the sharp
+    test) where the trace obeys the homogeneous dynamics exactly, a lockstep run or a simulation
+    with constant delays; else "history": realtime is kicked by late messages, and jitter or loss
+    kick any trace (an older neighbour state, a wave lost to zero), at any step."""
+    return "middle" if lockstep and constant_delays(cfg) else "history"
+
+
 # A tail shorter than this many steps is no basis for a verdict from the trace.
 MIN_QUIET_STEPS = 20
 
@@ -645,4 +655,5 @@ __all__ = [
     "trace_verdict",
     "translation_is_a_mode",
     "translation_mode",
+    "window_against",
 ]

@@ -195,14 +195,17 @@ def grid(cfg: Mapping[str, Any], varies: Sequence[tuple[str, list[Any]]]) -> lis
 
 
 def evaluate_eigen(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """The exact verdict at one grid point: spectral radius ρ (translation mode excluded), stable, delay [steps]."""
+    """The exact verdict at one grid point: spectral radius ρ (free modes excluded), stable (ρ < 1 and
+    not marginal), delay [steps]."""
     try:
-        rho: float | None = stability.spectral_radius(cfg)
+        verdicts = stability.phase_verdicts(cfg)
     except ConfigError:  # too many states for a dense eigenvalue solve
-        rho = None
+        verdicts = None
+    radii = [v["spectral_radius"] for v in verdicts or () if v["spectral_radius"] is not None]
+    rho: float | None = None if verdicts is None else max(radii, default=0.0)
     return {
         "spectral_radius": rho,
-        "stable": None if rho is None else rho < 1.0,
+        "stable": None if verdicts is None else all(v["stable"] for v in verdicts),
         "delay_steps": int(stability.link_delay_steps(cfg).max()),
     }
 
@@ -218,7 +221,7 @@ def evaluate_simulate(cfg: Mapping[str, Any]) -> dict[str, Any]:
         trace = simulate(cfg)
         live = trace.live[-1]
         d = float(delta_live(trace.x_copy[-1], live))  # over the users live at the end, as in simulate and run
-        stable = not stability.diverges(trace)
+        stable = not stability.diverges(trace, against=stability.window_against(cfg, lockstep=True))
     return {
         **evaluate_eigen(cfg),
         "stable": stable,

@@ -33,7 +33,11 @@ def simulation_summary(cfg: dict, trace, wall_s: float) -> dict[str, Any]:
     live = trace.live[-1]
     with np.errstate(all="ignore"):
         final_delta = float(delta_live(trace.x_copy[-1], live))
-        stable, basis = stability.trace_verdict(cfg, trace) if rho is not None else (not stability.diverges(trace), "")
+        against = stability.window_against(cfg, lockstep=True)  # a simulation steps as lockstep peers do
+        if rho is not None:
+            stable, basis = stability.trace_verdict(cfg, trace, against=against)
+        else:
+            stable, basis = not stability.diverges(trace, against=against), ""
         return {
             "name": cfg["name"],
             "scheme": cfg["scheme"],

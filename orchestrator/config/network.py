@@ -197,6 +197,7 @@ class NetworkConfig(_Strict):
     limit: Count = D["limit"]
     seed: Annotated[int, _NoBool, Field(ge=0, lt=2**63)] = 0
     stale: Stale = "hold"  # a neighbour state m < k steps old at update k: held, or dead-reckoned by (k − m)·T·v
+    playout_ms: NonNegative = 0.0  # every receiver's jitter buffer: message m used from m + round(P/T) at the earliest
     links: list[LinkOverride] = []
     schedule: list[ScheduleEntry] = []
 

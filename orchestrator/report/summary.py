@@ -30,7 +30,7 @@ import numpy as np
 from haptic_coop.network.wire.control import SITE_COLUMNS, drops_of
 from haptic_coop.orchestrator.analysis.metrics import delta_live
 from haptic_coop.orchestrator.analysis.reference import Trace, simulate, usable_steps
-from haptic_coop.orchestrator.analysis.stability import constant_delays, phase_verdicts, trace_verdict
+from haptic_coop.orchestrator.analysis.stability import phase_verdicts, trace_verdict, window_against
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.membership import membership, notes
@@ -77,8 +77,7 @@ def run_stable(cfg: dict, trace: Trace, drops=None) -> tuple[bool, str]:
     messages, and jitter or loss kick a lockstep run too (an older neighbour state, at any
     step), so there the last window is compared with the whole history instead.
     """
-    exact = cfg.get("clock", "realtime") == "lockstep" and constant_delays(cfg)
-    against = "middle" if exact else "history"
+    against = window_against(cfg, lockstep=cfg.get("clock", "realtime") == "lockstep")
     with np.errstate(over="ignore", invalid="ignore"):
         return trace_verdict(cfg, trace, against=against, drops=drops)
 
