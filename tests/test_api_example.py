@@ -54,7 +54,7 @@ def test_table_i_is_the_clis_and_the_papers(example, cli, tmp_path):
 
 def test_the_boundary_against_n_is_scales(example, cli):
     ns = example["boundary_vs_n"]["n"]
-    scaled = _json(cli, "scale", "scaling.yaml", "--n", ",".join(map(str, ns)))
+    scaled = _json(cli, "scale", "scaling.yaml", "--n", ",".join(map(str, ns)), "--schemes", "traditional,averaged")
     for scheme in ("traditional", "averaged"):
         assert example["boundary_vs_n"][scheme] == [r["min_mass_kg"] for r in scaled["rows"] if r["scheme"] == scheme]
     # the README's figures: the averaged copy mass does not grow with N, the traditional one does

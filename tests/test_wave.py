@@ -35,8 +35,8 @@ def test_a_line_port_carries_the_power_its_waves_say():
         state = SiteState(*rng.normal(size=4))
         a = list(rng.normal(size=2))
         x_j = float(rng.normal())
-        b_line = w.impedance / 2
-        v_j, _ = wave.junction(p, w, state, x_j, a)
+        b_line = wave.line_impedance(w, 2)
+        v_j = wave.junction(p, b_line, state, x_j, a)
         out, _ = wave.reflected(w, v_j, b_line, a, [0.0, 0.0])
         for a_l, u_l in zip(a, out, strict=True):
             force = math.sqrt(2 * b_line) * a_l - b_line * v_j

@@ -78,28 +78,33 @@ class WaveNode(NamedTuple):
 
 
 def wave_params(cfg: Mapping[str, Any]) -> WaveParams:
+    """The wave terms of a resolved config (its coordination section; the defaults are the schema's)."""
     c = cfg["coordination"]
     return WaveParams(
-        impedance=float(c.get("wave_impedance", 30.0)),
-        split=c.get("wave_lines", "split") == "split",
-        absorption=float(c.get("wave_absorption", 0.5)),
-        transmission=1.0 - float(c.get("wave_attenuation", 0.0)),
-        drift_gain=float(c.get("wave_drift_gain", 0.0)),
+        impedance=float(c["wave_impedance"]),
+        split=c["wave_lines"] == "split",
+        absorption=float(c["wave_absorption"]),
+        transmission=1.0 - float(c["wave_attenuation"]),
+        drift_gain=float(c["wave_drift_gain"]),
     )
 
 
-def junction(p: SiteParams, w: WaveParams, state: SiteState, x_j: float, waves: Sequence):
-    """(ẋ_J [m/s], b_l [N·s/m]) of a junction at x_J with c = len(waves) lines, ``waves`` the incoming
-    a_j as the junction takes them (:func:`incoming`).
+def line_impedance(w: WaveParams, lines: int) -> float:
+    """b_l [N·s/m] of each of a junction's ``lines`` lines: b / c (split) or b (each)."""
+    return w.impedance / lines if w.split else w.impedance
+
+
+def junction(p: SiteParams, b_line: float, state: SiteState, x_j: float, waves: Sequence):
+    """ẋ_J [m/s] of a junction at x_J with c = len(waves) lines of impedance ``b_line``, ``waves``
+    the incoming a_j as the junction takes them (:func:`incoming`).
 
     Only + - * / and one square root of a constant: floats, or arrays of probes (the linear model)."""
-    c = len(waves)
-    b_line = w.impedance / c if w.split else w.impedance
     k_t, b_t = p.coordination_stiffness, p.coordination_damping
     total = k_t * (state.x_copy - x_j) + b_t * state.v_copy
+    root = math.sqrt(2.0 * b_line)
     for a in waves:
-        total = total + math.sqrt(2.0 * b_line) * a
-    return total / (c * b_line + b_t), b_line
+        total = total + root * a
+    return total / (len(waves) * b_line + b_t)
 
 
 def incoming(w: WaveParams, b_line: float, x_j, fresh: Sequence, positions: Sequence) -> list:
@@ -194,9 +199,9 @@ class Wave:
             else:
                 fresh.append(0.0)
         x_j = node.x_junction
-        b_line = w.impedance / len(senders) if w.split else w.impedance
+        b_line = line_impedance(w, len(senders))
         taken = incoming(w, b_line, x_j, fresh, positions)
-        v_j, _ = junction(p, w, state, x_j, taken)
+        v_j = junction(p, b_line, state, x_j, taken)
         new, forces = step(p, state, x_j, v_j, drive, integrator)
         waves, dev = reflected(w, v_j, b_line, taken, [node.dev[s] for s in senders])
         x_j = x_j + p.timestep * v_j
@@ -239,9 +244,9 @@ class Wave:
         :meth:`linear_node` says, ``received`` one (sender, u, x_J) per other site in sender order.
         Returns (state, node, the pair sent to each of them): :meth:`step`'s arithmetic, on probes."""
         x_j = node[0]
-        b_line = w.impedance / len(received) if w.split else w.impedance
+        b_line = line_impedance(w, len(received))
         taken = incoming(w, b_line, x_j, [u for _, u, _ in received], [x for _, _, x in received])
-        v_j, _ = junction(p, w, state, x_j, taken)
+        v_j = junction(p, b_line, state, x_j, taken)
         new, _ = step(p, state, x_j, v_j, 0.0 * x_j, integrator)
         waves, dev = reflected(w, v_j, b_line, taken, [node[1 + s] for s, _, _ in received])
         x_j = x_j + p.timestep * v_j
