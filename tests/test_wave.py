@@ -57,6 +57,10 @@ def test_the_absorbing_reflection_never_returns_more_than_it_gets():
     assert e_out < e_in
 
 
+HAND = "{hand: {stiffness: 300, damping: 10, target: {kind: constant, position_m: 0.0}}, x0_m: 0.0}"
+FORCE = "{force_n: 1.0, x0_m: 0.01}"
+
+
 @pytest.mark.parametrize(
     "sets, modes",
     [
@@ -64,15 +68,22 @@ def test_the_absorbing_reflection_never_returns_more_than_it_gets():
         (("users={count: 5, force_n: 0}",), 5 + 6),
         (("coordination.wave_attenuation=0.01",), 3),  # a lossy line holds no static force
         (("coordination.wave_drift_gain=5",), 1 + 1),  # the drift correction ties the positions
+        ((f"users=[{HAND}, {HAND}, {FORCE}]",), 1 + 2),  # hands take static forces: L − N + a of them
+        ((f"users=[{HAND}, {HAND}, {FORCE}]", "coordination.wave_drift_gain=5"), 0 + 1),
+        ((f"users=[{HAND}, {HAND}, {FORCE}, {FORCE}]", "coordination.wave_attenuation=0.01"), 2),
     ],
 )
 def test_the_free_modes_are_the_derived_ones(sets, modes):
     cfg = _cfg("network.delay_ms=4", *sets)
-    a = st.state_matrix(cfg)
-    sigma = np.linalg.svd(a - np.eye(len(a)), compute_uv=False)
-    assert int(np.sum(sigma < 1e-8 * sigma[0])) == modes == st.free_mode_count(cfg)
+    eigenvalues = np.linalg.eigvals(st.state_matrix(cfg))
+    assert int(np.sum(np.abs(eigenvalues - 1) < 1e-10)) == modes == st.free_mode_count(cfg)
     verdict = st.phase_verdicts(cfg)[0]
     assert verdict["stable"] and not verdict["marginal"] and verdict["spectral_radius"] < 1 - 1e-6
+
+
+def test_a_phase_with_one_live_user_has_its_verdict():
+    cfg = _cfg("users=[{force_n: 5}, {force_n: -5, leave_s: 1.0}]")
+    assert [(v["n_live"], v["stable"], v["free_modes"]) for v in st.phase_verdicts(cfg)] == [(2, True, 2), (1, True, 1)]
 
 
 def test_lossless_reflections_are_marginal_not_stable():
@@ -189,3 +200,49 @@ def test_lockstep_peers_behind_a_jitter_buffer_are_the_reference(tmp_path):
     assert np.array_equal(res.trace.x_copy, simulate(cfg).x_copy)
     assert s["energy"]["passive"] and s["energy"]["generated_j"] < 0  # the losses, not the jitter
     assert_no_peer_left(s)
+
+
+def test_the_ledger_counts_the_waves_the_junctions_took():
+    """Not a restatement of the ledger's own rule: the waves the junctions actually took in (caught
+    in the scheme's step, joins, leaves, loss and jitter included) carry exactly the ledger's
+    energy out; a junction that reused a held wave would take in more than the ledger counts."""
+    cfg = resolved(
+        load(
+            "configs/scenario_membership.yaml",
+            ["scheme=wave", "network.loss=10", "network.jitter_ms=1", "network.delay_ms=3"],
+        )
+    )
+    taken_sq = []
+    original = wave.incoming
+
+    def spy(w, b_line, x_j, fresh, positions):
+        out = original(w, b_line, x_j, fresh, positions)
+        taken_sq.append(sum(a * a for a in out))
+        return out
+
+    wave.incoming = spy
+    try:
+        trace = simulate(cfg)
+    finally:
+        wave.incoming = original
+    energy = wave.ledger(cfg, trace, usable_steps(cfg))
+    e_out = sum(line["energy_out_j"] for line in energy["lines"])
+    assert e_out > 1.0 and sum(taken_sq) * 0.5 / cfg["rate_hz"] == pytest.approx(e_out, rel=1e-12)
+    assert energy["passive"]
+
+
+def test_a_diverged_run_is_not_shown_passive():
+    cfg = _cfg("svo.mass_kg=0.01", "duration_s=3")  # far below the minimum mass: overflows
+    energy = wave.ledger(cfg, simulate(cfg), usable_steps(cfg))
+    assert energy["passive"] is False and energy["generated_j"] is None
+
+
+def test_the_largest_version_3_message_fits():
+    """256 users, the longest run id, the largest sender, step and clock: within MAX_VECTOR_SIZE."""
+    from haptic_coop.network.wire.codec import MAX_RUN_ID_CHARS, MAX_VECTOR, MAX_VECTOR_SIZE
+
+    payload = encode_vector("r" * MAX_RUN_ID_CHARS, 2**31 - 1, 2**62, [1e300] * MAX_VECTOR, 2**64 - 1)
+    assert len(payload) == MAX_VECTOR_SIZE
+    assert decode_state(payload, MAX_VECTOR // 2 - 1).x_copy == 1e300
+    with pytest.raises(CodecError):
+        decode_state(encode_vector("run", 0, 1, [0.0, 0.0, 0.0], 1 << 40), 0)  # an odd vector

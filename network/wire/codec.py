@@ -20,7 +20,9 @@ pair per receiver in it, in receiver order, 2·N floats, the sender's own pair 0
 reads the pair at its own index (:func:`decode_state`'s ``slot``), which it gets as x_copy and
 v_copy of the :class:`StateMessage`. The shim decides per directed link as for version 2, so a
 message the shim loses on link i→j loses exactly j's pair. A receiver expects the one version its
-scheme sends (``slot`` None: version 2) and rejects the other (``wrong_version``).
+scheme sends (``slot`` None: version 2) and rejects the other (``wrong_length``: version 2 has 7
+fields, version 3 has 6; ``wrong_version`` for any other version number). The vector holds an
+even number of floats, at least up to the receiver's own pair.
 
 About 40-110 bytes (:func:`state_size` gives the exact length). The checksum is there for
 the shim's ``corrupt`` (as UDP and TCP have one): a receiver that flips a bit of a payload
@@ -56,11 +58,13 @@ VERSION = 2  # 2: the CRC-32 trailer
 VECTOR_VERSION = 3  # 3: a vector of floats in place of (x_copy, v_copy)
 MAX_VECTOR = 2 * 256  # floats in a version 3 message: a pair per receiver, at most 256 users
 MAX_SIZE = 256  # bytes; a valid version 2 message is ~40-110 bytes
-MAX_VECTOR_SIZE = 64 + 9 * MAX_VECTOR + 16  # bytes; version 3 is ~60 bytes + 9 per float
 CHECKSUM_BYTES = 4
 _CRC_RESIDUE = 0x2144DF1C  # zlib.crc32(body + crc32(body) little-endian), for every body
 _crc_bytes = struct.Struct("<I").pack
 MAX_RUN_ID_CHARS = 64  # network.wire.keys.RUN_ID (tests/test_codec.py holds the two together)
+# The longest version 3 message: array, version, run id (str8 header), sender (uint32), step
+# (uint64), the vector (array16 header, 9 bytes a float), send_ns (uint64), the CRC-32.
+MAX_VECTOR_SIZE = 1 + 1 + 2 + MAX_RUN_ID_CHARS + 5 + 9 + 3 + 9 * MAX_VECTOR + 9 + 4
 _UINT64_MAX = 2**64 - 1
 # A transport message that starts with this byte is a batch of state payloads. msgpack never
 # uses 0xc1, so no state message (a msgpack array) starts with it.
@@ -248,8 +252,8 @@ def _vector_message(obj: list, slot: int) -> StateMessage:
         if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
             raise CodecError("bad_run_id", repr(run_id)[:80])
         _last_run_id[0] = run_id
-    if type(values) is not list or not 2 * slot + 2 <= len(values) <= MAX_VECTOR:
-        raise CodecError("wrong_length", f"values must be a list of {2 * slot + 2} … {MAX_VECTOR} floats")
+    if type(values) is not list or not 2 * slot + 2 <= len(values) <= MAX_VECTOR or len(values) % 2:
+        raise CodecError("wrong_length", f"values must be an even list of {2 * slot + 2} … {MAX_VECTOR} floats")
     for v in values:
         if type(v) is not float:
             raise CodecError("wrong_type", f"values must be floats, got {type(v).__name__}")

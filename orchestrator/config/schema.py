@@ -34,11 +34,9 @@ class CoordinationConfig(_Strict):
     # scheme wave only (peer.model.schemes.wave, docs/schemes.md)
     wave_impedance: Positive = 30.0  # b [N·s/m]: the junction's total wave impedance (split) or each line's
     wave_lines: Literal[WAVE_LINES] = "split"  # type: ignore[valid-type]  # split: b_l = b/(N−1); each: b_l = b
-    wave_absorption: Annotated[float, _NoBool, Field(ge=0, le=1, allow_inf_nan=False)] = (
-        0.5  # ε, deviations' reflection
-    )
+    wave_absorption: Annotated[float, _NoBool, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.5  # ε (1: lossless again)
     wave_attenuation: Annotated[float, _NoBool, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0  # α, lost per line pass
-    wave_drift_gain: NonNegative = 0.0  # K_c [N/m]: junction to the received junction positions (0: off)
+    wave_drift_gain: NonNegative = 0.0  # λ [1/s]: remote junctions' position error as a velocity command (0: off)
 
 
 class DeviceConfig(_Strict):

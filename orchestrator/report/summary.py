@@ -231,6 +231,11 @@ def compare_with_failures(
         used[have:, i, :] = ref.used_step[have:, i, :]
         recorded[have:, i] = False
     replay = simulate(cfg, used_step=used, n_steps=steps, drops=drops)
+    if replay.sent is not None:  # a dead peer sent nothing after its last collected row
+        for i in failed:
+            r = results[i] if i < len(results) else None
+            have = 0 if r is None else min(len(r.arrays["x_copy"]), steps + 1)
+            replay.sent[have:, i, :] = 0.0
     sub = Trace(
         **{
             k: (v[:, alive] if k in (*SITE_COLUMNS, "live") else v)

@@ -38,9 +38,11 @@ REQUIRED_STATEFUL = (
     "step",
     "join_node",
     "initial_received",
-    "linear_step",
-    "free_sites",
     "stale_policies",
+    "linear_node",
+    "linear_fields",
+    "linear_step",
+    "free_modes",
 )
 # What a state message carries: one pair of floats (network.wire.codec), broadcast (version 2: the
 # sender's copy state) or one per receiver (``per_receiver``: version 3).
@@ -81,9 +83,12 @@ def check(scheme: Scheme, name: str) -> Scheme:
     if missing:
         raise SchemeError(f"{name!r} is not a scheme: it has no {', '.join(missing)} (docs/schemes.md)")
     fields = tuple(scheme.message_fields)
-    if getattr(scheme, "per_receiver", False):
-        if len(fields) != 2 or not getattr(scheme, "stateful", False):
-            raise SchemeError(f"{name!r}: a per-receiver scheme is stateful and sends a pair, got {fields}")
+    stateful, per_receiver = getattr(scheme, "stateful", False), getattr(scheme, "per_receiver", False)
+    if stateful != per_receiver:  # the one pairing the wire carries: stateless broadcast, stateful per receiver
+        raise SchemeError(f"{name!r}: a stateful scheme sends a pair per receiver (per_receiver = True), and only it")
+    if per_receiver:
+        if len(fields) != 2:
+            raise SchemeError(f"{name!r}: a per-receiver message is a pair, got {fields}")
     elif fields != WIRE_FIELDS:
         raise SchemeError(
             f"{name!r}: message_fields must be {WIRE_FIELDS} (what a state message carries), got {fields}"

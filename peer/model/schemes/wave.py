@@ -243,6 +243,9 @@ class Wave:
         """The update with every line's wave new (constant delays, no loss): ``node`` as
         :meth:`linear_node` says, ``received`` one (sender, u, x_J) per other site in sender order.
         Returns (state, node, the pair sent to each of them): :meth:`step`'s arithmetic, on probes."""
+        if not received:  # alone (a phase with one live site): no line, the junction follows the copy
+            new, _ = step(p, state, state.x_copy, state.v_copy, 0.0 * state.x_copy, integrator)
+            return new, (new.x_copy, *([0.0 * new.x_copy] * (len(node) - 1))), []
         x_j = node[0]
         b_line = line_impedance(w, len(received))
         taken = incoming(w, b_line, x_j, [u for _, u, _ in received], [x for _, _, x in received])
@@ -257,21 +260,27 @@ class Wave:
 
     def linear_fields(self, w: WaveParams) -> int:
         """How many fields of a message the linear model carries through the delay line: the wave,
-        and the junction position only where it is used (K_c > 0)."""
+        and the junction position only where it is used (λ > 0)."""
         return 2 if w.drift_gain else 1
 
     def free_modes(self, w: WaveParams, n_users: int, anchored: int) -> int:
         """How many eigenvalues at exactly 1 the linear model has (the modes this scheme leaves free),
-        ``anchored`` of the ``n_users`` sites held by a hand's spring. Positions: every free site's
-        on its own (lines carry no position), or with K_c > 0 only the whole group's. Static line
-        forces: with lossless lines (α = 0), every self-equilibrated pattern of forces in the lines
-        (the cycles of the complete graph: L − N + 1 = (N−1)(N−2)/2) holds at rest: bounded,
-        harmless, a static prestress of the lines."""
+        ``anchored`` of the ``n_users`` sites held by a hand's spring. Positions: every site's not
+        held by a hand, on its own (lines carry no position), or with λ > 0 only the whole group's
+        (and none under a hand). Static line forces, with lossless lines (α = 0): every pattern of
+        constant forces in the L = N(N−1)/2 lines that balances at each junction whose site cannot
+        take a static force (no hand) holds at rest, bounded, a prestress of the lines: L minus
+        the rank of those balances, N − 1 with no hand (their sum is the whole group's, always
+        balanced), N − a with a ≥ 1 hands. So (N−1)(N−2)/2 without hands. With λ > 0 a force a hand
+        takes moves its site, which the position correction then sees: only the patterns that
+        balance at every junction stay, (N−1)(N−2)/2 whatever the hands."""
         if w.drift_gain:
             positions = 1 if anchored == 0 else 0
         else:
             positions = n_users - anchored
-        stress = (n_users - 1) * (n_users - 2) // 2 if w.transmission == 1.0 else 0
+        lines = n_users * (n_users - 1) // 2
+        balances = n_users - 1 if w.drift_gain else n_users - max(anchored, 1)
+        stress = lines - balances if w.transmission == 1.0 and n_users > 1 else 0
         return positions + stress
 
 
@@ -285,8 +294,11 @@ def ledger(cfg: Mapping[str, Any], trace: Any, usable: Callable[[int, int], np.n
     * ``energy_out_j``: T/2 · Σ ((1 − α)·u)² of the waves r used, each once (a join consumes its
       messages without using their waves);
     * ``stored_j``: T/2 · Σ u² of the waves sent, not lost, still usable only after the last update;
-    * ``generated_j`` = out + stored − in: ≤ 0 up to rounding for any delay, jitter or loss (a
-      line hands each sample out at most once); what is below 0 was lost, superseded or attenuated.
+    * ``generated_j`` = out + stored − in: ≤ 0 up to rounding for any delay, jitter or loss, since
+      a line hands each sample out at most once (the junctions' rule, :meth:`Wave.step`; the drift
+      correction injects its energy at the junction, not in the line); what is below 0 was lost,
+      superseded or attenuated. ``passive`` says the lines' balance holds; on a diverged run (a
+      non-finite wave) it is False and the sums are None.
 
     Returns {"lines": [{src, dst, energy_in_j, energy_out_j, stored_j, generated_j}, …],
     "generated_j": the sum, "generated_max_j": the largest line's, "rounding_j": the tolerance
@@ -296,13 +308,15 @@ def ledger(cfg: Mapping[str, Any], trace: Any, usable: Callable[[int, int], np.n
     n_steps = rows - 1
     half_t = 0.5 / float(cfg["rate_hz"])
     t = wave_params(cfg).transmission
-    lines, total, worst, tolerance = [], 0.0, -math.inf, 0.0
+    lines, total, worst, largest, tolerance, finite = [], 0.0, -math.inf, -math.inf, 0.0, True
     for s in range(n):
         for r in range(n):
             if s == r:
                 continue
-            u = np.nan_to_num(trace.sent[:, s, r])  # NaN: no state (not joined yet, left)
-            energy = half_t * u * u
+            # no state (not joined yet, left): nothing sent; a NaN or inf of a live sender: diverged
+            u = np.where(trace.live[:, s], trace.sent[:, s, r], 0.0)
+            with np.errstate(over="ignore", invalid="ignore"):
+                energy = half_t * u * u
             e_in = float(np.sum(energy))
             used = trace.used_step[:, r, s]
             joined = np.flatnonzero(trace.live[:, r])
@@ -317,25 +331,21 @@ def ledger(cfg: Mapping[str, Any], trace: Any, usable: Callable[[int, int], np.n
             stored = float(np.sum(energy[flight]))
             generated = e_out + stored - e_in
             tol = 1e-12 * max(e_in, 1e-300)
-            lines.append(
-                {
-                    "src": s,
-                    "dst": r,
-                    "energy_in_j": e_in,
-                    "energy_out_j": e_out,
-                    "stored_j": stored,
-                    "generated_j": generated,
-                }
-            )
+            line = {"src": s, "dst": r, "energy_in_j": e_in, "energy_out_j": e_out, "stored_j": stored}
+            line["generated_j"] = generated
+            finite = finite and all(math.isfinite(v) for v in (e_in, e_out, stored))
+            lines.append({k: v if not isinstance(v, float) or math.isfinite(v) else None for k, v in line.items()})
             total += generated
             worst = max(worst, generated - tol)
+            largest = max(largest, generated)
             tolerance += tol
+    # A diverged run's waves overflow: no balance to report, and nothing is shown passive.
     return {
         "lines": lines,
-        "generated_j": total,
-        "generated_max_j": max((line["generated_j"] for line in lines), default=0.0),
-        "rounding_j": tolerance,
-        "passive": worst <= 0.0,
+        "generated_j": total if finite else None,
+        "generated_max_j": (largest if lines else 0.0) if finite else None,
+        "rounding_j": tolerance if finite else None,
+        "passive": finite and worst <= 0.0,
     }
 
 
