@@ -532,11 +532,15 @@ class Run:
         exit_codes = self.group.exit_codes() if self.group else {i: None for i in range(self.n)}
         statuses = self.plane.statuses() if self.plane else {}
         for i, f in self.failed.items():
-            if f.get("exit") is None and i not in self.external:
+            if i in self.external:
+                continue
+            if f.get("exit") is None:
                 f["exit"] = exit_codes.get(i)
+            # Said again from the newest status: the peer's last one, with its error, can come in
+            # after its exit was noticed (a stalled peer was killed by us: the stall is the cause).
+            if not f.get("stalled"):
                 says = self.group.describe_exit(i, f["exit"]) if self.group else None
-                if not f.get("stalled"):  # a stalled peer was killed by us: the stall is the cause
-                    f["exit_how"] = exit_how(f["exit"], statuses.get(i), says)
+                f["exit_how"] = exit_how(f["exit"], statuses.get(i), says)
             r = self.results[i] if self.results else None
             f["steps_collected"] = len(r.arrays["x_copy"]) - 1 if r is not None else -1
             f["last_step"] = max(f["last_step"], f["steps_collected"])
