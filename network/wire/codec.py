@@ -214,11 +214,8 @@ def decode_state(data: bytes, slot: int | None = None) -> StateMessage:
     version, run_id, sender, step, x, v, send_ns = obj
     if type(version) is not int or version != VERSION:
         raise CodecError("wrong_version", repr(version)[:40])
-    # Every message of a run has the same id: the last one that passed is not matched again.
-    if run_id != _last_run_id[0]:
-        if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
-            raise CodecError("bad_run_id", repr(run_id)[:80])
-        _last_run_id[0] = run_id
+    if run_id != _last_run_id[0]:  # (the hot path: one comparison)
+        _accept_run_id(run_id)
     if (
         type(sender) is int
         and 0 <= sender <= _SENDER_MAX
@@ -241,6 +238,14 @@ def decode_state(data: bytes, slot: int | None = None) -> StateMessage:
     )
 
 
+def _accept_run_id(run_id) -> None:
+    """Every message of a run has the same id: a new one is checked once, then remembered (the
+    last one that passed is not matched again). CodecError ``bad_run_id`` if it is not a run id."""
+    if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
+        raise CodecError("bad_run_id", repr(run_id)[:80])
+    _last_run_id[0] = run_id
+
+
 def _vector_message(obj: list, slot: int) -> StateMessage:
     """A version 3 message's fields, checked as strictly as version 2's: every value a float."""
     if len(obj) != 6:
@@ -249,9 +254,7 @@ def _vector_message(obj: list, slot: int) -> StateMessage:
     if type(version) is not int or version != VECTOR_VERSION:
         raise CodecError("wrong_version", repr(version)[:40])
     if run_id != _last_run_id[0]:
-        if type(run_id) is not str or not RUN_ID.fullmatch(run_id):
-            raise CodecError("bad_run_id", repr(run_id)[:80])
-        _last_run_id[0] = run_id
+        _accept_run_id(run_id)
     if type(values) is not list or not 2 * slot + 2 <= len(values) <= MAX_VECTOR or len(values) % 2:
         raise CodecError("wrong_length", f"values must be an even list of {2 * slot + 2} … {MAX_VECTOR} floats")
     for v in values:

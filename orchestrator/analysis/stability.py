@@ -191,7 +191,7 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     a = state_matrix(cfg, live)
     scheme = schemes.get(cfg["scheme"])
     if getattr(scheme, "stateful", False):
-        return _free_deflated(cfg, scheme, a, live)
+        return _free_deflated(cfg, a, live)
     if not translation_is_a_mode(cfg, live):
         return np.linalg.eigvals(a)
     t = translation_mode(cfg, live)
@@ -221,15 +221,14 @@ _FREE_TOL = 1e-8
 MARGINAL_TOL = 1e-9
 
 
-def _free_deflated(cfg: Mapping[str, Any], scheme: Any, a: np.ndarray, live: list[int]) -> np.ndarray:
+def _free_deflated(cfg: Mapping[str, Any], a: np.ndarray, live: list[int]) -> np.ndarray:
     """A stateful scheme's deciding eigenvalues: all but its free modes (``free_modes``: the
     eigenvalues at exactly 1 it leaves, drift and static line forces). Those are semisimple (a
     static state per mode), so their eigenvalues come out at 1 to rounding: the ``expected``
     eigenvalues nearest to 1 are set aside, each checked within _FREE_TOL of it (else the model
     is not what the scheme says: raises). One more at 1 (a parameter that frees one more mode,
     K_T = 0 say) stays: marginal, not stable."""
-    anchored = sum(site_params(cfg, i).hand_stiffness > 0.0 for i in live)
-    expected = scheme.free_modes(scheme.terms(cfg), len(live), anchored)
+    expected = free_mode_count(cfg, live)
     eig = np.linalg.eigvals(a)
     if expected == 0:
         return eig
