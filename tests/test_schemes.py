@@ -11,11 +11,13 @@ import pytest
 from _runhelp import assert_no_peer_left, config
 
 from haptic_coop.orchestrator.analysis import stability as st
+from haptic_coop.orchestrator.analysis.linear import node_lines
 from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.config import ConfigError, load, resolved
 from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.params import n_steps
+from haptic_coop.peer.model.site import first_message
 
 REGISTERED = schemes.names()
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")  # unstable runs overflow on purpose
@@ -53,6 +55,29 @@ def _state(trace, k: int, lags: int) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def _node_start(cfg: dict, trace, size: int) -> np.ndarray:
+    """A stateful scheme's linear state at step 0 (orchestrator.analysis.linear.probed_node_matrix's
+    layout): every node's state from the trace, a node's first linear field at its copy (wave's
+    junction), every message in flight its sender's first (what a receiver holds before hearing)."""
+    scheme = schemes.get(cfg["scheme"])
+    n, terms = trace.n_users, st.node_terms(cfg)
+    s = np.zeros(size)
+    for f, column in enumerate((trace.x_device, trace.v_device, trace.x_copy, trace.v_copy)):
+        s[f * n : (f + 1) * n] = column[0]
+    if scheme.linear_node(n):
+        s[4 * n : 5 * n] = trace.x_copy[0]
+    base = (4 + scheme.linear_node(n)) * n
+    lines, fields = node_lines(scheme, terms, n), scheme.linear_fields(terms)
+    per = getattr(scheme, "per_receiver", False)
+    for lag in range((size - base) // (fields * len(lines))):
+        for c, (src, dst) in enumerate(lines):
+            first = first_message(cfg, src)
+            pair = first[2 * dst : 2 * dst + 2] if per else first
+            for f in range(fields):
+                s[base + (lag * fields + f) * len(lines) + c] = pair[f]
+    return s
+
+
 @pytest.mark.parametrize("name", REGISTERED)
 def test_the_state_matrix_steps_as_the_simulator(name):
     """With constant inputs the change of state e[k] = s[k] − s[k−1] obeys e[k+1] = A e[k]. A
@@ -62,16 +87,14 @@ def test_the_state_matrix_steps_as_the_simulator(name):
     if getattr(schemes.get(name), "stateful", False):
         starts = "users=[{force_n: 0, x0_m: 0.01}, {force_n: 0, x0_m: -0.02}, {force_n: 0, x0_m: 0.005}, {force_n: 0}]"
         cfg = _cfg(name, starts, "network.delay_ms=3", "duration_s=0.2", "svo.mass_kg=0.6")
-        a, trace, n = st.state_matrix(cfg), simulate(cfg), 4
-        s = np.zeros(len(a))
-        s[:n] = trace.x_device[0]
-        s[2 * n : 3 * n] = trace.x_copy[0]
-        s[4 * n : 5 * n] = trace.x_copy[0]  # the junctions start at their copies
+        a, trace = st.state_matrix(cfg), simulate(cfg)
+        s = _node_start(cfg, trace, len(a))
+        n = trace.n_users
         for k in range(1, n_steps(cfg) + 1):
             s = a @ s
             np.testing.assert_allclose(s[:n], trace.x_device[k], rtol=1e-9, atol=1e-15)
             np.testing.assert_allclose(s[2 * n : 3 * n], trace.x_copy[k], rtol=1e-9, atol=1e-15)
-        assert np.ptp(trace.x_copy[-1]) > 1e-4  # the copies moved apart: the test saw coordination work
+        assert np.ptp(trace.x_device[-1]) > 1e-4  # the devices stayed apart: the test saw coupling work
         return
     a, lags, trace = st.state_matrix(cfg), int(st.link_delay_steps(cfg).max()), simulate(cfg)
     for k in range(lags + 2, n_steps(cfg)):

@@ -243,7 +243,8 @@ class Inbox:
     n_steps:      updates in the run; messages carry steps 0 … n_steps
     start_ns:     step 0 on the peer clock (peer.process.clock.now_ns: monotonic, on the Unix epoch)
                   in realtime; None for lockstep
-    initial:      (x_O0, v_O0) [m, m/s] used for a neighbour not heard from yet (step -1)
+    initial:      (x_O0, v_O0) [m, m/s] used for a neighbour not heard from yet (step -1), or
+                  {sender: its pair} (peer.model.site.inbox_terms: each sender's first message)
     first_steps:  {sender: its first step} for senders that join late (none before it is sent)
     slot:         None: the senders send version 2 messages (a scheme's broadcast (x_O, ẋ_O));
                   an int: version 3 ones, and this receiver takes the pair at ``slot`` of each
@@ -259,7 +260,7 @@ class Inbox:
         rate_hz: float,
         n_steps: int,
         start_ns: int | None = None,
-        initial: tuple[float, float] = (0.0, 0.0),
+        initial: tuple[float, float] | Mapping[int, tuple[float, float]] = (0.0, 0.0),
         first_steps: Mapping[int, int] | None = None,
         slot: int | None = None,
     ):
@@ -272,8 +273,8 @@ class Inbox:
         # Integer ns: deadline of step u = start_ns + u * period_ns, exact at epoch scale
         # (a float has a 256 ns grain at 1.7e18 ns). Same rounding as peer.clock's period.
         self.period_ns = period_ns(self.rate_hz)
-        x0, v0 = float(initial[0]), float(initial[1])
         self.senders = [s for s in range(n_users) if s != receiver]
+        given = initial if isinstance(initial, Mapping) else {s: initial for s in self.senders}
         self._links: dict[int, _Link] = {}
         for s in self.senders:
             first = int((first_steps or {}).get(s, 0))
@@ -281,7 +282,8 @@ class Inbox:
             sched = None
             if constant is None:
                 sched = sent_from(link_schedule(network_cfg, s, receiver, self.n_steps + 1, self.rate_hz), first)
-            self._links[s] = _Link(s, sched, constant, self.n_steps, first, x0, v0)
+            x0, v0 = given[s]
+            self._links[s] = _Link(s, sched, constant, self.n_steps, first, float(x0), float(v0))
         self._order = [self._links[s] for s in self.senders]
         self._rejected: Counter[str] = Counter()
         # The subscriber side and the loop may be different threads. The per-message methods take

@@ -66,6 +66,15 @@ def probed_matrix(
     return a
 
 
+def node_lines(scheme: Any, terms: Any, n: int) -> list[tuple[int, int]]:
+    """The directed lines (sender, receiver) of n nodes under a stateful scheme, ascending: its own
+    (``lines``: a star for a server) or every pair. Lines come in both directions: a node sends
+    back along each line it receives on."""
+    if hasattr(scheme, "lines"):
+        return sorted(scheme.lines(terms, n))
+    return [(s, r) for s in range(n) for r in range(n) if s != r]
+
+
 def probed_node_matrix(
     scheme: Any, terms: Any, sites: Sequence[SiteParams], delays: np.ndarray, *, integrator: str
 ) -> np.ndarray:
@@ -76,13 +85,13 @@ def probed_node_matrix(
     (r ≠ s, ascending s then r), ``linear_fields`` of each pair, one block per field. A message
     is a product of its update, not a function of the state after it, so lag 0 (this step's) is
     state too: the link j→i of d steps delivers to the update producing k+1 the message of step
-    k+1−d, lag d−1."""
+    k+1−d, lag d−1. ``terms``: the scheme's for these sites (a phase's: ``phase_terms``)."""
     n = len(sites)
     fields = len(SiteState._fields)
     node_size = scheme.linear_node(n)
     n_fields = scheme.linear_fields(terms)
-    max_delay = max(1, int(delays.max()) if delays.size else 1)
-    pairs = [(s, r) for s in range(n) for r in range(n) if s != r]
+    pairs = node_lines(scheme, terms, n)
+    max_delay = max([1, *(int(delays[r, s]) for s, r in pairs)])
     line = {pair: c for c, pair in enumerate(pairs)}
     base = (fields + node_size) * n
     size = base + max_delay * n_fields * len(pairs)
@@ -98,7 +107,7 @@ def probed_node_matrix(
         node = [probes[(fields + q) * n + i] for q in range(node_size)]
         received = []
         for j in range(n):
-            if j != i:
+            if (j, i) in line:
                 lag = int(delays[i, j]) - 1
                 position = probes[message(lag, 1, j, i)] if n_fields > 1 else zero
                 received.append((j, probes[message(lag, 0, j, i)], position))

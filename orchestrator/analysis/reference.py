@@ -23,10 +23,10 @@ from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.couplers import dead_reckoned
 from haptic_coop.peer.model.dynamics import SiteState
 from haptic_coop.peer.model.membership import IDLE, Membership, membership
-from haptic_coop.peer.model.params import initial_state, stacked_params, users_of
+from haptic_coop.peer.model.params import initial_state, server_indices, stacked_params, users_of
 from haptic_coop.peer.model.params import n_steps as config_steps
 from haptic_coop.peer.model.profiles import drive
-from haptic_coop.peer.model.site import NAN, SiteModel, inbox_terms
+from haptic_coop.peer.model.site import NAN, SiteModel, first_message
 
 
 @dataclass
@@ -45,6 +45,8 @@ class Trace:
     sent: a per-receiver scheme's messages (rows, N, N): [m, s, r] the first value of the pair
         site s addressed to r after update m (wave: u_sr [√W]); None for other schemes. Not one of
         :meth:`arrays` (it is not per-user columns): the energy ledger reads it.
+    servers: (S,) int64, the columns that are a scheme's server nodes (centralized: the object,
+        its device columns repeating it), not users: :attr:`viewers` leaves them out of Δ
     """
 
     t_s: np.ndarray
@@ -58,10 +60,21 @@ class Trace:
     used_step: np.ndarray
     live: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
     sent: np.ndarray | None = field(default=None, repr=False, compare=False)
+    servers: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), compare=False)
 
     def __post_init__(self) -> None:
         if self.live.shape != self.x_copy.shape:
             self.live = np.ones(self.x_copy.shape, dtype=bool)
+        self.servers = np.asarray(self.servers, dtype=np.int64).reshape(-1)
+
+    @property
+    def viewers(self) -> np.ndarray:
+        """``live`` without the server columns (rows, N): the users whose copies (or views) Δ is over."""
+        if not self.servers.size:
+            return self.live
+        out = self.live.copy()
+        out[:, self.servers] = False
+        return out
 
     @property
     def n_users(self) -> int:
@@ -177,7 +190,7 @@ def simulate(
     run = Run(cfg, n, n_steps, used_step, integrator, mem)
     columns = run.arrays() if backend == "arrays" and vectorized else run.sites()
     t = np.arange(n_steps + 1) / float(cfg["rate_hz"])
-    return Trace(t, *columns, used_step.copy(), live_rows(mem, n_steps), sent=run.sent)
+    return Trace(t, *columns, used_step.copy(), live_rows(mem, n_steps), sent=run.sent, servers=server_indices(cfg))
 
 
 # Measured crossover (bench_model): per-site float calls win up to about N = 5.
@@ -193,6 +206,7 @@ class Run:
         self.cfg, self.n, self.n_steps, self.integrator, self.mem = cfg, n, n_steps, integrator, mem
         self.scheme = schemes.get(cfg["scheme"])
         self.per_receiver = bool(getattr(self.scheme, "per_receiver", False))
+        self.stateful = bool(getattr(self.scheme, "stateful", False))
         self.sent: np.ndarray | None = None  # per receiver: the messages' first values, (rows, N, N)
         self.used = used_step
         # Column c of `others` is the c-th other site of each row, in ascending sender order,
@@ -227,11 +241,15 @@ class Run:
         per = self.per_receiver
         # xo_rows[m][s] (broadcast): site s's pair after update m; per receiver, xo_rows[m][r][s]: the
         # pair s addressed to r. Row 0 is what a receiver holds for a sender not heard from (step -1).
-        unheard = inbox_terms(self.cfg, 0)[0]
+        own = self.stateful  # the message is the scheme's (a pair, or per receiver), not the copy state
         if per:
-            first = [m.message() if mem.has_state(i, 0) else (unheard * n) for i, m in enumerate(models)]
+            first = [first_message(self.cfg, s) for s in range(n)]
             xo_rows = [[[first[s][2 * r] for s in range(n)] for r in range(n)]]
             vo_rows = [[[first[s][2 * r + 1] for s in range(n)] for r in range(n)]]
+        elif own:
+            first = [first_message(self.cfg, s) for s in range(n)]
+            xo_rows = [[f[0] for f in first]]
+            vo_rows = [[f[1] for f in first]]
         else:
             xo_rows = [[m.state.x_copy for m in models]]
             vo_rows = [[m.state.v_copy for m in models]]
@@ -278,6 +296,10 @@ class Run:
                 extend(forces if forces is not None else (0.0, 0.0, 0.0))  # a join's row: its initial state
                 if per:
                     new_x.append(model.message())
+                elif own:
+                    x, v = model.message()
+                    new_x.append(x)
+                    new_v.append(v)
                 else:
                     new_x.append(s.x_copy)
                     new_v.append(s.v_copy)

@@ -42,7 +42,7 @@ import numpy as np
 
 from haptic_coop.network.shim.schedule import delay_steps, link_conditions, playout_steps
 from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
-from haptic_coop.orchestrator.analysis.linear import probed_matrix, probed_node_matrix
+from haptic_coop.orchestrator.analysis.linear import node_lines, probed_matrix, probed_node_matrix
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.peer.model import schemes
@@ -119,7 +119,7 @@ def state_matrix(cfg: Mapping[str, Any], live=None, *, derived: bool = False) ->
     integrator = cfg.get("integrator", "forward_euler")
     reckon = cfg["network"].get("stale", "hold") == "extrapolate"
     if getattr(scheme, "stateful", False):
-        return probed_node_matrix(scheme, scheme.terms(cfg), sites, d, integrator=integrator)
+        return probed_node_matrix(scheme, node_terms(cfg, live), sites, d, integrator=integrator)
     if derived or not hasattr(scheme, "linear_model"):
         return probed_matrix(scheme, sites, d, reckon=reckon, integrator=integrator)
     return scheme.linear_model(sites, d, reckon=reckon, integrator=integrator)
@@ -204,14 +204,28 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     return np.linalg.eigvals((h @ a @ h)[1:, 1:])
 
 
+def node_terms(cfg: Mapping[str, Any], live=None) -> Any:
+    """A stateful scheme's terms for the ``live`` nodes of a phase (renumbered in order where the
+    scheme says how: ``phase_terms``)."""
+    scheme = schemes.get(cfg["scheme"])
+    terms = scheme.terms(cfg)
+    if hasattr(scheme, "phase_terms"):
+        terms = scheme.phase_terms(terms, _live(cfg, live))
+    return terms
+
+
 def state_count(cfg: Mapping[str, Any], live=None) -> int:
     """The states of :func:`state_matrix` for the ``live`` sites, without building it."""
     live = _live(cfg, live)
     n, max_delay = len(live), _max_delay(_live_delays(cfg, live))
     scheme = schemes.get(cfg["scheme"])
     if getattr(scheme, "stateful", False):
+        terms = node_terms(cfg, live)
+        lines = node_lines(scheme, terms, n)
+        d = _live_delays(cfg, live)
+        max_delay = max([1, *(int(d[r, s]) for s, r in lines)])
         per_site = len(SiteState._fields) + scheme.linear_node(n)
-        return per_site * n + max_delay * scheme.linear_fields(scheme.terms(cfg)) * n * (n - 1)
+        return per_site * n + max_delay * scheme.linear_fields(terms) * len(lines)
     return layout(n, max_delay)[0]
 
 
@@ -249,7 +263,7 @@ def free_mode_count(cfg: Mapping[str, Any], live=None) -> int:
     scheme = schemes.get(cfg["scheme"])
     if getattr(scheme, "stateful", False):
         anchored = sum(site_params(cfg, i).hand_stiffness > 0.0 for i in live)
-        return int(scheme.free_modes(scheme.terms(cfg), len(live), anchored))
+        return int(scheme.free_modes(node_terms(cfg, live), len(live), anchored))
     return 1 if translation_is_a_mode(cfg, live) else 0
 
 
@@ -406,7 +420,7 @@ def _columns(trace, sites: list[int]):
     """The Trace of ``sites`` only (their columns)."""
     from haptic_coop.orchestrator.analysis.reference import Trace
 
-    per_site = {k: v[:, sites] for k, v in trace.arrays().items() if k not in ("t_s", "used_step")}
+    per_site = {k: v[:, sites] for k, v in trace.arrays().items() if k not in ("t_s", "used_step", "servers")}
     return Trace(t_s=trace.t_s, used_step=trace.used_step[:, sites][:, :, sites], **per_site)
 
 

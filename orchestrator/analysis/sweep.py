@@ -220,7 +220,7 @@ def evaluate_simulate(cfg: Mapping[str, Any]) -> dict[str, Any]:
     with np.errstate(over="ignore", invalid="ignore"):
         trace = simulate(cfg)
         live = trace.live[-1]
-        d = float(delta_live(trace.x_copy[-1], live))  # over the users live at the end, as in simulate and run
+        d = float(delta_live(trace.x_copy[-1], trace.viewers[-1]))  # the users live at the end, as simulate and run
         stable = not stability.diverges(trace, against=stability.window_against(cfg, lockstep=True))
     return {
         **evaluate_eigen(cfg),

@@ -32,7 +32,7 @@ def simulation_summary(cfg: dict, trace, wall_s: float) -> dict[str, Any]:
     members = membership_summary(cfg, {})
     live = trace.live[-1]
     with np.errstate(all="ignore"):
-        final_delta = float(delta_live(trace.x_copy[-1], live))
+        final_delta = float(delta_live(trace.x_copy[-1], trace.viewers[-1]))
         against = stability.window_against(cfg, lockstep=True)  # a simulation steps as lockstep peers do
         if rho is not None:
             stable, basis = stability.trace_verdict(cfg, trace, against=against)
@@ -41,7 +41,8 @@ def simulation_summary(cfg: dict, trace, wall_s: float) -> dict[str, Any]:
         return {
             "name": cfg["name"],
             "scheme": cfg["scheme"],
-            "n_users": trace.n_users,
+            "n_users": trace.n_users - trace.servers.size,
+            "servers": trace.servers.tolist(),
             "steps": trace.n_steps,
             "duration_s": float(trace.t_s[-1]),
             "delay_steps": int(stability.link_delay_steps(cfg).max()),

@@ -44,19 +44,20 @@ def print_summary(s: dict, out: Path | None) -> None:
 
     realtime = s["clock"] == "realtime"
     t = Table(
-        title=f"{s['config'].get('name')}: {s['clock']}, {s['n_users']} peers, {s['steps']} steps "
-        f"in {s['wall_s']:.2f} s"
+        title=f"{s['config'].get('name')}: {s['clock']}, {_peers_text(s)}, {s['steps']} steps in {s['wall_s']:.2f} s"
     )
-    columns = ["user", "copy x_O final [m]", "reference x_O final [m]"]
+    columns = ["user", "copy x_O final [m]", "reference x_O final [m]"]  # a server's row: its object
     if realtime:
         columns += ["deadline misses", "lateness p50 [µs]", "p99 [µs]", "max [µs]"]
     for col in columns + ["exit"]:
         t.add_column(col, justify="right")
-    ref = s.get("reference_positions_final_m") or [None] * s["n_users"]
-    pos = s.get("positions_final_m") or [None] * s["n_users"]
+    nodes = len(s["peers"])
+    ref = s.get("reference_positions_final_m") or [None] * nodes
+    pos = s.get("positions_final_m") or [None] * nodes
+    servers = set(s.get("servers") or ())
     for p in s["peers"]:
         i = p["index"]
-        cells = [str(i), _num(pos[i], ".5f"), _num(ref[i], ".5f")]
+        cells = [f"{i} (server)" if i in servers else str(i), _num(pos[i], ".5f"), _num(ref[i], ".5f")]
         if realtime:
             cells += [
                 _num(p.get("deadline_misses"), "d"),
@@ -77,6 +78,13 @@ def print_summary(s: dict, out: Path | None) -> None:
         con.print(line)
     if out is not None and not s.get("write_error"):
         con.print(f"written to {out}/")
+
+
+def _peers_text(s: dict) -> str:
+    servers = len(s.get("servers") or ())
+    if not servers:
+        return f"{s['n_users']} peers"
+    return f"{s['n_users']} users and {'a server' if servers == 1 else f'{servers} servers'}"
 
 
 def summary_notes(s: dict) -> list[str]:

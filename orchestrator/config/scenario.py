@@ -19,6 +19,7 @@ from pydantic import Field, create_model, model_validator
 from haptic_coop.orchestrator.config.errors import ConfigError
 from haptic_coop.orchestrator.config.fields import Finite, NonNegative, Positive, _Strict
 from haptic_coop.peer.model.membership import event_step
+from haptic_coop.peer.model.params import SERVER
 from haptic_coop.peer.model.profiles import FORCE, TARGET, Quantity
 
 # A csv profile's samples travel in the resolved config (JSON, to every peer, into summary.json):
@@ -145,7 +146,7 @@ def check_users(users: list, duration_s: float, rate_hz: float) -> None:
             for key, t in _profile_times(spec.model_dump() if spec is not None else None):
                 if t > duration_s:
                     raise ConfigError(f"{where}.{name}.{key}: must be <= duration_s ({duration_s:g}), got {t:g}")
-    at_start = [i for i, u in enumerate(users) if event_step(u.join_s, rate_hz) == 0]
+    at_start = [i for i, u in enumerate(users) if event_step(u.join_s, rate_hz) == 0 and u.role != SERVER]
     if len(at_start) < 2:
         raise ConfigError(
             f"users: at least 2 users must be present at step 0 (join_s < {0.5 / rate_hz:g} s), got {at_start}"

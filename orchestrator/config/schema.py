@@ -18,7 +18,7 @@ from haptic_coop.orchestrator.config.network import NetworkConfig
 from haptic_coop.orchestrator.config.scenario import ForceProfile, HandConfig, check_users
 from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.dynamics import INTEGRATORS
-from haptic_coop.peer.model.params import CLOCKS
+from haptic_coop.peer.model.params import CLOCKS, ROLES, SERVER, USER
 from haptic_coop.peer.model.schemes.wave import WAVE_LINES
 
 
@@ -60,7 +60,11 @@ class CouplingOverride(_Strict):
 
 
 class UserConfig(_Strict):
-    """One user: what drives the device (exactly one of ``force_n``, ``force``, ``hand``), when it takes part."""
+    """One user: what drives the device (exactly one of ``force_n``, ``force``, ``hand``), when it takes part.
+
+    ``role: server`` marks a scheme's server node (``centralized``): derived from the scheme, never
+    written by hand (:meth:`Config._server_nodes`), placed last, with no drive of its own.
+    """
 
     force_n: Finite | None = None  # F_h [N], a constant push
     force: ForceProfile | None = None  # F_h(t) [N], a force profile (peer.model.profiles)
@@ -70,6 +74,7 @@ class UserConfig(_Strict):
     leave_s: Positive | None = None  # t_leave [s]: when the user leaves (none: stays)
     device: DeviceOverride | None = None
     coupling: CouplingOverride | None = None
+    role: Literal[ROLES] = USER  # type: ignore[valid-type]
 
     @model_validator(mode="after")
     def _one_drive(self):
@@ -149,6 +154,25 @@ class Config(_Strict):
         if len(users) < 2:
             raise ValueError(f"need at least 2 users, got {len(users)}")
         return users
+
+    @model_validator(mode="after")
+    def _server_nodes(self):
+        # A scheme's server nodes are derived, never given: the users stay the humans, and a
+        # resolved config (or a variant of it with another scheme) validates to the same nodes.
+        humans = [u for u in self.users if u.role != SERVER]
+        for i, u in enumerate(self.users):
+            if u.role != SERVER:
+                if i >= len(humans):
+                    raise ConfigError(f"users[{i}]: a user after the server node (a server comes last)")
+                continue
+            given = [k for k in ("force", "hand", "leave_s", "device", "coupling") if getattr(u, k) is not None]
+            given += [k for k in ("force_n", "join_s") if getattr(u, k)]
+            if given:
+                raise ConfigError(f"users[{i}].{given[0]}: the server node has no drive and takes part throughout")
+        servers = int(getattr(schemes.get(self.scheme), "servers", 0))
+        x0 = self.svo.x0_m
+        self.users = humans + [UserConfig(force_n=0.0, x0_m=x0, role=SERVER) for _ in range(servers)]
+        return self
 
     @model_validator(mode="after")
     def _stale_policy_of_the_scheme(self):

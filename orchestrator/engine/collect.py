@@ -10,6 +10,7 @@ import numpy as np
 from haptic_coop.network.wire.control import SITE_COLUMNS, drops_of
 from haptic_coop.orchestrator.analysis.reference import Trace, live_rows
 from haptic_coop.peer.model.membership import membership
+from haptic_coop.peer.model.params import server_indices
 
 
 @dataclass
@@ -74,4 +75,4 @@ def assemble(
         collected[:m, r.index] = True
     t = np.arange(rows) / float(cfg["rate_hz"])
     live = live_rows(membership(cfg, drops_of(r.stats for r in have)), steps) & collected
-    return Trace(t_s=t, used_step=used, live=live, **cols), steps
+    return Trace(t_s=t, used_step=used, live=live, servers=server_indices(cfg), **cols), steps

@@ -52,6 +52,7 @@ from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report import summary as summary_mod
 from haptic_coop.orchestrator.report import verdict
 from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE, health
+from haptic_coop.peer.model.params import server_indices
 
 DETECT_POLL_S = 0.05  # how often the orchestrator checks its peers during the run
 # A launched peer that cannot reach the orchestrator's session gives up after this [s]: a
@@ -205,6 +206,7 @@ class Run:
         self.cfg = cfg
         self.run_id = run_id
         self.n = len(cfg["users"])
+        self.servers = server_indices(cfg)  # a scheme's server nodes: one failing ends the run
         self.log_dir = log_dir
         self.run_dir = run_dir
         self.join_timeout_s = join_timeout_s + JOIN_PER_PEER_S * self.n
@@ -480,6 +482,13 @@ class Run:
             if self.on_progress is not None:
                 self.on_progress(statuses)
             self.check_peers(statuses, present, now)
+            for i in self.servers:
+                if i in self.failed:  # the object is gone: the users have nothing to push
+                    f = self.failed[i]
+                    raise RunError(
+                        f"the server (peer {i}) failed at step {f['last_step']} ({f['exit_how']}): "
+                        f"a {self.cfg['scheme']} run has no object without it, the users were stopped"
+                    )
             alive = [i for i in range(self.n) if i not in self.failed]
             phases = [statuses.get(i, {}).get("phase") for i in range(self.n)]
             if all(phases[i] in ("done", "stopped") for i in alive):

@@ -127,7 +127,7 @@ def plot_compare(runs: Sequence[SavedRun], out: Path) -> list[Path]:
             zoom.plot(tr.t_s[tail], tr.x_copy[tail, i], color=c, lw=1.2, ls=ls)
         tails.append(tr.x_copy[tail].ravel())
         with np.errstate(invalid="ignore"):
-            d = delta_live(tr.x_copy, tr.live)  # over the users live at each row
+            d = delta_live(tr.x_copy, tr.viewers)  # over the users live at each row
         ok = np.isfinite(d) & (d > 0)
         ax_d.semilogy(tr.t_s[ok], d[ok], color=c, lw=1.2, label=name)
     finite = np.concatenate(tails)

@@ -172,7 +172,7 @@ def _relative(ax, trace, colours, marks, reference=None, misses=None) -> None:
 
 def plot_delta(trace, path: str | Path, title: str = "", events=()) -> Path:
     """Position coherence Δ(t), eq. (16) over the live copies, on a log axis [m vs s]; saves a PNG."""
-    d = delta_live(trace.x_copy, trace.live)
+    d = delta_live(trace.x_copy, trace.viewers)
     fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
     positive = np.isfinite(d) & (d > 0)
     ax.semilogy(trace.t_s[positive], d[positive], lw=1.2)

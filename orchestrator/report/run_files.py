@@ -100,7 +100,7 @@ def run_figures(res) -> list[tuple[str, Callable[[Path], object]]]:
     """positions.png (the model's trajectory over the run's, missed deadlines ticked) and delta.png,
     as (file name, write(path))."""
     cfg, s, trace = res.summary["config"], res.summary, res.trace
-    title = run_title(cfg, f"{s['clock']}, {s['n_users']} peer processes")
+    title = run_title(cfg, f"{s['clock']}, {len(s['peers'])} peer processes")
     events = (s.get("membership") or {}).get("events")
     with np.errstate(over="ignore", invalid="ignore"):
         reference = simulate(cfg, n_steps=trace.n_steps, drops=drops_of(r.stats for r in res.results if r))

@@ -34,6 +34,7 @@ from haptic_coop.orchestrator.analysis.stability import phase_verdicts, trace_ve
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.membership import membership, notes
+from haptic_coop.peer.model.params import human_indices, server_indices
 from haptic_coop.peer.model.params import n_steps as config_steps
 
 PEER_FIELDS = (
@@ -104,7 +105,8 @@ def build(
         "run_id": run_id,
         "config": cfg,
         "clock": cfg.get("clock", "realtime"),
-        "n_users": len(cfg["users"]),
+        "n_users": len(human_indices(cfg)),
+        "servers": server_indices(cfg),
         "steps": steps,
         "n_steps_planned": config_steps(cfg),
         "wall_s": wall_s,
@@ -180,7 +182,7 @@ def leaves(drops: dict[tuple[int, int], int]) -> list[dict[str, Any]]:
 def final_positions(trace: Trace) -> dict[str, Any]:
     """Final copy and device positions [m] (None for a user not live at the end) and Δ over the live ones."""
     live = trace.live[-1]
-    d = float(delta_live(trace.x_copy[-1], live))
+    d = float(delta_live(trace.x_copy[-1], trace.viewers[-1]))
     return dict(
         delta_final_m=d if np.isfinite(d) else None,
         positions_final_m=[float(x) if on else None for x, on in zip(trace.x_copy[-1], live, strict=True)],
@@ -240,7 +242,7 @@ def compare_with_failures(
         **{
             k: (v[:, alive] if k in (*SITE_COLUMNS, "live") else v)
             for k, v in trace.arrays().items()
-            if k != "used_step"
+            if k not in ("used_step", "servers")
         },
         used_step=trace.used_step[:, alive][:, :, alive],
     )

@@ -14,6 +14,10 @@ import numpy as np
 
 # How a site's updates are paced: the process's business, listed here with the config's other enumerations.
 CLOCKS = ("realtime", "lockstep")
+# What a node of a run is: a user site (a device and its SVO copy), or a scheme's server (its
+# ``servers`` count: ``centralized``), listed after the users in the resolved ``users``.
+USER, SERVER = "user", "server"
+ROLES = (USER, SERVER)
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,8 +66,25 @@ def n_steps(cfg: Mapping[str, Any]) -> int:
 
 
 def users_of(cfg: Mapping[str, Any]) -> list[dict]:
-    """The explicit per-user list of a resolved config (``users`` is always a list there)."""
+    """The explicit per-node list of a resolved config (``users`` is always a list there): every
+    user, then the scheme's server nodes if it has any (``role: server``; a node's index is its
+    place here, as peer process, trace column and link end)."""
     return list(cfg["users"])
+
+
+def is_server(node: Mapping[str, Any]) -> bool:
+    """Whether a resolved ``users`` entry is a scheme's server node (no device, no copy of its own)."""
+    return node.get("role", USER) == SERVER
+
+
+def human_indices(cfg: Mapping[str, Any]) -> list[int]:
+    """The indices of the users (the nodes with a device): whose copies (or views) Δ is taken over."""
+    return [i for i, u in enumerate(users_of(cfg)) if not is_server(u)]
+
+
+def server_indices(cfg: Mapping[str, Any]) -> list[int]:
+    """The indices of the scheme's server nodes (after the users; none for a peer-to-peer scheme)."""
+    return [i for i, u in enumerate(users_of(cfg)) if is_server(u)]
 
 
 def site_params(

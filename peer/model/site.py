@@ -31,19 +31,36 @@ from haptic_coop.peer.model.profiles import drive
 
 NAN = float("nan")
 
-__all__ = ["SiteModel", "inbox_terms"]
+__all__ = ["SiteModel", "first_message", "inbox_terms"]
 
 
-def inbox_terms(cfg: dict, index: int) -> tuple[tuple[float, float], int | None]:
-    """What site ``index``'s inbox needs from the scheme: the pair it holds for a sender not heard
-    from yet (a stateless scheme: the initial copy state), and the slot of the pair it takes from a
-    message (None: a broadcast, version 2; its own index for a per-receiver scheme)."""
+def inbox_terms(cfg: dict, index: int) -> tuple[dict[int, tuple[float, float]], int | None]:
+    """What node ``index``'s inbox needs from the scheme: per sender, the pair it holds for it before
+    hearing from it (the pair of the sender's step-0 message addressed to ``index``: a stateless
+    scheme's initial copy state, a stateful scheme's first message), and the slot of the pair it
+    takes from a message (None: a broadcast, version 2; its own index for a per-receiver scheme)."""
+    scheme = schemes.get(cfg["scheme"])
+    n = len(users_of(cfg))
+    x0 = float(cfg["svo"].get("x0_m", 0.0))
+    if not getattr(scheme, "stateful", False):
+        return {s: (x0, 0.0) for s in range(n) if s != index}, None
+    per = bool(getattr(scheme, "per_receiver", False))
+    out = {}
+    for s in range(n):
+        if s != index:
+            first = first_message(cfg, s)
+            pair = first[2 * index : 2 * index + 2] if per else first
+            out[s] = (float(pair[0]), float(pair[1]))
+    return out, index if per else None
+
+
+def first_message(cfg: dict, index: int) -> tuple[float, ...]:
+    """A stateful scheme's message of node ``index`` at step 0 (its initial state and node), as every
+    receiver holds it before hearing from it (a late joiner's too: it is not held until heard)."""
     scheme = schemes.get(cfg["scheme"])
     x0 = float(cfg["svo"].get("x0_m", 0.0))
-    if getattr(scheme, "stateful", False):
-        pair = scheme.initial_received(x0)
-        return (float(pair[0]), float(pair[1])), index if getattr(scheme, "per_receiver", False) else None
-    return (x0, 0.0), None
+    node = scheme.start(cfg, index, len(users_of(cfg)), x0)
+    return tuple(scheme.message(SiteState(*initial_state(cfg, index)), node))
 
 
 class SiteModel:
@@ -69,6 +86,7 @@ class SiteModel:
         self._params: dict[tuple[int, int], SiteParams] = {}
         self.params = self.params_for(n, n - 1)
         self.stateful = bool(getattr(self.scheme, "stateful", False))
+        self.per_receiver = bool(getattr(self.scheme, "per_receiver", False))
         self._senders = tuple(s for s in range(n) if s != index)  # the lean update's: the view's, every one held
         if self.stateful:
             self.node = self.scheme.start(cfg, index, n, self.x0_copy)

@@ -102,7 +102,8 @@ class Site:
         self.batch_max = batch_limit(cfg, index) if lockstep else 1
         self._outbox: list[bytes] = []
         self.batches = 0  # batches sent
-        self._vector = self.model.stateful  # a stateful scheme's message: the model's, version 3
+        self._vector = self.model.per_receiver  # a pair per receiver: version 3
+        self._own = self.model.stateful  # the message is the scheme's, not the copy state
 
     @property
     def state(self) -> SiteState:
@@ -114,6 +115,9 @@ class Site:
         which goes out as one batch when it holds batch_max states or the loop must wait."""
         if self._vector:
             payload = encode_vector(self.run_id, self.index, k, self.model.message(), t)
+        elif self._own:
+            x, v = self.model.message()
+            payload = encode_state(self.run_id, self.index, k, x, v, t)
         else:
             state = self.model.state
             payload = encode_state(self.run_id, self.index, k, state.x_copy, state.v_copy, t)

@@ -3,7 +3,7 @@ by its config name through this registry; nothing outside a scheme's module name
 
 A config's ``scheme`` is one of three things, tried in this order:
 
-* a built-in scheme's name (:data:`BUILT_IN`: ``traditional``, ``averaged``, ``wave``);
+* a built-in scheme's name (:data:`BUILT_IN`: ``traditional``, ``averaged``, ``wave``, ``centralized``);
 * the name of an installed one: a package that declares an entry point in the group
   :data:`ENTRY_POINTS` (``[project.entry-points."haptic_coop.schemes"] skyhook = "lab.skyhook:SCHEME"``);
 * an import path ``package.module:ATTRIBUTE`` to a scheme object on the Python path.
@@ -21,13 +21,15 @@ import importlib
 from importlib import metadata
 from typing import Any
 
-from haptic_coop.peer.model.schemes import averaged, traditional, wave
+from haptic_coop.peer.model.schemes import averaged, centralized, traditional, wave
 from haptic_coop.peer.model.schemes.mean import MeanCoupled
 
 Scheme = Any  # any object with the attributes of REQUIRED (MeanCoupled is the built-in family)
 
 ENTRY_POINTS = "haptic_coop.schemes"
-BUILT_IN: dict[str, Scheme] = {s.name: s for s in (traditional.SCHEME, averaged.SCHEME, wave.SCHEME)}
+BUILT_IN: dict[str, Scheme] = {
+    s.name: s for s in (traditional.SCHEME, averaged.SCHEME, wave.SCHEME, centralized.SCHEME)
+}
 # What every scheme has (docs/schemes.md says what each is for): a stateless one steps the site
 # state from the received pairs (``update``); a ``stateful`` one keeps a node of its own beside it.
 REQUIRED = ("description", "message_fields", "coordination_gain", "join", "message")
@@ -37,7 +39,6 @@ REQUIRED_STATEFUL = (
     "start",
     "step",
     "join_node",
-    "initial_received",
     "stale_policies",
     "linear_node",
     "linear_fields",
@@ -45,7 +46,7 @@ REQUIRED_STATEFUL = (
     "free_modes",
 )
 # What a state message carries: one pair of floats (network.wire.codec), broadcast (version 2: the
-# sender's copy state) or one per receiver (``per_receiver``: version 3).
+# sender's copy state, or a stateful scheme's pair) or one per receiver (``per_receiver``: version 3).
 WIRE_FIELDS = ("x_copy", "v_copy")
 
 _loaded: dict[str, Scheme] = {}
@@ -84,11 +85,11 @@ def check(scheme: Scheme, name: str) -> Scheme:
         raise SchemeError(f"{name!r} is not a scheme: it has no {', '.join(missing)} (docs/schemes.md)")
     fields = tuple(scheme.message_fields)
     stateful, per_receiver = getattr(scheme, "stateful", False), getattr(scheme, "per_receiver", False)
-    if stateful != per_receiver:  # the one pairing the wire carries: stateless broadcast, stateful per receiver
-        raise SchemeError(f"{name!r}: a stateful scheme sends a pair per receiver (per_receiver = True), and only it")
-    if per_receiver:
+    if per_receiver and not stateful:  # a stateless scheme's message is its copy state, the same for all
+        raise SchemeError(f"{name!r}: a per-receiver message comes from a node of its own (stateful = True)")
+    if stateful:
         if len(fields) != 2:
-            raise SchemeError(f"{name!r}: a per-receiver message is a pair, got {fields}")
+            raise SchemeError(f"{name!r}: a stateful scheme's message is a pair (per receiver or to all), got {fields}")
     elif fields != WIRE_FIELDS:
         raise SchemeError(
             f"{name!r}: message_fields must be {WIRE_FIELDS} (what a state message carries), got {fields}"

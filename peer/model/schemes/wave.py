@@ -166,10 +166,6 @@ class Wave:
         """The node at step 0: the junction at the copy, no wave used yet, no wave sent."""
         return WaveNode(x_copy, (-1,) * n_users, (0.0,) * n_users, _message(n_users, x_copy, {}))
 
-    def initial_received(self, x0_copy: float) -> tuple[float, float]:
-        """What a receiver holds for a sender not heard from yet: no wave, its junction at svo.x0_m."""
-        return (0.0, x0_copy)
-
     def step(
         self,
         p: SiteParams,
