@@ -26,7 +26,7 @@ from haptic_coop.peer.model.membership import IDLE, Membership, membership
 from haptic_coop.peer.model.params import initial_state, server_indices, stacked_params, users_of
 from haptic_coop.peer.model.params import n_steps as config_steps
 from haptic_coop.peer.model.profiles import drive
-from haptic_coop.peer.model.site import NAN, SiteModel, first_message
+from haptic_coop.peer.model.site import NAN, SiteModel, first_message, senders_of
 
 
 @dataclass
@@ -119,7 +119,8 @@ def scheduled_used_steps(
     it (they share slots), so a shorter schedule could end differently. With a membership
     schedule ``mem`` (default: the config's), a late joiner sends nothing before its join
     step, and an entry is -1 wherever the receiver does not take that sender's state (as a
-    peer records it).
+    peer records it), and throughout where the sender is none of the receiver's (a scheme's
+    ``lines``: peer.model.site.senders_of).
     """
     n = len(users_of(cfg))
     n_steps = config_steps(cfg) if n_steps is None else n_steps
@@ -127,7 +128,7 @@ def scheduled_used_steps(
     mem = membership(cfg) if mem is None else mem
     table = np.full((n_steps + 1, n, n), -1, dtype=np.int64)
     for dst in range(n):
-        for src in range(n):
+        for src in senders_of(cfg, dst):  # a node that sends dst nothing: its entries stay -1
             if src != dst:
                 sched = link_schedule(cfg["network"], src, dst, horizon + 1, cfg["rate_hz"])
                 table[:, dst, src] = used_steps(sent_from(sched, mem.joins[src]), n_steps)

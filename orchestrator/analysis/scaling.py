@@ -90,8 +90,9 @@ class ScaleRow:
     min_mass_kg: smallest stable total SVO mass m_O at the config's K_T [kg] (None: no
         crossing within the scan, see ``mass_note``); min_copy_mass_kg = min_mass_kg / N [kg];
     mass_bracket: (stable, unstable) masses bounding the crossing [kg], relative width 1e-6;
-    max_stiffness_n_per_m: largest stable K_T at the config's mass [N/m], per
-        ``stiffness_case`` (module docstring); stiffness_bracket: (stable, unstable) [N/m];
+    max_stiffness_n_per_m: largest stable K_T at the config's mass [N/m] (K_VC for a scheme
+        whose ``stiffness_key`` says so: centralized), per ``stiffness_case`` (module
+        docstring); stiffness_bracket: (stable, unstable) [N/m]; stiffness_key: which;
     config_mass_kg, config_stiffness_n_per_m: the fixed values used;
     spectral_radius: ρ at the config point (translation mode excluded); stable: ρ < 1;
     delay_steps: the longest link delay in steps.
@@ -113,6 +114,7 @@ class ScaleRow:
     spectral_radius: float
     stable: bool
     delay_steps: int
+    stiffness_key: str = "coordination.stiffness"
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -122,8 +124,11 @@ class ScaleRow:
 
 
 def stiffness_limit(cfg: Mapping[str, Any]) -> tuple[float | None, str, tuple[float, float] | None, str]:
-    """(max K_T [N/m] or None, case, bracket, note) at the config's mass; cases in the module docstring."""
-    b = stability.boundary(cfg, "coordination.stiffness")
+    """(max K [N/m] or None, case, bracket, note) at the config's mass, K the scheme's stiffness (K_T, or
+    K_VC for centralized: stability.stiffness_key); cases in the module docstring."""
+    key = stability.stiffness_key(cfg)
+    symbol = "K_VC" if key == "coupling.stiffness" else "K_T"
+    b = stability.boundary(cfg, key)
     if b.value is not None:
         return b.value, "bounded", b.bracket, b.note
     if stability.is_stable(cfg):
@@ -131,18 +136,15 @@ def stiffness_limit(cfg: Mapping[str, Any]) -> tuple[float | None, str, tuple[fl
             STIFFNESS_CAP_N_PER_M,
             "stable_to_cap",
             None,
-            f"stable at every K_T from the config's up to the cap {STIFFNESS_CAP_N_PER_M:g} N/m",
+            f"stable at every {symbol} from the config's up to the cap {STIFFNESS_CAP_N_PER_M:g} N/m",
         )
-    if stability.is_stable(variant(cfg, {"coordination.stiffness": 0.0}, validate_result=False)):
-        return 0.0, "only_zero", None, "stable at K_T = 0 only"
+    if stability.is_stable(variant(cfg, {key: 0.0}, validate_result=False)):
+        return 0.0, "only_zero", None, f"stable at {symbol} = 0 only"
     return (
         None,
         "none_stable",
         None,
-        (
-            "unstable at every K_T, K_T = 0 included: the coordination damping "
-            "on the copy destabilises the loop by itself"
-        ),
+        (f"unstable at every {symbol}, {symbol} = 0 included: the coupler's damping destabilises the loop by itself"),
     )
 
 
@@ -156,7 +158,7 @@ def scale_row(cfg: Mapping[str, Any], n_users: int, scheme: str) -> ScaleRow:
         scheme=scheme,
         coordination_gain=coordination_gain(scheme, n_users),
         min_mass_kg=mass.value,
-        min_copy_mass_kg=None if mass.value is None else mass.value / n_users,
+        min_copy_mass_kg=None if mass.value is None else stability.copy_mass(c, [0] * n_users, mass.value),
         mass_bracket=mass.bracket,
         mass_note=mass.note,
         max_stiffness_n_per_m=k_max,
@@ -164,7 +166,8 @@ def scale_row(cfg: Mapping[str, Any], n_users: int, scheme: str) -> ScaleRow:
         stiffness_bracket=k_bracket,
         stiffness_note=k_note,
         config_mass_kg=float(c["svo"]["mass_kg"]),
-        config_stiffness_n_per_m=float(c["coordination"]["stiffness"]),
+        config_stiffness_n_per_m=float(c[stability.stiffness_key(c).split(".")[0]]["stiffness"]),
+        stiffness_key=stability.stiffness_key(c),
         spectral_radius=stability.spectral_radius(c),
         stable=stability.is_stable(c),
         delay_steps=int(stability.link_delay_steps(c).max()),

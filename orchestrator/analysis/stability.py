@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -52,11 +52,12 @@ from haptic_coop.peer.model.params import n_steps, site_params, users_of
 from haptic_coop.peer.model.profiles import drive
 from haptic_coop.peer.model.schemes.mean import layout
 
-VARIABLES = ("svo.mass_kg", "coordination.stiffness")
+VARIABLES = ("svo.mass_kg", "coordination.stiffness", "coupling.stiffness")
 METHODS = ("eigen", "simulate")
 # Which side of the boundary is stable: a lighter SVO copy or a stiffer coordination
 # coupler both raise the loop gain T·K/m until the Nyquist mode leaves the unit circle.
-STABLE_SIDE = {"svo.mass_kg": "above", "coordination.stiffness": "below"}
+# The device coupler K_VC likewise (centralized: the only coupler, across the round trip).
+STABLE_SIDE = {"svo.mass_kg": "above", "coordination.stiffness": "below", "coupling.stiffness": "below"}
 _TRANSLATION_TOL = 1e-9
 # A dense eigenvalue solve is O(n³): 2000 states take about a second.
 MAX_STATES = 2000
@@ -267,6 +268,19 @@ def free_mode_count(cfg: Mapping[str, Any], live=None) -> int:
     return 1 if translation_is_a_mode(cfg, live) else 0
 
 
+def stiffness_key(cfg: Mapping[str, Any]) -> str:
+    """The config key of the stiffness that holds the scheme's copies (or its object) together: its
+    ``stiffness_key`` (centralized: the device coupler K_VC), else the coordination K_T."""
+    return str(getattr(schemes.get(cfg["scheme"]), "stiffness_key", "coordination.stiffness"))
+
+
+def copy_mass(cfg: Mapping[str, Any], live: Sequence[int], svo_mass: float | None = None) -> float:
+    """The mass [kg] each live copy holds: m_O / N_live, or m_O whole where a server holds the one
+    object; m_O the config's, or ``svo_mass``."""
+    m_o = float(cfg["svo"]["mass_kg"]) if svo_mass is None else float(svo_mass)
+    return m_o if getattr(schemes.get(cfg["scheme"]), "servers", 0) else m_o / len(live)
+
+
 def phases(cfg: Mapping[str, Any]) -> list[Phase]:
     """The config's membership phases (peer.model.membership), over its whole duration."""
     return membership(cfg).phases(n_steps(cfg))
@@ -291,7 +305,7 @@ def phase_verdicts(cfg: Mapping[str, Any]) -> list[dict[str, Any]]:
                 "end_s": (ph.end - 1) / rate,
                 "live": list(ph.live),
                 "n_live": len(ph.live),
-                "copy_mass_kg": float(cfg["svo"]["mass_kg"]) / len(ph.live) if ph.live else None,
+                "copy_mass_kg": copy_mass(cfg, ph.live) if ph.live else None,
                 "spectral_radius": rho,
                 "stable": rho is None or (rho < 1.0 and not marginal),
                 "marginal": marginal,
@@ -523,7 +537,7 @@ class Boundary:
     note: str = ""
 
 
-_LIMITS = {"svo.mass_kg": (1e-9, 1e6), "coordination.stiffness": (1e-6, 1e12)}
+_LIMITS = {"svo.mass_kg": (1e-9, 1e6), "coordination.stiffness": (1e-6, 1e12), "coupling.stiffness": (1e-6, 1e12)}
 
 
 def _verdict(method: str, duration_s: float | None) -> Callable[[Mapping[str, Any]], bool]:
@@ -542,7 +556,8 @@ def boundary(
     duration_s: float | None = None,
     on_verdict: Callable[[float, bool], None] | None = None,
 ) -> Boundary:
-    """The stability boundary along ``vary`` ("svo.mass_kg" or "coordination.stiffness").
+    """The stability boundary along ``vary`` (:data:`VARIABLES`: "svo.mass_kg", "coordination.stiffness"
+    or "coupling.stiffness").
 
     Stability need not be monotone in the parameter, so the crossing is first bracketed
     by geometric steps (×2) from the config's value toward the unstable side (or, if the

@@ -21,8 +21,11 @@ def _num(value: Any, spec: str) -> str:
 class LiveView:
     """``update(statuses)`` from the orchestrator's supervision loop; rich redraws on its own thread."""
 
-    def __init__(self, enabled: bool, n_users: int, n_steps: int, clock: str, table: bool = True):
+    def __init__(
+        self, enabled: bool, n_users: int, n_steps: int, clock: str, table: bool = True, servers: tuple[int, ...] = ()
+    ):
         self.n_users = n_users
+        self.servers = servers
         self.n_steps = n_steps
         self.realtime = clock == "realtime"
         self.clock = clock
@@ -50,7 +53,7 @@ class LiveView:
     def render(self):
         from rich.console import Group
 
-        snap = snapshot(self.statuses, self.n_users, self.realtime)
+        snap = snapshot(self.statuses, self.n_users, self.realtime, self.servers)
         head = self._header(snap)
         return Group(head, self._table(snap)) if self.table else head
 

@@ -17,6 +17,7 @@ from haptic_coop.orchestrator.engine.launch import install_signal_handlers
 from haptic_coop.orchestrator.engine.run import new_run_id
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.peer.model.params import n_steps as config_steps
+from haptic_coop.peer.model.params import server_indices
 
 
 def _num(value, spec: str, unit: str = "") -> str:
@@ -168,6 +169,7 @@ def command(args) -> int:
         config_steps(cfg),
         cfg.get("clock", "realtime"),
         table=not getattr(args, "no_live", False),
+        servers=tuple(server_indices(cfg)),
     )
     try:
         res = execute_run(

@@ -48,7 +48,9 @@ def _rows_table(result: dict):
         title=f"{result['name']}: boundaries against N (eigenvalues; K_T {r0['config_stiffness_n_per_m']:g} N/m, "
         f"m_O {r0['config_mass_kg']:g} kg, {r0['delay_steps']} step delay)"
     )
-    cols = ["N", "scheme", "g", "min m_O [kg]", "min m_O/N [kg]", "max K_T [N/m]", "ρ at config"]
+    # A scheme whose object is held by the device couplers (centralized) has K_VC where the others have K_T.
+    coupled = any(r.get("stiffness_key") == "coupling.stiffness" for r in rows)
+    cols = ["N", "scheme", "g", "min m_O [kg]", "min m_O/N [kg]", "max K_T [N/m]" + "²" * coupled, "ρ at config"]
     distributed = any("distributed" in r for r in rows)
     if distributed:
         cols += ["lockstep ±2 %", "wall [s]"]
@@ -65,7 +67,7 @@ def _rows_table(result: dict):
             else "0 only"
             if case == "only_zero"
             else _fmt(k, ".6g")
-        )
+        ) + ("²" if r.get("stiffness_key") == "coupling.stiffness" else "")
         cells = [
             str(r["n"]),
             r["scheme"],
@@ -135,6 +137,11 @@ def print_tables(result: dict) -> None:
         con.print(
             "¹ the config's mass is unstable at every K_T, K_T = 0 included (the coordination damping "
             "g·B_T on the light copy alone destabilises it)"
+        )
+    if any(r.get("stiffness_key") == "coupling.stiffness" for r in rows):
+        con.print(
+            "² K_VC, the device coupler (a server's object is held by nothing else; its min m_O is the "
+            "object's whole mass)"
         )
     ratios = result[scaling.ratio_key()]
     if any(ratios.values()):

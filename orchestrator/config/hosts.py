@@ -16,6 +16,7 @@ from pydantic import Field, field_validator, model_validator
 
 from haptic_coop.orchestrator.config.errors import ConfigError
 from haptic_coop.orchestrator.config.fields import _NoBool, _Strict
+from haptic_coop.peer.model.params import SERVER
 
 if TYPE_CHECKING:
     from haptic_coop.orchestrator.config.schema import Config
@@ -121,7 +122,9 @@ def check_hosts(cfg: Config) -> None:
         return
     n = len(cfg.users)
     if len(hosts) != n:
-        raise ConfigError(f"hosts: one entry per user ({n} users), got {len(hosts)}")
+        servers = sum(u.role == SERVER for u in cfg.users)
+        nodes = f"{n - servers} users and {servers} server, the server last" if servers else f"{n} users"
+        raise ConfigError(f"hosts: one entry per {'node' if servers else 'user'} ({nodes}), got {len(hosts)}")
     remote = [i for i, h in enumerate(hosts) if h.launch != "local"]
     if not remote:
         return

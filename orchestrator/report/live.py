@@ -11,7 +11,7 @@ comes from the traces row by row.
 
 from __future__ import annotations
 
-from typing import Mapping, NamedTuple
+from typing import Collection, Mapping, NamedTuple
 
 import numpy as np
 
@@ -37,11 +37,11 @@ class Snapshot(NamedTuple):
     n_steps: int | None  # the planned updates (None before any status)
 
 
-def snapshot(statuses: Mapping[int, Mapping], n_users: int, realtime: bool) -> Snapshot:
-    """The live view of ``statuses`` ({user: newest status body}) of a run of ``n_users``.
+def snapshot(statuses: Mapping[int, Mapping], n_users: int, realtime: bool, servers: Collection[int] = ()) -> Snapshot:
+    """The live view of ``statuses`` ({user: newest status body}) of a run of ``n_users`` nodes.
 
-    Δ leaves out a user without a state, one whose loop failed, and one a survivor reported
-    gone (its last status is stale)."""
+    Δ leaves out a user without a state, one whose loop failed, one a survivor reported gone
+    (its last status is stale), and the ``servers`` (a scheme's server nodes: not users)."""
     gone = {j for s in statuses.values() for j in s.get("gone") or []}
     rows, xs = [], []
     for i in range(n_users):
@@ -50,7 +50,7 @@ def snapshot(statuses: Mapping[int, Mapping], n_users: int, realtime: bool) -> S
         x = s.get("x_copy")
         miss = s["misses"] / step if realtime and step else None
         rows.append(LiveRow(i, s.get("phase"), step, s.get("n_steps"), x, s.get("v_copy"), miss, s.get("late_us_max")))
-        if x is not None and s.get("phase") != "failed" and i not in gone:
+        if x is not None and s.get("phase") != "failed" and i not in gone and i not in servers:
             xs.append(x)
     delta_m = float(delta(np.array(xs))) if len(xs) >= 2 else None
     steps = [r.step for r in rows if r.step is not None]

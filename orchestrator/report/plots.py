@@ -84,7 +84,11 @@ def plot_positions(trace, path: str | Path, title: str = "", events=(), referenc
     ax, panels = axes[0, 0], dict(zip(extra, axes[1:, 0], strict=True))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     rows = len(trace.t_s)
+    servers = set(trace.servers.tolist())
     for i in range(trace.n_users):
+        if i in servers:  # the one object (its device columns repeat it); the users' dashed lines: their views
+            ax.plot(trace.t_s, trace.x_copy[:, i], color="k", lw=1.6, alpha=0.7)
+            continue
         c, style = colours[i % len(colours)], _style(i, rows)
         ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=1.4, **style)
         ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=1.1, ls="--", **{**style, "mfc": "none"})
@@ -99,18 +103,22 @@ def plot_positions(trace, path: str | Path, title: str = "", events=(), referenc
     if "force" in panels:
         _forces(panels["force"], trace, colours, marks, last=False)
     _relative(panels["relative"], trace, colours, marks, reference, misses)
-    ax.legend(handles=_legend(trace.n_users, colours, reference is not None, misses), fontsize=7, ncol=2, loc="best")
+    handles = _legend(trace.n_users - len(servers), colours, reference is not None, misses, bool(servers))
+    ax.legend(handles=handles, fontsize=7, ncol=2, loc="best")
     return _save(fig, path)
 
 
-def _legend(n_users: int, colours, reference: bool, misses) -> list:
-    """One entry per user (colour and marker), one per body (line style), the overlays; not 2N entries."""
+def _legend(n_users: int, colours, reference: bool, misses, server: bool = False) -> list:
+    """One entry per user (colour and marker), one per body (line style), the overlays; not 2N entries.
+    ``server``: the copies are the users' views of a server's object, drawn too."""
     from matplotlib.lines import Line2D
 
     handles = [
         Line2D([], [], color="k", lw=1.2, label="device x_HD"),
-        Line2D([], [], color="k", lw=1.0, ls="--", label="SVO copy x_O"),
+        Line2D([], [], color="k", lw=1.0, ls="--", label="user's view of x_O" if server else "SVO copy x_O"),
     ]
+    if server:
+        handles.append(Line2D([], [], color="k", lw=1.6, alpha=0.7, label="server's SVO x_O"))
     handles += [
         Line2D([], [], color=colours[i % len(colours)], lw=2, marker=MARKERS[i % len(MARKERS)], label=f"user {i}")
         for i in range(min(n_users, 10))

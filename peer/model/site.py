@@ -31,7 +31,7 @@ from haptic_coop.peer.model.profiles import drive
 
 NAN = float("nan")
 
-__all__ = ["SiteModel", "first_message", "inbox_terms"]
+__all__ = ["SiteModel", "first_message", "inbox_terms", "senders_of"]
 
 
 def inbox_terms(cfg: dict, index: int) -> tuple[dict[int, tuple[float, float]], int | None]:
@@ -52,6 +52,17 @@ def inbox_terms(cfg: dict, index: int) -> tuple[dict[int, tuple[float, float]], 
             pair = first[2 * index : 2 * index + 2] if per else first
             out[s] = (float(pair[0]), float(pair[1]))
     return out, index if per else None
+
+
+def senders_of(cfg: dict, index: int) -> list[int]:
+    """The nodes whose messages node ``index`` takes, ascending: the scheme's ``lines`` into it (a
+    user of a server hears the server alone), every other node by default. A node that is no
+    sender of ``index`` sends it nothing: its link is silent (the receiver holds its first message)."""
+    scheme = schemes.get(cfg["scheme"])
+    n = len(users_of(cfg))
+    if hasattr(scheme, "lines"):
+        return sorted(s for s, r in scheme.lines(scheme.terms(cfg), n) if r == index)
+    return [s for s in range(n) if s != index]
 
 
 def first_message(cfg: dict, index: int) -> tuple[float, ...]:

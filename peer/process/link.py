@@ -258,6 +258,19 @@ class PeerLink:
         except Exception:  # noqa: BLE001 — the session may be closing
             pass
 
+    def listen_to(self, sender: int) -> None:
+        """Take the states of one sender only (a scheme's star: a user hears the server alone), so the
+        others' states do not travel here at all: the state subscriber and the wake poke move under
+        that sender's key (``svo/<sender>/**`` holds the key itself). Before the run starts."""
+        key = keys.svo_state(self.run_id, sender)
+        old_sub, old_wake = self.state_sub, self._wake_pub
+        self.state_sub = self.session.declare_subscriber(f"{key}/**", zenoh.handlers.FifoChannel(STATE_FIFO_SIZE))
+        self.try_recv = self.state_sub.handler.try_recv
+        self.recv = self.state_sub.handler.recv
+        self._wake_pub = local_publisher(self.session, f"{key}/wake{self.index}")
+        old_sub.undeclare()
+        old_wake.undeclare()
+
     def stop_listening(self) -> None:
         """No more neighbour states (this site has left): undeclare the state subscriber, so no
         queue fills up on this side while the others run on (the state publisher blocks)."""

@@ -52,13 +52,14 @@ import time
 
 from haptic_coop.network.auth import CREDENTIALS_ENV, CredentialsError
 from haptic_coop.network.shim.inbox import Inbox, period_ns
+from haptic_coop.network.shim.schedule import NEVER
 from haptic_coop.network.transport import free_port, loopback_endpoint, use_site_runtime
 from haptic_coop.network.wire import control as proto
 from haptic_coop.network.wire import keys
 from haptic_coop.peer.model.membership import membership
 from haptic_coop.peer.model.params import initial_state, users_of
 from haptic_coop.peer.model.params import n_steps as config_steps
-from haptic_coop.peer.model.site import inbox_terms
+from haptic_coop.peer.model.site import inbox_terms, senders_of
 from haptic_coop.peer.process.clock import RealtimeClock, tune_for_realtime
 from haptic_coop.peer.process.link import PeerLink
 from haptic_coop.peer.process.loops import Site, progress, run_lockstep, run_realtime
@@ -173,6 +174,9 @@ class PeerProcess:
         )
         cfg = self.cfg = self.read_config(link)
         n = len(users_of(cfg))
+        heard = senders_of(cfg, self.index)
+        if len(heard) == 1 and n > 2:  # one sender only (a user of a server): its states alone reach here
+            link.listen_to(heard[0])
         self.join_run(link, cfg)
         link.n_users = n
         self.n_steps = config_steps(cfg)
@@ -188,7 +192,11 @@ class PeerProcess:
             float(cfg["rate_hz"]),
             self.n_steps,
             initial=unheard,
-            first_steps={s: members.joins[s] for s in range(n) if members.late(s)},
+            # a late joiner sends nothing before its join, a node that is no sender of this one nothing at all
+            first_steps={
+                **{s: members.joins[s] for s in range(n) if members.late(s)},
+                **{s: NEVER for s in range(n) if s != self.index and s not in heard},
+            },
             slot=slot,
         )
         # Rows go to the spool file when there is one (a peer on the orchestrator's machine), else

@@ -92,6 +92,7 @@ class Centralized:
     message_fields: ClassVar[tuple[str, ...]] = ("x", "v")  # x_HD, ẋ_HD of a user; x_O, ẋ_O of the server
     node_fields: ClassVar[tuple[str, ...]] = ()
     stale_policies: ClassVar[tuple[str, ...]] = ("hold",)
+    stiffness_key: ClassVar[str] = "coupling.stiffness"  # K_VC holds the users to the object (K_T unused)
 
     def coordination_gain(self, n_coupled: int) -> float:
         """0: no copy is coupled to another (K_T, B_T unused)."""
