@@ -5,6 +5,7 @@ by a bridge, addresses from 10.200.<k>.0/24; the ssh launcher against a real ssh
   the peer topology (the peers mesh: TCP between the peers' own addresses) and in the
   client topology (each peer's only connection is to the orchestrator's router);
 * nothing listens beyond the addresses the config names;
+* a centralized run's server on a host of its own, as the hosts section's last entry;
 * a realtime run completes, its health reported;
 * one namespace's link taken down mid-run is a dead peer: exit 3, the survivors finish,
   nothing left in any namespace;
@@ -87,6 +88,19 @@ def test_lockstep_one_peer_per_namespace_equals_the_reference(netlab, topology, 
         else:
             assert not listening, listening  # a Zenoh client listens nowhere
             assert remotes == {lab.gateway}, (i, remotes)  # everything, the states too, via the router
+
+
+def test_a_server_on_a_host_of_its_own_equals_the_reference(netlab):
+    """centralized: the server is one more process, placed by the hosts section like any peer (the
+    last entry); its users hear it alone."""
+    lab = netlab(4)
+    s = (res := execute(_cfg(lab.hosts(), "scheme=centralized", "network.delay_ms=3"))).summary
+    assert s["exit_status"] == 0 and s["error"] is None, s["error"]
+    assert s["servers"] == [3] and s["reference_max_error_m"] == 0.0 and s["delta_final_m"] == 0.0
+    cfg = _cfg(lab.hosts(), "scheme=centralized", "network.delay_ms=3")
+    assert np.array_equal(res.trace.x_copy, simulate(cfg).x_copy)
+    assert lab.pids() == [], "a process was left in a namespace"
+    assert_no_peer_left(s)
 
 
 def test_realtime_one_peer_per_namespace_completes_with_its_health(netlab):

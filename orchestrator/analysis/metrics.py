@@ -18,7 +18,8 @@ def delta(x_copy: np.ndarray) -> np.ndarray:
 def delta_live(x_copy: np.ndarray, live: np.ndarray) -> np.ndarray:
     """Δ over the live copies only (``live``: bool, the shape of ``x_copy``) [m]; NaN where none is live.
 
-    With users joining and leaving, eq. (16) is taken over the copies that exist at each row.
+    With users joining and leaving, eq. (16) is taken over the copies that exist at each row; where
+    they are all equal it is 0.
     """
     x = np.asarray(x_copy, dtype=float)
     live = np.asarray(live, dtype=bool)
@@ -26,4 +27,7 @@ def delta_live(x_copy: np.ndarray, live: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(live, x, 0.0).sum(axis=-1, keepdims=True) / count[..., None]
         var = np.where(live, (x - mean) ** 2, 0.0).sum(axis=-1) / count
-    return np.where(count > 0, np.sqrt(var), np.nan)
+        # Identical copies (a server's views at equal delays) are 0 exactly: the mean of equal
+        # floats can round off them.
+        equal = np.where(live, x, np.inf).min(axis=-1) == np.where(live, x, -np.inf).max(axis=-1)
+    return np.where(count > 0, np.where(equal, 0.0, np.sqrt(var)), np.nan)

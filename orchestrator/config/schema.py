@@ -160,11 +160,13 @@ class Config(_Strict):
         # A scheme's server nodes are derived, never given: the users stay the humans, and a
         # resolved config (or a variant of it with another scheme) validates to the same nodes.
         humans = [u for u in self.users if u.role != SERVER]
+        after = False
         for i, u in enumerate(self.users):
             if u.role != SERVER:
-                if i >= len(humans):
+                if after:
                     raise ConfigError(f"users[{i}]: a user after the server node (a server comes last)")
                 continue
+            after = True
             given = [k for k in ("force", "hand", "leave_s", "device", "coupling") if getattr(u, k) is not None]
             given += [k for k in ("force_n", "join_s") if getattr(u, k)]
             if given:

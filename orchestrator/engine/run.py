@@ -487,7 +487,8 @@ class Run:
                     f = self.failed[i]
                     raise RunError(
                         f"the server (peer {i}) failed at step {f['last_step']} ({f['exit_how']}): "
-                        f"a {self.cfg['scheme']} run has no object without it, the users were stopped"
+                        f"a {self.cfg['scheme']} run has no object without it (the users are stopped, "
+                        "their views hold its last state)"
                     )
             alive = [i for i in range(self.n) if i not in self.failed]
             phases = [statuses.get(i, {}).get("phase") for i in range(self.n)]
