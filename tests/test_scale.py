@@ -86,9 +86,11 @@ def test_rows_equal_stability_boundary(cfg, rows):
     for (n, scheme), r in rows.items():
         c = scaling.config_for(cfg, n, scheme)
         assert r.min_mass_kg == stability.boundary(c, "svo.mass_kg").value
-        assert r.min_copy_mass_kg == r.min_mass_kg / n
+        server = getattr(schemes.get(scheme), "servers", 0)  # the one object is the server's, whole
+        assert r.min_copy_mass_kg == (r.min_mass_kg if server else r.min_mass_kg / n)
+        assert r.stiffness_key == ("coupling.stiffness" if server else "coordination.stiffness")
         if r.stiffness_case == "bounded":
-            assert r.max_stiffness_n_per_m == stability.boundary(c, "coordination.stiffness").value
+            assert r.max_stiffness_n_per_m == stability.boundary(c, r.stiffness_key).value
 
 
 def test_no_stable_stiffness_case(cfg, rows):

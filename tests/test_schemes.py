@@ -11,7 +11,7 @@ import pytest
 from _runhelp import assert_no_peer_left, config
 
 from haptic_coop.orchestrator.analysis import stability as st
-from haptic_coop.orchestrator.analysis.linear import node_lines
+from haptic_coop.orchestrator.analysis.linear import node_channels
 from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.config import ConfigError, load, resolved
 from haptic_coop.orchestrator.config.variant import variant
@@ -67,14 +67,15 @@ def _node_start(cfg: dict, trace, size: int) -> np.ndarray:
     if scheme.linear_node(n):
         s[4 * n : 5 * n] = trace.x_copy[0]
     base = (4 + scheme.linear_node(n)) * n
-    lines, fields = node_lines(scheme, terms, n), scheme.linear_fields(terms)
+    lines, channel, channels = node_channels(scheme, terms, n)
+    fields = scheme.linear_fields(terms)
     per = getattr(scheme, "per_receiver", False)
-    for lag in range((size - base) // (fields * len(lines))):
-        for c, (src, dst) in enumerate(lines):
+    for lag in range((size - base) // (fields * channels)):
+        for src, dst in lines:
             first = first_message(cfg, src)
             pair = first[2 * dst : 2 * dst + 2] if per else first
             for f in range(fields):
-                s[base + (lag * fields + f) * len(lines) + c] = pair[f]
+                s[base + (lag * fields + f) * channels + channel[src, dst]] = pair[f]
     return s
 
 

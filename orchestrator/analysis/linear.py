@@ -75,6 +75,17 @@ def node_lines(scheme: Any, terms: Any, n: int) -> list[tuple[int, int]]:
     return [(s, r) for s in range(n) for r in range(n) if s != r]
 
 
+def node_channels(scheme: Any, terms: Any, n: int) -> tuple[list[tuple[int, int]], dict[tuple[int, int], int], int]:
+    """(the lines, per line the delay line it reads, how many delay lines): a per-receiver scheme's
+    messages differ per line, one delay line each; a broadcast one's are the same for every
+    receiver, one delay line per sender (receivers read it at their own lags)."""
+    pairs = node_lines(scheme, terms, n)
+    if getattr(scheme, "per_receiver", False):
+        return pairs, {pair: c for c, pair in enumerate(pairs)}, len(pairs)
+    senders = sorted({s for s, _ in pairs})
+    return pairs, {(s, r): senders.index(s) for s, r in pairs}, len(senders)
+
+
 def probed_node_matrix(
     scheme: Any, terms: Any, sites: Sequence[SiteParams], delays: np.ndarray, *, integrator: str
 ) -> np.ndarray:
@@ -82,7 +93,8 @@ def probed_node_matrix(
 
     The state: per site its state's fields, then the node's linear state (``linear_node``), each
     block N long in site order; then per lag 0 … D−1 the messages of the directed lines s→r
-    (r ≠ s, ascending s then r), ``linear_fields`` of each pair, one block per field. A message
+    (r ≠ s, ascending s then r; of each sender for a broadcast scheme: :func:`node_channels`),
+    ``linear_fields`` of each pair, one block per field. A message
     is a product of its update, not a function of the state after it, so lag 0 (this step's) is
     state too: the link j→i of d steps delivers to the update producing k+1 the message of step
     k+1−d, lag d−1. ``terms``: the scheme's for these sites (a phase's: ``phase_terms``)."""
@@ -90,16 +102,15 @@ def probed_node_matrix(
     fields = len(SiteState._fields)
     node_size = scheme.linear_node(n)
     n_fields = scheme.linear_fields(terms)
-    pairs = node_lines(scheme, terms, n)
+    pairs, line, channels = node_channels(scheme, terms, n)
     max_delay = max([1, *(int(delays[r, s]) for s, r in pairs)])
-    line = {pair: c for c, pair in enumerate(pairs)}
     base = (fields + node_size) * n
-    size = base + max_delay * n_fields * len(pairs)
+    size = base + max_delay * n_fields * channels
     probes = np.eye(size)
     zero = np.zeros(size)
 
     def message(lag: int, f: int, s: int, r: int) -> int:
-        return base + (lag * n_fields + f) * len(pairs) + line[s, r]
+        return base + (lag * n_fields + f) * channels + line[s, r]
 
     a = np.zeros((size, size))
     for i, p in enumerate(sites):
@@ -120,7 +131,8 @@ def probed_node_matrix(
             for f in range(n_fields):
                 a[message(0, f, i, j)] = pair[f]
     for lag in range(1, max_delay):  # the delay line shifts by one step
-        for s, r in pairs:
+        for c in range(channels):
             for f in range(n_fields):
-                a[message(lag, f, s, r), message(lag - 1, f, s, r)] = 1.0
+                row = base + (lag * n_fields + f) * channels + c
+                a[row, row - n_fields * channels] = 1.0
     return a

@@ -123,10 +123,13 @@ class ScaleRow:
         return d
 
 
-def stiffness_limit(cfg: Mapping[str, Any]) -> tuple[float | None, str, tuple[float, float] | None, str]:
-    """(max K [N/m] or None, case, bracket, note) at the config's mass, K the scheme's stiffness (K_T, or
-    K_VC for centralized: stability.stiffness_key); cases in the module docstring."""
-    key = stability.stiffness_key(cfg)
+def stiffness_limit(
+    cfg: Mapping[str, Any], key: str | None = None
+) -> tuple[float | None, str, tuple[float, float] | None, str]:
+    """(max K [N/m] or None, case, bracket, note) at the config's mass, K the stiffness at ``key``:
+    by default the scheme's (K_T, or K_VC for centralized: stability.stiffness_key); cases in the
+    module docstring."""
+    key = key or stability.stiffness_key(cfg)
     symbol = "K_VC" if key == "coupling.stiffness" else "K_T"
     b = stability.boundary(cfg, key)
     if b.value is not None:

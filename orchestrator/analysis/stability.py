@@ -42,7 +42,7 @@ import numpy as np
 
 from haptic_coop.network.shim.schedule import delay_steps, link_conditions, playout_steps
 from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
-from haptic_coop.orchestrator.analysis.linear import node_lines, probed_matrix, probed_node_matrix
+from haptic_coop.orchestrator.analysis.linear import node_channels, probed_matrix, probed_node_matrix
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.peer.model import schemes
@@ -222,11 +222,11 @@ def state_count(cfg: Mapping[str, Any], live=None) -> int:
     scheme = schemes.get(cfg["scheme"])
     if getattr(scheme, "stateful", False):
         terms = node_terms(cfg, live)
-        lines = node_lines(scheme, terms, n)
+        lines, _, channels = node_channels(scheme, terms, n)
         d = _live_delays(cfg, live)
         max_delay = max([1, *(int(d[r, s]) for s, r in lines)])
         per_site = len(SiteState._fields) + scheme.linear_node(n)
-        return per_site * n + max_delay * scheme.linear_fields(terms) * len(lines)
+        return per_site * n + max_delay * scheme.linear_fields(terms) * channels
     return layout(n, max_delay)[0]
 
 

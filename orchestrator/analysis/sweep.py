@@ -231,11 +231,11 @@ def evaluate_simulate(cfg: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def evaluate_boundary(cfg: Mapping[str, Any], along: str) -> dict[str, Any]:
-    """The exact boundary along ``along`` (svo.mass_kg or coordination.stiffness) at one grid point."""
+    """The exact boundary along ``along`` (stability.VARIABLES) at one grid point."""
     if along not in stability.VARIABLES:
         raise ConfigError(f"--boundary: must be one of {list(stability.VARIABLES)}, got {along!r}")
-    if along == "coordination.stiffness":
-        value, case, _, _ = scaling.stiffness_limit(cfg)
+    if along != "svo.mass_kg":
+        value, case, _, _ = scaling.stiffness_limit(cfg, along)
     else:
         value = stability.boundary(cfg, along).value
         case = "bounded" if value is not None else ("stable_to_floor" if stability.is_stable(cfg) else "none_stable")

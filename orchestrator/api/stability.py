@@ -22,7 +22,7 @@ __all__ = ["DELAY", "METHODS", "boundary_summary", "distributed_summary", "max_d
 def boundary_summary(
     cfg: dict, vary: str, method: str = "eigen", on_verdict: Callable[[float, bool], None] | None = None
 ) -> dict[str, Any]:
-    """The boundary along svo.mass_kg or coordination.stiffness by eigenvalues or simulation, with
+    """The boundary along svo.mass_kg, coordination.stiffness or coupling.stiffness by eigenvalues or simulation, with
     the config's own verdict and, with joins and leaves, each membership phase's."""
     start = time.perf_counter()
     b = exact.boundary(cfg, vary, method=method, on_verdict=on_verdict)
@@ -116,9 +116,10 @@ def stability(
     ----------
     config : Config, str, os.PathLike or Mapping
         What :func:`haptic_coop.load_config` accepts.
-    vary : {"svo.mass_kg", "coordination.stiffness", "network.delay_ms"}
+    vary : {"svo.mass_kg", "coordination.stiffness", "coupling.stiffness", "network.delay_ms"}
         The key searched: the minimum stable SVO mass m_O [kg], the maximum stable coordination
-        stiffness K_T [N/m], or the largest stable one-way delay [ms] (whole steps, eigenvalues).
+        stiffness K_T [N/m], the maximum stable device coupler K_VC [N/m], or the largest stable one-way
+        delay [ms] (whole steps, eigenvalues).
     method : {"eigen", "simulate", "distributed"}
         The exact verdict from the closed loop's eigenvalues; the reference simulation's divergence
         detector; or lockstep runs of real peer processes (bisection).

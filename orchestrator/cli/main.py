@@ -117,7 +117,8 @@ def _add_stability(sub) -> None:
         "--vary",
         required=True,
         choices=[*VARIABLES, "network.delay_ms"],
-        help="the parameter searched: the SVO mass m_O, the coordination stiffness K_T, or the delay",
+        help="the parameter searched: the SVO mass m_O, the coordination stiffness K_T, the device coupler K_VC, "
+        "or the delay",
     )
     p.add_argument(
         "--method",

@@ -1,6 +1,6 @@
 """The stability boundary found with real peer processes: bisection over lockstep runs.
 
-``orchestrator stability CONFIG --vary svo.mass_kg|coordination.stiffness --method distributed``.
+``orchestrator stability CONFIG --vary svo.mass_kg|coordination.stiffness|coupling.stiffness --method distributed``.
 
 Every verdict is one real run (orchestrator.engine.run.execute: N peer processes over
 Zenoh, lockstep clock) of the :func:`orchestrator.analysis.stability.excited` config (distinct,

@@ -26,7 +26,11 @@ def plot_sweep(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
         if pts:
             ax.plot(*zip(*pts, strict=False), ls="-", ms=4, lw=1.3, **scheme_style(scheme))
     ax.set_xlabel("one-way delay T_d [ms]")
-    ax.set_ylabel("minimum stable SVO mass m_O [kg]" if vary == "svo.mass_kg" else "maximum stable K_T [N/m]")
+    ax.set_ylabel(
+        "minimum stable SVO mass m_O [kg]"
+        if vary == "svo.mass_kg"
+        else f"maximum stable {'K_VC' if vary == 'coupling.stiffness' else 'K_T'} [N/m]"
+    )
     values = [r.boundary for r in rows if r.boundary]
     if values and max(values) > 10 * min(values):  # a log axis where the boundaries span a decade or more
         ax.set_yscale("log")
