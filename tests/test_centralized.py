@@ -156,3 +156,35 @@ def test_the_servers_death_ends_the_run_with_exit_3_and_its_cause():
     after = res.trace.x_copy[last + 2 :, :3]  # from the first update without it: its last state, held
     assert after.size and np.all(after == res.trace.x_copy[last, SERVER])
     assert_no_peer_left(s)
+
+
+@pytest.mark.processes
+def test_a_users_death_leaves_the_object_to_the_others(tmp_path):
+    """A user dies: the server drops it like any peer drops a dead one, the others go on; exit 3."""
+    from haptic_coop.orchestrator.engine.run import execute
+
+    cfg = _cfg("clock=lockstep", "duration_s=0.6", "network.delay_ms=3")
+    res = execute(cfg, peer_args={1: ["--fault", "raise_at:200"]})
+    s = res.summary
+    assert s["exit_status"] == 3 and s["failed_peers"] == [1], s["error"]
+    assert [p["steps"] for p in s["peers"] if p["index"] != 1] == [600, 600, 600]
+    assert s["replay_max_error_m"] == 0.0 and s["reference_max_error_m"] == 0.0
+    assert [leave["peer"] for leave in s["leaves"]] == [1]
+    assert_no_peer_left(s)
+
+
+@pytest.mark.processes
+def test_realtime_run_with_a_server_is_its_replay(tmp_path):
+    from haptic_coop.orchestrator.api.run import write_run
+    from haptic_coop.orchestrator.engine.run import execute
+    from haptic_coop.orchestrator.report.traces import read_npz
+
+    cfg = _cfg("clock=realtime", "duration_s=0.5", "network.delay_ms=5")
+    res = execute(cfg)
+    s = res.summary
+    assert s["exit_status"] == 0 and s["replay_max_error_m"] == 0.0, s["error"]
+    assert s["servers"] == [SERVER] and s["n_users"] == 3
+    write_run(tmp_path, res, run_id=s["run_id"])
+    assert (tmp_path / "positions.png").stat().st_size > 0 and (tmp_path / "delta.png").stat().st_size > 0
+    assert read_npz(tmp_path / "trace.npz")["servers"].tolist() == [SERVER]  # the figures tell it from a user
+    assert_no_peer_left(s)

@@ -12,6 +12,7 @@ from haptic_coop.orchestrator.api.config import ConfigSource, config_dict
 from haptic_coop.orchestrator.api.errors import RunNotMade
 from haptic_coop.orchestrator.api.results import Boundary
 from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.peer.model.params import human_indices
 
 DELAY = "network.delay_ms"
 METHODS = (*exact.METHODS, "distributed")
@@ -28,6 +29,12 @@ def boundary_summary(
     b = exact.boundary(cfg, vary, method=method, on_verdict=on_verdict)
     wall = time.perf_counter() - start
     section, key = vary.split(".")
+    try:
+        rho, stable, phases = exact.spectral_radius(cfg), exact.is_stable(cfg), exact.phase_verdicts(cfg)
+    except ConfigError:  # past the dense eigenvalue solve's states: the simulated verdict alone
+        if method == "eigen":
+            raise
+        rho, stable, phases = None, exact.simulate_stable(cfg), []
     return {
         "vary": vary,
         "method": method,
@@ -38,13 +45,13 @@ def boundary_summary(
         "evaluations": b.evaluations,
         "note": b.note,
         "config_value": float(cfg[section][key]),
-        "spectral_radius": exact.spectral_radius(cfg),
-        "stable": exact.is_stable(cfg),
-        "n_users": len(cfg["users"]),
+        "spectral_radius": rho,
+        "stable": stable,
+        "n_users": len(human_indices(cfg)),
         "scheme": cfg["scheme"],
         "integrator": cfg["integrator"],
         "delay_steps": int(exact.link_delay_steps(cfg).max()),
-        "phases": exact.phase_verdicts(cfg),
+        "phases": phases,
         "wall_s": wall,
     }
 
@@ -63,7 +70,7 @@ def max_delay_summary(cfg: dict, on_step: Callable[[int], None] | None = None) -
         "stable_side": "below",
         "config_value": float(cfg["network"]["delay_ms"]),
         "stable": exact.is_stable(cfg),
-        "n_users": len(cfg["users"]),
+        "n_users": len(human_indices(cfg)),
         "scheme": cfg["scheme"],
         "wall_s": time.perf_counter() - start,
         "note": (
@@ -94,7 +101,7 @@ def distributed_summary(cfg: dict, vary: str, on_run: Callable[[Any], None] | No
     result = {
         "method": "distributed",
         "boundary": b.value,
-        "n_users": len(cfg["users"]),
+        "n_users": len(human_indices(cfg)),
         "scheme": cfg["scheme"],
         "config_value": float(cfg[section][key]),
         **b.as_dict(),

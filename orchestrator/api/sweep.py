@@ -24,6 +24,7 @@ from haptic_coop.orchestrator.engine.executors import (
 from haptic_coop.orchestrator.engine.launch import ignore_interrupts
 from haptic_coop.orchestrator.engine.sweep import METHODS, Point
 from haptic_coop.orchestrator.report.folders import output_dir
+from haptic_coop.peer.model.params import human_indices
 
 __all__ = ["failed_line", "grid_values", "sweep", "sweep_title"]
 
@@ -174,7 +175,7 @@ def sweep(
 def sweep_title(cfg: Mapping[str, Any], summary: Mapping[str, Any]) -> str:
     """The sweep's title (its figure's, its table's): the config, the metric, the keys, the method, N."""
     keys = " × ".join(summary["keys"])
-    return f"{cfg['name']}: {summary['metric']} over {keys} ({summary['method']}, N = {len(cfg['users'])})"
+    return f"{cfg['name']}: {summary['metric']} over {keys} ({summary['method']}, N = {len(human_indices(cfg))})"
 
 
 def _executor(jobs: int, scheduler: str | None) -> dict[str, Any]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from haptic_coop.orchestrator.cli.common import console, output_dir, print_json, quiet
 from haptic_coop.orchestrator.report.compare import read_run
-from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions
+from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions, run_title
 
 
 def command(args) -> int:
@@ -12,10 +12,7 @@ def command(args) -> int:
     out = output_dir(args.out, run.path)
     assert out is not None
     cfg, s = run.config, run.summary
-    title = (
-        f"{cfg.get('name', 'run')} ({s.get('clock', 'reference')}, {cfg['scheme']}, N = {len(cfg['users'])}, "
-        f"m_O = {cfg['svo']['mass_kg']:g} kg, K_T = {cfg['coordination']['stiffness']:g} N/m)"
-    )
+    title = run_title(cfg, s.get("clock", "reference"))
     events = (s.get("membership") or {}).get("events")
     files = [
         plot_positions(run.trace, out / "positions.png", title, events),

@@ -43,7 +43,8 @@ def _print(r: dict) -> None:
     table.add_row(f"boundary ({r['method']})", bound)
     table.add_row("stable side", r["stable_side"])
     table.add_row("config value", f"{r['config_value']:g} {unit}")
-    table.add_row("ρ at config (translation excl.)", f"{r['spectral_radius']:.6f}")
+    rho = r["spectral_radius"]
+    table.add_row("ρ at config (translation excl.)", "- (too many states)" if rho is None else f"{rho:.6f}")
     table.add_row("stable at config", "yes" if r["stable"] else "no")
     table.add_row("N, scheme", f"{r['n_users']}, {r['scheme']}")
     table.add_row("integrator, delay", f"{r['integrator']}, {r['delay_steps']} step(s)")

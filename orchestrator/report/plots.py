@@ -16,7 +16,9 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 
 from haptic_coop.orchestrator.analysis.metrics import delta_live  # noqa: E402
+from haptic_coop.orchestrator.analysis.stability import stiffness_key  # noqa: E402
 from haptic_coop.orchestrator.report.atomic import write_atomic  # noqa: E402
+from haptic_coop.peer.model.params import server_indices  # noqa: E402
 
 _WHAT = {"join": "joins", "leave": "leaves", "dropped": "dropped"}
 
@@ -39,10 +41,16 @@ def _mark(ax, marks) -> None:
 
 def run_title(cfg, what: str) -> str:
     """A figure title with the parameters a reader needs: the config's name, ``what`` (e.g. the
-    clock), scheme, N, m_O, K_T and the delay."""
+    clock), scheme, N (the users; "+ server" for a scheme's server node), m_O, the stiffness that
+    holds the scheme together (K_T, or K_VC for a server's object) and the delay."""
+    servers = len(server_indices(cfg))
+    n = f"{len(cfg['users']) - servers}" + (" + server" if servers else "")
+    key = stiffness_key(cfg)
+    symbol = "K_VC" if key == "coupling.stiffness" else "K_T"
+    section, field = key.split(".")
     return (
-        f"{cfg.get('name', 'run')}: {what}, {cfg['scheme']}, N = {len(cfg['users'])}, "
-        f"m_O = {cfg['svo']['mass_kg']:g} kg, K_T = {cfg['coordination']['stiffness']:g} N/m, "
+        f"{cfg.get('name', 'run')}: {what}, {cfg['scheme']}, N = {n}, "
+        f"m_O = {cfg['svo']['mass_kg']:g} kg, {symbol} = {cfg[section][field]:g} N/m, "
         f"T_d = {cfg['network']['delay_ms']:g} ms"
     )
 
@@ -152,11 +160,15 @@ def _forces(ax, trace, colours, marks, last: bool) -> None:
 
 
 def _offsets(trace) -> np.ndarray:
-    """Each live copy minus the mean of the live copies at that row [mm]; NaN where a user has no state."""
-    live = trace.live
+    """Each live copy minus the mean of the live copies at that row [mm]; NaN where a user has no
+    state, and in a server's column (its object is not one of the users' copies: Δ's columns)."""
+    live = trace.viewers
+    x = trace.x_copy
     with np.errstate(invalid="ignore"):
-        mean = np.where(live, trace.x_copy, 0.0).sum(axis=1) / live.sum(axis=1)
-    return np.where(live, trace.x_copy - mean[:, None], np.nan) * 1000.0
+        mean = np.where(live, x, 0.0).sum(axis=1) / live.sum(axis=1)
+        # equal copies (a server's views) are 0 apart exactly, not the mean's rounding (as Δ)
+        equal = np.where(live, x, np.inf).min(axis=1) == np.where(live, x, -np.inf).max(axis=1)
+    return np.where(live, np.where(equal[:, None], 0.0, x - mean[:, None]), np.nan) * 1000.0
 
 
 def _relative(ax, trace, colours, marks, reference=None, misses=None) -> None:
@@ -179,13 +191,21 @@ def _relative(ax, trace, colours, marks, reference=None, misses=None) -> None:
 
 
 def plot_delta(trace, path: str | Path, title: str = "", events=()) -> Path:
-    """Position coherence Δ(t), eq. (16) over the live copies, on a log axis [m vs s]; saves a PNG."""
+    """Position coherence Δ(t), eq. (16) over the live copies, on a log axis [m vs s] (a linear one if
+    Δ is 0 throughout); saves a PNG."""
     d = delta_live(trace.x_copy, trace.viewers)
     fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
     positive = np.isfinite(d) & (d > 0)
-    ax.semilogy(trace.t_s[positive], d[positive], lw=1.2)
-    if np.isfinite(d[-1]):
+    if positive.any():
+        ax.semilogy(trace.t_s[positive], d[positive], lw=1.2)
+    else:  # Δ = 0 wherever defined (one object, seen alike by all): nothing a log axis can show
+        finite = np.isfinite(d)
+        ax.plot(trace.t_s[finite], d[finite], lw=1.2, label="Δ = 0 at every step")
+    if np.isfinite(d[-1]) and d[-1] > 0:
         ax.axhline(d[-1], color="grey", ls=":", lw=1, label=f"final Δ = {d[-1]:.3g} m")
+    elif np.isfinite(d[-1]):
+        ax.plot([], [], " ", label="final Δ = 0 m")
+    if np.isfinite(d[-1]):
         ax.legend(fontsize=8)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("Δ [m]")

@@ -175,7 +175,7 @@ class PeerProcess:
         cfg = self.cfg = self.read_config(link)
         n = len(users_of(cfg))
         heard = senders_of(cfg, self.index)
-        if len(heard) == 1 and n > 2:  # one sender only (a user of a server): its states alone reach here
+        if len(heard) == 1 < n - 1:  # one sender of several (a user of a server): its states alone reach here
             link.listen_to(heard[0])
         self.join_run(link, cfg)
         link.n_users = n
