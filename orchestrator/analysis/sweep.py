@@ -19,6 +19,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 from haptic_coop.orchestrator.analysis import scaling, stability
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.config.variant import variant
+from haptic_coop.peer.model.params import human_indices
 from haptic_coop.peer.model.schemes import names as scheme_names
 
 MAX_DELAY_MS = 1000.0
@@ -91,15 +92,15 @@ def sweep_rows(
         for scheme in schemes:
             c = variant(cfg, {"network.delay_ms": float(d), "scheme": scheme})
             steps = int(stability.link_delay_steps(c).max())
-            if vary == "coordination.stiffness":
-                value, case, _, note = scaling.stiffness_limit(c)
+            if vary != "svo.mass_kg":
+                value, case, _, note = scaling.stiffness_limit(c, vary)
             else:
                 b = stability.boundary(c, vary)
                 value, note = b.value, b.note
                 case = (
                     "bounded" if value is not None else ("stable_to_floor" if stability.is_stable(c) else "none_stable")
                 )
-            rows.append(SweepRow(float(d), steps, scheme, len(c["users"]), vary, value, case, note))
+            rows.append(SweepRow(float(d), steps, scheme, len(human_indices(c)), vary, value, case, note))
             if on_row is not None:
                 on_row(rows[-1])
     return rows

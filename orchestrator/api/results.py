@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.peer.model.params import human_indices
 
 if TYPE_CHECKING:
     import pandas
@@ -69,7 +70,8 @@ class Result:
 
     @property
     def n_users(self) -> int:
-        return len(self.config["users"])
+        """N, the users (a scheme's server node not counted)."""
+        return len(human_indices(self.config))
 
     @property
     def positions_final_m(self) -> np.ndarray:

@@ -38,6 +38,7 @@ from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.engine.launch import install_signal_handlers
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report.analysis_plots import plot_sweep
+from haptic_coop.peer.model.params import human_indices
 
 
 def _print(rows: Sequence[SweepRow], title: str) -> None:
@@ -159,12 +160,12 @@ def delay_command(args, vary: str) -> int:
         rows = sweep_rows(cfg, delays, vary, on_row=lambda r: advance(f"{r.delay_ms:g} ms {r.scheme}"))
     wall = time.perf_counter() - start
     title = (
-        f"{vary} boundary against delay — {len(cfg['users'])} users, "
+        f"{vary} boundary against delay — {len(human_indices(cfg))} users, "
         f"K_T {cfg['coordination']['stiffness']:g} N/m, m_O {cfg['svo']['mass_kg']:g} kg (eigenvalues)"
     )
     result = {
         "vary": vary,
-        "n_users": len(cfg["users"]),
+        "n_users": len(human_indices(cfg)),
         "rate_hz": cfg["rate_hz"],
         "rows": [asdict(r) for r in rows],
         "wall_s": wall,

@@ -60,6 +60,9 @@ def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
             continue
         n, m, mc = zip(*pts, strict=False)
         style = scheme_style(scheme)
+        if mc == m:  # a server's one object (centralized): no copies to split it over
+            ax.plot(n, m, "o-", color=style["color"], label=f"{style['label']}: m_O, one object")
+            continue
         ax.plot(n, m, "o-", color=style["color"], label=f"{style['label']}: m_O")
         ax.plot(n, mc, "s--", color=style["color"], label=f"{style['label']}: copy m_O/N")
     ax.set(xscale="log", yscale="log", xlabel="number of users N", ylabel="minimum stable mass [kg]", title=title)

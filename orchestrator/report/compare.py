@@ -15,6 +15,7 @@ from haptic_coop.orchestrator.analysis.metrics import delta_live
 from haptic_coop.orchestrator.analysis.reference import Trace
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.report.traces import read_npz
+from haptic_coop.peer.model.params import human_indices
 
 # The columns of the comparison table: (summary key, header with unit).
 COMPARE_COLUMNS = (
@@ -91,7 +92,7 @@ def compare_rows(runs: Sequence[SavedRun]) -> list[dict[str, Any]]:
             "run": label,
             "path": str(run.path),
             "scheme": run.config.get("scheme"),
-            "n_users": len(run.config["users"]),
+            "n_users": len(human_indices(run.config)),
             "clock": s.get("clock", "reference"),
             "steps": s.get("steps"),
         }
