@@ -32,6 +32,8 @@ def test_the_server_node_is_derived_after_the_users():
     back = variant(cfg, {"scheme": "averaged"})  # another scheme: the server goes with it
     assert [u["role"] for u in back["users"]] == ["user"] * 3
     assert len(variant(cfg, {"users": {"count": 5}})["users"]) == 6
+    given = ["users=[{force_n: 5}, {force_n: -5}, {role: server}]"]  # one written out is the derived one
+    assert [u["role"] for u in _cfg(*given)["users"]] == ["user", "user", "server"]
 
 
 @pytest.mark.parametrize(

@@ -79,6 +79,8 @@ class UserConfig(_Strict):
     @model_validator(mode="after")
     def _one_drive(self):
         given = [k for k in ("force_n", "force", "hand") if getattr(self, k) is not None]
+        if self.role == SERVER:  # none needed (Config._server_nodes refuses one that pushes)
+            return self
         if len(given) != 1:
             got = " and ".join(given) if given else "none"
             raise ValueError(f"needs exactly one of force_n (constant), force (a profile) or hand, got {got}")

@@ -29,7 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar, Mapping, NamedTuple, Sequence
 
-from haptic_coop.peer.model.dynamics import SiteState, StepForces, human_force
+from haptic_coop.peer.model.dynamics import INTEGRATORS, SiteState, StepForces, human_force
 from haptic_coop.peer.model.params import SiteParams, server_indices, site_params, users_of
 
 
@@ -50,12 +50,13 @@ class CentralNode(NamedTuple):
 
 
 def _euler(x, v, a, timestep: float, integrator: str):
+    """(x, ẋ) one step on from acceleration ``a``, as peer.model.dynamics.step integrates a body."""
     v_new = v + timestep * a
     if integrator == "forward_euler":
         return x + timestep * v, v_new
     if integrator == "semi_implicit_euler":
         return x + timestep * v_new, v_new
-    raise ValueError(f"integrator must be forward_euler or semi_implicit_euler, got {integrator!r}")
+    raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
 
 
 def server_update(p: SiteParams, terms: CentralTerms, state: SiteState, couplers, xs, vs, integrator: str):
