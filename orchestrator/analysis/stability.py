@@ -41,6 +41,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from haptic_coop.network.shim.schedule import delay_steps, link_conditions, playout_steps
+from haptic_coop.orchestrator.analysis import modal
 from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
 from haptic_coop.orchestrator.analysis.linear import node_channels, probed_matrix, probed_node_matrix
 from haptic_coop.orchestrator.config import ConfigError
@@ -181,21 +182,37 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     translation vector t to e_1; since A t = t, H A H is block upper triangular with 1 in
     the corner, and the rest of the spectrum is that of its trailing (n-1, n-1) block.
     Raises if A t ≠ t then (a model bug). With a hand stiffness the full spectrum, shape (n,).
+
+    A symmetric phase (orchestrator.analysis.modal: equal users, one delay, a mean-coupled
+    scheme) takes the same eigenvalues mode by mode, each difference mode's repeated N − 1 times
+    (:func:`method_detail` says which method a phase takes).
     """
     live = _live(cfg, live)
+    sym = modal.symmetry(cfg, live, _live_delays(cfg, live))
+    if sym is not None:
+        return _modal_eigenvalues(cfg, live, sym)
     n_states = state_count(cfg, live)
-    if n_states > MAX_STATES:
-        raise ConfigError(
-            f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
-            f"analysis (at most {MAX_STATES}); use --method simulate"
-        )
+    _check_size(n_states)
     a = state_matrix(cfg, live)
     scheme = schemes.get(cfg["scheme"])
     if getattr(scheme, "stateful", False):
         return _free_deflated(cfg, a, live)
     if not translation_is_a_mode(cfg, live):
         return np.linalg.eigvals(a)
-    t = translation_mode(cfg, live)
+    return _translation_deflated(a, translation_mode(cfg, live))
+
+
+def _check_size(n_states: int) -> None:
+    if n_states > MAX_STATES:
+        raise ConfigError(
+            f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
+            f"analysis (at most {MAX_STATES}); use --method simulate"
+        )
+
+
+def _translation_deflated(a: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The eigenvalues of ``a`` but the 1 of its eigenvector ``t`` (unit norm): a Householder
+    reflection H maps t to e_1, and H A H is block upper triangular with 1 in the corner."""
     residual = np.linalg.norm(a @ t - t)
     if residual > _TRANSLATION_TOL:
         raise AssertionError(f"uniform translation is not an eigenvector with eigenvalue 1 (|At - t| = {residual:.3g})")
@@ -203,6 +220,34 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     u[0] -= 1.0
     h = np.eye(len(t)) - 2.0 * np.outer(u, u) / (u @ u) if u @ u > 0 else np.eye(len(t))
     return np.linalg.eigvals((h @ a @ h)[1:, 1:])
+
+
+def _modal_eigenvalues(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry) -> np.ndarray:
+    """The deciding eigenvalues of a symmetric phase, mode by mode (orchestrator.analysis.modal)."""
+    scheme = schemes.get(cfg["scheme"])
+    reckon = cfg["network"].get("stale", "hold") == "extrapolate"
+    integrator = cfg.get("integrator", "forward_euler")
+    out = []
+    for mode in modal.mode_gains(sym.n):
+        a = modal.mode_matrix(scheme, sym.site, sym.delay, mode.gain, reckon=reckon, integrator=integrator)
+        _check_size(len(a))
+        if mode.common and translation_is_a_mode(cfg, live):
+            eig = _translation_deflated(a, modal.translation(sym.delay))
+        else:
+            eig = np.linalg.eigvals(a)
+        out.append(np.tile(eig, mode.multiplicity))
+    return np.concatenate(out)
+
+
+def method_detail(cfg: Mapping[str, Any], live=None) -> str:
+    """How the eigenvalues of the ``live`` sites' phase are taken, in words: by modes (a symmetric
+    phase: how many states each) or from the full matrix (its states)."""
+    live = _live(cfg, live)
+    sym = modal.symmetry(cfg, live, _live_delays(cfg, live))
+    if sym is not None:
+        size = modal.mode_size(schemes.get(cfg["scheme"]), sym.delay)
+        return f"modal: 2 modes of {size} states (N = {sym.n} equal users, one delay of {sym.delay} steps)"
+    return f"dense: {state_count(cfg, live)} states"
 
 
 def node_terms(cfg: Mapping[str, Any], live=None) -> Any:
@@ -310,6 +355,7 @@ def phase_verdicts(cfg: Mapping[str, Any]) -> list[dict[str, Any]]:
                 "stable": rho is None or (rho < 1.0 and not marginal),
                 "marginal": marginal,
                 "free_modes": free_mode_count(cfg, ph.live) if ph.live else 0,
+                "method_detail": method_detail(cfg, ph.live) if ph.live else None,
                 "coordinated": len(ph.live) >= 2,
             }
         )

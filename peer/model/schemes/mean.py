@@ -37,6 +37,9 @@ class MeanCoupled:
     # The update is elementwise (+ - * / only), so it steps every site at once on (N,) arrays too,
     # bit for bit as site by site (the reference's arrays backend).
     vectorized: ClassVar[bool] = True
+    # The update depends on the received copies through their mean only (linear and symmetric), so
+    # a phase of equal users behind one delay splits into modes (orchestrator.analysis.modal).
+    modal: ClassVar[bool] = True
 
     def coordination_gain(self, n_coupled: int) -> float:
         """g for a copy coupled to ``n_coupled`` other copies; 0 when it holds none (no force)."""
