@@ -90,3 +90,34 @@ def test_the_cost_of_a_mode_does_not_grow_with_n():
     rho = st.spectral_radius(cfg)
     assert 0.9 < rho < 1.1
     assert len(st.deflated_eigenvalues(cfg)) == 64 * 102 - 1
+
+
+def test_a_uniform_network_gives_its_one_delay_without_the_matrix():
+    cfg = _cfg("scaling.yaml", ["users={count: 5}", "network.delay_ms=7", "network.playout_ms=9"])
+    d = st.link_delay_steps(cfg)
+    assert st.uniform_delay_steps(cfg) == 9 and np.all(d[~np.eye(5, dtype=bool)] == 9) and np.all(np.diag(d) == 0)
+    linked = _cfg("scaling.yaml", ["users={count: 3}", "network.links=[{src: 0, dst: 1, delay_ms: 3}]"])
+    assert st.uniform_delay_steps(linked) is None
+
+
+@pytest.mark.parametrize(
+    "count, message",
+    [(1, "users.count: must be >= 2, got 1"), (10_001, "users.count: must be <= 10000, got 10001")],
+)
+def test_the_user_count_bound_is_said_as_a_bound(count, message):
+    from haptic_coop.orchestrator.config import ConfigError
+
+    with pytest.raises(ConfigError) as caught:
+        _cfg("scaling.yaml", [f"users={{count: {count}}}"])
+    assert str(caught.value) == message
+
+
+def test_a_run_says_its_own_bound_before_starting_anything():
+    from haptic_coop.orchestrator.config import ConfigError
+    from haptic_coop.orchestrator.engine.run import MAX_PEERS, execute
+
+    cfg = _cfg("scaling.yaml", [f"users={{count: {MAX_PEERS + 1}}}"])
+    assert st.method_detail(cfg).startswith("modal")  # the analysis takes it
+    with pytest.raises(ConfigError) as caught:
+        execute(cfg)
+    assert str(caught.value) == f"users.count: at most {MAX_PEERS} peer processes in a run, got {MAX_PEERS + 1}"

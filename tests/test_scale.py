@@ -111,7 +111,7 @@ def test_no_stable_stiffness_case(cfg, rows):
         ("2,x", "expected integers"),
         ("", "expected"),
         ("5:2", "empty"),
-        ("300", "every N must be 2"),
+        ("10001", "every N must be 2 … 10000, got 10001"),  # the analysis bound, not a run's
     ],
 )
 def test_bad_n_values(text, message):

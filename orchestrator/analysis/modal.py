@@ -48,19 +48,23 @@ class Mode(NamedTuple):
     common: bool  # the vector of ones: where uniform translation lives
 
 
-def symmetry(cfg: Mapping[str, Any], live: Sequence[int], delays: np.ndarray) -> Symmetry | None:
+def symmetry(cfg: Mapping[str, Any], live: Sequence[int], delays: np.ndarray | int) -> Symmetry | None:
     """The phase's symmetry if it has one (module docstring), else None. ``delays``: the live sites'
-    (N, N) link delays in steps."""
+    (N, N) link delays in steps, or the one delay of every link."""
     n = len(live)
     if n < 2 or not getattr(schemes.get(cfg["scheme"]), "modal", False):
         return None
-    off = delays[~np.eye(n, dtype=bool)]
-    if off.size and (off != off[0]).any():
+    if isinstance(delays, (int, np.integer)):
+        delay = int(delays)
+    else:
+        off = delays[~np.eye(n, dtype=bool)]
+        if (off != off[0]).any():
+            return None
+        delay = int(off[0])
+    first = site_params(cfg, live[0], n, n - 1)
+    if any(site_params(cfg, i, n, n - 1) != first for i in live[1:]):
         return None
-    sites = [site_params(cfg, i, n, n - 1) for i in live]
-    if any(s != sites[0] for s in sites[1:]):
-        return None
-    return Symmetry(n, sites[0], int(off[0]) if off.size else 1)
+    return Symmetry(n, first, delay)
 
 
 def mode_gains(n: int) -> list[Mode]:

@@ -32,6 +32,7 @@ from typing import Any, Iterable, Mapping, Sequence
 from haptic_coop.orchestrator.analysis import stability
 from haptic_coop.orchestrator.analysis.paper import PAPER_SCHEMES
 from haptic_coop.orchestrator.config import ConfigError, UserPattern
+from haptic_coop.orchestrator.config.schema import MAX_USERS
 from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.peer.model import schemes as registry
 from haptic_coop.peer.model.params import coordination_gain
@@ -40,7 +41,6 @@ from haptic_coop.peer.model.params import coordination_gain
 RATIO_SCHEMES = PAPER_SCHEMES
 # The ceiling of stability.boundary's scan along coordination.stiffness [N/m].
 STIFFNESS_CAP_N_PER_M = 1e12
-MAX_USERS = 256
 
 
 # ---------------------------------------------------------------- configs for any N

@@ -75,14 +75,38 @@ def link_delay_steps(cfg: Mapping[str, Any]) -> np.ndarray:
     longer than the delay sets it.
     """
     n = len(users_of(cfg))
+    net = cfg["network"]
+    uniform = uniform_delay_steps(cfg)
+    if uniform is not None:  # every link the defaults' (not N² lookups at N = 1000)
+        d = np.full((n, n), uniform, dtype=np.int64)
+        np.fill_diagonal(d, 0)
+        return d
     delay_ms = np.zeros((n, n))
     for i in range(n):
         for j in range(n):
             if i != j:
-                delay_ms[i, j] = float(link_conditions(cfg["network"], j, i)[0][2]["delay_ms"])
+                delay_ms[i, j] = float(link_conditions(net, j, i)[0][2]["delay_ms"])
     d = np.maximum(delay_steps(delay_ms, float(cfg["rate_hz"])), playout_steps(cfg["network"], float(cfg["rate_hz"])))
     np.fill_diagonal(d, 0)
     return d
+
+
+def uniform_delay_steps(cfg: Mapping[str, Any]) -> int | None:
+    """The one delay [steps] of every link when no ``network.links`` or ``network.schedule`` entry
+    singles one out (as :func:`link_delay_steps` would give each), else None."""
+    net = cfg["network"]
+    if net.get("links") or net.get("schedule"):
+        return None
+    rate = float(cfg["rate_hz"])
+    delay_ms = float(link_conditions(net, 0, 1)[0][2]["delay_ms"])
+    return max(int(delay_steps(delay_ms, rate)), playout_steps(net, rate))
+
+
+def _phase_delays(cfg: Mapping[str, Any], live: list[int]) -> np.ndarray | int:
+    """The live sites' link delays for the modal check: the one delay of a uniform network (no
+    (N, N) matrix at N = 10 000), else the matrix."""
+    uniform = uniform_delay_steps(cfg)
+    return uniform if uniform is not None else _live_delays(cfg, live)
 
 
 def _live(cfg: Mapping[str, Any], live) -> list[int]:
@@ -188,7 +212,7 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     (:func:`method_detail` says which method a phase takes).
     """
     live = _live(cfg, live)
-    sym = modal.symmetry(cfg, live, _live_delays(cfg, live))
+    sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
     if sym is not None:
         return _modal_eigenvalues(cfg, live, sym)
     n_states = state_count(cfg, live)
@@ -243,7 +267,7 @@ def method_detail(cfg: Mapping[str, Any], live=None) -> str:
     """How the eigenvalues of the ``live`` sites' phase are taken, in words: by modes (a symmetric
     phase: how many states each) or from the full matrix (its states)."""
     live = _live(cfg, live)
-    sym = modal.symmetry(cfg, live, _live_delays(cfg, live))
+    sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
     if sym is not None:
         size = modal.mode_size(schemes.get(cfg["scheme"]), sym.delay)
         return f"modal: 2 modes of {size} states (N = {sym.n} equal users, one delay of {sym.delay} steps)"

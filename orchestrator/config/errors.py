@@ -89,14 +89,19 @@ def _message(err: dict) -> str:
     return msg.replace("\n", " ")
 
 
+def _branch(part) -> bool:
+    """A union's branch tag in an error's location (``users``: a list of users, or the pattern)."""
+    return isinstance(part, str) and (part.startswith("list[") or part == "UserPattern")
+
+
 def first_error(exc: ValidationError) -> str:
     errors = exc.errors(include_url=False)
     # A union (users: list | pattern) reports one error per branch; prefer the one that went deepest.
-    best = max(errors, key=lambda e: len([p for p in e["loc"] if p not in ("list[UserConfig]", "UserPattern")]))
+    best = max(errors, key=lambda e: len([p for p in e["loc"] if not _branch(p)]))
     if (
         errors
         and all(e["loc"][:1] == ("users",) for e in errors)
-        and any(e["loc"][1:2] == ("list[UserConfig]",) and e["type"] == "list_type" for e in errors)
+        and any(_branch(e["loc"][1]) and e["type"] == "list_type" for e in errors if len(e["loc"]) > 1)
         and any(
             e["loc"][1:2] == ("UserPattern",) and e["type"] in ("model_type", "model_attributes_type") for e in errors
         )

@@ -87,6 +87,11 @@ class UserConfig(_Strict):
         return self
 
 
+# The analysis commands' bound (stability, scale, sweep); a run launches at most
+# orchestrator.engine.run.MAX_PEERS processes.
+MAX_USERS = 10_000
+
+
 class UserPattern(_Strict):
     """``users: {count: N, force_n: F, x0_m: X}``: the paper's pattern generalised to N.
 
@@ -95,7 +100,7 @@ class UserPattern(_Strict):
     -0.15, 0.15, -0.15 m). N = 2 gives +F, -F.
     """
 
-    count: Annotated[int, _NoBool, Field(ge=2, le=256)]
+    count: Annotated[int, _NoBool, Field(ge=2, le=MAX_USERS)]
     force_n: Finite = 5.0
     x0_m: Finite = 0.15
 

@@ -40,9 +40,11 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from haptic_coop.network import auth
+from haptic_coop.network.wire.codec import MAX_VECTOR
 from haptic_coop.network.wire.control import PeerExit
 from haptic_coop.network.wire.timebase import now_ns
 from haptic_coop.orchestrator.analysis.reference import Trace
+from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.engine.collect import PeerResult, assemble, timing_stats
 from haptic_coop.orchestrator.engine.control import ControlPlane
 from haptic_coop.orchestrator.engine.endpoints import Endpoints, plan
@@ -54,6 +56,8 @@ from haptic_coop.orchestrator.report import verdict
 from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE, health
 from haptic_coop.peer.model.params import server_indices
 
+# A run's peer processes: the wire's version 3 holds a pair for each of 256 receivers.
+MAX_PEERS = MAX_VECTOR // 2
 DETECT_POLL_S = 0.05  # how often the orchestrator checks its peers during the run
 # A launched peer that cannot reach the orchestrator's session gives up after this [s]: a
 # base plus a share per peer (64 Python processes starting on 2 cores take their time).
@@ -138,7 +142,12 @@ def execute(
     A peer that dies during the run does not end it: the others are told (``ctl/gone``),
     finish, and the summary marks it failed (``failed_peers``, per peer ``failed``,
     ``exit``, ``exit_how``, ``last_step``), ``error`` says which, ``exit_status`` is PEER_FAILED.
+
+    At most :data:`MAX_PEERS` peer processes (ConfigError beyond, before anything starts): the
+    analysis commands take far more users, a run launches one process each.
     """
+    if len(cfg["users"]) > MAX_PEERS:
+        raise ConfigError(f"users.count: at most {MAX_PEERS} peer processes in a run, got {len(cfg['users'])}")
     run = Run(
         cfg,
         run_id=run_id or new_run_id(cfg),
