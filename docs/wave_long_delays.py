@@ -1,5 +1,5 @@
 """The exact verdict of averaged and wave coordination at 500 and 1000 ms (the paper's parameters,
-N = 3): past the dense eigenvalue solve's state cap, so the cap is lifted here, in this process
+N = 3): 1000 ms is past the dense eigenvalue solve's memory limit, so it is lifted here, in this process
 only. About 10 minutes on 2 cores (docs/schemes.md quotes its output).
 
     python docs/wave_long_delays.py

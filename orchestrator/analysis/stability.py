@@ -60,8 +60,12 @@ METHODS = ("eigen", "simulate")
 # The device coupler K_VC likewise (centralized: the only coupler, across the round trip).
 STABLE_SIDE = {"svo.mass_kg": "above", "coordination.stiffness": "below", "coupling.stiffness": "below"}
 _TRANSLATION_TOL = 1e-9
-# A dense eigenvalue solve is O(n³): 2000 states take about a second.
-MAX_STATES = 2000
+# The limit of a dense eigenvalue solve is memory, not a count: it holds about four n × n float64
+# arrays (the matrix, the deflation's reflection and product, LAPACK's copy), and 1 GiB of them
+# is 5792 states (about 1.5 min of O(n³) here: 1632 states take 2 s).
+DENSE_MEMORY_BYTES = 1 << 30
+_DENSE_ARRAYS = 4
+MAX_STATES = int((DENSE_MEMORY_BYTES / (8 * _DENSE_ARRAYS)) ** 0.5)
 
 
 # ---------------------------------------------------------------- the state matrix
@@ -227,10 +231,13 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
 
 
 def _check_size(n_states: int) -> None:
+    """ConfigError if a dense solve of ``n_states`` would need more than DENSE_MEMORY_BYTES, saying how much."""
     if n_states > MAX_STATES:
+        need = _DENSE_ARRAYS * 8 * n_states**2 / 2**30
         raise ConfigError(
-            f"network.delay_ms: {n_states} states (N × delay line) is too many for the eigenvalue "
-            f"analysis (at most {MAX_STATES}); use --method simulate"
+            f"network.delay_ms: the closed loop has {n_states} states (N × delay line): its dense eigenvalue "
+            f"solve would need {need:.1f} GiB, at most {DENSE_MEMORY_BYTES / 2**30:g} GiB here ({MAX_STATES} "
+            "states); equal users behind one delay take the modes instead, or use --method simulate"
         )
 
 
