@@ -121,3 +121,17 @@ def test_a_run_says_its_own_bound_before_starting_anything():
     with pytest.raises(ConfigError) as caught:
         execute(cfg)
     assert str(caught.value) == f"users.count: at most {MAX_PEERS} peer processes in a run, got {MAX_PEERS + 1}"
+
+
+def test_the_mode_that_crosses_is_named():
+    """The paper's averaged loop: a light copy shakes the copies against each other (a difference
+    mode), a long delay swings them all together (the common mode); the full matrix names none."""
+    from haptic_coop.orchestrator.api.stability import boundary_summary
+
+    light = st.phase_verdicts(_cfg("three_users_avg.yaml", ["svo.mass_kg=0.05"]))[0]
+    assert light["critical_mode"] == "difference" and light["spectral_radius"] > 1
+    slow = st.phase_verdicts(_cfg("three_users_avg.yaml", ["network.delay_ms=150"]))[0]
+    assert slow["critical_mode"] == "common" and slow["spectral_radius"] > 1
+    assert boundary_summary(_cfg("three_users_avg.yaml", []), "svo.mass_kg")["critical_mode"] == "difference"
+    linked = _cfg("three_users_avg.yaml", ["network.links=[{src: 0, dst: 2, delay_ms: 6}]"])
+    assert st.phase_verdicts(linked)[0]["critical_mode"] is None

@@ -253,8 +253,8 @@ def _translation_deflated(a: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.linalg.eigvals((h @ a @ h)[1:, 1:])
 
 
-def _modal_eigenvalues(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry) -> np.ndarray:
-    """The deciding eigenvalues of a symmetric phase, mode by mode (orchestrator.analysis.modal)."""
+def _mode_spectra(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry) -> list[tuple[modal.Mode, np.ndarray]]:
+    """Each mode of a symmetric phase with its deciding eigenvalues, once (orchestrator.analysis.modal)."""
     scheme = schemes.get(cfg["scheme"])
     reckon = cfg["network"].get("stale", "hold") == "extrapolate"
     integrator = cfg.get("integrator", "forward_euler")
@@ -266,8 +266,24 @@ def _modal_eigenvalues(cfg: Mapping[str, Any], live: list[int], sym: modal.Symme
             eig = _translation_deflated(a, modal.translation(sym.delay))
         else:
             eig = np.linalg.eigvals(a)
-        out.append(np.tile(eig, mode.multiplicity))
-    return np.concatenate(out)
+        out.append((mode, eig))
+    return out
+
+
+def _modal_eigenvalues(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry) -> np.ndarray:
+    """The deciding eigenvalues of a symmetric phase, each mode's as many times as it stands for."""
+    return np.concatenate([np.tile(eig, mode.multiplicity) for mode, eig in _mode_spectra(cfg, live, sym)])
+
+
+def _phase_spectrum(cfg: Mapping[str, Any], live: list[int]) -> tuple[float, str, str | None]:
+    """(ρ, method_detail, the critical mode) of one phase: ``common`` or ``difference`` where it
+    splits into modes (the one whose eigenvalue has the largest modulus), None from the full matrix."""
+    sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
+    if sym is None:
+        return float(np.max(np.abs(deflated_eigenvalues(cfg, live)))), method_detail(cfg, live), None
+    radii = [(float(np.max(np.abs(eig))) if eig.size else 0.0, mode) for mode, eig in _mode_spectra(cfg, live, sym)]
+    rho, mode = max(radii, key=lambda r: r[0])
+    return rho, method_detail(cfg, live), "common" if mode.common else "difference"
 
 
 def method_detail(cfg: Mapping[str, Any], live=None) -> str:
@@ -371,7 +387,7 @@ def phase_verdicts(cfg: Mapping[str, Any]) -> list[dict[str, Any]]:
     rate = float(cfg["rate_hz"])
     out = []
     for ph in phases(cfg):
-        rho = float(np.max(np.abs(deflated_eigenvalues(cfg, ph.live)))) if ph.live else None
+        rho, detail, critical = _phase_spectrum(cfg, list(ph.live)) if ph.live else (None, None, None)
         marginal = rho is not None and abs(rho - 1.0) <= MARGINAL_TOL
         out.append(
             {
@@ -386,7 +402,8 @@ def phase_verdicts(cfg: Mapping[str, Any]) -> list[dict[str, Any]]:
                 "stable": rho is None or (rho < 1.0 and not marginal),
                 "marginal": marginal,
                 "free_modes": free_mode_count(cfg, ph.live) if ph.live else 0,
-                "method_detail": method_detail(cfg, ph.live) if ph.live else None,
+                "method_detail": detail,
+                "critical_mode": critical,
                 "coordinated": len(ph.live) >= 2,
             }
         )

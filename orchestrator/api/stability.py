@@ -12,6 +12,7 @@ from haptic_coop.orchestrator.api.config import ConfigSource, config_dict
 from haptic_coop.orchestrator.api.errors import RunNotMade
 from haptic_coop.orchestrator.api.results import Boundary
 from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.peer.model.params import human_indices
 
 DELAY = "network.delay_ms"
@@ -35,6 +36,13 @@ def boundary_summary(
         if method == "eigen":
             raise
         rho, stable, phases = None, exact.simulate_stable(cfg), []
+    critical = None  # the mode that crosses: the worst phase's just past the boundary (where it splits into modes)
+    if b.bracket:
+        try:
+            past = exact.phase_verdicts(variant(cfg, {vary: b.bracket[1]}, validate_result=False))
+            critical = max(past, key=lambda v: v["spectral_radius"] or 0.0)["critical_mode"]
+        except ConfigError:
+            pass
     return {
         "vary": vary,
         "method": method,
@@ -52,6 +60,7 @@ def boundary_summary(
         "integrator": cfg["integrator"],
         "delay_steps": int(exact.link_delay_steps(cfg).max()),
         "phases": phases,
+        "critical_mode": critical,
         "wall_s": wall,
     }
 

@@ -49,6 +49,10 @@ def _print(r: dict) -> None:
     table.add_row("N, scheme", f"{r['n_users']}, {r['scheme']}")
     table.add_row("integrator, delay", f"{r['integrator']}, {r['delay_steps']} step(s)")
     table.add_row("verdicts, wall time", f"{r['evaluations']}, {r['wall_s'] * 1000:.0f} ms")
+    if r["phases"]:
+        table.add_row("eigenvalues", str(r["phases"][0]["method_detail"]))
+    if r.get("critical_mode"):
+        table.add_row("mode that crosses", f"{r['critical_mode']} (past the boundary)")
     print_table(table)
     if len(r["phases"]) > 1:
         print_table(_phase_table(r["phases"]))
