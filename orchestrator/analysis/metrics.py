@@ -24,10 +24,18 @@ def delta_live(x_copy: np.ndarray, live: np.ndarray) -> np.ndarray:
     x = np.asarray(x_copy, dtype=float)
     live = np.asarray(live, dtype=bool)
     count = live.sum(axis=-1)
+    mean, equal = live_mean(x, live)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(live, x, 0.0).sum(axis=-1, keepdims=True) / count[..., None]
-        var = np.where(live, (x - mean) ** 2, 0.0).sum(axis=-1) / count
-        # Identical copies (a server's views at equal delays) are 0 exactly: the mean of equal
-        # floats can round off them.
-        equal = np.where(live, x, np.inf).min(axis=-1) == np.where(live, x, -np.inf).max(axis=-1)
+        var = np.where(live, (x - mean[..., None]) ** 2, 0.0).sum(axis=-1) / count
     return np.where(count > 0, np.where(equal, 0.0, np.sqrt(var)), np.nan)
+
+
+def live_mean(x_copy: np.ndarray, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the mean of the live copies, whether they are all equal), each of shape (...) for (..., N)
+    arrays; NaN mean where none is live. Identical copies (a server's views at equal delays) are
+    told apart from the mean, which can round off them: their spread is 0 exactly."""
+    x = np.asarray(x_copy, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(live, x, 0.0).sum(axis=-1) / live.sum(axis=-1)
+    equal = np.where(live, x, np.inf).min(axis=-1) == np.where(live, x, -np.inf).max(axis=-1)
+    return mean, equal

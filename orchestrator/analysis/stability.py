@@ -219,6 +219,11 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
     if sym is not None:
         return _modal_eigenvalues(cfg, live, sym)
+    return _dense_eigenvalues(cfg, live)
+
+
+def _dense_eigenvalues(cfg: Mapping[str, Any], live: list[int]) -> np.ndarray:
+    """:func:`deflated_eigenvalues` from the full matrix."""
     n_states = state_count(cfg, live)
     _check_size(n_states)
     a = state_matrix(cfg, live)
@@ -280,17 +285,20 @@ def _phase_spectrum(cfg: Mapping[str, Any], live: list[int]) -> tuple[float, str
     splits into modes (the one whose eigenvalue has the largest modulus), None from the full matrix."""
     sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
     if sym is None:
-        return float(np.max(np.abs(deflated_eigenvalues(cfg, live)))), method_detail(cfg, live), None
+        return float(np.max(np.abs(_dense_eigenvalues(cfg, live)))), _method_text(cfg, live, sym), None
     radii = [(float(np.max(np.abs(eig))) if eig.size else 0.0, mode) for mode, eig in _mode_spectra(cfg, live, sym)]
     rho, mode = max(radii, key=lambda r: r[0])
-    return rho, method_detail(cfg, live), "common" if mode.common else "difference"
+    return rho, _method_text(cfg, live, sym), "common" if mode.common else "difference"
 
 
 def method_detail(cfg: Mapping[str, Any], live=None) -> str:
     """How the eigenvalues of the ``live`` sites' phase are taken, in words: by modes (a symmetric
     phase: how many states each) or from the full matrix (its states)."""
     live = _live(cfg, live)
-    sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
+    return _method_text(cfg, live, modal.symmetry(cfg, live, _phase_delays(cfg, live)))
+
+
+def _method_text(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry | None) -> str:
     if sym is not None:
         size = modal.mode_size(schemes.get(cfg["scheme"]), sym.delay)
         return f"modal: 2 modes of {size} states (N = {sym.n} equal users, one delay of {sym.delay} steps)"

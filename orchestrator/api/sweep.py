@@ -54,7 +54,7 @@ def _label(values: Mapping[str, Any]) -> str:
 
 def _write(out: Path, result: dict, title: str) -> list[Path]:
     """sweep.json, sweep.csv and (with at least one row) sweep.png into ``out``."""
-    from haptic_coop.orchestrator.report.analysis_plots import plot_grid
+    from haptic_coop.orchestrator.report.analysis_plots import boundary_label, plot_grid
 
     paths = [out / "sweep.json", out / "sweep.csv"]
     columns = list(dict.fromkeys(k for r in result["rows"] for k in r)) or list(result["keys"])
@@ -63,7 +63,7 @@ def _write(out: Path, result: dict, title: str) -> list[Path]:
         w.writeheader()
         w.writerows(result["rows"])
     along = result["boundary_along"]
-    label = None if not along else "minimum stable m_O [kg]" if along == "svo.mass_kg" else "maximum stable K_T [N/m]"
+    label = boundary_label(along) if along else None
     if result["rows"]:
         paths.append(plot_grid(result["rows"], result["keys"], result["metric"], out / "sweep.png", title, label))
     result["files"] = [str(p) for p in paths]

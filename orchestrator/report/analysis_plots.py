@@ -13,6 +13,19 @@ from haptic_coop.orchestrator.report.styles import scheme_style
 WARMUP_S = 0.5  # realtime runs: the steady miss rate leaves out the loop's first 0.5 s (engine.scale)
 
 
+# What a boundary along each key is, on a figure's axis (stability.VARIABLES).
+BOUNDARY_LABELS = {
+    "svo.mass_kg": "minimum stable SVO mass m_O [kg]",
+    "coordination.stiffness": "maximum stable K_T [N/m]",
+    "coupling.stiffness": "maximum stable K_VC [N/m]",
+}
+
+
+def boundary_label(key: str) -> str:
+    """The axis label of a boundary along ``key``."""
+    return BOUNDARY_LABELS[key]
+
+
 def plot_sweep(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
     import matplotlib
 
@@ -26,11 +39,7 @@ def plot_sweep(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
         if pts:
             ax.plot(*zip(*pts, strict=False), ls="-", ms=4, lw=1.3, **scheme_style(scheme))
     ax.set_xlabel("one-way delay T_d [ms]")
-    ax.set_ylabel(
-        "minimum stable SVO mass m_O [kg]"
-        if vary == "svo.mass_kg"
-        else f"maximum stable {'K_VC' if vary == 'coupling.stiffness' else 'K_T'} [N/m]"
-    )
+    ax.set_ylabel(boundary_label(vary))
     values = [r.boundary for r in rows if r.boundary]
     if values and max(values) > 10 * min(values):  # a log axis where the boundaries span a decade or more
         ax.set_yscale("log")

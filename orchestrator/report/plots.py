@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
-from haptic_coop.orchestrator.analysis.metrics import delta_live  # noqa: E402
+from haptic_coop.orchestrator.analysis.metrics import delta_live, live_mean  # noqa: E402
 from haptic_coop.orchestrator.analysis.stability import stiffness_key  # noqa: E402
 from haptic_coop.orchestrator.report.atomic import write_atomic  # noqa: E402
 from haptic_coop.peer.model.params import server_indices  # noqa: E402
@@ -162,12 +162,8 @@ def _forces(ax, trace, colours, marks, last: bool) -> None:
 def _offsets(trace) -> np.ndarray:
     """Each live copy minus the mean of the live copies at that row [mm]; NaN where a user has no
     state, and in a server's column (its object is not one of the users' copies: Δ's columns)."""
-    live = trace.viewers
-    x = trace.x_copy
-    with np.errstate(invalid="ignore"):
-        mean = np.where(live, x, 0.0).sum(axis=1) / live.sum(axis=1)
-        # equal copies (a server's views) are 0 apart exactly, not the mean's rounding (as Δ)
-        equal = np.where(live, x, np.inf).min(axis=1) == np.where(live, x, -np.inf).max(axis=1)
+    live, x = trace.viewers, trace.x_copy
+    mean, equal = live_mean(x, live)  # equal copies (a server's views): 0 apart exactly, as Δ
     return np.where(live, np.where(equal[:, None], 0.0, x - mean[:, None]), np.nan) * 1000.0
 
 
@@ -209,7 +205,7 @@ def plot_delta(trace, path: str | Path, title: str = "", events=()) -> Path:
         ax.legend(fontsize=8)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("Δ [m]")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)  # the run's title, as positions.png's (it fits the narrower figure)
     ax.grid(True, which="both", alpha=0.3)
     _mark(ax, event_marks(events))
     return _save(fig, path)
