@@ -46,7 +46,7 @@ def _dense(cfg: dict) -> np.ndarray:
 @pytest.mark.parametrize("path, sets", SYMMETRIC)
 def test_the_modes_have_the_full_matrix_eigenvalues(path, sets):
     cfg = _cfg(path, sets)
-    assert st.method_detail(cfg).startswith("modal: 2 modes")
+    assert st.method_detail(cfg).startswith("modal (dense): 2 modes")
     fast, dense = st.deflated_eigenvalues(cfg), _dense(cfg)
     assert len(fast) == len(dense)
     assert abs(np.max(np.abs(fast)) - np.max(np.abs(dense))) < 1e-9
@@ -86,7 +86,7 @@ def test_the_cost_of_a_mode_does_not_grow_with_n():
     exact all the same); the dense solve would be refused past 2000 states."""
     cfg = _cfg("scaling.yaml", ["users={count: 64}", "network.delay_ms=50", "svo.mass_kg=8"])
     assert st.state_count(cfg) > st.MAX_STATES
-    assert st.method_detail(cfg) == "modal: 2 modes of 102 states (N = 64 equal users, one delay of 50 steps)"
+    assert st.method_detail(cfg) == "modal (dense): 2 modes of 102 states (N = 64 equal users, one delay of 50 steps)"
     rho = st.spectral_radius(cfg)
     assert 0.9 < rho < 1.1
     assert len(st.deflated_eigenvalues(cfg)) == 64 * 102 - 1

@@ -36,12 +36,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
 from haptic_coop.network.shim.schedule import delay_steps, link_conditions, playout_steps
-from haptic_coop.orchestrator.analysis import modal
+from haptic_coop.orchestrator.analysis import delayline, modal
 from haptic_coop.orchestrator.analysis.bisection import bisect_geometric
 from haptic_coop.orchestrator.analysis.linear import node_channels, probed_matrix, probed_node_matrix
 from haptic_coop.orchestrator.config import ConfigError
@@ -65,6 +65,7 @@ _TRANSLATION_TOL = 1e-9
 # is 5792 states (about 1.5 min of O(n³) here: 1632 states take 2 s).
 DENSE_MEMORY_BYTES = 1 << 30
 _DENSE_ARRAYS = 4
+_PROBE_ARRAYS = 2  # building a state matrix: the probes and the matrix
 MAX_STATES = int((DENSE_MEMORY_BYTES / (8 * _DENSE_ARRAYS)) ** 0.5)
 
 
@@ -212,97 +213,190 @@ def deflated_eigenvalues(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     Raises if A t ≠ t then (a model bug). With a hand stiffness the full spectrum, shape (n,).
 
     A symmetric phase (orchestrator.analysis.modal: equal users, one delay, a mean-coupled
-    scheme) takes the same eigenvalues mode by mode, each difference mode's repeated N − 1 times
-    (:func:`method_detail` says which method a phase takes).
+    scheme) takes the same eigenvalues mode by mode, each difference mode's repeated N − 1 times.
+    Always a dense solve (of the full matrix or of each mode): the verdicts and ρ may count
+    roots instead (:func:`method_detail` says which method a phase takes).
     """
     live = _live(cfg, live)
-    sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
-    if sym is not None:
-        return _modal_eigenvalues(cfg, live, sym)
-    return _dense_eigenvalues(cfg, live)
+    pieces = _pieces(cfg, live)
+    return np.concatenate([np.tile(_dense_deflated(p), p.mode.multiplicity if p.mode else 1) for p in pieces])
 
 
-def _dense_eigenvalues(cfg: Mapping[str, Any], live: list[int]) -> np.ndarray:
-    """:func:`deflated_eigenvalues` from the full matrix."""
-    n_states = state_count(cfg, live)
-    _check_size(n_states)
-    a = state_matrix(cfg, live)
+class _Piece(NamedTuple):
+    """A block of one phase's spectrum: the whole loop, or one mode of a symmetric phase.
+
+    ``core``, ``width``: its state matrix's layout as a core and a delay line (delayline.split);
+    ``deflate``: its deciding eigenvalues by a dense solve; ``free``: its roots at exactly 1 that
+    the verdict sets aside (checked by ``check_free`` before they are divided out of a count)."""
+
+    matrix: np.ndarray
+    mode: modal.Mode | None
+    core: int
+    width: int
+    free: int
+    deflate: Callable[[np.ndarray], np.ndarray]
+    check_free: Callable[[np.ndarray], None]
+
+
+def _pieces(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry | None | bool = False) -> list[_Piece]:
+    """The blocks of a phase's spectrum: one per mode where it is symmetric, else the whole loop.
+    ``sym``: the phase's symmetry where already found (False: find it)."""
+    if sym is False:
+        sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
     scheme = schemes.get(cfg["scheme"])
+    if isinstance(sym, modal.Symmetry):
+        reckon = cfg["network"].get("stale", "hold") == "extrapolate"
+        integrator = cfg.get("integrator", "forward_euler")
+        translates = translation_is_a_mode(cfg, live)
+        t = modal.translation(sym.delay)
+        out = []
+        for mode in modal.mode_gains(sym.n):
+            a = modal.mode_matrix(scheme, sym.site, sym.delay, mode.gain, reckon=reckon, integrator=integrator)
+            free = int(mode.common and translates)
+            out.append(
+                _Piece(
+                    a,
+                    mode,
+                    len(SiteState._fields),
+                    len(scheme.message_fields),
+                    free,
+                    (lambda m, t=t: _translation_deflated(m, t)) if free else np.linalg.eigvals,
+                    (lambda m, t=t: _check_translation(m, t)) if free else _nothing,
+                )
+            )
+        return out
+    n_states = state_count(cfg, live)
+    _check_size(n_states, arrays=_PROBE_ARRAYS)
+    a = state_matrix(cfg, live)
+    n = len(live)
+    free = free_mode_count(cfg, live)
     if getattr(scheme, "stateful", False):
-        return _free_deflated(cfg, a, live)
-    if not translation_is_a_mode(cfg, live):
-        return np.linalg.eigvals(a)
-    return _translation_deflated(a, translation_mode(cfg, live))
+        terms = node_terms(cfg, live)
+        width = scheme.linear_fields(terms) * node_channels(scheme, terms, n)[2]
+        core = (len(SiteState._fields) + scheme.linear_node(n)) * n + width
+        return [_Piece(a, None, core, width, free, lambda m: _free_deflated(cfg, m, live), _nothing)]
+    core, width = len(SiteState._fields) * n, len(scheme.message_fields) * n
+    if not free:
+        return [_Piece(a, None, core, width, 0, np.linalg.eigvals, _nothing)]
+    t = translation_mode(cfg, live)
+    return [_Piece(a, None, core, width, 1, lambda m: _translation_deflated(m, t), lambda m: _check_translation(m, t))]
 
 
-def _check_size(n_states: int) -> None:
-    """ConfigError if a dense solve of ``n_states`` would need more than DENSE_MEMORY_BYTES, saying how much."""
-    if n_states > MAX_STATES:
-        need = _DENSE_ARRAYS * 8 * n_states**2 / 2**30
+def _nothing(_: np.ndarray) -> None:
+    return None
+
+
+def _dense_deflated(piece: _Piece) -> np.ndarray:
+    _check_size(len(piece.matrix))
+    return piece.deflate(piece.matrix)
+
+
+# What the choice between a dense solve and a count costs here [s] (measured on this VM: a dense
+# solve of 1002 states takes 0.9 s, a count of them 0.02 s; a spectral radius is about 45 counts).
+# Both are exact: the model only picks the faster.
+_DENSE_S = 1e-9  # per state³
+_SAMPLE_S = 1.5e-6  # per sample of a count, plus the determinant's
+_DET_S = 3e-9  # per core state³ and sample
+_RADIUS_COUNTS = 45
+
+
+def _counts(piece: _Piece, *, radius: bool) -> bool:
+    """Whether a count (orchestrator.analysis.delayline) is faster than a dense solve for this piece:
+    its verdict (``radius`` False) or its spectral radius."""
+    n = len(piece.matrix)
+    if n <= piece.core:
+        return False  # no delay line: nothing to count on
+    samples = 4 * (2 * n - piece.core) + 64
+    count_s = samples * (_SAMPLE_S + _DET_S * piece.core**3) * (_RADIUS_COUNTS if radius else 1)
+    dense_s = _DENSE_S * n**3 * (3 if piece.free else 1)
+    return count_s < dense_s or n > MAX_STATES
+
+
+def _line(piece: _Piece) -> delayline.DelayLine:
+    piece.check_free(piece.matrix)
+    line = delayline.split(piece.matrix, core=piece.core, width=piece.width)
+    if piece.free and delayline.nullity_at_one(line) < piece.free:
+        raise AssertionError(f"{piece.free} free modes declared, but 1 is not a root that many times")
+    return line
+
+
+def _piece_radius(piece: _Piece) -> tuple[float, str]:
+    """(ρ of the piece's deciding roots, how it was taken: "dense" or "counted")."""
+    if _counts(piece, radius=True):
+        return delayline.radius(_line(piece), free=piece.free), "counted"
+    eig = _dense_deflated(piece)
+    return (float(np.max(np.abs(eig))) if eig.size else 0.0), "dense"
+
+
+def _piece_stable(piece: _Piece) -> bool:
+    """ρ < 1 − MARGINAL_TOL for the piece (a marginal root is not stable), the faster way."""
+    if _counts(piece, radius=False):
+        return delayline.outside(_line(piece), 1.0 - MARGINAL_TOL, free=piece.free) == 0
+    rho, _ = _piece_radius(piece)
+    return rho < 1.0 - MARGINAL_TOL
+
+
+def _check_size(n_states: int, arrays: int = 0) -> None:
+    """ConfigError if a dense solve (or, with ``arrays``, a matrix of that many n × n arrays) of
+    ``n_states`` would need more than DENSE_MEMORY_BYTES, saying how much."""
+    arrays = arrays or _DENSE_ARRAYS
+    limit = int((DENSE_MEMORY_BYTES / (8 * arrays)) ** 0.5)
+    if n_states > limit:
+        need = arrays * 8 * n_states**2 / 2**30
+        what = "dense eigenvalue solve" if arrays == _DENSE_ARRAYS else "matrix"
         raise ConfigError(
-            f"network.delay_ms: the closed loop has {n_states} states (N × delay line): its dense eigenvalue "
-            f"solve would need {need:.1f} GiB, at most {DENSE_MEMORY_BYTES / 2**30:g} GiB here ({MAX_STATES} "
+            f"network.delay_ms: the closed loop has {n_states} states (N × delay line): its {what} "
+            f"would need {need:.1f} GiB, at most {DENSE_MEMORY_BYTES / 2**30:g} GiB here ({limit} "
             "states); equal users behind one delay take the modes instead, or use --method simulate"
         )
+
+
+def _check_translation(a: np.ndarray, t: np.ndarray) -> None:
+    residual = np.linalg.norm(a @ t - t)
+    if residual > _TRANSLATION_TOL:
+        raise AssertionError(f"uniform translation is not an eigenvector with eigenvalue 1 (|At - t| = {residual:.3g})")
 
 
 def _translation_deflated(a: np.ndarray, t: np.ndarray) -> np.ndarray:
     """The eigenvalues of ``a`` but the 1 of its eigenvector ``t`` (unit norm): a Householder
     reflection H maps t to e_1, and H A H is block upper triangular with 1 in the corner."""
-    residual = np.linalg.norm(a @ t - t)
-    if residual > _TRANSLATION_TOL:
-        raise AssertionError(f"uniform translation is not an eigenvector with eigenvalue 1 (|At - t| = {residual:.3g})")
+    _check_translation(a, t)
     u = t.copy()
     u[0] -= 1.0
     h = np.eye(len(t)) - 2.0 * np.outer(u, u) / (u @ u) if u @ u > 0 else np.eye(len(t))
     return np.linalg.eigvals((h @ a @ h)[1:, 1:])
 
 
-def _mode_spectra(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry) -> list[tuple[modal.Mode, np.ndarray]]:
-    """Each mode of a symmetric phase with its deciding eigenvalues, once (orchestrator.analysis.modal)."""
-    scheme = schemes.get(cfg["scheme"])
-    reckon = cfg["network"].get("stale", "hold") == "extrapolate"
-    integrator = cfg.get("integrator", "forward_euler")
-    out = []
-    for mode in modal.mode_gains(sym.n):
-        a = modal.mode_matrix(scheme, sym.site, sym.delay, mode.gain, reckon=reckon, integrator=integrator)
-        _check_size(len(a))
-        if mode.common and translation_is_a_mode(cfg, live):
-            eig = _translation_deflated(a, modal.translation(sym.delay))
-        else:
-            eig = np.linalg.eigvals(a)
-        out.append((mode, eig))
-    return out
-
-
-def _modal_eigenvalues(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry) -> np.ndarray:
-    """The deciding eigenvalues of a symmetric phase, each mode's as many times as it stands for."""
-    return np.concatenate([np.tile(eig, mode.multiplicity) for mode, eig in _mode_spectra(cfg, live, sym)])
-
-
 def _phase_spectrum(cfg: Mapping[str, Any], live: list[int]) -> tuple[float, str, str | None]:
     """(ρ, method_detail, the critical mode) of one phase: ``common`` or ``difference`` where it
     splits into modes (the one whose eigenvalue has the largest modulus), None from the full matrix."""
     sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
-    if sym is None:
-        return float(np.max(np.abs(_dense_eigenvalues(cfg, live)))), _method_text(cfg, live, sym), None
-    radii = [(float(np.max(np.abs(eig))) if eig.size else 0.0, mode) for mode, eig in _mode_spectra(cfg, live, sym)]
-    rho, mode = max(radii, key=lambda r: r[0])
-    return rho, _method_text(cfg, live, sym), "common" if mode.common else "difference"
+    radii = [(*_piece_radius(p), p) for p in _pieces(cfg, live, sym)]
+    rho, _, worst = max(radii, key=lambda r: r[0])
+    critical = None if worst.mode is None else ("common" if worst.mode.common else "difference")
+    return rho, _method_text(cfg, live, sym, [how for _, how, _ in radii]), critical
+
+
+def _phase_stable(cfg: Mapping[str, Any], live: list[int]) -> bool:
+    """The phase's verdict alone (no ρ): what every boundary search asks, the faster way per piece."""
+    return all(_piece_stable(p) for p in _pieces(cfg, live))
 
 
 def method_detail(cfg: Mapping[str, Any], live=None) -> str:
-    """How the eigenvalues of the ``live`` sites' phase are taken, in words: by modes (a symmetric
-    phase: how many states each) or from the full matrix (its states)."""
+    """How ρ of the ``live`` sites' phase is taken, in words: by modes (a symmetric phase: how many
+    states each) or from the full matrix (its states), each by a dense solve or by counting roots."""
     live = _live(cfg, live)
-    return _method_text(cfg, live, modal.symmetry(cfg, live, _phase_delays(cfg, live)))
+    sym = modal.symmetry(cfg, live, _phase_delays(cfg, live))
+    hows = ["counted" if _counts(p, radius=True) else "dense" for p in _pieces(cfg, live, sym)]
+    return _method_text(cfg, live, sym, hows)
 
 
-def _method_text(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry | None) -> str:
+def _method_text(cfg: Mapping[str, Any], live: list[int], sym: modal.Symmetry | None, hows: list[str]) -> str:
+    how = hows[0] if len(set(hows)) == 1 else "/".join(hows)
     if sym is not None:
         size = modal.mode_size(schemes.get(cfg["scheme"]), sym.delay)
-        return f"modal: 2 modes of {size} states (N = {sym.n} equal users, one delay of {sym.delay} steps)"
-    return f"dense: {state_count(cfg, live)} states"
+        return f"modal ({how}): 2 modes of {size} states (N = {sym.n} equal users, one delay of {sym.delay} steps)"
+    return f"{how}: {state_count(cfg, live)} states"
 
 
 def node_terms(cfg: Mapping[str, Any], live=None) -> Any:
@@ -428,8 +522,8 @@ def spectral_radius(cfg: Mapping[str, Any]) -> float:
 def is_stable(cfg: Mapping[str, Any]) -> bool:
     """Exact verdict: in every membership phase every mode but the free ones (uniform translation;
     a stateful scheme's declared free modes) decays; marginal (ρ within MARGINAL_TOL of 1) counts
-    as unstable."""
-    return all(v["stable"] for v in phase_verdicts(cfg))
+    as unstable. The same rule as :func:`phase_verdicts`' ``stable``, without taking ρ."""
+    return all(_phase_stable(cfg, list(ph.live)) for ph in phases(cfg) if ph.live)
 
 
 # ---------------------------------------------------------------- the time-domain check
