@@ -30,18 +30,26 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["DelayLine", "nullity_at_one", "outside", "radius", "split"]
+__all__ = ["DelayLine", "Undecided", "nullity_at_one", "outside", "radius", "split"]
 
 # A phase step between two samples above this is refined: a quarter turn cannot hide a whole one.
 _MAX_STEP = np.pi / 4
 # A sample interval narrower than this (rad) that still needs refining passes through a root.
 _FINEST = 1e-14
 _REFINE_ROUNDS = 80
+# A count that needs more samples than this many times its first ones is given up (Undecided).
+_SAMPLE_BUDGET = 16
 # A local minimum of log |det H| whose second difference exceeds this is a V (a root nearer the
 # circle than the samples are apart), not a resolved parabola: its neighbourhood is refined.
 _MAX_DIP = 0.5
 # Points evaluated per chunk (memory: chunk · q² complex).
 _CHUNK_BYTES = 64 << 20
+
+
+class Undecided(ArithmeticError):
+    """The count is not defined or not reliable here: the circle passes through a root to rounding,
+    or the samples it would take exceed the budget (many roots crowding a small circle). The
+    caller takes the dense solve instead."""
 
 
 class DelayLine(NamedTuple):
@@ -149,8 +157,9 @@ def _unresolved_dips(modulus: np.ndarray) -> np.ndarray:
 
 def _winding(line: DelayLine, r: float, free: int) -> int | None:
     """The winding number of det H / (z − 1)^free around |z| = r, or None where the circle passes
-    through a root to rounding (no count is defined there)."""
+    through a root to rounding (no count is defined there) or the samples exceed the budget."""
     theta = np.linspace(0.0, np.pi, _samples(line))
+    budget = _SAMPLE_BUDGET * len(theta)
     u, m = _evaluate(line, r, theta, free)
     for _ in range(_REFINE_ROUNDS):
         if not np.all(u != 0):
@@ -161,7 +170,7 @@ def _winding(line: DelayLine, r: float, free: int) -> int | None:
         bad[dips[dips < len(u) - 1]] = True
         if not bad.any():
             break
-        if (np.diff(theta)[bad] < _FINEST).any():
+        if (np.diff(theta)[bad] < _FINEST).any() or len(theta) > budget:
             return None
         at = np.nonzero(bad)[0]
         mid = 0.5 * (theta[at] + theta[at + 1])
@@ -187,12 +196,12 @@ def _inside(line: DelayLine, r: float, free: int) -> int | None:
 
 
 def outside(line: DelayLine, r: float, *, free: int = 0) -> int:
-    """How many roots of P, the ``free`` ones at 1 set aside, lie on or outside |z| = r; a root on
-    the circle to rounding counts as outside (the verdict's side: marginal is not stable)."""
+    """How many roots of P, the ``free`` ones at 1 set aside, lie on or outside |z| = r. Raises
+    Undecided where the count is not reliable (a root on the circle to rounding, among them)."""
     inside = _inside(line, r, free)
     deciding = line.size - free
     if inside is None:
-        return max(1, deciding - (_inside(line, r * (1 - 1e-12), free) or 0))
+        raise Undecided(f"no reliable count of the roots on |z| = {r:.15g}")
     if not 0 <= inside <= deciding:
         raise AssertionError(f"{inside} roots counted inside |z| = {r}, of {deciding}: the count is wrong")
     return deciding - inside
@@ -200,24 +209,33 @@ def outside(line: DelayLine, r: float, *, free: int = 0) -> int:
 
 def radius(line: DelayLine, *, free: int = 0, rtol: float = 1e-13) -> float:
     """The spectral radius of the deciding roots (all but the ``free`` ones at 1), by bisecting r on
-    :func:`outside` to ``rtol`` relative. 0 for a system without deciding roots."""
+    :func:`outside` to ``rtol`` relative. Raises Undecided where it is below 1/2: counts on small
+    circles crowded with roots near 0 are ill-conditioned, and there a dense solve is the tool."""
     if line.size - free <= 0:
         return 0.0
-    # A root z with |z| ≥ 1 is an eigenvalue of A + Σ z^(−l) L_l: no larger than their row sums.
-    norm = np.abs(line.core).sum(axis=1).max() + sum(np.abs(t).sum(axis=1).max() for _, t in line.lags)
-    hi = 1.0 + float(norm)
-    lo = 0.0
-    if outside(line, 1.0 - 1e-9, free=free) == 0:
-        hi = 1.0 - 1e-9
+    edge = 1.0 - 1e-9
+    if outside(line, edge, free=free) == 0:
+        hi = edge
+        for lo in (0.999 * edge, 0.99 * edge, 0.9 * edge, 0.7 * edge, 0.5 * edge):
+            if outside(line, lo, free=free) > 0:
+                break
+            hi = lo
+        else:
+            raise Undecided("the spectral radius is below 1/2")
     else:
-        lo = 1.0 - 1e-9
-    # The smallest r with no deciding root on or outside it (geometric steps while the bracket
-    # spans decades; reported no lower than ``floor``).
-    floor = 1e-6
-    lo = max(lo, floor)
+        lo = edge
+        # A root z with |z| ≥ 1 is an eigenvalue of A + Σ z^(−l) L_l: no larger than their row sums.
+        norm = np.abs(line.core).sum(axis=1).max() + sum(np.abs(t).sum(axis=1).max() for _, t in line.lags)
+        hi = 1.0 + float(norm)
     while hi - lo > rtol * hi:
-        mid = np.sqrt(lo * hi) if hi / lo > 4 else 0.5 * (lo + hi)
-        if outside(line, mid, free=free) == 0:
+        mid = 0.5 * (lo + hi)
+        try:
+            clear = outside(line, mid, free=free) == 0
+        except Undecided:
+            if hi - lo > 1e-9 * hi:
+                raise
+            return float(mid)  # a root on this circle to rounding: ρ is its radius
+        if clear:
             hi = mid
         else:
             lo = mid

@@ -173,7 +173,7 @@ def scale_row(cfg: Mapping[str, Any], n_users: int, scheme: str) -> ScaleRow:
         stiffness_key=stability.stiffness_key(c),
         spectral_radius=stability.spectral_radius(c),
         stable=stability.is_stable(c),
-        delay_steps=int(stability.link_delay_steps(c).max()),
+        delay_steps=stability.max_delay_steps(c),
     )
 
 

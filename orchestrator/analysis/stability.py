@@ -107,6 +107,15 @@ def uniform_delay_steps(cfg: Mapping[str, Any]) -> int | None:
     return max(int(delay_steps(delay_ms, rate)), playout_steps(net, rate))
 
 
+def max_delay_steps(cfg: Mapping[str, Any], live=None) -> int:
+    """The longest link delay [steps] among the ``live`` sites (default all), at least 1: from the
+    one delay of a uniform network without the (N, N) matrix (800 MB at N = 10 000)."""
+    uniform = uniform_delay_steps(cfg)
+    if uniform is not None:
+        return max(1, uniform)
+    return _max_delay(_live_delays(cfg, _live(cfg, live)))
+
+
 def _phase_delays(cfg: Mapping[str, Any], live: list[int]) -> np.ndarray | int:
     """The live sites' link delays for the modal check: the one delay of a uniform network (no
     (N, N) matrix at N = 10 000), else the matrix."""
@@ -165,7 +174,7 @@ def input_vector(cfg: Mapping[str, Any], user: int, live=None) -> np.ndarray:
     """
     live = _live(cfg, live)
     n = len(live)
-    size, xd, vd, _, _, _ = layout(n, _max_delay(_live_delays(cfg, live)))
+    size, xd, vd, _, _, _ = layout(n, max_delay_steps(cfg, live))
     p = site_params(cfg, user, n, n - 1)
     gain = p.hand_stiffness if p.hand else 1.0
     b = np.zeros(size)
@@ -190,7 +199,7 @@ def frequency_response(cfg: Mapping[str, Any], user: int, output: np.ndarray, fr
 def translation_mode(cfg: Mapping[str, Any], live=None) -> np.ndarray:
     """Unit vector (n,) of uniform translation: every position (delay line included) equal, velocities 0."""
     live = _live(cfg, live)
-    max_delay = _max_delay(_live_delays(cfg, live))
+    max_delay = max_delay_steps(cfg, live)
     size, xd, _, xo, _, lagged = layout(len(live), max_delay)
     t = np.zeros(size)
     t[xd] = t[xo] = 1.0
@@ -292,11 +301,13 @@ def _dense_deflated(piece: _Piece) -> np.ndarray:
 
 
 # What the choice between a dense solve and a count costs here [s] (measured on this VM: a dense
-# solve of 1002 states takes 0.9 s, a count of them 0.02 s; a spectral radius is about 45 counts).
-# Both are exact: the model only picks the faster.
-_DENSE_S = 1e-9  # per state³
-_SAMPLE_S = 1.5e-6  # per sample of a count, plus the determinant's
-_DET_S = 3e-9  # per core state³ and sample
+# solve of 1002 states takes 1.0 s, of 1632 states 1.9 s; a count of a mode of 1002 states 0.02 s,
+# of 1632 states with a core of 64 (N = 16, not symmetric) 2.1 s; a spectral radius is about 45
+# counts). Both are exact: the model only picks the faster.
+_DENSE_S = 0.8e-9  # per state³
+_FREE_FACTOR = 1.2  # the Householder deflation's products
+_SAMPLE_S = 2.5e-6  # per sample of a count, plus the determinant's
+_DET_S = 1e-9  # per core state³ and sample
 _RADIUS_COUNTS = 45
 
 
@@ -308,7 +319,7 @@ def _counts(piece: _Piece, *, radius: bool) -> bool:
         return False  # no delay line: nothing to count on
     samples = 4 * (2 * n - piece.core) + 64
     count_s = samples * (_SAMPLE_S + _DET_S * piece.core**3) * (_RADIUS_COUNTS if radius else 1)
-    dense_s = _DENSE_S * n**3 * (3 if piece.free else 1)
+    dense_s = _DENSE_S * n**3 * (_FREE_FACTOR if piece.free else 1.0)
     return count_s < dense_s or n > MAX_STATES
 
 
@@ -323,7 +334,10 @@ def _line(piece: _Piece) -> delayline.DelayLine:
 def _piece_radius(piece: _Piece) -> tuple[float, str]:
     """(ρ of the piece's deciding roots, how it was taken: "dense" or "counted")."""
     if _counts(piece, radius=True):
-        return delayline.radius(_line(piece), free=piece.free), "counted"
+        try:
+            return delayline.radius(_line(piece), free=piece.free), "counted"
+        except delayline.Undecided:
+            pass  # a root on a circle it bisects, or ρ < 1/2: the dense solve decides
     eig = _dense_deflated(piece)
     return (float(np.max(np.abs(eig))) if eig.size else 0.0), "dense"
 
@@ -331,9 +345,12 @@ def _piece_radius(piece: _Piece) -> tuple[float, str]:
 def _piece_stable(piece: _Piece) -> bool:
     """ρ < 1 − MARGINAL_TOL for the piece (a marginal root is not stable), the faster way."""
     if _counts(piece, radius=False):
-        return delayline.outside(_line(piece), 1.0 - MARGINAL_TOL, free=piece.free) == 0
-    rho, _ = _piece_radius(piece)
-    return rho < 1.0 - MARGINAL_TOL
+        try:
+            return delayline.outside(_line(piece), 1.0 - MARGINAL_TOL, free=piece.free) == 0
+        except delayline.Undecided:
+            pass  # a root on the marginal band's edge to rounding: the dense solve decides
+    eig = _dense_deflated(piece)
+    return (float(np.max(np.abs(eig))) if eig.size else 0.0) < 1.0 - MARGINAL_TOL
 
 
 def _check_size(n_states: int, arrays: int = 0) -> None:
@@ -412,7 +429,7 @@ def node_terms(cfg: Mapping[str, Any], live=None) -> Any:
 def state_count(cfg: Mapping[str, Any], live=None) -> int:
     """The states of :func:`state_matrix` for the ``live`` sites, without building it."""
     live = _live(cfg, live)
-    n, max_delay = len(live), _max_delay(_live_delays(cfg, live))
+    n, max_delay = len(live), max_delay_steps(cfg, live)
     scheme = schemes.get(cfg["scheme"])
     if getattr(scheme, "stateful", False):
         terms = node_terms(cfg, live)
@@ -677,7 +694,7 @@ def quiet_from(cfg: Mapping[str, Any], drops: Mapping[tuple[int, int], int] | No
     mem = membership(cfg, drops)
     events = [c for c in [*mem.changes(), *mem.drops.values()] if c <= n_steps(cfg)]
     if events:  # a joiner is coupled once its first state arrives: a link delay later
-        starts.append(max(events) + int(link_delay_steps(cfg).max()))
+        starts.append(max(events) + max_delay_steps(cfg))
     return max(starts)
 
 
@@ -870,6 +887,7 @@ __all__ = [
     "input_vector",
     "is_stable",
     "link_delay_steps",
+    "max_delay_steps",
     "phase_verdicts",
     "phases",
     "quiet_from",

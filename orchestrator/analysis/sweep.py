@@ -91,7 +91,7 @@ def sweep_rows(
     for d in delays_ms:
         for scheme in schemes:
             c = variant(cfg, {"network.delay_ms": float(d), "scheme": scheme})
-            steps = int(stability.link_delay_steps(c).max())
+            steps = stability.max_delay_steps(c)
             if vary != "svo.mass_kg":
                 value, case, _, note = scaling.stiffness_limit(c, vary)
             else:
@@ -207,7 +207,7 @@ def evaluate_eigen(cfg: Mapping[str, Any]) -> dict[str, Any]:
     return {
         "spectral_radius": rho,
         "stable": None if verdicts is None else all(v["stable"] for v in verdicts),
-        "delay_steps": int(stability.link_delay_steps(cfg).max()),
+        "delay_steps": stability.max_delay_steps(cfg),
     }
 
 

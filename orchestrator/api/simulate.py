@@ -45,7 +45,7 @@ def simulation_summary(cfg: dict, trace, wall_s: float) -> dict[str, Any]:
             "servers": trace.servers.tolist(),
             "steps": trace.n_steps,
             "duration_s": float(trace.t_s[-1]),
-            "delay_steps": int(stability.link_delay_steps(cfg).max()),
+            "delay_steps": stability.max_delay_steps(cfg),
             "positions_final_m": [float(x) if on else None for x, on in zip(trace.x_copy[-1], live, strict=True)],
             "device_positions_final_m": [
                 float(x) if on else None for x, on in zip(trace.x_device[-1], live, strict=True)

@@ -58,7 +58,7 @@ def boundary_summary(
         "n_users": len(human_indices(cfg)),
         "scheme": cfg["scheme"],
         "integrator": cfg["integrator"],
-        "delay_steps": int(exact.link_delay_steps(cfg).max()),
+        "delay_steps": exact.max_delay_steps(cfg),
         "phases": phases,
         "critical_mode": critical,
         "wall_s": wall,
