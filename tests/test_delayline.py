@@ -28,7 +28,7 @@ def _shift_matrix(a: float, g: float, lag: int) -> np.ndarray:
     return m
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(
     a=hs.floats(-1.5, 1.5),
     g=hs.floats(-1.0, 1.0),
@@ -121,3 +121,58 @@ def test_the_faster_method_is_the_one_taken():
     small = _cfg("three_users_avg.yaml", [])
     assert not any(st._counts(p, radius=False) for p in st._pieces(small, [0, 1, 2]))
     assert st.method_detail(small).startswith("modal (dense)")
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(a=hs.floats(-0.95, 0.95), lag=hs.integers(1, 40))
+def test_the_crossings_say_the_count_between_them(a, lag):
+    """z^(lag+1) − a z^lag − g along g: from the count at g = 0.0123 and the crossings' changes,
+    the count at the middle of every interval between crossings is numpy.roots' count there."""
+
+    def line(g: float):
+        return delayline.split(_shift_matrix(a, g, lag), core=1, width=1)
+
+    def count(g: float) -> int:
+        return int(np.sum(np.abs(np.roots([1.0, -a, *([0.0] * (lag - 1)), -g])) > 1.0))
+
+    us = (0.0123, 0.3, 0.6)
+    found = delayline.crossings((line(us[0]), line(us[1]), line(us[2])), us)
+    assert found is not None
+    g_at, change = found
+    ahead = [(float(g), int(c)) for g, c in zip(g_at, change, strict=True) if 0.0123 < g < 3.0]
+    if ahead and ahead[0][0] < 0.0123 + 1e-6:
+        return  # a root on the circle at the start: no count to start from
+    now = count(0.0123)
+    for (g, c), nxt in zip(ahead, [*(g for g, _ in ahead[1:]), 3.0], strict=True):
+        now += c
+        if nxt - g > 1e-6:  # between crossings closer than this numpy.roots cannot tell
+            assert now == count(0.5 * (g + nxt))
+
+
+def test_a_det_not_affine_in_the_parameter_gives_no_crossings():
+    """g² in the delayed term: the third line disagrees with the first two."""
+    lines = tuple(delayline.split(_shift_matrix(0.3, g * g, 5), core=1, width=1) for g in (0.2, 0.4, 0.7))
+    assert delayline.crossings(lines, (0.2, 0.4, 0.7)) is None
+
+
+@pytest.mark.parametrize("path, sets", CASES)
+def test_the_boundary_from_the_crossings_is_the_bisected_one(path, sets, monkeypatch):
+    """Along m_O and the scheme's stiffness: the boundary from the crossings and three verdicts is
+    the one the scan and bisection find, to the resolution (1e-6 relative)."""
+    cfg = _cfg(path, sets)
+    for key in ("svo.mass_kg", st.stiffness_key(cfg)):
+        fast = st.boundary(cfg, key)
+        with monkeypatch.context() as m:
+            m.setattr(st, "_crossing_bracket", lambda *args, **kwargs: None)
+            slow = st.boundary(cfg, key)
+        assert (fast.value is None) == (slow.value is None)
+        if fast.value is not None:
+            assert fast.value == pytest.approx(slow.value, rel=2e-6)
+            assert fast.evaluations <= slow.evaluations
+
+
+def test_n_1000_at_500_ms_takes_three_verdicts():
+    cfg = _cfg("scaling.yaml", ["users={count: 1000}", "network.delay_ms=500", "svo.mass_kg=50"])
+    b = st.boundary(cfg, "coordination.stiffness")
+    assert b.evaluations == 3
+    assert b.value == pytest.approx(690.397, rel=1e-5)

@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["DelayLine", "Undecided", "nullity_at_one", "outside", "radius", "split"]
+__all__ = ["DelayLine", "Undecided", "crossings", "nullity_at_one", "outside", "radius", "split"]
 
 # A phase step between two samples above this is refined: a quarter turn cannot hide a whole one.
 _MAX_STEP = np.pi / 4
@@ -240,3 +240,79 @@ def radius(line: DelayLine, *, free: int = 0, rtol: float = 1e-13) -> float:
         else:
             lo = mid
     return float(hi)
+
+
+# The relative misfit of a third line's determinant below which det H counts as affine in u.
+_AFFINE_TOL = 1e-7
+_CROSSING_ROUNDS = 60
+
+
+def _det_ratio(a: DelayLine, b: DelayLine, theta: np.ndarray, r: float) -> np.ndarray:
+    """det H_b / det H_a at z = r e^{iθ} (complex; nan where det H_a vanishes)."""
+    pa, ma = _evaluate(a, r, theta, 0)
+    pb, mb = _evaluate(b, r, theta, 0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.where(pa != 0, pb / np.where(pa != 0, pa, 1.0) * np.exp(mb - ma), np.nan)
+
+
+def crossings(
+    lines: tuple[DelayLine, DelayLine, DelayLine], us: tuple[float, float, float], *, free: int = 0, r: float = 1.0
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Where roots cross the circle |z| = ``r`` as u varies, for a system whose det H is affine in u (one
+    row depends on it: a stiffness, or 1/m of a mass): (u (k,) ascending, change (k,) int: how many
+    roots leave the circle as u grows past each, +2/−2 for a conjugate pair, ±1 at z = ±1), or None
+    where det H is not affine in u (the third line disagrees).
+
+    ``lines``: the system at the three values ``us`` (the first two define the line, the third
+    checks it). With D(θ, u) = det H(e^{iθ}; u) affine in u, the root on the circle at e^{iθ} is
+    at u(θ) = u_a − (u_b − u_a) / (D_b/D_a − 1), real where D_b/D_a is: the sign changes of
+    Im(D_b/D_a) along the half circle, bisected, and its ends (z = ±1; z = 1 left out where the
+    ``free`` roots sit there, for every u). The count outside the circle at one u and these
+    changes give it at every u (D-subdivision); the caller confirms a boundary with verdicts on
+    both sides of it."""
+    a, b, c = lines
+    ua, ub, uc = us
+    lo = 1e-9 if free and r == 1.0 else 0.0
+    theta = np.linspace(lo, np.pi, _samples(a))
+    ratio = _det_ratio(a, b, theta, r)
+    check = _det_ratio(a, c, theta, r)
+    predicted = 1.0 + (uc - ua) / (ub - ua) * (ratio - 1.0)
+    ok = np.isfinite(ratio) & np.isfinite(check)
+    if not ok.any() or np.any(np.abs(check[ok] - predicted[ok]) > _AFFINE_TOL * (1.0 + np.abs(predicted[ok]))):
+        return None
+    # Refine where the ratio's phase turns fast, so no sign change of its imaginary part hides.
+    for _ in range(_REFINE_ROUNDS):
+        step = np.abs(np.angle(ratio[1:] / ratio[:-1]))
+        bad = ~(step <= _MAX_STEP)
+        if not bad.any() or len(theta) > _SAMPLE_BUDGET * _samples(a):
+            break
+        at = np.nonzero(bad & (np.diff(theta) > _FINEST))[0]
+        if not at.size:
+            break
+        mid = 0.5 * (theta[at] + theta[at + 1])
+        theta = np.insert(theta, at + 1, mid)
+        ratio = np.insert(ratio, at + 1, _det_ratio(a, b, mid, r))
+    im = np.sign(ratio.imag)
+    inner = np.arange(1, len(theta) - 2)  # sign changes between inner samples; the ends are real
+    at = inner[(im[inner] * im[inner + 1] < 0) & np.isfinite(ratio[inner]) & np.isfinite(ratio[inner + 1])]
+    left, right = theta[at], theta[at + 1]
+    sign_left = im[at]
+    for _ in range(_CROSSING_ROUNDS):
+        mid = 0.5 * (left + right)
+        s = np.sign(_det_ratio(a, b, mid, r).imag)
+        same = s == sign_left
+        left, right = np.where(same, mid, left), np.where(same, right, mid)
+    ends = np.array([np.pi] if free and r == 1.0 else [0.0, np.pi])
+    theta_star = np.concatenate([0.5 * (left + right), ends])
+    multiplicity = np.concatenate([np.full(len(left), 2), np.ones(len(ends), dtype=int)])
+    at_circle = _det_ratio(a, b, theta_star, r)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = ua - (ub - ua) / (at_circle.real - 1.0)
+        # Which way the root moves as u grows: outward iff Im((R − 1) / ((u − u_a) R'(θ))) > 0, with
+        # R = D_b/D_a (implicit differentiation of D_a·(1 + (u − u_a)/(u_b − u_a)·(R − 1)) = 0).
+        h = 1e-7
+        slope = (_det_ratio(a, b, theta_star + h, r) - _det_ratio(a, b, theta_star - h, r)) / (2 * h)
+        radial = np.imag((at_circle - 1.0) / ((u - ua) * slope))
+    keep = np.isfinite(u) & np.isfinite(radial) & (radial != 0)
+    order = np.argsort(u[keep])
+    return u[keep][order], (np.sign(radial[keep]) * multiplicity[keep])[order].astype(int)

@@ -801,6 +801,11 @@ def boundary(
     v = min(max(_value(cfg, vary), floor), ceiling)
     here = stable(v)
     step = toward_unstable if here else 1.0 / toward_unstable
+    if method == "eigen":
+        found = _crossing_bracket(cfg, vary, v, step > 1.0, here, stable, resolution, (floor, ceiling))
+        if found is not None:
+            good, bad = found
+            return Boundary(vary, method, good, side, (good, bad), resolution, evaluations)
     while True:
         nxt = v * step
         if not floor <= nxt <= ceiling:
@@ -813,6 +818,79 @@ def boundary(
     good, bad = (v, nxt) if here else (nxt, v)
     good, bad = bisect_geometric(good, bad, stable, resolution)
     return Boundary(vary, method, good, side, (good, bad), resolution, evaluations)
+
+
+# Each boundary parameter as the u in which det H is affine (one row depends on it): a stiffness
+# itself, a mass as 1/m (its row is scaled by T/m). Where det H turns out not to be affine in u
+# (delayline.crossings checks), the search bisects on verdicts alone.
+_AFFINE_IN: dict[str, Callable[[float], float]] = {
+    "svo.mass_kg": lambda m: 1.0 / m,
+    "coordination.stiffness": lambda k: k,
+    "coupling.stiffness": lambda k: k,
+}
+
+
+def _crossing_bracket(
+    cfg: Mapping[str, Any],
+    vary: str,
+    v: float,
+    upward: bool,
+    here: bool,
+    stable: Callable[[float], bool],
+    resolution: float,
+    limits: tuple[float, float],
+) -> tuple[float, float] | None:
+    """(good, bad) within ``resolution`` around the nearest parameter value past ``v`` (``upward``
+    or down) where the verdict turns from ``here``, by D-subdivision: each piece's count of roots
+    outside the circle at ``v`` and the crossings past it (delayline.crossings, every phase and
+    piece) say the verdict between any two crossings; the verdicts on both sides of the one found
+    confirm it. None where this cannot be had (det H not affine in the parameter, a piece without
+    a delay line layout, a confirmation that fails): the scan and bisection decide."""
+    to_u = _AFFINE_IN[vary]
+    values = (v, v * 1.5, v / 1.5)
+    floor, ceiling = limits
+    events: list[tuple[float, int, int]] = []  # (parameter, piece, change of its count outside)
+    counts: list[int] = []
+    for ph in phases(cfg):
+        if not ph.live:
+            continue
+        live = list(ph.live)
+        sets = [_pieces(variant(cfg, {vary: float(x)}, validate_result=False), live) for x in values]
+        for trio in zip(*sets, strict=True):
+            try:
+                lines = tuple(_line(piece) for piece in trio)
+                counts.append(delayline.outside(lines[0], 1.0 - MARGINAL_TOL, free=trio[0].free))
+            except (AssertionError, delayline.Undecided):
+                return None
+            us3 = tuple(to_u(x) for x in values)
+            # on the verdict's own circle: at long delays a root takes a while across the marginal band
+            found = delayline.crossings(lines, us3, free=trio[0].free, r=1.0 - MARGINAL_TOL)  # type: ignore[arg-type]
+            if found is None:
+                return None
+            us, changes = found
+            index = len(counts) - 1
+            for u, change in zip(us, changes, strict=True):
+                if u > 0:
+                    p = float(1.0 / u if vary == "svo.mass_kg" else u)
+                    # a change per growing u; a mass grows as u = 1/m falls
+                    events.append((p, index, int(-change if vary == "svo.mass_kg" else change)))
+    if (all(c == 0 for c in counts)) != here:
+        return None  # the count and the verdict disagree at v (a root in the marginal band)
+    ahead = sorted(
+        (e for e in events if (e[0] > v if upward else e[0] < v) and floor <= e[0] <= ceiling),
+        key=lambda e: e[0],
+        reverse=not upward,
+    )
+    for p, index, change in ahead:
+        counts[index] += change if upward else -change
+        if (all(c == 0 for c in counts)) == here:
+            continue
+        f = 1.0 + resolution / 2.5
+        near, far = (p / f, p * f) if upward else (p * f, p / f)
+        if stable(far) == here or stable(near) != here:
+            return None
+        return (near, far) if here else (far, near)
+    return None
 
 
 @dataclass(frozen=True)
