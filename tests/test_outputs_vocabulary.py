@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from conftest import ROOT
@@ -109,23 +110,27 @@ def _json(cli, *args) -> dict:
 
 @pytest.mark.processes
 def test_every_command_speaks_one_vocabulary(cli, tmp_path):
-    out = {
-        "run": _json(cli, "run", CFG, "--clock", "lockstep", *SHORT, "--out", tmp_path / "run", "--no-plots"),
-        "simulate": _json(cli, "simulate", CFG, *SHORT, "--out", tmp_path / "sim", "--no-plots"),
-        "run_wave": _json(cli, "run", CFG, "--clock", "lockstep", *SHORT, *WAVE, "--out", tmp_path / "w", "--no-plots"),
-        "simulate_wave": _json(cli, "simulate", CFG, *SHORT, *WAVE, "--out", tmp_path / "ws", "--no-plots"),
-        "stability": _json(cli, "stability", CFG, "--vary", "svo.mass_kg"),
-        "stability_delay": _json(cli, "stability", CFG, "--vary", "network.delay_ms", "--set", "svo.mass_kg=0.08"),
-        "reproduce": _json(cli, "reproduce"),
-        "scale": _json(cli, "scale", "configs/scaling.yaml", "--n", "2,3", "--out", tmp_path / "scale"),
-        "sweep_eigen": _json(cli, "sweep", CFG, "--vary", "network.delay_ms=1,2", "--boundary", "svo.mass_kg"),
-        "sweep_simulate": _json(cli, "sweep", CFG, "--vary", "svo.mass_kg=0.15", "--method", "simulate", *SHORT),
-        "sweep_lockstep": _json(cli, "sweep", CFG, "--vary", "svo.mass_kg=0.15", "--method", "lockstep", *SHORT),
-        "sweep_delays": _json(cli, "sweep", CFG, "--delays", "1,2", "--out", tmp_path / "sweep"),
-        "config": _json(cli, "config", CFG),
-        "plot": _json(cli, "plot", tmp_path / "sim", "--out", tmp_path / "plot"),
-        "compare": _json(cli, "compare", tmp_path / "run", tmp_path / "sim"),
+    calls = {
+        "run": ("run", CFG, "--clock", "lockstep", *SHORT, "--out", tmp_path / "run", "--no-plots"),
+        "simulate": ("simulate", CFG, *SHORT, "--out", tmp_path / "sim", "--no-plots"),
+        "run_wave": ("run", CFG, "--clock", "lockstep", *SHORT, *WAVE, "--out", tmp_path / "w", "--no-plots"),
+        "simulate_wave": ("simulate", CFG, *SHORT, *WAVE, "--out", tmp_path / "ws", "--no-plots"),
+        "stability": ("stability", CFG, "--vary", "svo.mass_kg"),
+        "stability_delay": ("stability", CFG, "--vary", "network.delay_ms", "--set", "svo.mass_kg=0.08"),
+        "reproduce": ("reproduce",),
+        "scale": ("scale", "configs/scaling.yaml", "--n", "2,3", "--out", tmp_path / "scale"),
+        "sweep_eigen": ("sweep", CFG, "--vary", "network.delay_ms=1,2", "--boundary", "svo.mass_kg"),
+        "sweep_simulate": ("sweep", CFG, "--vary", "svo.mass_kg=0.15", "--method", "simulate", *SHORT),
+        "sweep_lockstep": ("sweep", CFG, "--vary", "svo.mass_kg=0.15", "--method", "lockstep", *SHORT),
+        "sweep_delays": ("sweep", CFG, "--delays", "1,2", "--out", tmp_path / "sweep"),
+        "config": ("config", CFG),
     }
+    # independent commands, two at a time (each is mostly its own interpreter starting)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = {name: pool.submit(_json, cli, *args) for name, args in calls.items()}
+        out = {name: f.result() for name, f in futures.items()}
+    out["plot"] = _json(cli, "plot", tmp_path / "sim", "--out", tmp_path / "plot")
+    out["compare"] = _json(cli, "compare", tmp_path / "run", tmp_path / "sim")
     # every key of every output, nested ones too, is in the command's section of docs/outputs.md
     for name, result in out.items():
         depth = 1 if name == "config" else 99  # a config's own keys are configs/README.md's
