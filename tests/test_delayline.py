@@ -165,7 +165,7 @@ def test_the_boundary_from_the_crossings_is_the_bisected_one(path, sets, monkeyp
         with monkeypatch.context() as m:
             m.setattr(st, "_crossing_bracket", lambda *args, **kwargs: None)
             slow = st.boundary(cfg, key)
-        assert (fast.value is None) == (slow.value is None)
+        assert (fast.value is None) == (slow.value is None) and fast.note == slow.note
         if fast.value is not None:
             assert fast.value == pytest.approx(slow.value, rel=2e-6)
             assert fast.evaluations <= slow.evaluations
@@ -176,3 +176,13 @@ def test_n_1000_at_500_ms_takes_three_verdicts():
     b = st.boundary(cfg, "coordination.stiffness")
     assert b.evaluations == 3
     assert b.value == pytest.approx(690.397, rel=1e-5)
+
+
+def test_at_n_64_the_exact_boundary_is_the_simulated_one_within_1_percent():
+    """The modes' K_T boundary at N = 64 and 20 ms against the reference simulation of all 64 users
+    (every mode excited): stable 1 % below it, diverging 1 % above."""
+    cfg = _cfg("scaling.yaml", ["users={count: 64}", "network.delay_ms=20", "svo.mass_kg=8"])
+    b = st.boundary(cfg, "coordination.stiffness")
+    assert b.value is not None
+    assert st.simulate_stable(variant(cfg, {"coordination.stiffness": b.value * 0.99}), duration_s=10)
+    assert not st.simulate_stable(variant(cfg, {"coordination.stiffness": b.value * 1.01}), duration_s=10)

@@ -1,8 +1,9 @@
 """Every registered coordination scheme (peer.model.schemes) against the same truths: the registry
 names it once, the config takes it, lockstep peers equal the reference bit for bit with delay,
 jitter and loss, the exact state matrix steps as the simulator does, the matrix a scheme writes
-out equals the one probed from its update, and the eigenvalue boundary agrees with the simulated
-one within 1 %."""
+out equals the one probed from its update, the fast exact methods (modes, counted roots,
+crossings) give the full matrix's ρ and boundaries, and the eigenvalue boundary agrees with the
+simulated one within 1 %."""
 
 from __future__ import annotations
 
@@ -124,6 +125,37 @@ def test_the_probed_matrix_is_the_written_one(name, path, sets):
     written, probed = st.state_matrix(cfg), st.state_matrix(cfg, derived=True)
     assert written.shape == probed.shape
     np.testing.assert_allclose(probed, written, rtol=1e-12, atol=1e-12 * np.abs(written).max())
+
+
+@pytest.mark.parametrize("name", REGISTERED)
+def test_the_fast_methods_are_the_full_matrix(name, monkeypatch):
+    """Whatever path a scheme takes (its modes where it declares them, else the whole loop), the
+    counted roots give each piece's dense ρ to 1e-9 and verdict, the whole phase's ρ is the full
+    matrix's, and the boundary from the crossings is the bisected one to the resolution."""
+    from haptic_coop.orchestrator.analysis import delayline
+
+    cfg = _cfg(name, "network.delay_ms=12")
+    live = list(range(len(cfg["users"])))
+    rho = 0.0
+    for piece in st._pieces(cfg, live):
+        dense = float(np.max(np.abs(piece.deflate(piece.matrix))))
+        line = st._line(piece)
+        assert delayline.radius(line, free=piece.free) == pytest.approx(dense, rel=1e-9)
+        assert (delayline.outside(line, 1.0 - st.MARGINAL_TOL, free=piece.free) == 0) == (dense < 1 - st.MARGINAL_TOL)
+        rho = max(rho, dense)
+    full = st.state_matrix(cfg)
+    eig = np.linalg.eigvals(full)
+    eig = eig[np.argsort(np.abs(eig - 1.0))][st.free_mode_count(cfg) :]  # the free modes at 1 set aside
+    assert rho == pytest.approx(float(np.max(np.abs(eig))), rel=1e-9)
+    for key in ("svo.mass_kg", st.stiffness_key(cfg)):
+        fast = st.boundary(cfg, key)
+        with monkeypatch.context() as m:
+            m.setattr(st, "_crossing_bracket", lambda *args, **kwargs: None)
+            slow = st.boundary(cfg, key)
+        if slow.value is None:
+            assert fast.value is None and fast.note == slow.note
+        else:
+            assert fast.value == pytest.approx(slow.value, rel=2e-6)
 
 
 @pytest.mark.slow

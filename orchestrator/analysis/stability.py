@@ -802,16 +802,21 @@ def boundary(
     here = stable(v)
     step = toward_unstable if here else 1.0 / toward_unstable
     if method == "eigen":
-        found = _crossing_bracket(cfg, vary, v, step > 1.0, here, stable, resolution, (floor, ceiling))
-        if found is not None:
+        last = v  # the scan's last value in range: where it would stop, had no verdict turned
+        while floor <= last * step <= ceiling:
+            last *= step
+        found = _crossing_bracket(cfg, vary, v, step > 1.0, here, stable, resolution, (floor, ceiling), last)
+        if isinstance(found, tuple):
             good, bad = found
             return Boundary(vary, method, good, side, (good, bad), resolution, evaluations)
+        if found is not None:
+            return Boundary(
+                vary, method, None, side, None, resolution, evaluations, _whole_range(here, last, cfg, vary)
+            )
     while True:
         nxt = v * step
         if not floor <= nxt <= ceiling:
-            scanned = f"[{min(v, _value(cfg, vary)):g}, {max(v, _value(cfg, vary)):g}]"
-            note = f"{'stable' if here else 'unstable'} over the whole scanned range {scanned}"
-            return Boundary(vary, method, None, side, None, resolution, evaluations, note)
+            return Boundary(vary, method, None, side, None, resolution, evaluations, _whole_range(here, v, cfg, vary))
         if stable(nxt) != here:
             break
         v = nxt
@@ -839,13 +844,16 @@ def _crossing_bracket(
     stable: Callable[[float], bool],
     resolution: float,
     limits: tuple[float, float],
-) -> tuple[float, float] | None:
+    last: float,
+) -> tuple[float, float] | float | None:
     """(good, bad) within ``resolution`` around the nearest parameter value past ``v`` (``upward``
     or down) where the verdict turns from ``here``, by D-subdivision: each piece's count of roots
     outside the circle at ``v`` and the crossings past it (delayline.crossings, every phase and
     piece) say the verdict between any two crossings; the verdicts on both sides of the one found
-    confirm it. None where this cannot be had (det H not affine in the parameter, a piece without
-    a delay line layout, a confirmation that fails): the scan and bisection decide."""
+    confirm it. ``last`` (the scan's last value in ``limits``) where no crossing turns the verdict
+    before it, confirmed by its verdict. None where this cannot be had (det H not affine in the
+    parameter, a piece without a delay line layout, a confirmation that fails): the scan and
+    bisection decide."""
     to_u = _AFFINE_IN[vary]
     values = (v, v * 1.5, v / 1.5)
     floor, ceiling = limits
@@ -877,7 +885,7 @@ def _crossing_bracket(
     if (all(c == 0 for c in counts)) != here:
         return None  # the count and the verdict disagree at v (a root in the marginal band)
     ahead = sorted(
-        (e for e in events if (e[0] > v if upward else e[0] < v) and floor <= e[0] <= ceiling),
+        (e for e in events if (e[0] > v if upward else e[0] < v) and min(v, last) <= e[0] <= max(v, last)),
         key=lambda e: e[0],
         reverse=not upward,
     )
@@ -890,7 +898,12 @@ def _crossing_bracket(
         if stable(far) == here or stable(near) != here:
             return None
         return (near, far) if here else (far, near)
-    return None
+    return last if stable(last) == here else None
+
+
+def _whole_range(here: bool, last: float, cfg: Mapping[str, Any], vary: str) -> str:
+    scanned = f"[{min(last, _value(cfg, vary)):g}, {max(last, _value(cfg, vary)):g}]"
+    return f"{'stable' if here else 'unstable'} over the whole scanned range {scanned}"
 
 
 @dataclass(frozen=True)
