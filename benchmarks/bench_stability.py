@@ -17,8 +17,8 @@ Cases: ``n16``, the boundary along K_T at N = 16, 50 ms, m_O = 2 kg, dense again
 ``n1000``, N = 1000, 500 ms, m_O = 50 kg, modal against now (the full matrix has a million
 states), the bracket checked by each mode's dense eigenvalues; ``sweep64``, a 20 × 20 grid
 (delay 1 … 200 ms × m_O 1 … 20 kg) with the K_T boundary at every point at N = 64: modal against
-now on every 20th point, alternated, then the whole grid by now. Alternated A B A B; per pair
-the ratio A/B, their median, the boundaries' largest relative difference (1e-6 is the aim), the
+now on 20 of the points (every delay, masses spread), then the whole grid by now. Alternated
+A B A B; per pair the ratio A/B, their median, the boundaries' largest relative difference (1e-6 is the aim), the
 hypervisor's CPU steal during each (/proc/stat), and the process's peak memory.
 """
 
@@ -144,7 +144,7 @@ def case_sweep64(count: int) -> dict:
 
     base = scaling_cfg(64, 1.0, 1.0)
     points = [(d, m) for d in SWEEP_DELAYS for m in SWEEP_MASSES]
-    sample = points[::20]
+    sample = [(SWEEP_DELAYS[i], SWEEP_MASSES[(7 * i) % 20]) for i in range(20)]  # every delay, masses spread
 
     def boundaries(grid: list[tuple[float, float]]) -> Callable[[], list[float]]:
         def work() -> list[float]:
