@@ -208,8 +208,10 @@ def outside(line: DelayLine, r: float, *, free: int = 0) -> int:
 
 
 def radius(line: DelayLine, *, free: int = 0, rtol: float = 1e-13) -> float:
-    """The spectral radius of the deciding roots (all but the ``free`` ones at 1), by bisecting r on
-    :func:`outside` to ``rtol`` relative. Raises Undecided where it is below 1/2: counts on small
+    """The spectral radius of the deciding roots (all but the ``free`` ones at 1): r bisected on
+    :func:`outside` to 1e-5, then the root itself polished by Newton's method on det H from where
+    the modulus dips, accepted only where counts just inside and just outside its modulus confirm
+    it (else bisection on to ``rtol``). Raises Undecided where ρ is below 1/2: counts on small
     circles crowded with roots near 0 are ill-conditioned, and there a dense solve is the tool."""
     if line.size - free <= 0:
         return 0.0
@@ -226,20 +228,81 @@ def radius(line: DelayLine, *, free: int = 0, rtol: float = 1e-13) -> float:
         lo = edge
         # A root z with |z| ≥ 1 is an eigenvalue of A + Σ z^(−l) L_l: no larger than their row sums.
         norm = np.abs(line.core).sum(axis=1).max() + sum(np.abs(t).sum(axis=1).max() for _, t in line.lags)
-        hi = 1.0 + float(norm)
+        bound = 1.0 + float(norm)
+        for hi in (1.001, 1.01, 1.1, 2.0, bound):
+            if hi >= bound or outside(line, hi, free=free) == 0:
+                break
+            lo = hi
+        hi = min(hi, bound)
+    polished = False
     while hi - lo > rtol * hi:
+        if not polished and hi - lo < _POLISH_FROM * hi:
+            polished = True
+            rho = _polish(line, lo, hi, free)
+            if rho is not None:
+                return rho
         mid = 0.5 * (lo + hi)
         try:
             clear = outside(line, mid, free=free) == 0
         except Undecided:
-            if hi - lo > 1e-9 * hi:
-                raise
-            return float(mid)  # a root on this circle to rounding: ρ is its radius
+            if hi - lo <= 1e-9 * hi:
+                return float(mid)  # a root on this circle to rounding: ρ is its radius
+            mid = lo + 0.382 * (hi - lo)  # elsewhere in the bracket: a root may sit on that circle
+            clear = outside(line, mid, free=free) == 0
         if clear:
             hi = mid
         else:
             lo = mid
     return float(hi)
+
+
+_POLISH_FROM = 1e-5  # the bracket's relative width from which Newton's method takes over
+_NEWTON_STEPS = 40
+
+
+def _det(line: DelayLine, z: np.ndarray) -> np.ndarray:
+    zz = z[:, None, None]
+    h = zz * np.eye(len(line.core)) - line.core
+    for lag, term in line.lags:
+        h = h - zz ** (-lag) * term
+    return np.linalg.det(h)
+
+
+def _polish(line: DelayLine, lo: float, hi: float, free: int) -> float | None:
+    """The modulus of the outermost deciding root, known to lie in lo ≤ |z| ≤ hi: Newton's method on
+    det H from the deepest dips of its modulus on |z| = hi, each result kept if it lands in the
+    annulus (not on the free root at 1); the largest is ρ if a count just outside it finds no
+    deciding root and one just inside finds one. None where that does not hold."""
+    theta = np.linspace(0.0, np.pi, _samples(line))
+    _, modulus = _evaluate(line, hi, theta, 0)
+    inner = np.arange(1, len(theta) - 1)
+    dips = inner[(modulus[inner] < modulus[inner - 1]) & (modulus[inner] <= modulus[inner + 1])]
+    ends = [i for i in (0, len(theta) - 1) if modulus[i] < modulus[1 if i == 0 else -2]]
+    starts = np.concatenate([dips, np.array(ends, dtype=int)])
+    starts = starts[np.argsort(modulus[starts])][:8]
+    z = hi * np.exp(1j * theta[starts])
+    with np.errstate(all="ignore"):
+        for _ in range(_NEWTON_STEPS):
+            h = 1e-7 * np.abs(z)
+            f = _det(line, z)
+            slope = (_det(line, z + h) - _det(line, z - h)) / (2 * h)
+            step = np.where(slope != 0, f / slope, 0.0)
+            z = z - step
+            if np.all(np.abs(step) <= 1e-15 * np.abs(z)):
+                break
+    moduli = np.abs(z)
+    keep = np.isfinite(moduli) & (moduli >= lo * (1 - 1e-12)) & (moduli <= hi * (1 + 1e-12))
+    if free:
+        keep &= np.abs(z - 1.0) > 1e-7
+    if not keep.any():
+        return None
+    rho = float(moduli[keep].max())
+    try:
+        if outside(line, rho * (1 + 1e-11), free=free) == 0 and outside(line, rho * (1 - 1e-11), free=free) > 0:
+            return rho
+    except Undecided:
+        return None
+    return None
 
 
 # The relative misfit of a third line's determinant below which det H counts as affine in u.

@@ -302,13 +302,13 @@ def _dense_deflated(piece: _Piece) -> np.ndarray:
 
 # What the choice between a dense solve and a count costs here [s] (measured on this VM: a dense
 # solve of 1002 states takes 1.0 s, of 1632 states 1.9 s; a count of a mode of 1002 states 0.02 s,
-# of 1632 states with a core of 64 (N = 16, not symmetric) 2.1 s; a spectral radius is about 45
+# of 1632 states with a core of 64 (N = 16, not symmetric) 2.1 s; a spectral radius is about 15
 # counts). Both are exact: the model only picks the faster.
 _DENSE_S = 0.8e-9  # per state³
 _FREE_FACTOR = 1.2  # the Householder deflation's products
 _SAMPLE_S = 2.5e-6  # per sample of a count, plus the determinant's
 _DET_S = 1e-9  # per core state³ and sample
-_RADIUS_COUNTS = 45
+_RADIUS_COUNTS = 15
 
 
 def _counts(piece: _Piece, *, radius: bool) -> bool:
@@ -805,7 +805,7 @@ def boundary(
         last = v  # the scan's last value in range: where it would stop, had no verdict turned
         while floor <= last * step <= ceiling:
             last *= step
-        found = _crossing_bracket(cfg, vary, v, step > 1.0, here, stable, resolution, (floor, ceiling), last)
+        found = _crossing_bracket(cfg, vary, v, step > 1.0, here, stable, resolution, last)
         if isinstance(found, tuple):
             good, bad = found
             return Boundary(vary, method, good, side, (good, bad), resolution, evaluations)
@@ -826,13 +826,9 @@ def boundary(
 
 
 # Each boundary parameter as the u in which det H is affine (one row depends on it): a stiffness
-# itself, a mass as 1/m (its row is scaled by T/m). Where det H turns out not to be affine in u
-# (delayline.crossings checks), the search bisects on verdicts alone.
-_AFFINE_IN: dict[str, Callable[[float], float]] = {
-    "svo.mass_kg": lambda m: 1.0 / m,
-    "coordination.stiffness": lambda k: k,
-    "coupling.stiffness": lambda k: k,
-}
+# itself, a mass as u = 1/m (its row is scaled by T/m). True: the reciprocal. Where det H turns out
+# not to be affine in u (delayline.crossings checks), the search bisects on verdicts alone.
+_AFFINE_IN_RECIPROCAL = {"svo.mass_kg": True, "coordination.stiffness": False, "coupling.stiffness": False}
 
 
 def _crossing_bracket(
@@ -843,20 +839,19 @@ def _crossing_bracket(
     here: bool,
     stable: Callable[[float], bool],
     resolution: float,
-    limits: tuple[float, float],
     last: float,
 ) -> tuple[float, float] | float | None:
     """(good, bad) within ``resolution`` around the nearest parameter value past ``v`` (``upward``
     or down) where the verdict turns from ``here``, by D-subdivision: each piece's count of roots
     outside the circle at ``v`` and the crossings past it (delayline.crossings, every phase and
     piece) say the verdict between any two crossings; the verdicts on both sides of the one found
-    confirm it. ``last`` (the scan's last value in ``limits``) where no crossing turns the verdict
-    before it, confirmed by its verdict. None where this cannot be had (det H not affine in the
+    confirm it. ``last`` (the scan's last value in range) where no crossing turns the verdict
+    before it, confirmed by its verdict there. None where this cannot be had (det H not affine in the
     parameter, a piece without a delay line layout, a confirmation that fails): the scan and
     bisection decide."""
-    to_u = _AFFINE_IN[vary]
+    reciprocal = _AFFINE_IN_RECIPROCAL[vary]
     values = (v, v * 1.5, v / 1.5)
-    floor, ceiling = limits
+    us3 = tuple(1.0 / x if reciprocal else x for x in values)
     events: list[tuple[float, int, int]] = []  # (parameter, piece, change of its count outside)
     counts: list[int] = []
     for ph in phases(cfg):
@@ -870,7 +865,6 @@ def _crossing_bracket(
                 counts.append(delayline.outside(lines[0], 1.0 - MARGINAL_TOL, free=trio[0].free))
             except (AssertionError, delayline.Undecided):
                 return None
-            us3 = tuple(to_u(x) for x in values)
             # on the verdict's own circle: at long delays a root takes a while across the marginal band
             found = delayline.crossings(lines, us3, free=trio[0].free, r=1.0 - MARGINAL_TOL)  # type: ignore[arg-type]
             if found is None:
@@ -878,10 +872,8 @@ def _crossing_bracket(
             us, changes = found
             index = len(counts) - 1
             for u, change in zip(us, changes, strict=True):
-                if u > 0:
-                    p = float(1.0 / u if vary == "svo.mass_kg" else u)
-                    # a change per growing u; a mass grows as u = 1/m falls
-                    events.append((p, index, int(-change if vary == "svo.mass_kg" else change)))
+                if u > 0:  # a change per growing u; a mass grows as u = 1/m falls
+                    events.append((float(1.0 / u if reciprocal else u), index, int(-change if reciprocal else change)))
     if (all(c == 0 for c in counts)) != here:
         return None  # the count and the verdict disagree at v (a root in the marginal band)
     ahead = sorted(
