@@ -54,6 +54,7 @@ _EXPORTS = {
     "InvalidResult": f"{_API}.errors",
     "WriteFailed": f"{_API}.errors",
     "Interrupted": f"{_API}.errors",
+    "UnstableConfig": f"{_API}.errors",
 }
 
 __all__ = [  # _EXPORTS' names and __version__ (tests/test_api.py checks the two agree)
@@ -68,6 +69,7 @@ __all__ = [  # _EXPORTS' names and __version__ (tests/test_api.py checks the two
     "RunFailed",
     "RunNotMade",
     "SweepResult",
+    "UnstableConfig",
     "WriteFailed",
     "__version__",
     "load_config",
@@ -87,6 +89,7 @@ if TYPE_CHECKING:
         PeerFailed,
         RunFailed,
         RunNotMade,
+        UnstableConfig,
         WriteFailed,
     )
     from haptic_coop.orchestrator.api.results import Boundary, Result, SweepResult

@@ -14,6 +14,7 @@ from _runhelp import CONFIGS, assert_no_peer_left, config
 
 from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.peer.model.divergence import first_divergence
 
 pytestmark = pytest.mark.processes
 
@@ -95,12 +96,16 @@ def test_pipelined_lockstep_batches_and_still_equals_the_reference():
 
 @pytest.mark.parametrize("mass_kg, stable", [(0.143, True), (0.139, False), (0.05, False)])
 def test_stability_verdict_of_a_run(mass_kg, stable):
-    """The run's own verdict matches the exact boundary (traditional, 0.1410 kg); a run that
-    overflows to inf/NaN (0.05 kg) still completes and equals the reference."""
+    """The run's own verdict matches the exact boundary (traditional, 0.1410 kg); an unstable run
+    stops where its copies pass 10⁶ m, at the reference's step, and equals the reference up to there."""
     cfg = config("three_users_trad.yaml", "clock=lockstep", "duration_s=1.5", f"svo.mass_kg={mass_kg}")
     s = execute(cfg, join_timeout_s=30).summary
     assert s["error"] is None, s["error"]
-    assert s["steps"] == 1500
+    ref = simulate(cfg)
+    crossing = first_divergence(ref.x_device, ref.x_copy, ref.live)
+    assert (crossing is None) is stable
+    assert s["steps"] == (1500 if stable else crossing)
+    assert s["diverged"] == (None if stable else {**s["diverged"], "step": crossing, "reference_step": crossing})
     assert s["stable"] is stable
     assert s["reference_max_error_m"] == 0.0
     assert_no_peer_left(s)
@@ -126,7 +131,6 @@ def test_ctrl_c_writes_partial_run_and_leaves_no_peer(tmp_path):
             f"{CONFIGS}/three_users_avg.yaml",
             "--out",
             str(out),
-            "--no-plots",
             "--set",
             "duration_s=30",
         ],
@@ -139,10 +143,15 @@ def test_ctrl_c_writes_partial_run_and_leaves_no_peer(tmp_path):
         time.sleep(0.1)
     time.sleep(4.0)  # joined and running by now
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
+    table, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err.decode()
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] is True
     assert 0 < s["steps"] < 30000
     assert (out / "trace.npz").exists()
+    assert (out / "positions.png").exists() and (out / "delta.png").exists()  # drawn too, marked partial
+    # no row says ok: each names the interrupt and its step (a peer stops where it was)
+    assert all(p["outcome"].startswith("stopped by the interrupt at step ") for p in s["peers"]), s["peers"]
+    assert "stopped by the interrupt at step" in table.decode() and "0 (ok)" not in table.decode()
+    assert f"(over the {s['steps']} steps collected)" in table.decode()
     assert_no_peer_left(s)

@@ -19,6 +19,7 @@ from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.config.variant import variant
 from haptic_coop.orchestrator.engine import distributed_stability as ds
 from haptic_coop.peer.model import schemes
+from haptic_coop.peer.model.divergence import first_divergence
 
 SCALING = f"{CONFIGS}/scaling.yaml"
 
@@ -198,7 +199,11 @@ def test_three_real_peers_bracket_the_boundary(cfg):
     below = ds.verdict(c, "svo.mass_kg", m * 0.98, duration_s=1.0)
     assert above.stable and not below.stable
     assert above.reference_max_error_m <= 1e-12 and below.reference_max_error_m <= 1e-12
-    assert above.steps == below.steps == 1000
+    assert above.steps == 1000
+    # the unstable run stops where its copies pass 10⁶ m (peer.model.divergence), as the model's do
+    run_below = ds.run_config(c, "svo.mass_kg", m * 0.98, 1.0)
+    ref = simulate(run_below)
+    assert below.steps == first_divergence(ref.x_device, ref.x_copy, ref.live) < ref.n_steps
 
 
 def test_stiffness_cases_cap_and_zero(cfg, monkeypatch):

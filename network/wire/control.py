@@ -40,8 +40,9 @@ from typing import Any, Iterable, Mapping, NamedTuple
 import msgpack
 import numpy as np
 
-# A peer's phases, in the order it goes through them ("failed": its loop raised).
-PHASES = ("joining", "ready", "running", "done", "stopped", "failed")
+# A peer's phases, in the order it goes through them ("failed": its loop raised; "diverged": its
+# state left the finite range, peer.model.divergence, and its loop ended there).
+PHASES = ("joining", "ready", "running", "done", "stopped", "failed", "diverged")
 # The liveliness token name of the orchestrator (peers' are their indices).
 ORCHESTRATOR = "orchestrator"
 # A peer's local poke on svo/wake<i>: unblocks its loop thread's blocking recv(); never a state.

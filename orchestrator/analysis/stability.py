@@ -59,6 +59,7 @@ METHODS = ("eigen", "simulate")
 # coupler both raise the loop gain T·K/m until the Nyquist mode leaves the unit circle.
 # The device coupler K_VC likewise (centralized: the only coupler, across the round trip).
 STABLE_SIDE = {"svo.mass_kg": "above", "coordination.stiffness": "below", "coupling.stiffness": "below"}
+UNITS = {"svo.mass_kg": "kg", "coordination.stiffness": "N/m", "coupling.stiffness": "N/m"}  # of VARIABLES
 _TRANSLATION_TOL = 1e-9
 # The limit of a dense eigenvalue solve is memory, not a count: it holds about four n × n float64
 # arrays (the matrix, the deflation's reflection and product, LAPACK's copy), and 1 GiB of them
@@ -959,6 +960,7 @@ __all__ = [
     "GridResult",
     "METHODS",
     "STABLE_SIDE",
+    "UNITS",
     "VARIABLES",
     "boundary",
     "constant_inputs",

@@ -7,6 +7,8 @@ its summary and trace, what was collected) and the command's ``exit_status``:
 exception              exit status  when
 =====================  ===========  ==========================================================
 ConfigError            2            bad input: a config key, a value, an option (nothing ran)
+UnstableConfig         2            ``run``: the exact analysis says the config diverges (nothing
+                                    ran; ``allow_unstable=True`` runs it anyway)
 RunNotMade             1            a peer never started or joined, a stall, no trace
 PeerFailed             3            a peer died or stalled during the run; the others finished
 DegradedRun            4            ``strict=True`` only: the machine could not keep up
@@ -31,9 +33,19 @@ __all__ = [
     "PeerFailed",
     "RunFailed",
     "RunNotMade",
+    "UnstableConfig",
     "WriteFailed",
     "error_for",
 ]
+
+
+class UnstableConfig(ConfigError):
+    """``run`` refused a config whose loop the exact analysis finds unstable (``.preflight``: the
+    verdict, ρ and the nearest boundary, orchestrator.analysis.preflight.Preflight)."""
+
+    def __init__(self, message: str, preflight: Any = None):
+        super().__init__(message)
+        self.preflight = preflight
 
 
 class RunFailed(RuntimeError):

@@ -3,17 +3,30 @@
 from __future__ import annotations
 
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from haptic_coop.orchestrator.api.config import ConfigSource, config_dict, load_config
-from haptic_coop.orchestrator.api.errors import error_for
+from haptic_coop.orchestrator.api.errors import UnstableConfig, error_for
 from haptic_coop.orchestrator.api.results import Result
+from haptic_coop.orchestrator.engine.host import capacity_warning
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report.folders import output_dir
 from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE
 
-__all__ = ["degraded_line", "execute_run", "run", "write_run"]
+__all__ = ["degraded_line", "execute_run", "preflight_check", "run", "write_run"]
+
+
+def preflight_check(cfg: dict, *, allow_unstable: bool = False) -> Any:
+    """The exact verdict before launching (orchestrator.analysis.preflight): :class:`UnstableConfig`
+    for an unstable config unless ``allow_unstable``; the Preflight otherwise (into summary.json)."""
+    from haptic_coop.orchestrator.analysis.preflight import preflight
+
+    check = preflight(cfg)
+    if check.stable is False and not allow_unstable:
+        raise UnstableConfig(f"{check.line()}; --allow-unstable runs it anyway", check)
+    return check
 
 
 def execute_run(cfg: dict, *, run_id: str, out: Path | None, **options: Any) -> Any:
@@ -25,7 +38,7 @@ def execute_run(cfg: dict, *, run_id: str, out: Path | None, **options: Any) -> 
 
 
 def write_run(out: Path, res: Any, *, run_id: str, plots: bool = True) -> Any:
-    """The run's files into ``out`` (figures unless ``plots`` is off or the run was interrupted); what
+    """The run's files into ``out`` (figures unless ``plots`` is off; a partial run's say so); what
     cannot be written there goes to a folder in the temporary directory (orchestrator.report.run_files)."""
     from haptic_coop.orchestrator.engine.launch import ignore_interrupts
     from haptic_coop.orchestrator.report.run_files import write_outputs
@@ -34,7 +47,7 @@ def write_run(out: Path, res: Any, *, run_id: str, plots: bool = True) -> Any:
         return write_outputs(
             out,
             res,
-            plots=plots and not res.summary.get("interrupted"),
+            plots=plots,
             fallback=Path(tempfile.gettempdir()) / f"haptic-coop-{run_id}",
         )
 
@@ -56,6 +69,7 @@ def run(
     strict: bool = False,
     max_miss_rate: float = DEFAULT_MAX_MISS_RATE,
     plots: bool = True,
+    allow_unstable: bool = False,
     on_progress: Callable[[dict[int, dict]], None] | None = None,
 ) -> Result:
     """One distributed run: the config's N peer processes over Zenoh, their traces collected and
@@ -78,6 +92,9 @@ def run(
         (``--strict``); otherwise such a run returns and says so in ``result.health``.
     max_miss_rate : float
         The share of missed deadlines or late messages above which a realtime run is degraded.
+    allow_unstable : bool
+        Run a config that the exact analysis finds unstable (its copies diverge) instead of
+        raising :class:`UnstableConfig`.
     on_progress : callable, optional
         Called ~20 times a second with every peer's newest status, {index: status}.
 
@@ -89,7 +106,7 @@ def run(
     Raises
     ------
     ConfigError
-        Bad input (nothing started).
+        Bad input (nothing started); :class:`UnstableConfig` (a ConfigError) for an unstable config.
     RunNotMade, PeerFailed, DegradedRun, InvalidResult, WriteFailed
         Where the command would exit 1, 3, 4, 5, 6; each carries ``.result`` and ``.exit_status``.
     Interrupted
@@ -103,9 +120,13 @@ def run(
     if hosts is not None:
         overrides["hosts"] = list(hosts)
     cfg = config_dict(load_config(config, overrides) if overrides else config)
+    check = preflight_check(cfg, allow_unstable=allow_unstable)
+    if crowded := capacity_warning(cfg):
+        warnings.warn(crowded, RuntimeWarning, stacklevel=2)
     run_id = new_run_id(cfg)
     folder = output_dir(out, option="out")
     res = execute_run(cfg, run_id=run_id, out=folder, on_progress=on_progress, max_miss_rate=max_miss_rate)
+    res.summary["preflight"] = check.as_dict()
     written = None if folder is None else write_run(folder, res, run_id=run_id, plots=plots)
     result = Result(summary=res.summary, config=cfg, out=folder, _trace=res.trace, _run=res)
     status = int(res.summary["exit_status"])

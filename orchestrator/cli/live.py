@@ -12,6 +12,8 @@ from typing import Any
 from haptic_coop.orchestrator.report.live import Snapshot, snapshot
 
 REFRESH_HZ = 10.0
+TABLE_FRAME_LINES = 8  # the progress line, the table's borders and header, the Δ row: what a row count leaves
+MISSES_COLUMN = "deadline misses [%]"  # the live and the final table's name for the share of late updates
 
 
 def _num(value: Any, spec: str) -> str:
@@ -22,9 +24,17 @@ class LiveView:
     """``update(statuses)`` from the orchestrator's supervision loop; rich redraws on its own thread."""
 
     def __init__(
-        self, enabled: bool, n_users: int, n_steps: int, clock: str, table: bool = True, servers: tuple[int, ...] = ()
+        self,
+        enabled: bool,
+        n_users: int,
+        n_steps: int,
+        clock: str,
+        table: bool = True,
+        servers: tuple[int, ...] = (),
+        schedule: tuple[tuple[int, int], ...] | None = None,
     ):
         self.n_users = n_users
+        self.schedule = schedule  # per user: planned (first update, leave), for the words of its state
         self.servers = servers
         self.n_steps = n_steps
         self.realtime = clock == "realtime"
@@ -53,9 +63,12 @@ class LiveView:
     def render(self):
         from rich.console import Group
 
-        snap = snapshot(self.statuses, self.n_users, self.realtime, self.servers)
+        snap = snapshot(self.statuses, self.n_users, self.realtime, self.servers, self.schedule)
         head = self._header(snap)
-        return Group(head, self._table(snap)) if self.table else head
+        if not self.table:
+            return head
+        height = self.live.console.size.height if self.live is not None else 10**6
+        return Group(head, self._table(snap, max_rows=max(1, height - TABLE_FRAME_LINES)))
 
     def _header(self, snap: Snapshot):
         from rich.progress_bar import ProgressBar
@@ -72,21 +85,29 @@ class LiveView:
         )
         return grid
 
-    def _table(self, snap: Snapshot):
+    def _table(self, snap: Snapshot, max_rows: int):
+        """Per user a row, as many as the terminal holds (``max_rows``): the rest in one summary row,
+        the Δ row always last."""
         from rich.table import Table
         from rich.text import Text
 
         t = Table()
-        columns = ["user", "phase", "step", "x_O [m]", "ẋ_O [m/s]"]
+        columns = ["user", "state", "step", "x_O [m]", "ẋ_O [m/s]"]
         if self.realtime:
-            columns += ["deadline misses [%]", "late max [µs]"]
+            columns += [MISSES_COLUMN, "late max [µs]"]
         for col in columns:
-            t.add_column(Text(col), justify="left" if col == "phase" else "right")  # Text: "[m]" is no markup
-        for r in snap.rows:
-            cells = [str(r.user), r.phase or "-", _num(r.step, "d"), _num(r.x_copy_m, ".5f"), _num(r.v_copy_m_s, ".3g")]
+            t.add_column(Text(col), justify="left" if col == "state" else "right")  # Text: "[m]" is no markup
+        shown = snap.rows if len(snap.rows) <= max_rows else snap.rows[: max(0, max_rows - 1)]
+        for r in shown:
+            cells = [str(r.user), r.state, _num(r.step, "d"), _num(r.x_copy_m, ".5f"), _num(r.v_copy_m_s, ".3g")]
             if self.realtime:
                 cells += [_num(None if r.miss_rate is None else 100 * r.miss_rate, ".2f"), _num(r.late_us_max, ".0f")]
             t.add_row(*map(Text, cells))
+        rest = snap.rows[len(shown) :]
+        if rest:
+            steps = [r.step for r in rest if r.step is not None]
+            span = f"steps {min(steps)}–{max(steps)}" if steps else "no status yet"
+            t.add_row(Text(f"+{len(rest)}"), Text(f"more users ({span})"), *[""] * (len(columns) - 2))
         t.add_section()
         t.add_row(
             Text("Δ [m]"), "", "", _num(snap.delta_m, ".3e"), f"over {snap.live} copies", *[""] * (len(columns) - 5)

@@ -12,13 +12,20 @@ import os
 import sys
 from importlib import metadata
 
-from haptic_coop.orchestrator.analysis.stability import METHODS, VARIABLES
-from haptic_coop.orchestrator.config import ConfigError
-from haptic_coop.orchestrator.engine.executors import check_jobs
 from haptic_coop.orchestrator.exit_status import ExitStatus
-from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE
-from haptic_coop.peer.model.params import CLOCKS
-from haptic_coop.peer.model.schemes import BUILT_IN
+
+NOTHING_DONE = "interrupted before anything ran: nothing was collected or written"
+
+try:  # numpy, scipy, pydantic: a Ctrl-C while they load is one line, not a traceback
+    from haptic_coop.orchestrator.analysis.stability import METHODS, VARIABLES
+    from haptic_coop.orchestrator.config import ConfigError
+    from haptic_coop.orchestrator.engine.executors import check_jobs
+    from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE
+    from haptic_coop.peer.model.params import CLOCKS
+    from haptic_coop.peer.model.schemes import BUILT_IN
+except KeyboardInterrupt:
+    sys.stderr.write(f"orchestrator: {NOTHING_DONE}\n")
+    raise SystemExit(ExitStatus.INTERRUPTED) from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -94,6 +101,11 @@ def _add_run(sub) -> None:
         f"(default {DEFAULT_MAX_MISS_RATE:g})",
     )
     p.add_argument("--strict", action="store_true", help="a degraded run exits with status 4")
+    p.add_argument(
+        "--allow-unstable",
+        action="store_true",
+        help="run a config the exact analysis finds unstable (refused otherwise, exit 2): to watch it diverge",
+    )
     p.add_argument(
         "--no-live",
         action="store_true",
@@ -251,8 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"orchestrator {args.command}: error: {exc}", file=sys.stderr)
         return ExitStatus.USAGE
-    except KeyboardInterrupt:
-        print(f"orchestrator {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt:  # (a command that had begun its work catches its own and writes what it has)
+        print(f"orchestrator {args.command}: {NOTHING_DONE}", file=sys.stderr)
         return ExitStatus.INTERRUPTED
     except BrokenPipeError:  # `orchestrator … | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

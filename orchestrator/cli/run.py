@@ -10,12 +10,14 @@ import sys
 from pathlib import Path
 
 from haptic_coop.network.wire.control import PeerExit
-from haptic_coop.orchestrator.api.run import degraded_line, execute_run, write_run
+from haptic_coop.orchestrator.api.run import degraded_line, execute_run, preflight_check, write_run
 from haptic_coop.orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
-from haptic_coop.orchestrator.cli.live import LiveView
+from haptic_coop.orchestrator.cli.live import MISSES_COLUMN, LiveView
+from haptic_coop.orchestrator.engine.host import capacity_warning
 from haptic_coop.orchestrator.engine.launch import install_signal_handlers
 from haptic_coop.orchestrator.engine.run import new_run_id
 from haptic_coop.orchestrator.exit_status import ExitStatus
+from haptic_coop.peer.model.membership import membership
 from haptic_coop.peer.model.params import n_steps as config_steps
 from haptic_coop.peer.model.params import server_indices
 
@@ -25,8 +27,16 @@ def _num(value, spec: str, unit: str = "") -> str:
 
 
 def peer_exit_text(p: dict) -> str:
-    """A peer's end in the summary's words: its exit status by name, or how it was killed."""
-    rc = p.get("exit")
+    """What happened to a peer (summary.json's ``outcome``; orchestrator.report.outcome), with its exit
+    status where it is not 0; for a summary written before outcomes existed, the exit status by name."""
+    if p.get("outcome"):
+        rc = p.get("exit")
+        return p["outcome"] if rc in (0, None) or p.get("failed") else f"{p['outcome']}; exit {_exit_name(rc)}"
+    return _exit_name(p.get("exit"), p)
+
+
+def _exit_name(rc: int | None, p: dict | None = None) -> str:
+    p = p or {}
     if p.get("exit_how"):
         return str(p["exit_how"]).split(":")[0]
     if rc is None:
@@ -43,15 +53,21 @@ def print_summary(s: dict, out: Path | None) -> None:
     """The run's table: per user the final copy position beside the model's, timing (realtime only), exit."""
     from rich.table import Table
 
+    if s.get("interrupted") and not s.get("steps"):
+        saved = out is not None and not s.get("write_error")
+        where = f"; the summary and the peers' logs are in {out}/" if saved else ""
+        console().print(f"interrupted before the first step: nothing was collected{where}")
+        return
     realtime = s["clock"] == "realtime"
     t = Table(
         title=f"{s['config'].get('name')}: {s['clock']}, {_peers_text(s)}, {s['steps']} steps in {s['wall_s']:.2f} s"
     )
     columns = ["user", "copy x_O final [m]", "reference x_O final [m]"]  # a server's row: its object
     if realtime:
-        columns += ["deadline misses", "lateness p50 [µs]", "p99 [µs]", "max [µs]"]
-    for col in columns + ["exit"]:
+        columns += [MISSES_COLUMN, "lateness p50 [µs]", "p99 [µs]", "max [µs]"]
+    for col in columns:
         t.add_column(col, justify="right")
+    t.add_column("outcome", justify="left")
     nodes = len(s["peers"])
     ref = s.get("reference_positions_final_m") or [None] * nodes
     pos = s.get("positions_final_m") or [None] * nodes
@@ -61,7 +77,7 @@ def print_summary(s: dict, out: Path | None) -> None:
         cells = [f"{i} (server)" if i in servers else str(i), _num(pos[i], ".5f"), _num(ref[i], ".5f")]
         if realtime:
             cells += [
-                _num(p.get("deadline_misses"), "d"),
+                _num(_share(p.get("deadline_misses"), p.get("steps")), ".2f"),
                 _num(p.get("lateness_us_p50"), ".0f"),
                 _num(p.get("lateness_us_p99"), ".0f"),
                 _num(p.get("lateness_us_max"), ".0f"),
@@ -70,8 +86,14 @@ def print_summary(s: dict, out: Path | None) -> None:
     print_table(t)
     con = console()
     d = s.get("delta_final_m")
+    div = s.get("diverged")
+    verdict_text = "no" if not s.get("stable") else "yes"
+    if div:
+        verdict_text = f"no, diverged at step {div['step']} ({div['t_s']:g} s)"
+    elif s.get("interrupted"):
+        verdict_text += f" (over the {s['steps']} step{'' if s['steps'] == 1 else 's'} collected)"
     con.print(
-        f"stable: {'yes' if s.get('stable') else 'no'}   Δ final: {_num(d, '.4g', ' m')}   "
+        f"stable: {verdict_text}   Δ final: {_num(d, '.4g', ' m')}   "
         f"max |x_O − reference|: {_num(s.get('reference_max_error_m'), '.3g', ' m')}   "
         f"max |x_O − replay|: {_num(s.get('replay_max_error_m'), '.3g', ' m')}"
     )
@@ -79,6 +101,11 @@ def print_summary(s: dict, out: Path | None) -> None:
         con.print(line)
     if out is not None and not s.get("write_error"):
         con.print(f"written to {out}/")
+
+
+def _share(misses: int | None, steps: int | None) -> float | None:
+    """Missed deadlines as a percentage of the updates run."""
+    return None if misses is None or not steps else 100.0 * misses / steps
 
 
 def _peers_text(s: dict) -> str:
@@ -92,6 +119,13 @@ def summary_notes(s: dict) -> list[str]:
     """The lines under the run's table: why it departs from the model, rounding, membership,
     stragglers, pauses, interruption, error."""
     lines = [cause] if (cause := deviation_cause(s)) else []
+    if div := s.get("diverged"):
+        ref = div.get("reference_step")
+        model = f"the model diverges at step {ref} too" if ref == div["step"] else f"the model's step: {ref}"
+        lines.append(
+            f"diverged at step {div['step']} ({div['t_s']:g} s): users {div['users']} past |x| = {div['bound_m']:g} m, "
+            f"where the run was stopped ({model})"
+        )
     if s.get("reference_note"):
         lines.append(s["reference_note"])
     for note in rounding_notes(s["config"]):
@@ -158,6 +192,9 @@ def rounding_notes(cfg: dict) -> list[str]:
 
 def command(args) -> int:
     cfg = load_config(args, clock=getattr(args, "clock", None))
+    check = preflight_check(cfg, allow_unstable=args.allow_unstable)
+    if (crowded := capacity_warning(cfg)) and not quiet(args):
+        print(f"warning: {crowded}", file=sys.stderr)
     run_id = new_run_id(cfg)
     out = output_dir(args.out, Path("runs") / run_id)
     assert out is not None
@@ -170,6 +207,7 @@ def command(args) -> int:
         cfg.get("clock", "realtime"),
         table=not getattr(args, "no_live", False),
         servers=tuple(server_indices(cfg)),
+        schedule=tuple(zip(membership(cfg).joins, membership(cfg).leaves, strict=True)),
     )
     try:
         res = execute_run(
@@ -184,6 +222,7 @@ def command(args) -> int:
         )
     finally:
         view.close()
+    res.summary["preflight"] = check.as_dict()
     written = write_run(out, res, run_id=run_id, plots=not getattr(args, "no_plots", False))
     if args.json:
         print_json(res.summary)

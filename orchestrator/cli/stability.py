@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from haptic_coop.orchestrator.analysis import stability as exact
 from haptic_coop.orchestrator.api.errors import RunNotMade
 from haptic_coop.orchestrator.api.stability import DELAY, stability
 from haptic_coop.orchestrator.cli.common import console, load_config, print_json, print_table, progress, quiet
@@ -17,7 +18,7 @@ def command(args) -> int:
     if args.method == "distributed":  # bisection over lockstep runs of real peers
         return distributed_command(args)
     cfg = load_config(args)
-    unit = "kg" if args.vary == "svo.mass_kg" else "N/m"
+    unit = exact.UNITS[args.vary]
     with progress(None, f"{args.vary} ({args.method})", enabled=not quiet(args) and args.method != "eigen") as advance:
         result = stability(
             cfg,
@@ -35,7 +36,7 @@ def command(args) -> int:
 def _print(r: dict) -> None:
     from rich.table import Table
 
-    unit = "kg" if r["vary"] == "svo.mass_kg" else "N/m"
+    unit = exact.UNITS[r["vary"]]
     table = Table(title=f"stability along {r['vary']}")
     table.add_column("quantity")
     table.add_column("value", justify="right")
@@ -89,7 +90,7 @@ def distributed_command(args) -> int:
 
     cfg = load_config(args)
     install_signal_handlers()
-    unit = "kg" if args.vary == "svo.mass_kg" else "N/m"
+    unit = exact.UNITS[args.vary]
     try:
         with progress(None, f"{args.vary} (lockstep runs)", enabled=not quiet(args)) as advance:
 
@@ -112,7 +113,7 @@ def distributed_command(args) -> int:
 def _print_distributed(r: dict) -> None:
     from rich.table import Table
 
-    unit = "kg" if r["vary"] == "svo.mass_kg" else "N/m"
+    unit = exact.UNITS[r["vary"]]
     t = Table(title=f"stability along {r['vary']} — {r['n_users']} real peer processes, lockstep, {r['scheme']}")
     t.add_column("quantity")
     t.add_column("value", justify="right")

@@ -19,6 +19,7 @@ import time
 from dataclasses import asdict
 from typing import Sequence
 
+from haptic_coop.orchestrator.analysis import stability as exact
 from haptic_coop.orchestrator.analysis import sweep as grid_sweep
 from haptic_coop.orchestrator.analysis.scaling import RATIO_SCHEMES
 from haptic_coop.orchestrator.analysis.sweep import SweepRow, parse_delays, sweep_rows
@@ -46,7 +47,7 @@ def _print(rows: Sequence[SweepRow], title: str) -> None:
     its two schemes where both were swept."""
     from rich.table import Table
 
-    unit = "kg" if rows[0].vary == "svo.mass_kg" else "N/m"
+    unit = exact.UNITS.get(rows[0].vary, "N/m")
     swept = list(dict.fromkeys(r.scheme for r in rows))
     pair = RATIO_SCHEMES if all(s in swept for s in RATIO_SCHEMES) else None
     t = Table(title=title)

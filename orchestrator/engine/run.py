@@ -54,6 +54,8 @@ from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report import summary as summary_mod
 from haptic_coop.orchestrator.report import verdict
 from haptic_coop.orchestrator.report.health import DEFAULT_MAX_MISS_RATE, health
+from haptic_coop.orchestrator.report.outcome import peer_outcome
+from haptic_coop.peer.model.membership import membership
 from haptic_coop.peer.model.params import server_indices
 
 # A run's peer processes: the wire's version 3 holds a pair for each of 256 receivers.
@@ -232,6 +234,7 @@ class Run:
         self.plane: ControlPlane | None = None
         self.group: PeerGroup | None = None
         self.interrupted = False
+        self.diverged: list[int] = []  # the peers that said their state diverged (the run was stopped for it)
         self.error: str | None = None
         self.started = False
         self.failed: dict[int, dict] = {}
@@ -294,6 +297,10 @@ class Run:
                 f"orchestrator: cannot open its Zenoh session listening on {self.listen}: {exc} (is the port taken?)"
             )
             return self.result()
+        if self.announce is not None:  # what a lab's own observer needs (docs/wire.md)
+            self.announce(
+                f"run {self.run_id}: orchestrator on {', '.join(self.listen)}; credentials {credentials.path}"
+            )
         timeouts = ["--connect-timeout", f"{self.connect_timeout_s:g}", "--join-timeout"]
         timeouts.append(f"{self.join_timeout_s + 10.0:g}")  # the orchestrator gives up first
         per_peer = {i: [*timeouts, *self.peer_args.get(i, ())] for i in range(self.n)}
@@ -501,9 +508,12 @@ class Run:
                     )
             alive = [i for i in range(self.n) if i not in self.failed]
             phases = [statuses.get(i, {}).get("phase") for i in range(self.n)]
-            if all(phases[i] in ("done", "stopped") for i in alive):
+            if not self.diverged and any(phases[i] == "diverged" for i in alive):
+                self.diverged = [i for i in alive if phases[i] == "diverged"]
+                plane.stop()  # the others end too: past here the run could only show overflow
+            if all(phases[i] in ("done", "stopped", "diverged") for i in alive):
                 stopped = [i for i in alive if phases[i] == "stopped"]
-                if stopped:
+                if stopped and not self.diverged:
                     raise RunError(f"peers {stopped} stopped early")
                 return
             total = sum(int(statuses.get(i, {}).get("step", 0)) for i in alive)
@@ -584,10 +594,30 @@ class Run:
             failed=self.failed,
             pids=self.group.pids() if self.group else None,
         )
+        self.outcomes(summary, statuses)
         load = (os.getloadavg()[0], os.cpu_count() or 1) if hasattr(os, "getloadavg") else None
         summary["health"] = health(summary, steal_between(*self.ticks), self.max_miss_rate, load)
         self.judge(summary)
         return RunResult(summary, trace, self.results)
+
+    def outcomes(self, summary: dict[str, Any], statuses: dict[int, dict]) -> None:
+        """Every peer's ``outcome`` (orchestrator.report.outcome) into summary.json's ``peers``."""
+        mem = membership(self.cfg)
+        n_steps = int(summary["n_steps_planned"])
+        for p in summary["peers"]:
+            i = p["index"]
+            status = statuses.get(i) or {}
+            p["outcome"] = peer_outcome(
+                phase=status.get("phase"),
+                step=int(status.get("step") or 0),
+                started=self.started,
+                failed=self.failed.get(i),
+                interrupted=self.interrupted,
+                diverged_run=bool(self.diverged),
+                join=mem.joins[i],
+                leave=mem.leaves[i],
+                n_steps=n_steps,
+            )
 
     def judge(self, summary: dict[str, Any]) -> None:
         """The verdict, the stragglers, what was rejected, and the exit status, into ``summary``."""
@@ -623,6 +653,7 @@ class Run:
         summary["orchestrator_rejected"] = plane.rejected_counts() if plane else {}
         summary["orchestrator_pauses_s"] = list(self.pauses_s)
         summary["logs_lost"] = {str(i): v for i, v in sorted(self.logs_lost.items())}
+        summary["orchestrator_endpoints"] = list(self.listen)  # where the run's sessions dialled (docs/wire.md)
         summary["exit_status"] = int(status)
 
 

@@ -11,11 +11,13 @@ comes from the traces row by row.
 
 from __future__ import annotations
 
-from typing import Collection, Mapping, NamedTuple
+from typing import Collection, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
 from haptic_coop.orchestrator.analysis.metrics import delta
+from haptic_coop.orchestrator.report.outcome import live_state
+from haptic_coop.peer.model.membership import NEVER
 
 
 class LiveRow(NamedTuple):
@@ -27,6 +29,7 @@ class LiveRow(NamedTuple):
     v_copy_m_s: float | None  # ẋ_O [m/s]
     miss_rate: float | None  # deadline misses / updates done (realtime); None in lockstep or before step 1
     late_us_max: float | None  # worst lateness of the last 100 updates [µs] (realtime)
+    state: str  # what is happening to it, in words (orchestrator.report.outcome.live_state)
 
 
 class Snapshot(NamedTuple):
@@ -37,8 +40,15 @@ class Snapshot(NamedTuple):
     n_steps: int | None  # the planned updates (None before any status)
 
 
-def snapshot(statuses: Mapping[int, Mapping], n_users: int, realtime: bool, servers: Collection[int] = ()) -> Snapshot:
-    """The live view of ``statuses`` ({user: newest status body}) of a run of ``n_users`` nodes.
+def snapshot(
+    statuses: Mapping[int, Mapping],
+    n_users: int,
+    realtime: bool,
+    servers: Collection[int] = (),
+    schedule: Sequence[tuple[int, int]] | None = None,
+) -> Snapshot:
+    """The live view of ``statuses`` ({user: newest status body}) of a run of ``n_users`` nodes;
+    ``schedule``: each user's planned (first update, leave) (peer.model.membership; default: all along).
 
     Δ leaves out a user without a state, one whose loop failed, one a survivor reported gone
     (its last status is stale), and the ``servers`` (a scheme's server nodes: not users)."""
@@ -49,7 +59,11 @@ def snapshot(statuses: Mapping[int, Mapping], n_users: int, realtime: bool, serv
         step = s.get("step")
         x = s.get("x_copy")
         miss = s["misses"] / step if realtime and step else None
-        rows.append(LiveRow(i, s.get("phase"), step, s.get("n_steps"), x, s.get("v_copy"), miss, s.get("late_us_max")))
+        join, leave = schedule[i] if schedule else (0, NEVER)
+        state = live_state(s or None, join=join, leave=leave)
+        rows.append(
+            LiveRow(i, s.get("phase"), step, s.get("n_steps"), x, s.get("v_copy"), miss, s.get("late_us_max"), state)
+        )
         if x is not None and s.get("phase") != "failed" and i not in gone and i not in servers:
             xs.append(x)
     delta_m = float(delta(np.array(xs))) if len(xs) >= 2 else None

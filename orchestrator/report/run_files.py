@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -22,7 +22,6 @@ from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report.atomic import write_atomic, write_text_atomic
 from haptic_coop.orchestrator.report.jsonable import jsonable
 from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions, run_title
-from haptic_coop.orchestrator.report.summary import drops_of
 from haptic_coop.orchestrator.report.traces import write_csv, write_npz
 
 TIMING_FIELDS = ("lateness_ns", "work_ns", "t_ns")
@@ -97,20 +96,56 @@ def _writers(res, plots: bool) -> list[tuple[str, Callable[[Path], object]]]:
 
 
 def run_figures(res) -> list[tuple[str, Callable[[Path], object]]]:
-    """positions.png (the model's trajectory over the run's, missed deadlines ticked) and delta.png,
-    as (file name, write(path))."""
-    cfg, s, trace = res.summary["config"], res.summary, res.trace
-    title = run_title(cfg, f"{s['clock']}, {len(s['peers'])} peer processes")
-    events = (s.get("membership") or {}).get("events")
+    """positions.png and delta.png of a run just made (:func:`figures`, from its peers' lateness)."""
+    lateness = [r.arrays["lateness_ns"] for r in res.results if r is not None and "lateness_ns" in r.arrays]
+    return figures(res.summary, res.trace, lateness)
+
+
+def saved_lateness(folder: Path) -> list[np.ndarray]:
+    """The peers' lateness columns of a saved run (timing.npz), [] without it."""
+    try:
+        with np.load(Path(folder) / "timing.npz") as z:
+            return [z[k] for k in sorted(z.files) if k.startswith("lateness_ns_")]
+    except (OSError, ValueError):
+        return []
+
+
+def drops_in(summary: dict) -> dict[tuple[int, int], int]:
+    """The unplanned leaves {(viewer, site): first update without it} a summary's events record."""
+    events = (summary.get("membership") or {}).get("events") or []
+    return {(int(e["by"]), int(e["user"])): int(e["from_step"]) for e in events if e.get("what") == "dropped"}
+
+
+def partial_note(summary: dict) -> str:
+    """What a figure of a run that did not run its plan must say (empty for a whole run)."""
+    steps, planned = int(summary.get("steps") or 0), int(summary.get("n_steps_planned") or 0)
+    if div := summary.get("diverged"):
+        return f"diverged at step {div['step']} ({div['t_s']:g} s): stopped there"
+    if summary.get("interrupted"):
+        return f"partial: interrupted at step {steps} of {planned}"
+    if summary.get("failed_peers"):
+        return f"peers {summary['failed_peers']} failed; the survivors ran {steps} of {planned} steps"
+    if planned and steps < planned:
+        return f"partial: {steps} of {planned} steps"
+    return ""
+
+
+def figures(summary: dict, trace, lateness: Sequence[np.ndarray]) -> list[tuple[str, Callable[[Path], object]]]:
+    """positions.png (the model's trajectory beneath the run's, missed deadlines ticked) and delta.png,
+    as (file name, write(path)): the one drawing of a run, for ``run`` and for ``plot``."""
+    cfg = summary["config"]
+    title = run_title(cfg, f"{summary['clock']}, {len(summary['peers'])} peer processes")
+    if note := partial_note(summary):
+        title += f"\n{note}"
+    events = (summary.get("membership") or {}).get("events")
     with np.errstate(over="ignore", invalid="ignore"):
-        reference = simulate(cfg, n_steps=trace.n_steps, drops=drops_of(r.stats for r in res.results if r))
+        reference = simulate(cfg, n_steps=trace.n_steps, drops=drops_in(summary))
     period_ns = 1e9 / float(cfg["rate_hz"])
     missed = np.zeros(trace.n_steps + 1, dtype=bool)
-    for r in res.results:
-        if r is not None:
-            late = r.arrays["lateness_ns"][: trace.n_steps + 1]
-            missed[: len(late)] |= late > period_ns
-    misses = trace.t_s[missed] if s["clock"] == "realtime" else None
+    for late in lateness:
+        late = late[: trace.n_steps + 1]
+        missed[: len(late)] |= late > period_ns
+    misses = trace.t_s[missed] if summary["clock"] == "realtime" else None
     return [
         ("positions.png", lambda p: plot_positions(trace, p, title, events, reference, misses)),
         ("delta.png", lambda p: plot_delta(trace, p, title, events)),

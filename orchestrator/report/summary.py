@@ -33,6 +33,7 @@ from haptic_coop.orchestrator.analysis.reference import Trace, simulate, usable_
 from haptic_coop.orchestrator.analysis.stability import phase_verdicts, trace_verdict, window_against
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.peer.model import schemes
+from haptic_coop.peer.model.divergence import DIVERGED_M, first_divergence
 from haptic_coop.peer.model.membership import membership, notes
 from haptic_coop.peer.model.params import human_indices, server_indices
 from haptic_coop.peer.model.params import n_steps as config_steps
@@ -127,6 +128,7 @@ def build(
             positions_final_m=None,
             reference_max_error_m=None,
             replay_max_error_m=None,
+            diverged=None,
         )
     summary["peers"], summary["links"], summary["rejected"] = peer_entries(
         len(cfg["users"]), results, exit_codes, failed, pids or {}
@@ -190,6 +192,22 @@ def final_positions(trace: Trace) -> dict[str, Any]:
     )
 
 
+def divergence(cfg: dict, trace: Trace, ref: Trace) -> dict[str, Any] | None:
+    """Where the run's copies diverged (peer.model.divergence), and where the model's did over
+    the same steps; None if the run did not."""
+    k = first_divergence(trace.x_device, trace.x_copy, trace.live)
+    if k is None:
+        return None
+    mine = trace.live[k] & ~((np.abs(trace.x_device[k]) < DIVERGED_M) & (np.abs(trace.x_copy[k]) < DIVERGED_M))
+    return {
+        "step": k,
+        "t_s": k / float(cfg["rate_hz"]),
+        "users": [int(i) for i in np.flatnonzero(mine)],
+        "reference_step": first_divergence(ref.x_device, ref.x_copy, ref.live),
+        "bound_m": DIVERGED_M,
+    }
+
+
 def compare_with_model(cfg: dict, trace: Trace, steps: int, drops=None) -> dict[str, Any]:
     """Final state, Δ and the errors against the seeded reference and against the replay of what was used."""
     ref = simulate(cfg, n_steps=steps, drops=drops)
@@ -208,6 +226,7 @@ def compare_with_model(cfg: dict, trace: Trace, steps: int, drops=None) -> dict[
         reference_max_error_m=max_error(trace.x_copy, ref.x_copy),
         replay_max_error_m=max_error(trace.x_copy, replay.x_copy),
         used_step_differences=late,  # entries where a peer used another state than the seeded shim says
+        diverged=divergence(cfg, trace, ref),
     )
 
 
@@ -260,6 +279,7 @@ def compare_with_failures(
         "leaves (each survivor's first update without the dead peer), over the recorded entries",
         replay_max_error_m=max_error(trace.x_copy, replay.x_copy, recorded),
         used_step_differences=int(np.sum((trace.used_step != ref.used_step)[:, alive])),
+        diverged=divergence(cfg, trace, ref),
     )
 
 

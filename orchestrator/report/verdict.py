@@ -1,7 +1,8 @@
 """A run's verdict: can its result be trusted? Every reason it cannot, named.
 
 A run is ok only if every peer that did not fail ran every planned step (its stats say so
-and its rows are there) and served its own trace, every trace carries the run's config
+and its rows are there; a run stopped where its copies diverged, peer.model.divergence: every
+step to there) and served its own trace, every trace carries the run's config
 digest, nobody else answered for a peer, no claimant of an index was refused (a second
 claimant, another config), no peer dropped a neighbour that did not fail (a forged
 ``ctl/gone``), a lockstep run equals the seeded reference exactly and a realtime run equals
@@ -116,6 +117,8 @@ def problems(
 ) -> list[dict]:
     """Every reason the result of a run that started cannot be trusted (empty: it can)."""
     n_steps = int(summary["n_steps_planned"])
+    if summary.get("diverged"):  # stopped where the copies diverged: the steps to there are the run
+        n_steps = min(n_steps, int(summary["diverged"]["step"]))
     leaves = membership(summary["config"]).leaves if "config" in summary else [n_steps] * len(results)
     last_rows = [min(n_steps, leave) for leave in leaves]
     return (

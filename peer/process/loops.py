@@ -24,6 +24,7 @@ from haptic_coop.network.shim.schedule import constant_link
 from haptic_coop.network.wire import control as proto
 from haptic_coop.network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state, encode_vector
 from haptic_coop.network.wire.timebase import now_ns
+from haptic_coop.peer.model.divergence import DIVERGED_M, diverged
 from haptic_coop.peer.model.dynamics import SiteState
 from haptic_coop.peer.model.membership import IDLE, UPDATE, View, membership
 from haptic_coop.peer.model.params import users_of
@@ -102,6 +103,7 @@ class Site:
         self.batch_max = batch_limit(cfg, index) if lockstep else 1
         self._outbox: list[bytes] = []
         self.batches = 0  # batches sent
+        self.diverged_at: int | None = None  # the update whose state left the finite range (peer.model.divergence)
         self._vector = self.model.per_receiver  # a pair per receiver: version 3
         self._own = self.model.stateful  # the message is the scheme's, not the copy state
 
@@ -176,6 +178,8 @@ class Site:
             row[j] = used
         rec.t_ns[r] = t
         rec.steps_done = k
+        if not (-DIVERGED_M < s.x_copy < DIVERGED_M and -DIVERGED_M < s.x_device < DIVERGED_M):
+            self.diverged_at = k  # (peer.model.divergence.diverged, inlined: this is the 1 kHz path)
 
     # ------------------------------------------------------------ events
 
@@ -237,9 +241,12 @@ class Site:
             self._record(k, t, steps)
             return
         r = rec.slot(k)
-        rec.x_device[r], rec.v_device[r], rec.x_copy[r], rec.v_copy[r] = self.model.state
+        state = self.model.state
+        rec.x_device[r], rec.v_device[r], rec.x_copy[r], rec.v_copy[r] = state
         rec.f_coupling[r], rec.f_coordination[r], rec.f_human[r] = forces
         self._record(k, t, steps)
+        if diverged(state.x_device, state.x_copy):
+            self.diverged_at = k
         if not every:  # some sender not held yet (a joiner not heard from): back here next update
             self._set_next(k + 1)
 
@@ -287,6 +294,8 @@ def run_realtime(
             site.update(k, t)
         r = rec.slot(k)
         rec.work_ns[r] = now_ns() - t
+        if site.diverged_at is not None:
+            break
         late = rec.lateness_ns[r] = clock.late_ns
         if late > late_max:
             late_max = late
@@ -346,6 +355,8 @@ def run_lockstep(
         else:
             site.update(k, t)
         rec.work_ns[rec.slot(k)] = now_ns() - t
+        if site.diverged_at is not None:
+            break
         if k >= rec.next_flush:
             rec.flush()
         if (k & 7) == 0 and time.monotonic() - last_status[0] > 1.0 / STATUS_HZ:

@@ -303,7 +303,11 @@ class PeerProcess:
             raise
         site.rec.flush()
         wall_s = time.monotonic() - t_wall
-        link.phase = "done" if site.rec.steps_counted == self.n_steps else "stopped"
+        if site.diverged_at is not None:
+            link.phase = "diverged"
+            say(f"peer {self.index}: diverged at step {site.diverged_at} (|x| past 1e6 m or not finite)")
+        else:
+            link.phase = "done" if site.rec.steps_counted == self.n_steps else "stopped"
         link.result = self.pack_result(link, site, wall_s)
         link.status(**progress(site, link, self.misses()))
         return self.linger(link, site)

@@ -1,0 +1,113 @@
+"""Divergence is an outcome: a copy past 10⁶ m (or not finite) ends the run there as ``diverged at
+step k``, at the step the reference model names, with no numpy warning and no overflow in the
+table; and every peer's row says what happened to it in this run."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.report.outcome import live_state, peer_outcome
+from haptic_coop.peer.model.divergence import DIVERGED_M, diverged, first_divergence
+
+CFG = "configs/three_users_avg.yaml"
+UNSTABLE = ("svo.mass_kg=0.02",)  # the paper's loop at m_O = 0.02 kg: ρ ≫ 1, past 10⁶ m in ~10 steps
+
+
+def test_the_rule_is_one_comparison_nan_included():
+    assert not diverged(0.0, DIVERGED_M * (1 - 1e-16))
+    assert diverged(0.0, DIVERGED_M) and diverged(-DIVERGED_M, 0.0)
+    assert diverged(math.nan, 0.0) and diverged(0.0, math.inf)
+    x = np.zeros((5, 2))
+    x[3, 1] = np.nan
+    live = np.ones((5, 2), bool)
+    assert first_divergence(x, np.zeros((5, 2)), live) == 3
+    live[3, 1] = False  # a site without a state (NaN there by design) has not diverged
+    assert first_divergence(x, np.zeros((5, 2)), live) is None
+
+
+def test_the_reference_crosses_where_its_growth_says():
+    cfg = resolved(load(CFG, list(UNSTABLE)))
+    ref = simulate(cfg, n_steps=200)
+    k = first_divergence(ref.x_device, ref.x_copy, ref.live)
+    assert k is not None
+    worst = np.max(np.abs(np.concatenate([ref.x_device, ref.x_copy], axis=1)), axis=1)
+    assert worst[k] >= DIVERGED_M > worst[k - 1]  # the first row past the bound, from the rows themselves
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_a_diverging_run_stops_there_as_the_model_does(cli, tmp_path, clock):
+    out = tmp_path / "run"
+    sets = [a for u in UNSTABLE for a in ("--set", u)]
+    proc = cli("run", CFG, "--clock", clock, "--allow-unstable", "--no-plots", "--out", str(out), *sets)
+    assert proc.returncode == 0, proc.stderr
+    assert "Warning" not in proc.stderr and "overflow" not in proc.stderr, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    ref = simulate(s["config"], n_steps=200)
+    k = first_divergence(ref.x_device, ref.x_copy, ref.live)
+    div = s["diverged"]
+    assert div["step"] == div["reference_step"] == k == s["steps"]
+    assert s["verdict"]["ok"] and s["stable"] is False and s["preflight"]["stable"] is False
+    key = "reference_max_error_m" if clock == "lockstep" else "replay_max_error_m"
+    assert s[key] == 0.0
+    for i, p in enumerate(s["peers"]):  # its own crossing (the model's for that user), or stopped for another's
+        own = first_divergence(ref.x_device[:, [i]], ref.x_copy[:, [i]], ref.live[:, [i]])
+        assert p["outcome"] in (f"diverged at step {own}", f"stopped because a copy diverged at step {p['steps']}"), p
+    assert f"diverged at step {k}" in proc.stdout and "stable: no, diverged at step" in proc.stdout
+    assert "e+" not in proc.stdout.split("stable:")[0]  # positions as numbers of at most 10⁶ m
+
+
+def test_outcomes_say_what_happened():
+    common = dict(step=2000, started=True, failed=None, interrupted=False, diverged_run=False, n_steps=2000)
+    assert peer_outcome(phase="done", join=0, leave=10**9, **common) == "done"
+    assert peer_outcome(phase="done", join=500, leave=1500, **common) == "joined at step 500, left at step 1500"
+    assert (
+        peer_outcome(phase="stopped", join=0, leave=10**9, **{**common, "step": 440, "interrupted": True})
+        == "stopped by the interrupt at step 440"
+    )
+    assert peer_outcome(phase=None, join=0, leave=10**9, **{**common, "started": False}) == "not started"
+    failed = {"last_step": 12, "exit_how": "killed by SIGKILL"}
+    assert peer_outcome(phase="running", join=0, leave=10**9, **{**common, "failed": failed}).startswith(
+        "failed at step 12: killed by SIGKILL"
+    )
+    assert live_state({"phase": "running", "step": 3, "n_steps": 4000}, join=1000, leave=10**9) == "joins at step 1000"
+    assert live_state({"phase": "done", "step": 4000, "n_steps": 4000}, join=0, leave=2000) == "left at step 2000"
+    assert live_state(None, join=0, leave=10**9) == "no status yet"
+
+
+def test_plot_draws_what_run_drew(cli, tmp_path):
+    """One drawing for run and plot: the redrawn figures are the run's, byte for byte."""
+    out, again = tmp_path / "run", tmp_path / "again"
+    assert cli("run", CFG, "--clock", "lockstep", "--set", "duration_s=0.5", "--out", str(out)).returncode == 0
+    proc = cli("plot", str(out), "--out", str(again))
+    assert proc.returncode == 0, proc.stderr
+    for name in ("positions.png", "delta.png"):
+        assert (again / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_a_partial_run_says_so_on_its_figures():
+    from haptic_coop.orchestrator.report.run_files import partial_note
+
+    whole = {"steps": 2000, "n_steps_planned": 2000}
+    assert partial_note(whole) == ""
+    assert partial_note({**whole, "steps": 440, "interrupted": True}) == "partial: interrupted at step 440 of 2000"
+    div = {"step": 11, "t_s": 0.011}
+    assert partial_note({**whole, "steps": 11, "diverged": div}) == "diverged at step 11 (0.011 s): stopped there"
+
+
+def test_an_interrupt_before_anything_ran_is_one_line(monkeypatch, capsys):
+    from haptic_coop.orchestrator.cli import main as cli_main
+    from haptic_coop.orchestrator.cli import run as cli_run
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_run, "command", interrupted)
+    assert cli_main.main(["run", CFG]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["orchestrator run: interrupted before anything ran: nothing was collected or written"]
