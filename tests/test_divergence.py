@@ -111,3 +111,45 @@ def test_an_interrupt_before_anything_ran_is_one_line(monkeypatch, capsys):
     assert cli_main.main(["run", CFG]) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["orchestrator run: interrupted before anything ran: nothing was collected or written"]
+
+
+def test_at_80_columns_the_run_table_keeps_every_compared_value_whole():
+    import io
+
+    from rich.console import Console
+
+    from haptic_coop.orchestrator.cli.common import literal
+    from haptic_coop.orchestrator.cli.run import run_table
+
+    cfg = resolved(load(CFG, []))
+    peers = [
+        {
+            "index": i,
+            "steps": 2000,
+            "deadline_misses": 3,
+            "lateness_us_p50": 117.0,
+            "lateness_us_p99": 30712.0,
+            "lateness_us_max": 148352.0,
+            "exit": 0,
+            "outcome": "stopped by the interrupt at step 1711",
+        }
+        for i in range(3)
+    ]
+    s = {
+        "config": cfg,
+        "clock": "realtime",
+        "n_users": 3,
+        "servers": [],
+        "steps": 2000,
+        "wall_s": 2.01,
+        "peers": peers,
+        "positions_final_m": [-0.0233312, -0.0283376, 773404.98146],
+        "reference_positions_final_m": [-0.0233301, -0.0283399, -1546810.10235],
+    }
+    c = Console(width=80, file=io.StringIO(), force_terminal=True, color_system=None)
+    c.print(literal(run_table(s, ["users={count: 3}"])))
+    text = c.file.getvalue()
+    assert max(len(line) for line in text.splitlines()) <= 80
+    for value in ("-0.02333", "-0.02834", "773404.98146", "-1546810.10235", "0.15"):  # each whole, on one line
+        assert value in text, (value, text)
+    assert "…" not in text  # nothing cut: what does not fit (lateness, the outcome) wraps

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Sequence
 
 from haptic_coop.network.wire.control import PeerExit
 from haptic_coop.orchestrator.api.run import degraded_line, execute_run, preflight_check, write_run
@@ -49,40 +50,14 @@ def _exit_name(rc: int | None, p: dict | None = None) -> str:
         return str(rc)
 
 
-def print_summary(s: dict, out: Path | None) -> None:
-    """The run's table: per user the final copy position beside the model's, timing (realtime only), exit."""
-    from rich.table import Table
-
+def print_summary(s: dict, out: Path | None, overrides: Sequence[str] = ()) -> None:
+    """The run's table (:func:`run_table`) and the lines under it."""
     if s.get("interrupted") and not s.get("steps"):
         saved = out is not None and not s.get("write_error")
         where = f"; the summary and the peers' logs are in {out}/" if saved else ""
         console().print(f"interrupted before the first step: nothing was collected{where}")
         return
-    realtime = s["clock"] == "realtime"
-    t = Table(
-        title=f"{s['config'].get('name')}: {s['clock']}, {_peers_text(s)}, {s['steps']} steps in {s['wall_s']:.2f} s"
-    )
-    columns = ["user", "copy x_O final [m]", "reference x_O final [m]"]  # a server's row: its object
-    if realtime:
-        columns += [MISSES_COLUMN, "lateness p50 [µs]", "p99 [µs]", "max [µs]"]
-    for col in columns:
-        t.add_column(col, justify="right")
-    t.add_column("outcome", justify="left")
-    nodes = len(s["peers"])
-    ref = s.get("reference_positions_final_m") or [None] * nodes
-    pos = s.get("positions_final_m") or [None] * nodes
-    servers = set(s.get("servers") or ())
-    for p in s["peers"]:
-        i = p["index"]
-        cells = [f"{i} (server)" if i in servers else str(i), _num(pos[i], ".5f"), _num(ref[i], ".5f")]
-        if realtime:
-            cells += [
-                _num(_share(p.get("deadline_misses"), p.get("steps")), ".2f"),
-                _num(p.get("lateness_us_p50"), ".0f"),
-                _num(p.get("lateness_us_p99"), ".0f"),
-                _num(p.get("lateness_us_max"), ".0f"),
-            ]
-        t.add_row(*cells, peer_exit_text(p))
+    t = run_table(s, overrides)
     print_table(t)
     con = console()
     d = s.get("delta_final_m")
@@ -101,6 +76,38 @@ def print_summary(s: dict, out: Path | None) -> None:
         con.print(line)
     if out is not None and not s.get("write_error"):
         con.print(f"written to {out}/")
+
+
+def run_table(s: dict, overrides: Sequence[str] = ()):
+    """Per user the final copy position beside the model's, timing (realtime only) and what happened
+    to it. At 80 columns the two positions stay whole (they are what is compared): the timing
+    headers wrap, the lateness percentiles share a column, the outcome folds."""
+    from rich.table import Table
+
+    realtime = s["clock"] == "realtime"
+    title = f"{s['config'].get('name')}: {s['clock']}, {_peers_text(s)}, {s['steps']} steps in {s['wall_s']:.2f} s"
+    if overrides:  # the config's name alone would hide what was changed
+        title += " (" + ", ".join(f"--set {o}" for o in overrides) + ")"
+    t = Table(title=title)
+    t.add_column("user", justify="right", no_wrap=True)
+    for col in ("x_O final\n[m]", "reference\nx_O [m]"):  # a server's row: its object
+        t.add_column(col, justify="right", no_wrap=True, min_width=9)
+    if realtime:
+        t.add_column(MISSES_COLUMN, justify="right", max_width=8)
+        t.add_column("lateness p50/p99/max [µs]", justify="right", max_width=11, overflow="fold")
+    t.add_column("outcome", justify="left", overflow="fold", ratio=1, min_width=10)
+    nodes = len(s["peers"])
+    ref = s.get("reference_positions_final_m") or [None] * nodes
+    pos = s.get("positions_final_m") or [None] * nodes
+    servers = set(s.get("servers") or ())
+    for p in s["peers"]:
+        i = p["index"]
+        cells = [f"{i} (server)" if i in servers else str(i), _num(pos[i], ".5f"), _num(ref[i], ".5f")]
+        if realtime:
+            late = [_num(p.get(f"lateness_us_{q}"), ".0f") for q in ("p50", "p99", "max")]
+            cells += [_num(_share(p.get("deadline_misses"), p.get("steps")), ".2f"), "/".join(late)]
+        t.add_row(*cells, peer_exit_text(p))
+    return t
 
 
 def _share(misses: int | None, steps: int | None) -> float | None:
@@ -227,7 +234,7 @@ def command(args) -> int:
     if args.json:
         print_json(res.summary)
     elif not quiet(args):
-        print_summary(res.summary, out)
+        print_summary(res.summary, out, args.overrides)
     if not written.ok:
         print(f"orchestrator run: error: {written.line()}", file=sys.stderr)
     if res.summary.get("logs_lost"):
