@@ -22,7 +22,7 @@ def test_parse_spec_ranges_and_lists():
     assert parse_spec("k", "0.05:0.2:0.05") == [0.05, 0.1, 0.15, 0.2]
     assert parse_spec("k", "1,2.5,5") == [1, 2.5, 5]
     assert parse_spec("scheme", "traditional,averaged") == ["traditional", "averaged"]
-    for bad in ("5:1", "1:2:0", "a:b", ""):
+    for bad in ("5:1", "1:2:0", "a:b", "", "0.1:0.2"):  # the last: no step, and step 1 would give one point
         with pytest.raises(ConfigError):
             parse_spec("k", bad)
     with pytest.raises(ConfigError, match="given twice"):
@@ -112,6 +112,13 @@ def test_bad_out_is_refused_before_any_work(cli, tmp_path, command):
         proc = cli(*command, "--out", out, timeout=60)
         assert proc.returncode == 2, (out, proc.stderr)
         assert proc.stderr.count("\n") == 1 and "--out" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_bad_figures_folder_is_named_as_figures(cli, tmp_path):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    proc = cli("reproduce", "--figures", a_file)
+    assert proc.returncode == 2 and proc.stderr.startswith(f"orchestrator reproduce: error: --figures {a_file}:")
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="mounting a read-only tmpfs needs root")

@@ -144,6 +144,8 @@ def parse_spec(key: str, spec: str) -> list[Any]:
             raise ConfigError(f"--vary {key}={spec}: start:stop[:step] must be numbers") from None
         if step <= 0 or b < a:
             raise ConfigError(f"--vary {key}={spec}: empty range (need start <= stop and step > 0)")
+        if len(parts) == 2 and not (a.is_integer() and b.is_integer()):  # step 1 would give 0.1:0.2 one point
+            raise ConfigError(f"--vary {key}={spec}: a range of non-integers needs its step, start:stop:step")
         count = int(round((b - a) / step)) + 1
         values: list[Any] = [round(a + i * step, 12) for i in range(count) if a + i * step <= b * (1 + 1e-12) + 1e-12]
         integral = all(float(x).is_integer() for x in (a, step))

@@ -19,7 +19,7 @@ from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions
 
 
 def command(args) -> int:
-    figures = output_dir(args.figures)
+    figures = output_dir(args.figures, option="--figures")
     with progress(
         STEPS_PER_SCHEME * len(PAPER_CONFIGS), "reproducing Tables I-III", enabled=not quiet(args)
     ) as advance:
