@@ -65,20 +65,14 @@ def write_simulation(out: Path, cfg: dict, trace, summary: dict[str, Any], *, pl
     """trace.npz, trace.csv, positions.png and delta.png (``plots``), then summary.json (the summary
     with ``files`` and ``config``) into ``out``; sets ``summary["files"]``; returns the paths."""
     from haptic_coop.orchestrator.report.atomic import write_text_atomic
-    from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions
+    from haptic_coop.orchestrator.report.run_files import figures
     from haptic_coop.orchestrator.report.traces import write_traces
 
     files = write_traces(out, trace)
-    if plots:
-        label = (
-            f"{cfg['name']}: {cfg['scheme']}, N={trace.n_users}, m_O={cfg['svo']['mass_kg']:g} kg, "
-            f"K_T={cfg['coordination']['stiffness']:g} N/m"
-        )
-        events = summary["membership"]["events"]
-        files += [
-            plot_positions(trace, out / "positions.png", label, events),
-            plot_delta(trace, out / "delta.png", label, events),
-        ]
+    if plots:  # the drawing of run and plot (orchestrator.report.run_files.figures)
+        for name, write in figures({**summary, "config": cfg}, trace, []):
+            write(out / name)
+            files.append(out / name)
     summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
     body = {k: v for k, v in summary.items() if k != "config"}
     write_text_atomic(out / "summary.json", json.dumps({**body, "config": cfg}, indent=2) + "\n")

@@ -54,7 +54,8 @@ def markdown_table(table) -> str:
     columns = list(table.columns)
 
     def text(value) -> str:
-        return str(getattr(value, "plain", value)).replace("|", "\\|")  # a pipe would end the Markdown cell
+        # a pipe would end the Markdown cell, a line break the row (a header may wrap on a terminal)
+        return str(getattr(value, "plain", value)).replace("|", "\\|").replace("\n", " ")
 
     cells = [[text(c.header)] + [text(x) for x in c.cells] for c in columns]
     widths = [max(3, *(len(v) for v in col)) for col in cells]

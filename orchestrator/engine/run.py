@@ -235,6 +235,7 @@ class Run:
         self.group: PeerGroup | None = None
         self.interrupted = False
         self.diverged: list[int] = []  # the peers that said their state diverged (the run was stopped for it)
+        self.diverged_stop_sent = False
         self.error: str | None = None
         self.started = False
         self.failed: dict[int, dict] = {}
@@ -508,9 +509,7 @@ class Run:
                     )
             alive = [i for i in range(self.n) if i not in self.failed]
             phases = [statuses.get(i, {}).get("phase") for i in range(self.n)]
-            if not self.diverged and any(phases[i] == "diverged" for i in alive):
-                self.diverged = [i for i in alive if phases[i] == "diverged"]
-                plane.stop()  # the others end too: past here the run could only show overflow
+            self.stop_diverged(statuses, alive, phases)
             if all(phases[i] in ("done", "stopped", "diverged") for i in alive):
                 stopped = [i for i in alive if phases[i] == "stopped"]
                 if stopped and not self.diverged:
@@ -525,6 +524,21 @@ class Run:
                 raise RunError(f"no progress for {STALL_S:g} s (steps {steps}; waiting for {waiting})")
             if now > deadline:
                 raise RunError(f"not done {duration + REALTIME_GRACE_S:g} s after the start (phases {phases})")
+
+    def stop_diverged(self, statuses: dict[int, dict], alive: list[int], phases: list) -> None:
+        """Once a peer's copy diverged at step K, stop the others as soon as each has run step K (in
+        lockstep a peer behind has every state it needs to get there, and then waits for the diverged
+        one): the trace, cut to the steps every peer ran, then holds the crossing."""
+        crossed = [i for i in alive if phases[i] == "diverged"]
+        if not crossed or self.diverged_stop_sent:
+            return
+        self.diverged = crossed
+        k = min(int(statuses[i].get("step") or 0) for i in crossed)
+        ended = ("diverged", "done", "stopped", "failed")
+        if all(phases[i] in ended or int(statuses.get(i, {}).get("step") or 0) >= k for i in alive):
+            assert self.plane is not None
+            self.plane.stop()  # past here the run could only show overflow
+            self.diverged_stop_sent = True
 
     def collect(self) -> None:
         """Stop what still runs, fetch every trace (the rows alone of the dead), release and reap the peers."""

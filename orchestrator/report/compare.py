@@ -57,6 +57,11 @@ def read_run(path: str | Path) -> SavedRun:
     return SavedRun(folder, summary, trace)
 
 
+def clock_of(summary: dict[str, Any]) -> str:
+    """How a saved run was made: ``realtime`` or ``lockstep`` (real peers), ``reference`` (``simulate``)."""
+    return summary.get("clock") or "reference"
+
+
 def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in d.items():
@@ -71,7 +76,7 @@ def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
 def labels(runs: Sequence[SavedRun]) -> list[str]:
     """A short label per run from what differs between their configs (e.g. "scheme=traditional"),
     the clock if that differs, else the folder name."""
-    flats = [{**_flat(r.config), "clock": r.summary.get("clock")} for r in runs]
+    flats = [{**_flat(r.config), "clock": clock_of(r.summary)} for r in runs]
     keys = sorted({k for f in flats for k in f} - {"name"})
     differing = [k for k in keys if len({json.dumps(f.get(k), sort_keys=True) for f in flats}) > 1]
     out = []
@@ -93,7 +98,7 @@ def compare_rows(runs: Sequence[SavedRun]) -> list[dict[str, Any]]:
             "path": str(run.path),
             "scheme": run.config.get("scheme"),
             "n_users": len(human_indices(run.config)),
-            "clock": s.get("clock", "reference"),
+            "clock": clock_of(s),
             "steps": s.get("steps"),
         }
         row.update({key: s.get(key) for key, _ in COMPARE_COLUMNS})

@@ -20,6 +20,7 @@ import numpy as np
 from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report.atomic import write_atomic, write_text_atomic
+from haptic_coop.orchestrator.report.compare import clock_of
 from haptic_coop.orchestrator.report.jsonable import jsonable
 from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions, run_title
 from haptic_coop.orchestrator.report.traces import write_csv, write_npz
@@ -133,19 +134,21 @@ def partial_note(summary: dict) -> str:
 def figures(summary: dict, trace, lateness: Sequence[np.ndarray]) -> list[tuple[str, Callable[[Path], object]]]:
     """positions.png (the model's trajectory beneath the run's, missed deadlines ticked) and delta.png,
     as (file name, write(path)): the one drawing of a run, for ``run`` and for ``plot``."""
-    cfg = summary["config"]
-    title = run_title(cfg, f"{summary['clock']}, {len(summary['peers'])} peer processes")
+    cfg, peers = summary["config"], summary.get("peers")
+    title = run_title(cfg, f"{summary['clock']}, {len(peers)} peer processes" if peers else clock_of(summary))
     if note := partial_note(summary):
         title += f"\n{note}"
     events = (summary.get("membership") or {}).get("events")
-    with np.errstate(over="ignore", invalid="ignore"):
-        reference = simulate(cfg, n_steps=trace.n_steps, drops=drops_in(summary))
+    reference = None  # a simulate run's trace is the reference itself
+    if peers:
+        with np.errstate(over="ignore", invalid="ignore"):
+            reference = simulate(cfg, n_steps=trace.n_steps, drops=drops_in(summary))
     period_ns = 1e9 / float(cfg["rate_hz"])
     missed = np.zeros(trace.n_steps + 1, dtype=bool)
     for late in lateness:
         late = late[: trace.n_steps + 1]
         missed[: len(late)] |= late > period_ns
-    misses = trace.t_s[missed] if summary["clock"] == "realtime" else None
+    misses = trace.t_s[missed] if summary.get("clock") == "realtime" else None
     return [
         ("positions.png", lambda p: plot_positions(trace, p, title, events, reference, misses)),
         ("delta.png", lambda p: plot_delta(trace, p, title, events)),
