@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from haptic_coop.orchestrator.analysis.metrics import delta
 from haptic_coop.orchestrator.analysis.paper import (
     LABEL,
     PAPER_CONFIGS,
@@ -12,6 +13,7 @@ from haptic_coop.orchestrator.analysis.paper import (
     json_shape,
     reproduce,
     rows,
+    settled_positions,
 )
 from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.cli.common import console, output_dir, print_json, print_table, progress, quiet
@@ -39,9 +41,12 @@ def write_figures(out: Path, result: dict) -> list[Path]:
     files = []
     for stem, title, cfg in figure_configs(result):
         trace = simulate(cfg)
+        # the final Δ as Table III takes it: of the steady state, not of the figure's last (still moving) step
+        x, settled_s, _ = settled_positions(cfg)
+        final = (float(delta(x)), f"steady-state Δ (after {settled_s:g} s, as Table III)")
         files += [
             plot_positions(trace, out / f"{stem}_positions.png", title),
-            plot_delta(trace, out / f"{stem}_delta.png", title),
+            plot_delta(trace, out / f"{stem}_delta.png", title, final=final),
         ]
     return files
 

@@ -55,6 +55,28 @@ def run_title(cfg, what: str) -> str:
     )
 
 
+def fit_title(ax, title: str, fontsize: float = 10, formula: str = "") -> None:
+    """``title`` on ``ax``, each line wrapped at its commas to the figure's width (a title wider
+    than its figure is cut at both ends); ``formula`` (mathtext, short when drawn) on a line of its own."""
+    fig = ax.get_figure()
+    chars = max(30, int(fig.get_figwidth() * 72 / (0.6 * fontsize)))  # ~0.6 em per character
+    lines: list[str] = []
+    for line in title.split("\n"):
+        current = ""
+        for part in line.split(", "):  # break between the title's items, never inside one ("T_d = 1 ms")
+            joined = f"{current}, {part}" if current else part
+            if current and len(joined) > chars:
+                lines.append(current + ",")
+                current = part
+            else:
+                current = joined
+        lines.append(current)
+    ax.set_title("\n".join(lines + ([formula] if formula else [])), fontsize=fontsize)
+
+
+# Δ's definition, eq. (16), written on its axis
+DELTA_DEFINITION = r"$\Delta = \sqrt{\frac{1}{N}\sum_{i}\,(x_{O,i} - \bar{x}_O)^2}$  (eq. 16, over the live copies)"
+
 MARKERS = "os^vD<>p*h"  # one per user: lines of users with equal parameters coincide, the markers do not
 
 
@@ -64,7 +86,9 @@ def _style(i: int, n_rows: int) -> dict:
     return {"marker": MARKERS[i % len(MARKERS)], "markevery": (i * every // max(1, len(MARKERS)), every), "ms": 4}
 
 
-def plot_positions(trace, path: str | Path, title: str = "", events=(), reference=None, misses=None) -> Path:
+def plot_positions(
+    trace, path: str | Path, title: str = "", events=(), reference=None, misses=None, targets=None
+) -> Path:
     """Device (solid) and SVO copy (dashed) positions of every user over time [m vs s]; saves a PNG.
 
     Users are told apart by colour and by markers (offset per user, so users with equal
@@ -73,7 +97,8 @@ def plot_positions(trace, path: str | Path, title: str = "", events=(), referenc
     scale. ``reference``: a Trace of the model (the reference simulation) drawn thin and
     black in both panels; ``misses``: times [s] of missed deadlines, ticked in red.
     ``events``: summary.json's ``membership.events``, marked by vertical lines. When a
-    user's force changes over time (a profile, a hand), a panel shows every F_h [N]."""
+    user's force changes over time (a profile, a hand), a panel shows every F_h [N]. ``targets``:
+    {user: x_t(t) [m], shape (rows,)} of the hands, drawn dash-dotted in the user's colour."""
     marks = event_marks(events)
     # F_h of the updates each user made (a user's first row, its initial state, has no force)
     f_h = np.where(trace.live[1:] & trace.live[:-1], trace.f_human[1:], np.nan)
@@ -100,10 +125,12 @@ def plot_positions(trace, path: str | Path, title: str = "", events=(), referenc
         c, style = colours[i % len(colours)], _style(i, rows)
         ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=1.4, **style)
         ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=1.1, ls="--", **{**style, "mfc": "none"})
-    if reference is not None:
-        ax.plot(reference.t_s, reference.x_copy, color="k", lw=0.6, ls=":")
+    if reference is not None:  # beneath the copies: where the run is the model, the model's line is hidden
+        ax.plot(reference.t_s, reference.x_copy, color="k", lw=0.8, ls=":", zorder=1.5)
+    for i, x_t in (targets or {}).items():
+        ax.plot(trace.t_s, x_t[: len(trace.t_s)], color=colours[i % len(colours)], lw=0.9, ls="-.", alpha=0.8)
     ax.set_ylabel("position [m]")
-    ax.set_title(title, fontsize=10)
+    fit_title(ax, title)
     ax.grid(True, alpha=0.3)
     _finite_limits(ax, np.concatenate([trace.x_device, trace.x_copy], axis=1))
     _mark(ax, marks)
@@ -111,12 +138,14 @@ def plot_positions(trace, path: str | Path, title: str = "", events=(), referenc
     if "force" in panels:
         _forces(panels["force"], trace, colours, marks, last=False)
     _relative(panels["relative"], trace, colours, marks, reference, misses)
-    handles = _legend(trace.n_users - len(servers), colours, reference is not None, misses, bool(servers))
+    handles = _legend(
+        trace.n_users - len(servers), colours, reference is not None, misses, bool(servers), bool(targets)
+    )
     ax.legend(handles=handles, fontsize=7, ncol=2, loc="best")
     return _save(fig, path)
 
 
-def _legend(n_users: int, colours, reference: bool, misses, server: bool = False) -> list:
+def _legend(n_users: int, colours, reference: bool, misses, server: bool = False, targets: bool = False) -> list:
     """One entry per user (colour and marker), one per body (line style), the overlays; not 2N entries.
     ``server``: the copies are the users' views of a server's object, drawn too."""
     from matplotlib.lines import Line2D
@@ -133,8 +162,10 @@ def _legend(n_users: int, colours, reference: bool, misses, server: bool = False
     ]
     if n_users > 10:
         handles.append(Line2D([], [], color="none", label=f"… {n_users} users (colours repeat)"))
+    if targets:
+        handles.append(Line2D([], [], color="k", lw=0.9, ls="-.", label="hand target x_t"))
     if reference:
-        handles.append(Line2D([], [], color="k", lw=0.6, ls=":", label="reference model, x_O"))
+        handles.append(Line2D([], [], color="k", lw=0.8, ls=":", label="reference model, x_O (beneath)"))
     if misses is not None and len(misses):
         handles.append(Line2D([], [], color="red", lw=0, marker="|", ms=8, label=f"missed deadlines ({len(misses)})"))
     return handles
@@ -155,6 +186,7 @@ def _forces(ax, trace, colours, marks, last: bool) -> None:
     ax.set_ylabel("F_h [N]")
     ax.grid(True, alpha=0.3)
     _finite_limits(ax, trace.f_human[len(trace.f_human) // 10 :])
+    _clipped_note(ax, trace.t_s[1:], trace.f_human[1:], "N")
     for t, _ in marks:
         ax.axvline(t, color="grey", ls=":", lw=1)
 
@@ -174,21 +206,45 @@ def _relative(ax, trace, colours, marks, reference=None, misses=None) -> None:
     for i in range(trace.n_users):
         ax.plot(trace.t_s, offset[:, i], color=colours[i % len(colours)], lw=1.2, **_style(i, rows))
     if reference is not None:
-        ax.plot(reference.t_s, _offsets(reference), color="k", lw=0.6, ls=":")
+        ax.plot(reference.t_s, _offsets(reference), color="k", lw=0.8, ls=":", zorder=1.5)
     _misses(ax, misses)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("x_O − live mean [mm]")
     ax.grid(True, alpha=0.3)
-    # the start-up transient is large; the scale follows the rest
+    # the start-up transient is large; the scale follows the rest, and says what it leaves out
     settled = offset[len(offset) // 10 :]
     _finite_limits(ax, settled if np.isfinite(settled).any() else offset)
+    _clipped_note(ax, trace.t_s, offset, "mm")
     for t, _ in marks:
         ax.axvline(t, color="grey", ls=":", lw=1)
 
 
-def plot_delta(trace, path: str | Path, title: str = "", events=()) -> Path:
+def _clipped_note(ax, t: np.ndarray, values: np.ndarray, unit: str) -> None:
+    """Say on the axis what its limits leave out (the start-up transient): when and how far."""
+    lo, hi = ax.get_ylim()
+    with np.errstate(invalid="ignore"):
+        out = np.isfinite(values) & ((values < lo) | (values > hi))
+    if not out.any():
+        return
+    rows = np.flatnonzero(out.any(axis=1) if out.ndim > 1 else out)
+    v = values[out]
+    ax.text(
+        0.99,
+        0.03,
+        f"off scale until {t[rows[-1]]:.3g} s: {v.min():.3g} … {v.max():.3g} {unit}",
+        transform=ax.transAxes,
+        ha="right",
+        va="bottom",
+        fontsize=7,
+        color="dimgrey",
+        bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8},
+    )
+
+
+def plot_delta(trace, path: str | Path, title: str = "", events=(), final: tuple[float, str] | None = None) -> Path:
     """Position coherence Δ(t), eq. (16) over the live copies, on a log axis [m vs s] (a linear one if
-    Δ is 0 throughout); saves a PNG."""
+    Δ is 0 throughout); saves a PNG. ``final``: (Δ [m], its label) drawn as the final value, as the
+    tables take it (default: the last row's Δ, the summary's ``delta_final_m``)."""
     d = delta_live(trace.x_copy, trace.viewers)
     fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
     positive = np.isfinite(d) & (d > 0)
@@ -197,15 +253,16 @@ def plot_delta(trace, path: str | Path, title: str = "", events=()) -> Path:
     else:  # Δ = 0 wherever defined (one object, seen alike by all): nothing a log axis can show
         finite = np.isfinite(d)
         ax.plot(trace.t_s[finite], d[finite], lw=1.2, label="Δ = 0 at every step")
-    if np.isfinite(d[-1]) and d[-1] > 0:
-        ax.axhline(d[-1], color="grey", ls=":", lw=1, label=f"final Δ = {d[-1]:.3g} m")
-    elif np.isfinite(d[-1]):
-        ax.plot([], [], " ", label="final Δ = 0 m")
-    if np.isfinite(d[-1]):
-        ax.legend(fontsize=8)
+    value, label = final if final is not None else (float(d[-1]), "final Δ (the last step's)")
+    if np.isfinite(value) and value > 0:
+        ax.axhline(value, color="grey", ls=":", lw=1, label=f"{label} = {value:.3g} m")
+    elif np.isfinite(value):
+        ax.plot([], [], " ", label=f"{label} = 0 m")
+    if np.isfinite(value):
+        ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("Δ [m]")
-    ax.set_title(title, fontsize=10)  # the run's title, as positions.png's (it fits the narrower figure)
+    ax.set_ylabel("Δ [m], eq. (16)")
+    fit_title(ax, title, formula=DELTA_DEFINITION)
     ax.grid(True, which="both", alpha=0.3)
     _mark(ax, event_marks(events))
     return _save(fig, path)

@@ -24,6 +24,7 @@ from haptic_coop.orchestrator.report.compare import clock_of
 from haptic_coop.orchestrator.report.jsonable import jsonable
 from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions, run_title
 from haptic_coop.orchestrator.report.traces import write_csv, write_npz
+from haptic_coop.peer.model.profiles import drive
 
 TIMING_FIELDS = ("lateness_ns", "work_ns", "t_ns")
 _REPLACED_BY_WRITE_FAILED = {ExitStatus.OK, ExitStatus.PEER_FAILED, ExitStatus.INVALID_RESULT}
@@ -149,10 +150,28 @@ def figures(summary: dict, trace, lateness: Sequence[np.ndarray]) -> list[tuple[
         late = late[: trace.n_steps + 1]
         missed[: len(late)] |= late > period_ns
     misses = trace.t_s[missed] if summary.get("clock") == "realtime" else None
+    targets = hand_targets(cfg, len(trace.t_s))
+    final = summary.get("delta_final_m")
     return [
-        ("positions.png", lambda p: plot_positions(trace, p, title, events, reference, misses)),
-        ("delta.png", lambda p: plot_delta(trace, p, title, events)),
+        ("positions.png", lambda p: plot_positions(trace, p, title, events, reference, misses, targets)),
+        ("delta.png", lambda p: plot_delta(trace, p, title, events, final=_final(final))),
     ]
+
+
+def _final(delta_final_m: float | None) -> tuple[float, str] | None:
+    """The summary's final Δ as the figure's, so that the two cannot disagree."""
+    return None if delta_final_m is None else (float(delta_final_m), "final Δ (delta_final_m)")
+
+
+def hand_targets(cfg: dict, rows: int) -> dict[int, np.ndarray]:
+    """{user: x_t at steps 0 … rows − 1 [m]} of every user who is a hand (peer.model.profiles)."""
+    rate = float(cfg["rate_hz"])
+    out = {}
+    for i, user in enumerate(cfg["users"]):
+        prof, is_hand = drive(user, rate)
+        if is_hand:
+            out[i] = np.array([prof.value(k) for k in range(rows)])
+    return out
 
 
 def _write_one(w: Written, name: str, write: Callable[[Path], object]) -> None:
