@@ -8,6 +8,7 @@ from typing import Sequence
 
 from haptic_coop.orchestrator.analysis import scaling
 from haptic_coop.orchestrator.analysis.sweep import SweepRow
+from haptic_coop.orchestrator.report.plots import fit_title
 from haptic_coop.orchestrator.report.styles import scheme_style
 
 WARMUP_S = 0.5  # realtime runs: the steady miss rate leaves out the loop's first 0.5 s (engine.scale)
@@ -176,63 +177,176 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str) -> Path:
     fig.savefig(path)
 
 
+# A key's name on an axis, with its unit (the config's own names: configs/README.md)
+AXIS_LABELS = {
+    "network.delay_ms": "one-way delay T_d [ms]",
+    "network.jitter_ms": "jitter [ms]",
+    "network.loss": "loss [fraction]",
+    "svo.mass_kg": "SVO mass m_O [kg]",
+    "svo.damping": "SVO damping b_O [N·s/m]",
+    "coordination.stiffness": "coordination stiffness K_T [N/m]",
+    "coordination.damping": "coordination damping B_T [N·s/m]",
+    "coupling.stiffness": "device coupler stiffness K_VC [N/m]",
+    "coupling.damping": "device coupler damping B_VC [N·s/m]",
+    "rate_hz": "update rate [Hz]",
+    "duration_s": "duration [s]",
+}
+_SUFFIX_UNITS = {"_ms": "ms", "_kg": "kg", "_hz": "Hz", "_s": "s", "_m": "m", "_n": "N"}
+MAX_LEGEND_LINES = 8  # beyond this many lines, colours come from a colour map with its bar, not a legend
+
+
+def axis_label(key: str) -> str:
+    """``key`` on an axis with its unit: a known key's name, else the unit its name ends in."""
+    if key in AXIS_LABELS:
+        return AXIS_LABELS[key]
+    for suffix, unit in _SUFFIX_UNITS.items():
+        if key.endswith(suffix):
+            return f"{key} [{unit}]"
+    return f"{key} [N/m]" if key.endswith("stiffness") else f"{key} [N·s/m]" if key.endswith("damping") else key
+
+
+def _edges(values: Sequence[float], log: bool):
+    """Cell edges around sorted ``values`` (midpoints; geometric on a log axis): a heat map drawn on
+    the values' true spacing, 1, 2 and 5 ms as unequal cells."""
+    import numpy as np
+
+    v = np.log(values) if log else np.asarray(values, dtype=float)
+    if len(v) == 1:
+        e = np.array([v[0] - 0.5, v[0] + 0.5]) if not log else np.array([v[0] - 0.35, v[0] + 0.35])
+    else:
+        mid = (v[1:] + v[:-1]) / 2
+        e = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+    return np.exp(e) if log else e
+
+
+def _numeric_first(value) -> tuple:
+    """A sort key: numbers by value, then anything else by its text."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    return (0, value, "") if number else (1, 0, str(value))
+
+
+def _series_label(key: str, value) -> str:
+    return f"{axis_label(key)} = {value:g}" if isinstance(value, (int, float)) else f"{key} = {value}"
+
+
+def _geometric(values: Sequence[float]) -> bool:
+    """Whether sorted ``values`` are spaced more evenly on a log axis than on a linear one (1, 2, 5,
+    10, 20 ms: log; 2000, 4000, … 40000 N/m: linear)."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    if len(v) < 3 or v[0] <= 0:
+        return False
+    lin, log = np.diff(v), np.diff(np.log(v))
+    return bool(np.std(log) / np.mean(log) < np.std(lin) / np.mean(lin))
+
+
+def _value_ticks(ax, axis: str, values: Sequence[float]) -> None:
+    """Ticks at the swept values themselves (few of them), written as numbers."""
+    import matplotlib.ticker
+
+    if len(values) > 12:
+        return
+    which = ax.xaxis if axis == "x" else ax.yaxis
+    which.set_major_locator(matplotlib.ticker.FixedLocator(list(values)))
+    which.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    which.set_minor_locator(matplotlib.ticker.NullLocator())
+
+
 def plot_grid(
     rows: Sequence[dict], keys: Sequence[str], metric: str, path: Path, title: str, label: str | None = None
 ) -> Path:
-    """A sweep's ``metric`` over its grid: one key → a line (a line per value of a second, non-numeric
-    key); two numeric keys → a heat map with unstable points crossed out. Later keys: the first value."""
+    """A sweep's ``metric`` over its grid: one key → a line (a line per value of a second key, in
+    numeric order; past MAX_LEGEND_LINES coloured by a colour map with its bar); two numeric keys →
+    a heat map on the values' true spacing (ρ on a diverging scale centred on 1), unstable points
+    crossed out. Later keys: the first value. Every axis names its key's unit."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.colors
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
     import numpy as np
 
     def numeric(key: str) -> bool:
         return all(isinstance(r[key], (int, float)) and not isinstance(r[key], bool) for r in rows)
 
+    if len(keys) >= 2 and not numeric(keys[0]) and numeric(keys[1]):  # the numbers along x, a line per name
+        keys = [keys[1], keys[0], *keys[2:]]
     rest = {k: rows[0][k] for k in keys[2:]}
     rows = [r for r in rows if all(r[k] == v for k, v in rest.items())]
     label = label or METRIC_LABELS.get(metric, metric)
-    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=110)
+    fig, ax = plt.subplots(figsize=(8.5, 4.5), dpi=110)
     if len(keys) >= 2 and numeric(keys[0]) and numeric(keys[1]):
         xs, ys = sorted({r[keys[0]] for r in rows}), sorted({r[keys[1]] for r in rows})
         z = np.full((len(ys), len(xs)), np.nan)
         for r in rows:
             if r.get(metric) is not None:
                 z[ys.index(r[keys[1]]), xs.index(r[keys[0]])] = r[metric]
-        mesh = ax.pcolormesh(range(len(xs)), range(len(ys)), z, shading="nearest", cmap="viridis")
-        fig.colorbar(mesh, ax=ax, label=label)
-        for r in rows:
-            if r.get("stable") is False:
-                ax.plot(xs.index(r[keys[0]]), ys.index(r[keys[1]]), "x", color="red", ms=9, mew=2)
-        ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
-        ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
-        ax.set(xlabel=keys[0], ylabel=keys[1])
-        if any(r.get("stable") is False for r in rows):
-            ax.plot([], [], "x", color="red", label="unstable")
-            ax.legend(fontsize=8, loc="upper right")
+        if metric != "spectral_radius":  # a diverged point's Δ (10⁹⁰ m) says nothing and would flatten the rest
+            for r in rows:
+                if r.get("stable") is False:
+                    z[ys.index(r[keys[1]]), xs.index(r[keys[0]])] = np.nan
+        logx, logy = _geometric(xs), _geometric(ys)
+        norm, cmap = None, "viridis"
+        finite = z[np.isfinite(z)]
+        if metric != "spectral_radius" and finite.size and finite.min() > 0 and finite.max() > 10 * finite.min():
+            norm = matplotlib.colors.LogNorm(vmin=float(finite.min()), vmax=float(finite.max()))
+        if metric == "spectral_radius" and finite.size:  # stable below 1, unstable above: a diverging scale
+            low, high = min(float(finite.min()), 1.0 - 1e-3), max(float(finite.max()), 1.0 + 1e-3)
+            norm, cmap = matplotlib.colors.TwoSlopeNorm(vcenter=1.0, vmin=low, vmax=high), "RdBu_r"
+        mesh = ax.pcolormesh(_edges(xs, logx), _edges(ys, logy), z, cmap=cmap, norm=norm)
+        diverging = isinstance(norm, matplotlib.colors.TwoSlopeNorm)
+        bar_label = "ρ: white at 1, blue stable, red unstable" if diverging else label
+        bar = fig.colorbar(mesh, ax=ax, label=textwrap.fill(bar_label, 32))
+        if diverging:  # ticks on both halves (each has its own slope)
+            assert isinstance(norm, matplotlib.colors.TwoSlopeNorm)
+            bar.set_ticks(sorted({*np.linspace(norm.vmin, 1.0, 4), *np.linspace(1.0, norm.vmax, 4)[1:]}))
+            bar.ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:.4g}"))
+        bad = [(r[keys[0]], r[keys[1]]) for r in rows if r.get("stable") is False]
+        if bad:
+            what = "unstable" if metric == "spectral_radius" else "unstable (no colour: it grows without bound)"
+            ax.plot(*zip(*bad, strict=True), "x", color="k", ms=7, mew=1.5, label=what)
+            ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=1, frameon=False)
+        ax.set(xscale="log" if logx else "linear", yscale="log" if logy else "linear")
+        _value_ticks(ax, "x", xs)
+        _value_ticks(ax, "y", ys)
+        ax.set(xlabel=axis_label(keys[0]), ylabel=axis_label(keys[1]))
     else:
         series = keys[1] if len(keys) >= 2 else None
-        values = list(dict.fromkeys(r[series] for r in rows)) if series == "scheme" else None  # the grid's order
-        for value in values or (sorted({r[series] for r in rows}, key=str) if series else [None]):
+        if series is None:
+            values: list = [None]
+        elif series == "scheme":
+            values = list(dict.fromkeys(r[series] for r in rows))  # the grid's order
+        else:
+            values = sorted({r[series] for r in rows}, key=_numeric_first)  # 2000 before 10000
+        many = series not in (None, "scheme") and len(values) > MAX_LEGEND_LINES and numeric(series)
+        colours = plt.get_cmap("viridis")
+        norm_lines = matplotlib.colors.Normalize(min(values), max(values)) if many else None
+        for value in values:
             pts = [(r[keys[0]], r.get(metric)) for r in rows if series is None or r[series] == value]
             pts = [(x, y) for x, y in pts if y is not None]
             # a scheme is drawn as in every other figure (report.styles); any other series as matplotlib cycles
-            style = (
-                scheme_style(value)
-                if series == "scheme"
-                else {"marker": "o", "label": None if series is None else f"{series} = {value}"}
-            )
+            if series == "scheme":
+                style = scheme_style(value)
+            elif many:
+                assert norm_lines is not None
+                style = {"marker": "o", "color": colours(norm_lines(value))}
+            else:
+                style = {"marker": "o", "label": None if series is None else _series_label(series, value)}
             if pts:
-                ax.plot(*zip(*pts, strict=True), ls="-", ms=4, **style)
-        ax.set(xlabel=keys[0], ylabel=label)
+                ax.plot(*zip(*sorted(pts), strict=True), ls="-", ms=4, **style)
+        if many:
+            bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm_lines, cmap=colours), ax=ax)
+            bar.set_label(axis_label(series))
+        ax.set(xlabel=axis_label(keys[0]), ylabel=label)
         if metric == "spectral_radius":
             ax.axhline(1.0, color="grey", ls=":", lw=1, label="ρ = 1 (stability limit)")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # beside the data, never over it
+            ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
         ax.grid(True, alpha=0.3)
     suffix = ", ".join(f"{k} = {v}" for k, v in rest.items())
-    ax.set_title(textwrap.fill(title, 85) + (f"\n({suffix})" if suffix else ""), fontsize=10)
+    fit_title(ax, title + (f"\n({suffix})" if suffix else ""))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
