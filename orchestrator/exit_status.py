@@ -14,9 +14,9 @@ from enum import IntEnum
 
 
 class ExitStatus(IntEnum):
-    OK = 0  # every peer ran every planned step and the result is the model's (summary.json: verdict)
+    OK = 0  # every peer ran every planned step (or to where the copies diverged) and the result is the model's
     RUN_FAILED = 1  # the run could not be made: a peer never started or joined, a stall, no trace
-    USAGE = 2  # bad input: config, override, option, output path (nothing started)
+    USAGE = 2  # bad input: config, override, option, output path, an unstable config for run (nothing started)
     PEER_FAILED = 3  # a peer died or stalled during the run; the survivors finished; summary.json marks it
     DEGRADED = 4  # with --strict: a realtime run whose machine could not keep up (summary.json's health)
     INVALID_RESULT = 5  # the run completed but its result cannot be trusted: verdict.problems names why

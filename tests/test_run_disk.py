@@ -93,3 +93,13 @@ def test_a_full_disk_loses_nothing(small_disk):
         assert_no_peer_left(s)
     finally:
         shutil.rmtree(fallback, ignore_errors=True)
+
+
+def test_outputs_are_as_readable_as_any_file_this_process_makes(tmp_path):
+    """Atomic writes go through mkstemp (mode 0600): the result gets the mode open() gives here."""
+    from haptic_coop.orchestrator.report.atomic import write_text_atomic
+
+    path = write_text_atomic(tmp_path / "a.json", "{}")
+    with open(tmp_path / "b.json", "w"):
+        pass
+    assert os.stat(path).st_mode & 0o777 == os.stat(tmp_path / "b.json").st_mode & 0o777 != 0o600

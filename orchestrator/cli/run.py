@@ -223,7 +223,8 @@ def command(args) -> int:
             out=out,
             join_timeout_s=300.0 if external else 30.0,
             external=external,
-            announce=lambda text: print(text, file=sys.stderr),
+            # the run's header (id, endpoints) and how to start the --remote peers; --quiet keeps the latter
+            announce=None if quiet(args) and not external else lambda text: print(text, file=sys.stderr),
             on_progress=view.update,
             max_miss_rate=args.max_miss_rate,
         )

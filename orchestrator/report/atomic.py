@@ -12,12 +12,22 @@ from pathlib import Path
 from typing import IO, Callable
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)  # the only way to read it is to set it: once, at import, before any thread
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
+
+
 def write_atomic(path: str | Path, write: Callable[[IO[bytes]], object]) -> Path:
     """Call ``write(f)`` on a temporary binary file in ``path``'s folder, flush and fsync it, then
     rename it to ``path``. On any error the temporary file is removed and the error raised."""
     target = Path(path)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp's 0600 would make every output private to its writer
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
