@@ -153,3 +153,39 @@ def test_at_80_columns_the_run_table_keeps_every_compared_value_whole():
     for value in ("-0.02333", "-0.02834", "773404.98146", "-1546810.10235", "0.15"):  # each whole, on one line
         assert value in text, (value, text)
     assert "…" not in text  # nothing cut: what does not fit (lateness, the outcome) wraps
+
+
+def test_a_late_start_is_not_a_missed_update():
+    """The live view showed deadline misses of 101 %: the start tick (update 0) was counted."""
+    from haptic_coop.network.wire.timebase import now_ns
+    from haptic_coop.peer.process.clock import RealtimeClock
+
+    period = 1_000_000
+    clock = RealtimeClock(now_ns() - 50 * period, period)  # started 50 periods ago: every tick is late
+    clock.wait(0)
+    assert clock.misses == 0
+    clock.wait(1)
+    clock.wait(2)
+    assert clock.misses == 2  # one per update, so the share of missed updates is at most 100 %
+
+
+def test_a_live_table_taller_than_the_terminal_keeps_its_delta_row():
+    import io
+
+    from rich.console import Console
+
+    from haptic_coop.orchestrator.cli.live import LiveView
+    from haptic_coop.orchestrator.report.live import snapshot
+
+    statuses = {
+        i: {"phase": "running", "step": 100 + i, "n_steps": 2000, "x_copy": 0.001 * i, "v_copy": 0.0, "misses": 0}
+        for i in range(20)
+    }
+    view = LiveView(False, 20, 2000, "lockstep")
+    table = view._table(snapshot(statuses, 20, realtime=False), max_rows=6)
+    c = Console(width=80, file=io.StringIO(), force_terminal=True, color_system=None)
+    c.print(table)
+    text = c.file.getvalue()
+    assert "+15" in text and "more users (steps 105–119)" in text  # the rest in one row
+    assert "Δ [m]" in text and "over 20 copies" in text  # Δ still over every copy, and shown
+    assert text.count("running") == 5

@@ -312,9 +312,10 @@ def status_message(
     """A peer's status: phase, progress, its copy's newest state and loop health.
 
     ``x_copy`` [m], ``v_copy`` [m/s]: the state x_O, ẋ_O of its SVO copy after update ``step``
-    (None, sent as null, while the site holds no state: before it joins, after it leaves, or
-    not finite); ``extra``: the optional fields of :data:`STATUS_OPTIONAL` (late_us_max [µs],
-    error, waiting_for)."""
+    (None, sent as null, while the site holds no state: before its membership join, a late
+    joiner's, after it leaves, or not finite; in the ``joining`` and ``ready`` phases of a site
+    present from the start, its initial state, svo.x0_m); ``extra``: the optional fields of
+    :data:`STATUS_OPTIONAL` (late_us_max [µs], error, waiting_for)."""
     if phase not in PHASES:
         raise ValueError(f"phase must be one of {PHASES}, got {phase!r}")
     if not set(extra) <= STATUS_OPTIONAL:

@@ -78,6 +78,6 @@ class RealtimeClock:
             time.sleep(0)  # releases the GIL for Zenoh's threads
             now = now_ns()
         late = self.late_ns = now - deadline
-        if late > self.period_ns:
+        if late > self.period_ns and k > 0:  # tick 0 starts the run, it is no update (misses ≤ updates)
             self.misses += 1
         return now
