@@ -51,15 +51,31 @@ def test_a_diverging_run_stops_there_as_the_model_does(cli, tmp_path, clock):
     ref = simulate(s["config"], n_steps=200)
     k = first_divergence(ref.x_device, ref.x_copy, ref.live)
     div = s["diverged"]
-    assert div["step"] == div["reference_step"] == k == s["steps"]
+    assert div["step"] == div["model_step"] == s["steps"]  # the replay of what the peers used
+    if clock == "lockstep":  # ... which is the seeded reference itself
+        assert div["step"] == k
     assert s["verdict"]["ok"] and s["stable"] is False and s["preflight"]["stable"] is False
     key = "reference_max_error_m" if clock == "lockstep" else "replay_max_error_m"
     assert s[key] == 0.0
+    # realtime: a late state may move a crossing by a step; the replay of what was used is the model then
+    model = ref if clock == "lockstep" else simulate(s["config"], n_steps=200, used_step=_used(out, 200))
     for i, p in enumerate(s["peers"]):  # its own crossing (the model's for that user), or stopped for another's
-        own = first_divergence(ref.x_device[:, [i]], ref.x_copy[:, [i]], ref.live[:, [i]])
+        own = first_divergence(model.x_device[:, [i]], model.x_copy[:, [i]], model.live[:, [i]])
         assert p["outcome"] in (f"diverged at step {own}", f"stopped because a copy diverged at step {p['steps']}"), p
-    assert f"diverged at step {k}" in proc.stdout and "stable: no, diverged at step" in proc.stdout
+    assert f"diverged at step {div['step']}" in proc.stdout and "stable: no, diverged at step" in proc.stdout
     assert "e+" not in proc.stdout.split("stable:")[0]  # positions as numbers of at most 10⁶ m
+
+
+def _used(run, n_steps: int) -> np.ndarray:
+    """The used steps the run recorded, its first rows, then the seeded schedule's (trace.npz)."""
+    from haptic_coop.orchestrator.analysis.reference import scheduled_used_steps
+    from haptic_coop.orchestrator.report.traces import read_npz
+
+    summary = json.loads((run / "summary.json").read_text())
+    recorded = read_npz(run / "trace.npz")["used_step"]
+    used = scheduled_used_steps(summary["config"], n_steps)
+    used[: len(recorded)] = recorded
+    return used
 
 
 def test_outcomes_say_what_happened():

@@ -105,7 +105,7 @@ def test_stability_verdict_of_a_run(mass_kg, stable):
     crossing = first_divergence(ref.x_device, ref.x_copy, ref.live)
     assert (crossing is None) is stable
     assert s["steps"] == (1500 if stable else crossing)
-    assert s["diverged"] == (None if stable else {**s["diverged"], "step": crossing, "reference_step": crossing})
+    assert s["diverged"] == (None if stable else {**s["diverged"], "step": crossing, "model_step": crossing})
     assert s["stable"] is stable
     assert s["reference_max_error_m"] == 0.0
     assert_no_peer_left(s)

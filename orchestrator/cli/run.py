@@ -127,7 +127,7 @@ def summary_notes(s: dict) -> list[str]:
     stragglers, pauses, interruption, error."""
     lines = [cause] if (cause := deviation_cause(s)) else []
     if div := s.get("diverged"):
-        ref = div.get("reference_step")
+        ref = div.get("model_step")
         model = f"the model diverges at step {ref} too" if ref == div["step"] else f"the model's step: {ref}"
         lines.append(
             f"diverged at step {div['step']} ({div['t_s']:g} s): users {div['users']} past |x| = {div['bound_m']:g} m, "

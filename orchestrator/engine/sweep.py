@@ -41,6 +41,7 @@ def evaluate_lockstep(cfg: Mapping[str, Any]) -> dict[str, Any]:
         "wall_s": s.get("wall_s"),
         "exit_status": s.get("exit_status"),
         "error": s.get("error"),
+        "diverged_step": (s.get("diverged") or {}).get("step"),  # the run stopped there (peer.model.divergence)
     }
 
 

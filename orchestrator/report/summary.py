@@ -192,9 +192,10 @@ def final_positions(trace: Trace) -> dict[str, Any]:
     )
 
 
-def divergence(cfg: dict, trace: Trace, ref: Trace) -> dict[str, Any] | None:
-    """Where the run's copies diverged (peer.model.divergence), and where the model's did over
-    the same steps; None if the run did not."""
+def divergence(cfg: dict, trace: Trace, model: Trace) -> dict[str, Any] | None:
+    """Where the run's copies diverged (peer.model.divergence), and where the model's did over the
+    same steps (``model``: the replay of what the peers used, the reference itself in lockstep);
+    None if the run did not."""
     k = first_divergence(trace.x_device, trace.x_copy, trace.live)
     if k is None:
         return None
@@ -203,7 +204,7 @@ def divergence(cfg: dict, trace: Trace, ref: Trace) -> dict[str, Any] | None:
         "step": k,
         "t_s": k / float(cfg["rate_hz"]),
         "users": [int(i) for i in np.flatnonzero(mine)],
-        "reference_step": first_divergence(ref.x_device, ref.x_copy, ref.live),
+        "model_step": first_divergence(model.x_device, model.x_copy, model.live),
         "bound_m": DIVERGED_M,
     }
 
@@ -226,7 +227,7 @@ def compare_with_model(cfg: dict, trace: Trace, steps: int, drops=None) -> dict[
         reference_max_error_m=max_error(trace.x_copy, ref.x_copy),
         replay_max_error_m=max_error(trace.x_copy, replay.x_copy),
         used_step_differences=late,  # entries where a peer used another state than the seeded shim says
-        diverged=divergence(cfg, trace, ref),
+        diverged=divergence(cfg, trace, replay),
     )
 
 
@@ -279,7 +280,7 @@ def compare_with_failures(
         "leaves (each survivor's first update without the dead peer), over the recorded entries",
         replay_max_error_m=max_error(trace.x_copy, replay.x_copy, recorded),
         used_step_differences=int(np.sum((trace.used_step != ref.used_step)[:, alive])),
-        diverged=divergence(cfg, trace, ref),
+        diverged=divergence(cfg, trace, replay),
     )
 
 
