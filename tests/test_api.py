@@ -193,7 +193,10 @@ def test_a_run_that_fails_raises_with_its_result():
 @pytest.mark.processes
 def test_run_is_the_clis_run_and_the_models(cli, tmp_path):
     cfg = hc.load_config("three_users_avg", {"duration_s": 0.5})
-    res = hc.run(cfg, clock="lockstep", out=tmp_path / "api")
+    said: list[str] = []
+    res = hc.run(cfg, clock="lockstep", out=tmp_path / "api", announce=said.append)
+    endpoints = ", ".join(res.summary["orchestrator_endpoints"])
+    assert said == [f"run {res.summary['run_id']}: orchestrator on {endpoints}; credentials {tmp_path}/api/credentials"]
     proc = cli("run", "three_users_avg.yaml", "--set", "duration_s=0.5", "--clock", "lockstep", "--json", "--no-plots")
     assert proc.returncode == 0, proc.stderr
     assert res.summary.keys() == json.loads(proc.stdout).keys()

@@ -71,6 +71,7 @@ def run(
     plots: bool = True,
     allow_unstable: bool = False,
     on_progress: Callable[[dict[int, dict]], None] | None = None,
+    announce: Callable[[str], None] | None = None,
 ) -> Result:
     """One distributed run: the config's N peer processes over Zenoh, their traces collected and
     checked against the reference model, no process left behind.
@@ -97,6 +98,9 @@ def run(
         raising :class:`UnstableConfig`.
     on_progress : callable, optional
         Called ~20 times a second with every peer's newest status, {index: status}.
+    announce : callable, optional
+        Called with the run's header line before the peers start: ``run <id>: orchestrator on
+        <endpoints>; credentials <path>`` (what a lab's own observer needs: docs/wire.md).
 
     Returns
     -------
@@ -125,7 +129,9 @@ def run(
         warnings.warn(crowded, RuntimeWarning, stacklevel=2)
     run_id = new_run_id(cfg)
     folder = output_dir(out, option="out")
-    res = execute_run(cfg, run_id=run_id, out=folder, on_progress=on_progress, max_miss_rate=max_miss_rate)
+    res = execute_run(
+        cfg, run_id=run_id, out=folder, on_progress=on_progress, max_miss_rate=max_miss_rate, announce=announce
+    )
     res.summary["preflight"] = check.as_dict()
     written = None if folder is None else write_run(folder, res, run_id=run_id, plots=plots)
     result = Result(summary=res.summary, config=cfg, out=folder, _trace=res.trace, _run=res)

@@ -221,8 +221,7 @@ def _edges(values: Sequence[float], log: bool):
 
 def _numeric_first(value) -> tuple:
     """A sort key: numbers by value, then anything else by its text."""
-    number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    return (0, value, "") if number else (1, 0, str(value))
+    return (0, value, "") if _is_number(value) else (1, 0, str(value))
 
 
 def _series_label(key: str, value) -> str:
@@ -253,6 +252,10 @@ def _value_ticks(ax, axis: str, values: Sequence[float]) -> None:
     which.set_minor_locator(matplotlib.ticker.NullLocator())
 
 
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def plot_grid(
     rows: Sequence[dict], keys: Sequence[str], metric: str, path: Path, title: str, label: str | None = None
 ) -> Path:
@@ -263,13 +266,10 @@ def plot_grid(
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.colors
     import matplotlib.pyplot as plt
-    import matplotlib.ticker
-    import numpy as np
 
     def numeric(key: str) -> bool:
-        return all(isinstance(r[key], (int, float)) and not isinstance(r[key], bool) for r in rows)
+        return all(_is_number(r[key]) for r in rows)
 
     if len(keys) >= 2 and not numeric(keys[0]) and numeric(keys[1]):  # the numbers along x, a line per name
         keys = [keys[1], keys[0], *keys[2:]]
@@ -278,73 +278,9 @@ def plot_grid(
     label = label or METRIC_LABELS.get(metric, metric)
     fig, ax = plt.subplots(figsize=(8.5, 4.5), dpi=110)
     if len(keys) >= 2 and numeric(keys[0]) and numeric(keys[1]):
-        xs, ys = sorted({r[keys[0]] for r in rows}), sorted({r[keys[1]] for r in rows})
-        z = np.full((len(ys), len(xs)), np.nan)
-        for r in rows:
-            if r.get(metric) is not None:
-                z[ys.index(r[keys[1]]), xs.index(r[keys[0]])] = r[metric]
-        if metric != "spectral_radius":  # a diverged point's Δ (10⁹⁰ m) says nothing and would flatten the rest
-            for r in rows:
-                if r.get("stable") is False:
-                    z[ys.index(r[keys[1]]), xs.index(r[keys[0]])] = np.nan
-        logx, logy = _geometric(xs), _geometric(ys)
-        norm, cmap = None, "viridis"
-        finite = z[np.isfinite(z)]
-        if metric != "spectral_radius" and finite.size and finite.min() > 0 and finite.max() > 10 * finite.min():
-            norm = matplotlib.colors.LogNorm(vmin=float(finite.min()), vmax=float(finite.max()))
-        if metric == "spectral_radius" and finite.size:  # stable below 1, unstable above: a diverging scale
-            low, high = min(float(finite.min()), 1.0 - 1e-3), max(float(finite.max()), 1.0 + 1e-3)
-            norm, cmap = matplotlib.colors.TwoSlopeNorm(vcenter=1.0, vmin=low, vmax=high), "RdBu_r"
-        mesh = ax.pcolormesh(_edges(xs, logx), _edges(ys, logy), z, cmap=cmap, norm=norm)
-        diverging = isinstance(norm, matplotlib.colors.TwoSlopeNorm)
-        bar_label = "ρ: white at 1, blue stable, red unstable" if diverging else label
-        bar = fig.colorbar(mesh, ax=ax, label=textwrap.fill(bar_label, 32))
-        if diverging:  # ticks on both halves (each has its own slope)
-            assert isinstance(norm, matplotlib.colors.TwoSlopeNorm)
-            bar.set_ticks(sorted({*np.linspace(norm.vmin, 1.0, 4), *np.linspace(1.0, norm.vmax, 4)[1:]}))
-            bar.ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:.4g}"))
-        bad = [(r[keys[0]], r[keys[1]]) for r in rows if r.get("stable") is False]
-        if bad:
-            what = "unstable" if metric == "spectral_radius" else "unstable (no colour: it grows without bound)"
-            ax.plot(*zip(*bad, strict=True), "x", color="k", ms=7, mew=1.5, label=what)
-            ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=1, frameon=False)
-        ax.set(xscale="log" if logx else "linear", yscale="log" if logy else "linear")
-        _value_ticks(ax, "x", xs)
-        _value_ticks(ax, "y", ys)
-        ax.set(xlabel=axis_label(keys[0]), ylabel=axis_label(keys[1]))
+        _heat_map(fig, ax, rows, keys[0], keys[1], metric, label)
     else:
-        series = keys[1] if len(keys) >= 2 else None
-        if series is None:
-            values: list = [None]
-        elif series == "scheme":
-            values = list(dict.fromkeys(r[series] for r in rows))  # the grid's order
-        else:
-            values = sorted({r[series] for r in rows}, key=_numeric_first)  # 2000 before 10000
-        many = series not in (None, "scheme") and len(values) > MAX_LEGEND_LINES and numeric(series)
-        colours = plt.get_cmap("viridis")
-        norm_lines = matplotlib.colors.Normalize(min(values), max(values)) if many else None
-        for value in values:
-            pts = [(r[keys[0]], r.get(metric)) for r in rows if series is None or r[series] == value]
-            pts = [(x, y) for x, y in pts if y is not None]
-            # a scheme is drawn as in every other figure (report.styles); any other series as matplotlib cycles
-            if series == "scheme":
-                style = scheme_style(value)
-            elif many:
-                assert norm_lines is not None
-                style = {"marker": "o", "color": colours(norm_lines(value))}
-            else:
-                style = {"marker": "o", "label": None if series is None else _series_label(series, value)}
-            if pts:
-                ax.plot(*zip(*sorted(pts), strict=True), ls="-", ms=4, **style)
-        if many:
-            bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm_lines, cmap=colours), ax=ax)
-            bar.set_label(axis_label(series))
-        ax.set(xlabel=axis_label(keys[0]), ylabel=label)
-        if metric == "spectral_radius":
-            ax.axhline(1.0, color="grey", ls=":", lw=1, label="ρ = 1 (stability limit)")
-        if ax.get_legend_handles_labels()[0]:  # beside the data, never over it
-            ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
-        ax.grid(True, alpha=0.3)
+        _lines(fig, ax, rows, keys[0], keys[1] if len(keys) >= 2 else None, metric, label)
     suffix = ", ".join(f"{k} = {v}" for k, v in rest.items())
     fit_title(ax, title + (f"\n({suffix})" if suffix else ""))
     fig.tight_layout()
@@ -352,6 +288,80 @@ def plot_grid(
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _heat_map(fig, ax, rows: Sequence[dict], kx: str, ky: str, metric: str, label: str) -> None:
+    """``metric`` over two numeric keys, each cell at its values (plot_grid)."""
+    import matplotlib.colors
+    import matplotlib.ticker
+    import numpy as np
+
+    xs, ys = sorted({r[kx] for r in rows}), sorted({r[ky] for r in rows})
+    z = np.full((len(ys), len(xs)), np.nan)
+    for r in rows:
+        # a diverged point's Δ (10⁹⁰ m) says nothing and would flatten the rest; its ρ does say
+        if r.get(metric) is not None and (metric == "spectral_radius" or r.get("stable") is not False):
+            z[ys.index(r[ky]), xs.index(r[kx])] = r[metric]
+    logx, logy = _geometric(xs), _geometric(ys)
+    norm, cmap = None, "viridis"
+    finite = z[np.isfinite(z)]
+    if metric == "spectral_radius" and finite.size:  # stable below 1, unstable above: a diverging scale
+        low, high = min(float(finite.min()), 1.0 - 1e-3), max(float(finite.max()), 1.0 + 1e-3)
+        norm, cmap = matplotlib.colors.TwoSlopeNorm(vcenter=1.0, vmin=low, vmax=high), "RdBu_r"
+    elif finite.size and finite.min() > 0 and finite.max() > 10 * finite.min():
+        norm = matplotlib.colors.LogNorm(vmin=float(finite.min()), vmax=float(finite.max()))
+    mesh = ax.pcolormesh(_edges(xs, logx), _edges(ys, logy), z, cmap=cmap, norm=norm)
+    diverging = isinstance(norm, matplotlib.colors.TwoSlopeNorm)
+    bar_label = "ρ: white at 1, blue stable, red unstable" if diverging else label
+    bar = fig.colorbar(mesh, ax=ax, label=textwrap.fill(bar_label, 32))
+    if isinstance(norm, matplotlib.colors.TwoSlopeNorm):  # ticks on both halves (each has its own slope)
+        bar.set_ticks(sorted({*np.linspace(norm.vmin, 1.0, 4), *np.linspace(1.0, norm.vmax, 4)[1:]}))
+        bar.ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:.4g}"))
+    bad = [(r[kx], r[ky]) for r in rows if r.get("stable") is False]
+    if bad:
+        what = "unstable" if metric == "spectral_radius" else "unstable (no colour: it grows without bound)"
+        ax.plot(*zip(*bad, strict=True), "x", color="k", ms=7, mew=1.5, label=what)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=1, frameon=False)
+    ax.set(xscale="log" if logx else "linear", yscale="log" if logy else "linear")
+    _value_ticks(ax, "x", xs)
+    _value_ticks(ax, "y", ys)
+    ax.set(xlabel=axis_label(kx), ylabel=axis_label(ky))
+
+
+def _lines(fig, ax, rows: Sequence[dict], kx: str, series: str | None, metric: str, label: str) -> None:
+    """``metric`` against ``kx``, a line per value of ``series`` (plot_grid)."""
+    import matplotlib.colors
+    import matplotlib.pyplot as plt
+
+    if series is None:
+        values: list = [None]
+    elif series == "scheme":
+        values = list(dict.fromkeys(r[series] for r in rows))  # the grid's order
+    else:
+        values = sorted({r[series] for r in rows}, key=_numeric_first)  # 2000 before 10000
+    many = series not in (None, "scheme") and len(values) > MAX_LEGEND_LINES and all(map(_is_number, values))
+    colours = plt.get_cmap("viridis")
+    norm = matplotlib.colors.Normalize(min(values), max(values)) if many else None
+    for value in values:
+        pts = [(r[kx], r.get(metric)) for r in rows if series is None or r[series] == value]
+        pts = [(x, y) for x, y in pts if y is not None]
+        # a scheme is drawn as in every other figure (report.styles); many numbers from a colour map
+        if series == "scheme":
+            style = scheme_style(value)
+        elif norm is not None:
+            style = {"marker": "o", "color": colours(norm(value))}
+        else:
+            style = {"marker": "o", "label": None if series is None else _series_label(series, value)}
+        if pts:
+            ax.plot(*zip(*sorted(pts), strict=True), ls="-", ms=4, **style)
+    if norm is not None and series is not None:
+        fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=colours), ax=ax).set_label(axis_label(series))
+    ax.set(xlabel=axis_label(kx), ylabel=label)
+    if metric == "spectral_radius":
+        ax.axhline(1.0, color="grey", ls=":", lw=1, label="ρ = 1 (stability limit)")
+    if ax.get_legend_handles_labels()[0]:  # beside the data, never over it
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    ax.grid(True, alpha=0.3)
 
 
 METRIC_LABELS = {
