@@ -30,6 +30,15 @@ class Cli:
         )
 
 
+@pytest.fixture(scope="session")
+def reproduced() -> dict:
+    """``reproduce()``: every number of the paper's Tables I-III from this model, computed once for
+    the whole session (its grid searches and long settling runs take ~10 s)."""
+    from haptic_coop.orchestrator.analysis.paper import reproduce
+
+    return reproduce()
+
+
 @pytest.fixture
 def cli() -> Cli:
     """The orchestrator CLI in a subprocess, from the repository root."""

@@ -36,11 +36,11 @@ def _json(cli, *args) -> dict:
     return json.loads(proc.stdout)
 
 
-def test_table_i_is_the_clis_and_the_papers(example, cli, tmp_path):
-    reproduced = _json(cli, "reproduce")["table1"]
+def test_table_i_is_the_clis_and_the_papers(example, reproduced, cli, tmp_path):
+    table1 = reproduced["table1"]  # what `orchestrator reproduce` prints (tests/test_reproduce.py)
     for scheme, name in (("traditional", "three_users_trad"), ("averaged", "three_users_avg")):
         ours = example["table1"][scheme]
-        assert ours["min_mass_kg"] == reproduced[scheme]["min_mass_kg"] == PAPER["table1"][scheme]["min_mass_kg"]
+        assert ours["min_mass_kg"] == table1[scheme]["min_mass_kg"] == PAPER["table1"][scheme]["min_mass_kg"]
         assert ours["exact_min_mass_kg"] == _json(cli, "stability", f"{name}.yaml", "--vary", "svo.mass_kg")["boundary"]
         settled = _json(
             cli, "simulate", f"{name}.yaml", "--set", f"svo.mass_kg={ours['min_mass_kg']}",

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from haptic_coop.orchestrator.analysis.metrics import delta
-from haptic_coop.orchestrator.analysis.paper import PAPER, json_shape, reproduce
+from haptic_coop.orchestrator.analysis.paper import PAPER, json_shape
 
 PAPER_JSON = Path(__file__).resolve().parents[2] / "shared" / "paper_tables.json"
 
@@ -16,8 +16,8 @@ pytestmark = pytest.mark.slow  # the paper's grid searches and long settling run
 
 
 @pytest.fixture(scope="module")
-def result():
-    return reproduce()
+def result(reproduced):
+    return reproduced
 
 
 @pytest.mark.parametrize("scheme, mass", [("traditional", 0.142), ("averaged", 0.076)])
@@ -93,8 +93,16 @@ def test_json_shape(result):
         assert len(shaped["table1"][s]["positions_final_m"]) == 3
 
 
-def test_cli_json_prints_the_shape(cli, tmp_path):
-    out = cli("reproduce", "--json", cwd=tmp_path, timeout=120, check=True)  # any folder: the shipped configs
-    data = json.loads(out.stdout)
+def test_cli_json_prints_the_shape(result, monkeypatch, capsys, tmp_path):
+    """The command prints reproduce()'s tables, from any folder (the computation is the session's;
+    .ci/run runs the installed command itself from an empty folder)."""
+    from haptic_coop.orchestrator.cli import main as cli_main
+    from haptic_coop.orchestrator.cli import reproduce as cli_reproduce
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(cli_reproduce, "reproduce", lambda *a, **k: result)
+    assert cli_main.main(["reproduce", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data == json.loads(json.dumps(json_shape(result)))
     assert data["table1"]["traditional"]["min_mass_kg"] == pytest.approx(0.142)
     assert data["table2"]["averaged"]["max_stiffness_n_per_m"] == pytest.approx(34000)
