@@ -82,6 +82,42 @@ def test_a_stalled_peer_is_told_from_a_dead_one(clock, monkeypatch):
     assert_no_peer_left(s)
 
 
+def test_a_realtime_peer_stopped_near_the_end_is_stalled_not_a_run_not_done(monkeypatch):
+    """Issue 24's campaign: a realtime peer stopped ≥ 20 s gave exit 1 ("not done N s after the start",
+    nobody failed) because the run's deadline (its end + 15 s) came before the stall timer (20 s).
+    The same ratio, shortened: the stall must be declared first."""
+    monkeypatch.setattr(run_mod, "STALL_S", 3.0)
+    monkeypatch.setattr(run_mod, "REALTIME_GRACE_S", 1.0)
+    monkeypatch.setattr(run_mod, "STALL_MARGIN_S", 2.0)
+    cfg = config("three_users_avg.yaml", "clock=realtime", "duration_s=3")
+
+    def stop(group, plane) -> None:  # silent from 2.5 s: stalled at 5.5 s, after the end + 1 s
+        when_step(plane, 1, 2500, lambda: os.kill(group.peers[1].pid, signal.SIGSTOP))
+
+    s = run_mod.execute(cfg, on_started=stop).summary
+    assert s["exit_status"] == ExitStatus.PEER_FAILED and s["failed_peers"] == [1], s["error"]
+    assert s["peers"][1]["stalled"] is True and "not done" not in (s["error"] or "")
+    assert_no_peer_left(s)
+
+
+def test_an_interrupt_during_the_collect_still_ends_the_run_as_interrupted(monkeypatch):
+    """Issue 24's campaign: a SIGINT while the traces were being collected was held (so that the
+    collect is not cut short) and then forgotten: exit 0, interrupted false."""
+    from haptic_coop.orchestrator.engine import launch
+
+    collect = run_mod.Run.collect
+
+    def collect_then_ctrl_c(self) -> None:
+        collect(self)
+        launch.interrupt_handler(signal.SIGINT, None)  # inside the held clean-up, as the signal lands
+
+    monkeypatch.setattr(run_mod.Run, "collect", collect_then_ctrl_c)
+    s = run_mod.execute(config("three_users_avg.yaml", "clock=lockstep", "duration_s=0.3")).summary
+    assert s["interrupted"] is True and s["exit_status"] == ExitStatus.INTERRUPTED
+    assert s["steps"] == 300  # nothing was lost: the collect ran to its end
+    assert_no_peer_left(s)
+
+
 def _pause_the_orchestrator(tmp_path, pause_s: float, duration_s: float, *sets: str) -> dict:
     """A lockstep CLI run whose orchestrator is stopped for ``pause_s`` once its peers run; its summary."""
     out = tmp_path / "run"

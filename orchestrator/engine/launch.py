@@ -487,6 +487,14 @@ def interrupt_handler(signum, frame):
     raise KeyboardInterrupt
 
 
+def take_held_interrupt() -> bool:
+    """Whether a signal came while interrupts were held (:class:`ignore_interrupts`), and forget it:
+    the clean-up it did not cut short still owes the caller the interrupt."""
+    global _INTERRUPT_PENDING
+    held, _INTERRUPT_PENDING = _INTERRUPT_PENDING, False
+    return held
+
+
 def install_signal_handlers() -> None:
     """SIGINT / SIGTERM / SIGHUP to the orchestrator: KeyboardInterrupt, so the run's
     ``finally`` blocks stop and kill the peers and write what was collected; during that

@@ -49,7 +49,13 @@ from haptic_coop.orchestrator.engine.collect import PeerResult, assemble, timing
 from haptic_coop.orchestrator.engine.control import ControlPlane
 from haptic_coop.orchestrator.engine.endpoints import Endpoints, plan
 from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
-from haptic_coop.orchestrator.engine.launch import PeerGroup, PeerPlan, ignore_interrupts, launcher_for
+from haptic_coop.orchestrator.engine.launch import (
+    PeerGroup,
+    PeerPlan,
+    ignore_interrupts,
+    launcher_for,
+    take_held_interrupt,
+)
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report import summary as summary_mod
 from haptic_coop.orchestrator.report import verdict
@@ -69,7 +75,8 @@ JOIN_PER_PEER_S = 0.5  # the join timeout grows by this per peer [s]
 STALL_S = 20.0  # no status from a peer, or no step anywhere, for this long: stalled [s]
 TOKEN_GRACE_S = 5.0  # a peer's token away this long (its process, if ours, alive): gone [s]
 PAUSE_GAP_S = 1.0  # the supervision loop (every 50 ms) did not run this long: the orchestrator was paused
-REALTIME_GRACE_S = 15.0  # a realtime run not done this long after its planned end has failed
+REALTIME_GRACE_S = 15.0  # a realtime run not done this long after its planned end has failed ...
+STALL_MARGIN_S = 5.0  # ... and never before a peer silent from near the end is declared stalled, plus this
 FETCH_WAIT_S = 15.0  # at the end, how long the traces of peers still finishing are waited for [s]
 
 
@@ -261,6 +268,7 @@ class Run:
             return None
 
     def execute(self) -> RunResult:
+        take_held_interrupt()  # one held by an earlier run of this process was that run's
         try:
             self.credentials = Credentials(self.run_dir)
         except OSError as exc:
@@ -350,6 +358,8 @@ class Run:
         finally:
             with ignore_interrupts():  # a second Ctrl-C / SIGTERM must not cut the clean-up short
                 self.collect()
+            if take_held_interrupt():  # one that came during the collect still ends the run as interrupted
+                self.interrupted = True
 
     # ------------------------------------------------------------ phases
 
@@ -482,7 +492,10 @@ class Run:
         assert plane is not None
         duration = float(self.cfg["duration_s"])
         realtime = self.cfg.get("clock", "realtime") == "realtime"
-        deadline = time.monotonic() + (duration + REALTIME_GRACE_S if realtime else float("inf"))
+        # a peer stopped near the end is declared stalled STALL_S later: the deadline must not come first
+        # (it did, with 15 s against 20: exit 1, "not done", instead of the stalled peer's exit 3)
+        grace = max(REALTIME_GRACE_S, STALL_S + STALL_MARGIN_S)
+        deadline = time.monotonic() + (duration + grace if realtime else float("inf"))
         last_total, last_change = -1, time.monotonic()
         last_loop = time.monotonic()
         while True:
@@ -523,7 +536,7 @@ class Run:
                 waiting = {i: statuses.get(i, {}).get("waiting_for") for i in alive}
                 raise RunError(f"no progress for {STALL_S:g} s (steps {steps}; waiting for {waiting})")
             if now > deadline:
-                raise RunError(f"not done {duration + REALTIME_GRACE_S:g} s after the start (phases {phases})")
+                raise RunError(f"not done {duration + grace:g} s after the start (phases {phases})")
 
     def stop_diverged(self, statuses: dict[int, dict], alive: list[int], phases: list) -> None:
         """Once a peer's copy diverged at step K, stop the others as soon as each has run step K (in

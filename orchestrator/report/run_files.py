@@ -124,6 +124,8 @@ def partial_note(summary: dict) -> str:
     if div := summary.get("diverged"):
         return f"diverged at step {div['step']} ({div['t_s']:g} s): stopped there"
     if summary.get("interrupted"):
+        if planned and steps >= planned:
+            return "interrupted while collecting: every planned step ran"
         return f"partial: interrupted at step {steps} of {planned}"
     if summary.get("failed_peers"):
         return f"peers {summary['failed_peers']} failed; the survivors ran {steps} of {planned} steps"
