@@ -313,3 +313,32 @@ def test_run_bad_config_file_exits_2(tmp_path):
     )
     assert p.returncode == 2 and len(p.stderr.decode().strip().splitlines()) == 1, p.stderr.decode()
     assert not (tmp_path / "o" / "logs").exists()
+
+
+def test_an_orchestrator_killed_leaves_no_secret_and_no_spool(tmp_path):
+    """Issue 24's campaign: after a SIGKILL of the orchestrator (no clean-up of its own) the run's
+    credentials file and its rows spool stayed in --out (5 of 6 kills). Its janitor removes them."""
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "haptic_coop.orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml"]
+    argv += ["--clock", "lockstep", "--set", "duration_s=600", "--out", str(out), "--no-plots"]
+    orch = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 60
+        logs = [out / "logs" / f"peer-{i}.log" for i in range(3)]
+        while not all(log.exists() and b": running" in log.read_bytes() for log in logs):
+            assert orch.poll() is None and time.monotonic() < deadline, "the run did not start"
+            time.sleep(0.05)
+        assert (out / "credentials").exists() and list(out.glob("rows-*"))  # there while it runs
+        peers = [p for p in psutil.Process(orch.pid).children(recursive=True)]
+        orch.kill()
+        orch.wait(10)
+    finally:
+        if orch.poll() is None:
+            orch.kill()
+            orch.wait(10)
+    deadline = time.monotonic() + 10
+    while ((out / "credentials").exists() or list(out.glob("rows-*"))) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not (out / "credentials").exists() and not list(out.glob("rows-*")), sorted(p.name for p in out.iterdir())
+    gone, alive = psutil.wait_procs(peers, timeout=10)  # the peers (PR_SET_PDEATHSIG) and the janitor
+    assert not alive, [p.cmdline() for p in alive]

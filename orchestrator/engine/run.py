@@ -49,6 +49,7 @@ from haptic_coop.orchestrator.engine.collect import PeerResult, assemble, timing
 from haptic_coop.orchestrator.engine.control import ControlPlane
 from haptic_coop.orchestrator.engine.endpoints import Endpoints, plan
 from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
+from haptic_coop.orchestrator.engine.janitor import Janitor
 from haptic_coop.orchestrator.engine.launch import (
     PeerGroup,
     PeerPlan,
@@ -314,6 +315,8 @@ class Run:
         timeouts.append(f"{self.join_timeout_s + 10.0:g}")  # the orchestrator gives up first
         per_peer = {i: [*timeouts, *self.peer_args.get(i, ())] for i in range(self.n)}
         self.spool_dir = Path(tempfile.mkdtemp(prefix=f"rows-{self.run_id}-", dir=self.spool_parent()))
+        # the secret and the spool go even if this process is killed (orchestrator.engine.janitor)
+        janitor = Janitor([credentials.path, *([credentials.tmp_dir] if credentials.tmp_dir else []), self.spool_dir])
         for p in plans:
             if p.launcher.shares_files and p.index not in self.external:
                 self.plane.spools[p.index] = self.spool_dir / f"peer-{p.index}.rows"
@@ -335,6 +338,8 @@ class Run:
             self.plane.close()
             if self.spool_dir is not None:  # every row is read: the trace files are the record
                 shutil.rmtree(self.spool_dir, ignore_errors=True)
+            credentials.remove()
+            janitor.release()
         return self.result()
 
     def run_phases(self) -> None:
