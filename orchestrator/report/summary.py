@@ -33,7 +33,7 @@ from haptic_coop.orchestrator.analysis.reference import Trace, simulate, usable_
 from haptic_coop.orchestrator.analysis.stability import phase_verdicts, trace_verdict, window_against
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.peer.model import schemes
-from haptic_coop.peer.model.divergence import DIVERGED_M, first_divergence
+from haptic_coop.peer.model.divergence import DIVERGED_M, beyond, first_divergence
 from haptic_coop.peer.model.membership import membership, notes
 from haptic_coop.peer.model.params import human_indices, server_indices
 from haptic_coop.peer.model.params import n_steps as config_steps
@@ -199,7 +199,7 @@ def divergence(cfg: dict, trace: Trace, model: Trace) -> dict[str, Any] | None:
     k = first_divergence(trace.x_device, trace.x_copy, trace.live)
     if k is None:
         return None
-    mine = trace.live[k] & ~((np.abs(trace.x_device[k]) < DIVERGED_M) & (np.abs(trace.x_copy[k]) < DIVERGED_M))
+    mine = trace.live[k] & beyond(trace.x_device[k], trace.x_copy[k])
     return {
         "step": k,
         "t_s": k / float(cfg["rate_hz"]),

@@ -15,7 +15,7 @@ import numpy as np
 
 DIVERGED_M = 1e6  # |x_HD| or |x_O| beyond this [m], or not finite: diverged
 
-__all__ = ["DIVERGED_M", "diverged", "first_divergence"]
+__all__ = ["DIVERGED_M", "beyond", "diverged", "first_divergence"]
 
 
 def diverged(x_device: float, x_copy: float) -> bool:
@@ -23,11 +23,15 @@ def diverged(x_device: float, x_copy: float) -> bool:
     return not (-DIVERGED_M < x_device < DIVERGED_M and -DIVERGED_M < x_copy < DIVERGED_M)
 
 
+def beyond(x_device: np.ndarray, x_copy: np.ndarray) -> np.ndarray:
+    """:func:`diverged` elementwise over arrays of any one shape (bool, that shape)."""
+    with np.errstate(invalid="ignore"):
+        return ~((np.abs(x_device) < DIVERGED_M) & (np.abs(x_copy) < DIVERGED_M))
+
+
 def first_divergence(x_device: np.ndarray, x_copy: np.ndarray, live: np.ndarray) -> int | None:
     """The first step (row) at which a live site's state has diverged, or None.
 
     ``x_device``, ``x_copy``: (rows, N) [m]; ``live``: (rows, N) bool, the sites holding a state."""
-    with np.errstate(invalid="ignore"):
-        bad = live & ~((np.abs(x_device) < DIVERGED_M) & (np.abs(x_copy) < DIVERGED_M))
-    rows = np.flatnonzero(bad.any(axis=1))
+    rows = np.flatnonzero((live & beyond(x_device, x_copy)).any(axis=1))
     return int(rows[0]) if rows.size else None
