@@ -11,6 +11,8 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 from conftest import ROOT
 
+from haptic_coop.orchestrator.analysis.paper import json_shape
+
 CFG = "configs/three_users_avg.yaml"
 SHORT = ("--set", "duration_s=0.3")
 WAVE = ("--set", "scheme=wave")  # a scheme's own outputs (wave: the energy ledger)
@@ -109,7 +111,7 @@ def _json(cli, *args) -> dict:
 
 
 @pytest.mark.processes
-def test_every_command_speaks_one_vocabulary(cli, tmp_path):
+def test_every_command_speaks_one_vocabulary(cli, tmp_path, reproduced):
     calls = {
         "run": ("run", CFG, "--clock", "lockstep", *SHORT, "--out", tmp_path / "run", "--no-plots"),
         "simulate": ("simulate", CFG, *SHORT, "--out", tmp_path / "sim", "--no-plots"),
@@ -117,7 +119,6 @@ def test_every_command_speaks_one_vocabulary(cli, tmp_path):
         "simulate_wave": ("simulate", CFG, *SHORT, *WAVE, "--out", tmp_path / "ws", "--no-plots"),
         "stability": ("stability", CFG, "--vary", "svo.mass_kg"),
         "stability_delay": ("stability", CFG, "--vary", "network.delay_ms", "--set", "svo.mass_kg=0.08"),
-        "reproduce": ("reproduce",),
         "scale": ("scale", "configs/scaling.yaml", "--n", "2,3", "--out", tmp_path / "scale"),
         "sweep_eigen": ("sweep", CFG, "--vary", "network.delay_ms=1,2", "--boundary", "svo.mass_kg"),
         "sweep_simulate": ("sweep", CFG, "--vary", "svo.mass_kg=0.15", "--method", "simulate", *SHORT),
@@ -129,6 +130,8 @@ def test_every_command_speaks_one_vocabulary(cli, tmp_path):
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = {name: pool.submit(_json, cli, *args) for name, args in calls.items()}
         out = {name: f.result() for name, f in futures.items()}
+    # reproduce --json prints json_shape(reproduce()) (tests/test_reproduce.py): the session's, not a third run
+    out["reproduce"] = json.loads(json.dumps(json_shape(reproduced)))
     out["plot"] = _json(cli, "plot", tmp_path / "sim", "--out", tmp_path / "plot")
     out["compare"] = _json(cli, "compare", tmp_path / "run", tmp_path / "sim")
     # every key of every output, nested ones too, is in the command's section of docs/outputs.md
