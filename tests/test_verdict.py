@@ -180,3 +180,21 @@ def test_a_spool_that_fills_up_mid_frame_publishes_that_frame(tmp_path, monkeypa
     sink.write(b"third")
     assert sent == [b"second", b"third"] and "short write" in sink.spool_error
     assert (tmp_path / "peer-0.rows").read_bytes() == b"firstsec"  # the cut frame is the last: the reader drops it
+
+
+def test_a_full_disk_does_not_hide_what_else_went_wrong():
+    """Issue 24's campaign: with a full disk the one error line spoke only of unwritable files,
+    though rows were lost too (exit 6 replaces 5): the verdict's problems get a line of their own."""
+    from types import SimpleNamespace
+
+    from haptic_coop.orchestrator.cli.run import write_error_lines
+
+    written = SimpleNamespace(ok=False, line=lambda: "could not write trace.csv in /out (No space left on device)")
+    lost = {"kind": "steps_missing", "peer": 0, "detail": "peer 0 ran 208 of 6000 planned steps"}
+    lines = write_error_lines({"verdict": {"problems": [lost]}}, written)
+    assert lines == [
+        "orchestrator run: error: could not write trace.csv in /out (No space left on device)",
+        "orchestrator run: and the result cannot be trusted: peer 0 ran 208 of 6000 planned steps",
+    ]
+    assert write_error_lines({"verdict": {"problems": []}}, written)[1:] == []
+    assert write_error_lines({}, SimpleNamespace(ok=True)) == []

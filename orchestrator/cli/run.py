@@ -173,6 +173,20 @@ def deviation_cause(s: dict) -> str | None:
     )
 
 
+def write_error_lines(s: dict, written) -> list[str]:
+    """What could not be written, and, when the result could not be trusted either (exit 6 replaces
+    5 and 3), why: a lost row must not hide behind a full disk (issue 24's campaign)."""
+    if written.ok:
+        return []
+    lines = [f"orchestrator run: error: {written.line()}"]
+    problems = (s.get("verdict") or {}).get("problems") or []
+    if problems:
+        lines.append("orchestrator run: and the result cannot be trusted: " + "; ".join(p["detail"] for p in problems))
+    elif s.get("failed_peers"):
+        lines.append(f"orchestrator run: and peers {s['failed_peers']} failed: {s.get('error')}")
+    return lines
+
+
 def health_warning(s: dict) -> str | None:
     """One line when the machine could not keep up (summary.json's health), else None."""
     line = degraded_line(s)
@@ -236,8 +250,8 @@ def command(args) -> int:
         print_json(res.summary)
     elif not quiet(args):
         print_summary(res.summary, out, args.overrides)
-    if not written.ok:
-        print(f"orchestrator run: error: {written.line()}", file=sys.stderr)
+    for line in write_error_lines(res.summary, written):
+        print(line, file=sys.stderr)
     if res.summary.get("logs_lost"):
         where = ", ".join(f"peer {i}: {v['error']}" for i, v in res.summary["logs_lost"].items())
         print(
