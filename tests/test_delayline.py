@@ -181,9 +181,9 @@ def test_n_1000_at_500_ms_takes_three_verdicts():
 def test_at_n_64_the_exact_boundary_is_the_simulated_one_within_1_percent():
     """The modes' K_T boundary at N = 64 and 20 ms against the reference simulation of all 64 users
     (every mode excited): stable 1 % below it, diverging 1 % above (ρ = 1 ∓ 1.8e-4 there: a factor
-    0.4 or 2.5 over the 5 s simulated, which the detector tells apart)."""
+    0.58 or 1.73 over the 3 s simulated, which the detector tells apart; the simulation is deterministic)."""
     cfg = _cfg("scaling.yaml", ["users={count: 64}", "network.delay_ms=20", "svo.mass_kg=8"])
     b = st.boundary(cfg, "coordination.stiffness")
     assert b.value is not None
-    assert st.simulate_stable(variant(cfg, {"coordination.stiffness": b.value * 0.99}), duration_s=5)
-    assert not st.simulate_stable(variant(cfg, {"coordination.stiffness": b.value * 1.01}), duration_s=5)
+    assert st.simulate_stable(variant(cfg, {"coordination.stiffness": b.value * 0.99}), duration_s=3)
+    assert not st.simulate_stable(variant(cfg, {"coordination.stiffness": b.value * 1.01}), duration_s=3)

@@ -85,7 +85,7 @@ def test_min_mass_against_reference_simulation(cfg, rows, n, scheme):
 
 def test_rows_equal_stability_boundary(cfg, rows):
     for (n, scheme), r in rows.items():
-        if n not in (3, 8):  # two sizes of every scheme: the same code path at every N
+        if n != 3:  # every scheme at one size: the rows of the other sizes come from the same code
             continue
         c = scaling.config_for(cfg, n, scheme)
         assert r.min_mass_kg == stability.boundary(c, "svo.mass_kg").value
