@@ -43,3 +43,16 @@ def when_step(plane, index: int, step: int, action: Callable[[], object], timeou
     t = threading.Thread(target=wait, daemon=True)
     t.start()
     return t
+
+
+def wait_running(orch, out, n: int, timeout_s: float = 60.0) -> None:
+    """Until every one of the ``n`` peers of the CLI run ``orch`` (a Popen writing into ``out``) says in
+    its log that it runs; fails if the command ends first or ``timeout_s`` passes."""
+    deadline = time.monotonic() + timeout_s
+    logs = [out / "logs" / f"peer-{i}.log" for i in range(n)]
+    while not all(log.exists() and b": running" in log.read_bytes() for log in logs):
+        alive = orch.poll() is None
+        assert alive and time.monotonic() < deadline, "the run did not start" + (
+            f": {orch.stderr.read().decode()[-2000:]}" if not alive and orch.stderr else ""
+        )
+        time.sleep(0.05)

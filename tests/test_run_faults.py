@@ -23,7 +23,7 @@ import time
 import numpy as np
 import psutil
 import pytest
-from _runhelp import CONFIGS, assert_no_peer_left, config
+from _runhelp import CONFIGS, assert_no_peer_left, config, wait_running
 
 from haptic_coop.orchestrator.engine.run import execute
 from haptic_coop.orchestrator.exit_status import ExitStatus
@@ -323,11 +323,7 @@ def test_an_orchestrator_killed_leaves_no_secret_and_no_spool(tmp_path):
     argv += ["--clock", "lockstep", "--set", "duration_s=600", "--out", str(out), "--no-plots"]
     orch = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
     try:
-        deadline = time.monotonic() + 60
-        logs = [out / "logs" / f"peer-{i}.log" for i in range(3)]
-        while not all(log.exists() and b": running" in log.read_bytes() for log in logs):
-            assert orch.poll() is None and time.monotonic() < deadline, "the run did not start"
-            time.sleep(0.05)
+        wait_running(orch, out, 3)
         assert (out / "credentials").exists() and list(out.glob("rows-*"))  # there while it runs
         peers = [p for p in psutil.Process(orch.pid).children(recursive=True)]
         orch.kill()

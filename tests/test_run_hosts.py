@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 import yaml
 from _netlab import Lab, Sshd, netns_pids, remove_stale, sockets, sshd_unavailable, unavailable
-from _runhelp import CONFIGS, assert_no_peer_left, config, when_step
+from _runhelp import CONFIGS, assert_no_peer_left, config, wait_running, when_step
 
 from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.engine.run import execute
@@ -225,11 +225,7 @@ def test_orchestrator_killed_leaves_nothing_in_any_namespace(ssh_lab, tmp_path):
         cwd=ROOT,
     )
     try:
-        deadline = time.monotonic() + 60
-        logs = [out / "logs" / f"peer-{i}.log" for i in range(3)]
-        while not all(log.exists() and b": running" in log.read_bytes() for log in logs):
-            assert orch.poll() is None and time.monotonic() < deadline, orch.stderr.read().decode()[-2000:]
-            time.sleep(0.05)
+        wait_running(orch, out, 3)
         running = lab.pids(0) + lab.pids(1) + sshd.session_pids()
         assert len(running) >= 3
         orch.kill()  # SIGKILL: no clean-up of its own
