@@ -29,17 +29,15 @@ def _num(value, spec: str, unit: str = "") -> str:
 
 def peer_exit_text(p: dict) -> str:
     """What happened to a peer (summary.json's ``outcome``; orchestrator.report.outcome), with its exit
-    status where it is not 0; for a summary written before outcomes existed, the exit status by name."""
+    status where it is not 0; for a summary written before outcomes existed, how it ended."""
+    rc = p.get("exit")
     if p.get("outcome"):
-        rc = p.get("exit")
         return p["outcome"] if rc in (0, None) or p.get("failed") else f"{p['outcome']}; exit {_exit_name(rc)}"
-    return _exit_name(p.get("exit"), p)
+    return str(p["exit_how"]).split(":")[0] if p.get("exit_how") else _exit_name(rc)
 
 
-def _exit_name(rc: int | None, p: dict | None = None) -> str:
-    p = p or {}
-    if p.get("exit_how"):
-        return str(p["exit_how"]).split(":")[0]
+def _exit_name(rc: int | None) -> str:
+    """A peer's exit status by name (network.wire.control.PeerExit), or the signal that killed it."""
     if rc is None:
         return "-"
     if rc < 0:
