@@ -117,6 +117,8 @@ def plot_compare(runs: Sequence[SavedRun], out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from haptic_coop.orchestrator.report.plots import user_style
+
     out.mkdir(parents=True, exist_ok=True)
     names = labels(runs)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -128,9 +130,11 @@ def plot_compare(runs: Sequence[SavedRun], out: Path) -> list[Path]:
         c, tr = colours[k % len(colours)], run.trace
         tail = slice(int(0.75 * tr.n_steps), None)
         for i in range(tr.n_users):
-            ls = styles[i % len(styles)]
-            ax.plot(tr.t_s, tr.x_copy[:, i], color=c, lw=1.2, ls=ls, label=name if i == 0 else None)
-            zoom.plot(tr.t_s[tail], tr.x_copy[tail, i], color=c, lw=1.2, ls=ls)
+            # a line style and an offset marker per user: users that coincide still show each
+            ls, mark = styles[i % len(styles)], user_style(i, len(tr.t_s))
+            ax.plot(tr.t_s, tr.x_copy[:, i], color=c, lw=1.2, ls=ls, label=name if i == 0 else None, **mark)
+            zoom_mark = user_style(i, len(tr.t_s[tail]))
+            zoom.plot(tr.t_s[tail], tr.x_copy[tail, i], color=c, lw=1.2, ls=ls, **zoom_mark)
         tails.append(tr.x_copy[tail].ravel())
         with np.errstate(invalid="ignore"):
             d = delta_live(tr.x_copy, tr.viewers)  # over the users live at each row
@@ -143,9 +147,11 @@ def plot_compare(runs: Sequence[SavedRun], out: Path) -> list[Path]:
         pad = 0.1 * (hi - lo or abs(hi) or 1e-6)
         zoom.set_ylim(lo - pad, hi + pad)
     for i in range(min(len(styles), max(r.trace.n_users for r in runs))):
-        ax.plot([], [], color="k", lw=1, ls=styles[i], label=f"user {i}" + (" (styles repeat)" if i == 3 else ""))
+        marker = user_style(i, 1)["marker"]
+        label = f"user {i}" + (" (styles repeat)" if i == 3 else "")
+        ax.plot([], [], color="k", lw=1, ls=styles[i], marker=marker, ms=4, label=label)
     ax.set(xlabel="time [s]", ylabel="SVO copy position x_O [m]", title="copies of every run")
-    zoom.set(xlabel="time [s]", title="the last quarter, zoomed")
+    zoom.set(xlabel="time [s]", ylabel="x_O [m]", title="the last quarter, zoomed")
     ax_d.set(xlabel="time [s]", ylabel="Δ [m]", title="position coherence Δ(t), eq. (16)")
     for a in (ax, zoom, ax_d):
         a.grid(True, which="both", alpha=0.3)

@@ -80,7 +80,7 @@ DELTA_DEFINITION = r"$\Delta = \sqrt{\frac{1}{N}\sum_{i}\,(x_{O,i} - \bar{x}_O)^
 MARKERS = "os^vD<>p*h"  # one per user: lines of users with equal parameters coincide, the markers do not
 
 
-def _style(i: int, n_rows: int) -> dict:
+def user_style(i: int, n_rows: int) -> dict:
     """User i's markers, spread over the run and offset from the other users' (so coinciding lines show both)."""
     every = max(1, n_rows // 12)
     return {"marker": MARKERS[i % len(MARKERS)], "markevery": (i * every // max(1, len(MARKERS)), every), "ms": 4}
@@ -122,7 +122,7 @@ def plot_positions(
         if i in servers:  # the one object (its device columns repeat it); the users' dashed lines: their views
             ax.plot(trace.t_s, trace.x_copy[:, i], color="k", lw=1.6, alpha=0.7)
             continue
-        c, style = colours[i % len(colours)], _style(i, rows)
+        c, style = colours[i % len(colours)], user_style(i, rows)
         ax.plot(trace.t_s, trace.x_device[:, i], color=c, lw=1.4, **style)
         ax.plot(trace.t_s, trace.x_copy[:, i], color=c, lw=1.1, ls="--", **{**style, "mfc": "none"})
     if reference is not None:  # beneath the copies: where the run is the model, the model's line is hidden
@@ -204,7 +204,7 @@ def _relative(ax, trace, colours, marks, reference=None, misses=None) -> None:
     offset = _offsets(trace)
     rows = len(trace.t_s)
     for i in range(trace.n_users):
-        ax.plot(trace.t_s, offset[:, i], color=colours[i % len(colours)], lw=1.2, **_style(i, rows))
+        ax.plot(trace.t_s, offset[:, i], color=colours[i % len(colours)], lw=1.2, **user_style(i, rows))
     if reference is not None:
         ax.plot(reference.t_s, _offsets(reference), color="k", lw=0.8, ls=":", zorder=1.5)
     _misses(ax, misses)
