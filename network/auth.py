@@ -32,6 +32,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+# How a run's sessions trust each other (config ``security.mode``): ``tls`` every process its own
+# certificate (network.identity) and Zenoh's access control on it (network.access); ``usrpwd``
+# one user/password pair for the whole run (this module); ``none`` an open run, as Zenoh's default.
+SECURITY_MODES = ("tls", "usrpwd", "none")
+# A run whose every process is on this machine: ``usrpwd``, measured no slower than ``tls``
+# there (docs/distributed.md); every other run: ``tls``.
+LOOPBACK_SECURITY = "usrpwd"
 USER = "haptic"  # one user per run; the password is what is secret
 FILE_NAME = "credentials"  # in the run's folder
 CREDENTIALS_ENV = "HAPTIC_CREDENTIALS"  # a launcher hands a peer the file's path in this variable
@@ -58,8 +65,8 @@ def generate() -> Credentials:
     return Credentials(USER, secrets.token_urlsafe(_PASSWORD_BYTES))
 
 
-def write_file(creds: Credentials, path: str | Path) -> Path:
-    """Write ``creds`` to a new file ``path``, readable and writable by its owner only (0600).
+def write_secret(path: str | Path, text: str) -> Path:
+    """Write ``text`` to a new file ``path``, readable and writable by its owner only (0600).
 
     The file is created with that mode (never wider, not even for a moment) and must not
     exist yet (O_EXCL: nobody can have planted it or opened it before). OSError if it
@@ -69,7 +76,7 @@ def write_file(creds: Credentials, path: str | Path) -> Path:
     fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     try:
         os.fchmod(fd, 0o600)  # the umask can only narrow the mode; this states it
-        os.write(fd, f"{creds.user}:{creds.password}\n".encode())
+        os.write(fd, text.encode())
         os.fsync(fd)
     except OSError:
         os.close(fd)
@@ -79,10 +86,9 @@ def write_file(creds: Credentials, path: str | Path) -> Path:
     return p
 
 
-def read_file(path: str | Path) -> Credentials:
-    """The pair in ``path``; CredentialsError (one line) if the file is missing, open to
-    other users (like ssh, a secret readable by others is refused: ``chmod 600``), or not
-    one ``user:password`` line."""
+def read_secret(path: str | Path) -> str:
+    """The text of secret file ``path``; CredentialsError (one line) if it is missing, not text, or
+    open to other users (like ssh, a secret readable by others is refused: ``chmod 600``)."""
     p = Path(path)
     try:
         st = os.stat(p)
@@ -93,12 +99,28 @@ def read_file(path: str | Path) -> Credentials:
         raise CredentialsError(f"{p}: not a credentials file (not text)") from None
     if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
         raise CredentialsError(f"{p}: readable by other users (mode {stat.S_IMODE(st.st_mode):o}); chmod 600 it")
+    return text
+
+
+def write_file(creds: Credentials, path: str | Path) -> Path:
+    """Write ``creds`` to a new file ``path``, mode 0600 (:func:`write_secret`)."""
+    return write_secret(path, f"{creds.user}:{creds.password}\n")
+
+
+def read_file(path: str | Path) -> Credentials:
+    """The pair in ``path``; CredentialsError (one line) if the file is missing, open to
+    other users, or not one ``user:password`` line."""
+    return parse(read_secret(path), str(path))
+
+
+def parse(text: str, where: str) -> Credentials:
+    """The pair in ``text`` (the content of file ``where``); CredentialsError unless one line ``user:password``."""
     lines = [line for line in text.splitlines() if line.strip()]
     if len(lines) != 1 or ":" not in lines[0]:
-        raise CredentialsError(f"{p}: not a credentials file (expected one line user:password)")
+        raise CredentialsError(f"{where}: not a credentials file (expected one line user:password)")
     user, _, password = lines[0].partition(":")
     if not user or not password:
-        raise CredentialsError(f"{p}: not a credentials file (empty user or password)")
+        raise CredentialsError(f"{where}: not a credentials file (empty user or password)")
     return Credentials(user, password)
 
 

@@ -12,8 +12,11 @@ few lines like zenoh-python's examples/z_pub.py:
   scouting off, and raw ``options`` passed through with ``Config.insert_json5``. Peers
   connect to the orchestrator; in the peer topology gossip scouting (Zenoh's default in
   peer mode) tells them each other's locators, so they mesh directly.
-* authentication: with a credentials file (network.auth), the session presents the run's
-  user/password and accepts only sessions that present it too (``transport/auth/usrpwd``).
+* authentication: with a secret file, either the run's user/password (network.auth: the
+  session presents it and accepts only sessions that present it too,
+  ``transport/auth/usrpwd``) or the process's own TLS identity (network.identity: mutual TLS
+  from the run's authority on ``tls/`` endpoints, and Zenoh's access control on the
+  certificates' common names, network.access).
 * the link lease: :data:`LEASE_MS` instead of Zenoh's 10 s (``transport/link/tx/lease``;
   the config's ``options`` may set another), so a process paused for less than that (a
   SIGSTOP, a laptop lid, a VM migration) loses no link. A process that dies closes its
@@ -42,7 +45,7 @@ from typing import Any, Iterable, Mapping
 
 import zenoh
 
-from haptic_coop.network import auth
+from haptic_coop.network import auth, identity
 from haptic_coop.network.wire.topology import listens, session_mode
 
 # Zenoh closes a link after this long without hearing from the other side (keep-alives are
@@ -134,11 +137,25 @@ def session_config(
     # without a link (2 of 14 runs of 3 peers measured here: "did not see every other peer").
     conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(GOSSIP_AUTOCONNECT))
     if credentials_file is not None:
-        for key, value in auth.session_options(auth.read_file(credentials_file), credentials_file).items():
+        for key, value in secret_options(credentials_file, endpoints=[*endpoints, *peers]).items():
             conf.insert_json5(key, json.dumps(value))
     for key, value in (zc.get("options") or {}).items():
         conf.insert_json5(_option_key(key), json.dumps(value))
     return conf
+
+
+def secret_options(path: str, *, endpoints: Iterable[str] = ()) -> dict[str, Any]:
+    """The Zenoh config entries of a session holding secret file ``path``: the run's user/password
+    pair (network.auth) or a process's TLS identity (network.identity), told apart by the content.
+    ``endpoints``: the session's own listen and connect endpoints; an identity takes ``tls/``
+    ones only (CredentialsError naming the first that is not)."""
+    text = auth.read_secret(path)
+    if not identity.is_identity_text(text):
+        return auth.session_options(auth.parse(text, path), path)
+    for ep in endpoints:
+        if not ep.startswith("tls/"):
+            raise auth.CredentialsError(f"{path}: a TLS identity takes tls/ endpoints, got {ep}")
+    return identity.parse(text, path).session_options()
 
 
 def use_site_runtime() -> None:

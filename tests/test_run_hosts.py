@@ -74,6 +74,8 @@ def test_lockstep_one_peer_per_namespace_equals_the_reference(netlab, topology, 
     assert np.array_equal(res.trace.x_copy, simulate(cfg).x_copy)
     assert lab.pids() == [], "a process was left in a namespace"
     assert_no_peer_left(s)
+    # Hosts beyond the loopback: every process its own certificate, every link mutual TLS
+    assert cfg["security"]["mode"] == "tls" and all(ep.startswith("tls/") for ep in s["orchestrator_endpoints"])
     # Nothing listens beyond what the config names: the orchestrator on the bridge only
     # (derived: this machine's address towards the namespaces), each peer on its own address.
     assert {s.local[0] for s in seen["orchestrator"]} == {lab.gateway}, seen["orchestrator"]

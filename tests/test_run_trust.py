@@ -86,24 +86,24 @@ def _forge(sess, run_id: str, n_steps: int, what: str, insider: bool = True) -> 
             _put_for(_publisher(sess, keys.control(run_id, name), insider), message(), insider)
 
 
-def _forge_states(sess, plane, run_id: str, n_steps: int, stop: threading.Event) -> None:
-    """Sender 1's states just ahead of the run, for as long as it runs: a state that arrives before
+def _forge_states(sess, plane, run_id: str, n_steps: int, stop: threading.Event, sender: int = 1) -> None:
+    """Sender ``sender``'s states just ahead of the run, for as long as it runs: a state that arrives before
     the real one is the one used (the inbox keeps the first), wherever the run is when the forger's
     routes to the peers are up (a one-shot burst could land before them, or after the run)."""
-    pub = sess.declare_publisher(keys.svo_state(run_id, 1))
+    pub = sess.declare_publisher(keys.svo_state(run_id, sender))
     forged = 0  # every step below this one is forged already: each step once, ahead of the run
     while not stop.is_set():
         now = max([s.get("step") or 0 for s in plane.statuses().values()], default=0)  # every 100 steps
         for k in range(max(forged, now + 100), min(now + 400, n_steps + 1)):
-            pub.put(encode_state(run_id, 1, k, 0.5, 0.0, time.time_ns()))
+            pub.put(encode_state(run_id, sender, k, 0.5, 0.0, time.time_ns()))
             forged = k + 1
         stop.wait(0.005)
 
 
-def _forge_done(sess, run_id: str, n: int, n_steps: int, digest: str, stop: threading.Event) -> None:
-    pubs = [sess.declare_publisher(keys.status(run_id, i)) for i in range(n)]
+def _forge_done(sess, run_id: str, n: int, n_steps: int, digest: str, stop: threading.Event, skip: int = -1) -> None:
+    pubs = {i: sess.declare_publisher(keys.status(run_id, i)) for i in range(n) if i != skip}
     while not stop.is_set():
-        for i, pub in enumerate(pubs):
+        for i, pub in pubs.items():
             pub.put(
                 proto.status_message(
                     index=i,
@@ -279,4 +279,48 @@ def test_a_second_claimant_or_another_config_is_refused_and_named(case, tmp_path
     assert ("is taken by pid" in reason) if case == "duplicate" else ("config digest" in reason), reason
     assert [p["kind"] for p in s["verdict"]["problems"]] == ["refused"]
     assert s["steps"] == 1000 and s["reference_max_error_m"] == 0.0  # the run itself is the model's
+    assert_no_peer_left(s)
+
+
+def test_with_tls_a_holder_of_peer_1s_certificate_cannot_speak_as_peer_2_or_the_orchestrator():
+    """Every forgery above, made by a session with peer 1's valid certificate, in peer 2's or the
+    orchestrator's name: each receiver's access control drops it, so the run is exact and ok."""
+    duration = 8.0
+    cfg = config("three_users_avg.yaml", "clock=lockstep", f"duration_s={duration}", "security.mode=tls")
+    n_steps = int(duration * 1000)
+    stop = threading.Event()
+    keep: list = []
+    seen: dict[str, int] = {}
+
+    def forger(group, plane) -> None:
+        eps = [ep.replace("tcp/", "tls/") for ep in _endpoints(group, plane)]
+        peer_1 = os.path.join(os.path.dirname(plane.credentials_file), "peer-1.json")
+        sess = open_session({}, listen=[], connect=eps, credentials_file=peer_1)
+        keep.append(sess)
+        seen["links"] = len(list(sess.info.peers_zid()))
+        for name, message in (("gone", lambda: proto.gone_message(2, 0)), ("stop", proto.stop_message)):
+            for _ in range(20):
+                sess.put(keys.control(plane.run_id, name), message())
+        fake = _fake_trace(2, n_steps, 3)
+        keep.append(sess.declare_queryable(keys.trace(plane.run_id, 2), lambda q: q.reply(q.key_expr, fake)))
+        args = (sess, plane.run_id, 3, n_steps, plane.digest, stop, 1)  # as peer 1 it may say 'done': the verdict's
+        threading.Thread(target=_forge_done, args=args, daemon=True).start()
+        threading.Thread(target=_forge_states, args=(sess, plane, plane.run_id, n_steps, stop, 2), daemon=True).start()
+
+    try:
+        res = execute(cfg, on_started=forger)
+    finally:
+        stop.set()
+        time.sleep(0.05)
+        for x in keep[1:]:
+            x.undeclare()
+        if keep:
+            keep[0].close()
+    s = res.summary
+    assert seen["links"] == 4, seen  # the forger did reach the orchestrator and the three peers
+    assert s["exit_status"] == 0 and s["error"] is None and s["verdict"] == {"ok": True, "problems": []}, s["error"]
+    assert s["steps"] == n_steps and s["reference_max_error_m"] == 0.0
+    assert np.array_equal(res.trace.x_copy, simulate(cfg).x_copy)
+    assert s["orchestrator_rejected"] == {} and s["intruders"] == []
+    assert all(t.startswith("tls/") for t in s["orchestrator_endpoints"])
     assert_no_peer_left(s)

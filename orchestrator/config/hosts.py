@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from haptic_coop.network.auth import LOOPBACK_SECURITY
 from haptic_coop.orchestrator.config.errors import ConfigError
 from haptic_coop.orchestrator.config.fields import _NoBool, _Strict
 from haptic_coop.peer.model.params import SERVER
@@ -141,6 +142,23 @@ def check_hosts(cfg: Config) -> None:
             f"zenoh.listen: hosts[{remote[0]}] ({hosts[remote[0]].launch}) cannot reach {listen}; "
             "give an address it reaches, or leave zenoh.listen unset (derived)"
         )
+
+
+def check_security(cfg: Config) -> str:
+    """The run's security mode: ``security.mode``, or derived (``tls`` once anything of the run is
+    beyond the loopback); in ``tls`` mode every given Zenoh endpoint must be a ``tls/`` one."""
+    mode, why = cfg.security.mode, ""
+    if mode is None:
+        beyond = [str(h.address) for h in cfg.hosts or [] if not is_loopback(str(h.address))]
+        beyond += [ep for ep in [*(cfg.zenoh.listen or []), *cfg.zenoh.connect] if not is_loopback(_endpoint_host(ep))]
+        mode = "tls" if beyond else LOOPBACK_SECURITY
+        why = f" (derived: {beyond[0]} is beyond the loopback; or set security.mode: usrpwd)" if beyond else ""
+    if mode == "tls":
+        for where, eps in (("zenoh.listen", cfg.zenoh.listen or []), ("zenoh.connect", cfg.zenoh.connect)):
+            for i, ep in enumerate(eps):
+                if not ep.startswith("tls/"):
+                    raise ConfigError(f"{where}[{i}]: security.mode tls takes tls/ endpoints, got {ep!r}{why}")
+    return mode
 
 
 def _endpoint_host(endpoint: str) -> str:

@@ -10,10 +10,11 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from haptic_coop.network.auth import SECURITY_MODES
 from haptic_coop.network.wire.topology import TOPOLOGIES
 from haptic_coop.orchestrator.config.errors import ConfigError
 from haptic_coop.orchestrator.config.fields import Finite, NonNegative, Positive, _NoBool, _Strict
-from haptic_coop.orchestrator.config.hosts import HostConfig, check_hosts
+from haptic_coop.orchestrator.config.hosts import HostConfig, check_hosts, check_security
 from haptic_coop.orchestrator.config.network import NetworkConfig
 from haptic_coop.orchestrator.config.scenario import ForceProfile, HandConfig, check_users
 from haptic_coop.peer.model import schemes
@@ -127,6 +128,15 @@ class ZenohConfig(_Strict):
     options: dict[str, Any] = {}  # raw Zenoh config keys (dotted path → JSON value), passed through
 
 
+class SecurityConfig(_Strict):
+    """How the run's processes trust each other (network.auth.SECURITY_MODES): ``tls`` every
+    process its own certificate from a per-run authority and Zenoh's access control on it;
+    ``usrpwd`` one user/password pair for the run; ``none`` an open run. Unset: ``tls`` when
+    any host or endpoint of the run is beyond the loopback, else network.auth.LOOPBACK_SECURITY."""
+
+    mode: Literal[SECURITY_MODES] | None = None  # type: ignore[valid-type]
+
+
 class Config(_Strict):
     name: str = "experiment"
     # the coordination scheme: a built-in or installed one by name, or package.module:ATTRIBUTE (peer.model.schemes)
@@ -141,6 +151,7 @@ class Config(_Strict):
     coupling: CouplingConfig = CouplingConfig()
     network: NetworkConfig = NetworkConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    security: SecurityConfig = SecurityConfig()
     hosts: list[HostConfig] | None = None  # one per user, in user order; None: every peer local
     users: list[UserConfig] | UserPattern
 
@@ -208,4 +219,5 @@ class Config(_Strict):
             )
         check_users(self.users, self.duration_s, self.rate_hz)
         check_hosts(self)
+        self.security.mode = check_security(self)
         return self

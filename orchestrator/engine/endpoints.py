@@ -1,5 +1,6 @@
 """Where every session of a run listens and what it connects to, from the config's ``hosts`` and ``zenoh``.
 
+* Every derived endpoint is ``tcp/``, or ``tls/`` in ``security.mode: tls`` (:func:`link_protocol`).
 * The orchestrator listens on ``zenoh.listen`` if given; otherwise on one
   ``tcp/<address>:<free port>`` per distinct local address through which this machine
   reaches the hosts (the kernel's route source toward each host's address: 127.0.0.1 for
@@ -77,6 +78,12 @@ def route_source(address: str) -> str:
         return s.getsockname()[0]
 
 
+def link_protocol(cfg: dict) -> str:
+    """The Zenoh link protocol of the run's derived endpoints: ``tls`` in ``security.mode: tls``
+    (mutual TLS, network.identity), else ``tcp``."""
+    return "tls" if (cfg.get("security") or {}).get("mode") == "tls" else "tcp"
+
+
 def plan(cfg: dict) -> Endpoints:
     """The endpoints of every session of the run described by resolved config ``cfg``
     (ValueError naming the host if one cannot be reached)."""
@@ -91,10 +98,11 @@ def plan(cfg: dict) -> Endpoints:
         except ValueError as exc:
             raise ValueError(f"hosts[{i}].address: {exc}") from None
     given = zc.get("listen")
-    orchestrator = list(given) if given else [endpoint(a, free_port(a)) for a in dict.fromkeys(sources)]
+    proto = link_protocol(cfg)
+    orchestrator = list(given) if given else [endpoint(a, free_port(a), proto) for a in dict.fromkeys(sources)]
     peers = []
     for h, src in zip(hosts, sources, strict=True):
-        listen = [endpoint(h["address"], int(h.get("port") or 0))] if listens(topology, "site") else []
+        listen = [endpoint(h["address"], int(h.get("port") or 0), proto)] if listens(topology, "site") else []
         peers.append(PeerEndpoints(listen, reachable(orchestrator, src)))
     return Endpoints(orchestrator, peers)
 

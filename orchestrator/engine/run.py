@@ -39,15 +39,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from haptic_coop.network import auth
+from haptic_coop.network.auth import LOOPBACK_SECURITY
+from haptic_coop.network.identity import node_name
 from haptic_coop.network.wire.codec import MAX_VECTOR
 from haptic_coop.network.wire.control import PeerExit
 from haptic_coop.network.wire.timebase import now_ns
 from haptic_coop.orchestrator.analysis.reference import Trace
 from haptic_coop.orchestrator.config import ConfigError
+from haptic_coop.orchestrator.config.hosts import is_unspecified
 from haptic_coop.orchestrator.engine.collect import PeerResult, assemble, timing_stats
 from haptic_coop.orchestrator.engine.control import ControlPlane
-from haptic_coop.orchestrator.engine.endpoints import Endpoints, plan
+from haptic_coop.orchestrator.engine.endpoints import Endpoints, link_protocol, plan, split_endpoint
 from haptic_coop.orchestrator.engine.host import cpu_ticks, steal_between
 from haptic_coop.orchestrator.engine.janitor import Janitor
 from haptic_coop.orchestrator.engine.launch import (
@@ -57,6 +59,7 @@ from haptic_coop.orchestrator.engine.launch import (
     launcher_for,
     take_held_interrupt,
 )
+from haptic_coop.orchestrator.engine.secrets import RunSecrets
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report import summary as summary_mod
 from haptic_coop.orchestrator.report import verdict
@@ -175,34 +178,6 @@ def execute(
     return run.execute()
 
 
-class Credentials:
-    """The run's credentials file: in the run's folder if it can be written there, else in a
-    private temporary folder (mode 0700); :meth:`remove` deletes it (and that folder)."""
-
-    def __init__(self, run_dir: Path | None):
-        self.tmp_dir: Path | None = None
-        creds = auth.generate()
-        try:
-            if run_dir is None:
-                raise OSError("no run folder")
-            run_dir.mkdir(parents=True, exist_ok=True)
-            path = run_dir / auth.FILE_NAME
-            path.unlink(missing_ok=True)  # a previous run's, in the same --out
-            self.path = auth.write_file(creds, path)
-        except OSError:
-            self.tmp_dir = Path(tempfile.mkdtemp(prefix="haptic-run-"))
-            self.path = auth.write_file(creds, self.tmp_dir / auth.FILE_NAME)
-        self.text = self.path.read_text()  # for launchers that must carry the content (ssh)
-
-    def remove(self) -> None:
-        try:
-            self.path.unlink(missing_ok=True)
-        except OSError:
-            pass
-        if self.tmp_dir is not None:
-            shutil.rmtree(self.tmp_dir, ignore_errors=True)
-
-
 class Run:
     """The state of one run while :meth:`execute` goes through it (see :func:`execute`)."""
 
@@ -236,7 +211,7 @@ class Run:
         self.on_launched = on_launched
         self.on_started = on_started
         self.on_progress = on_progress
-        self.credentials: Credentials | None = None
+        self.credentials: RunSecrets | None = None
         self.endpoints: Endpoints | None = None
         self.listen: list[str] = []  # the orchestrator's endpoints (the router's in the client topology)
         self.plane: ControlPlane | None = None
@@ -271,7 +246,7 @@ class Run:
     def execute(self) -> RunResult:
         take_held_interrupt()  # one held by an earlier run of this process was that run's
         try:
-            self.credentials = Credentials(self.run_dir)
+            self.credentials = self.write_secrets()
         except OSError as exc:
             self.error = f"orchestrator: cannot write the run's credentials file: {exc.strerror or exc}"
             return self.result()
@@ -280,7 +255,20 @@ class Run:
         finally:
             self.credentials.remove()
 
-    def execute_with(self, credentials: Credentials) -> RunResult:
+    def write_secrets(self) -> RunSecrets:
+        """The run's secret files, by its ``security.mode`` (orchestrator.engine.secrets)."""
+        hosts = self.cfg.get("hosts") or [{}] * self.n
+        given = [split_endpoint(ep)[1] for ep in (self.cfg.get("zenoh") or {}).get("listen") or []]
+        return RunSecrets(
+            mode=(self.cfg.get("security") or {}).get("mode") or LOOPBACK_SECURITY,
+            run_id=self.run_id,
+            run_dir=self.run_dir,
+            nodes=[node_name(i, server=i in self.servers) for i in range(self.n)],
+            addresses=[[h["address"]] if h.get("address") else [] for h in hosts],
+            orchestrator_addresses=[a for a in given if not is_unspecified(a)],
+        )
+
+    def execute_with(self, credentials: RunSecrets) -> RunResult:
         """Long because it is the run's outline: each phase in order, and the clean-up of each."""
         try:
             self.endpoints = plan(self.cfg)
@@ -290,7 +278,7 @@ class Run:
         self.listen = self.endpoints.orchestrator
         hosts = self.cfg.get("hosts") or [None] * self.n
         plans = [
-            PeerPlan(i, launcher_for(hosts[i]), ep.listen, ep.connect, credentials=credentials_handover(credentials))
+            PeerPlan(i, launcher_for(hosts[i]), ep.listen, ep.connect, credentials=credentials.handover(i))
             for i, ep in enumerate(self.endpoints.peers)
         ]
         try:
@@ -298,7 +286,7 @@ class Run:
                 self.run_id,
                 self.cfg,
                 self.listen,
-                credentials_file=str(credentials.path),
+                credentials_file=None if credentials.orchestrator_file is None else str(credentials.orchestrator_file),
                 # a process of this machine started here: only that very process may join as its index
                 launched=[p.index for p in plans if p.launcher.parent_is_us and p.index not in self.external],
             )
@@ -309,14 +297,14 @@ class Run:
             return self.result()
         if self.announce is not None:  # what a lab's own observer needs (docs/wire.md)
             self.announce(
-                f"run {self.run_id}: orchestrator on {', '.join(self.listen)}; credentials {credentials.path}"
+                f"run {self.run_id}: orchestrator on {', '.join(self.listen)}; credentials {credentials.observer_file}"
             )
         timeouts = ["--connect-timeout", f"{self.connect_timeout_s:g}", "--join-timeout"]
         timeouts.append(f"{self.join_timeout_s + 10.0:g}")  # the orchestrator gives up first
         per_peer = {i: [*timeouts, *self.peer_args.get(i, ())] for i in range(self.n)}
         self.spool_dir = Path(tempfile.mkdtemp(prefix=f"rows-{self.run_id}-", dir=self.spool_parent()))
         # the secret and the spool go even if this process is killed (orchestrator.engine.janitor)
-        janitor = Janitor([credentials.path, *([credentials.tmp_dir] if credentials.tmp_dir else []), self.spool_dir])
+        janitor = Janitor([*credentials.janitor_paths(), self.spool_dir])
         for p in plans:
             if p.launcher.shares_files and p.index not in self.external:
                 self.plane.spools[p.index] = self.spool_dir / f"peer-{p.index}.rows"
@@ -407,11 +395,12 @@ class Run:
         assert self.credentials is not None
         if not (self.external and self.announce):
             return
+        proto = link_protocol(self.cfg)
         for i in self.external:
             self.announce(
                 f"start peer {i} by hand: peer --run-id {self.run_id} --index {i} "
                 + " ".join(f"--connect {ep}" for ep in self.listen)
-                + f" --credentials {self.credentials.path} [--listen tcp/<this host>:<port>]"
+                + f" --credentials {self.credentials.node_files[i]} [--listen {proto}/<this host>:<port>]"
                 + " (on another host: copy that file there, mode 0600)"
             )
 
@@ -687,12 +676,6 @@ class Run:
         summary["logs_lost"] = {str(i): v for i, v in sorted(self.logs_lost.items())}
         summary["orchestrator_endpoints"] = list(self.listen)  # where the run's sessions dialled (docs/wire.md)
         summary["exit_status"] = int(status)
-
-
-def credentials_handover(credentials: Credentials) -> dict[str, str]:
-    """What a launcher hands a peer for the run's credentials (orchestrator.engine.launch.PeerPlan):
-    the file's path, and its content for a launcher whose peer cannot read this machine's files."""
-    return {"path": str(credentials.path), "text": credentials.text}
 
 
 def process_state(pid: int) -> str:

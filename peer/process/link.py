@@ -30,6 +30,7 @@ from typing import Any, Callable
 import zenoh
 
 from haptic_coop.network.auth import CredentialsError
+from haptic_coop.network.identity import check_holder
 from haptic_coop.network.transport import (
     control_publisher,
     local_publisher,
@@ -151,6 +152,8 @@ class PeerLink:
         self.result: bytes | None = None
         self.phase = "joining"
         try:
+            if credentials_file is not None:
+                check_holder(credentials_file, index)
             self.session = open_session(zenoh_cfg, listen=listen, connect=connect, credentials_file=credentials_file)
         except CredentialsError as exc:
             raise CredentialsError(f"--credentials {exc}") from None

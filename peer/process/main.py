@@ -445,8 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--credentials",
         metavar="FILE",
-        help=f"the run's credentials file (written by the orchestrator into the run's folder, mode 0600; "
-        f"copy it to this host; default: ${CREDENTIALS_ENV}); without it no run's session lets this peer in",
+        help=f"this process's secret file, written by the orchestrator into the run's folder, mode 0600: the run's "
+        f"credentials (security.mode usrpwd) or this node's identity/peer-<i>.json (tls); "
+        f"copy it to this host; default: ${CREDENTIALS_ENV}. Without it no run's session lets this peer in",
     )
     p.add_argument("--parent-pid", type=int, help="exit when this process (the launcher) dies")
     p.add_argument(
