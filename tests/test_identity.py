@@ -102,7 +102,12 @@ def test_a_holder_of_peer_1s_certificate_cannot_speak_as_anyone_else(authority, 
         forger.put(keys.svo_state(RUN, 1), b"as itself")  # what it may say: it arrives (the test can fail)
         token_1 = forger.liveliness().declare_token(keys.alive(RUN, 1))
         join_1 = [r for r in forger.get(keys.join(RUN, 1), timeout=1.0) if r.ok is not None]
-        time.sleep(0.5)
+        observer_file = _file(tmp_path, authority.issue(identity.OBSERVER, access_control=policy))
+        with open_session({}, listen=[], connect=[ep], credentials_file=observer_file) as observer:
+            assert _wait_links(observer, 1) == 1
+            time.sleep(0.3)
+            observer.put(keys.svo_state(RUN, 0), b"an observer only listens")
+            time.sleep(0.5)
         replies = [r for r in session.get(keys.trace(RUN, 2), timeout=0.5) if r.ok is not None]
         token_2.undeclare(), token_1.undeclare(), trace_2.undeclare()
     assert heard == [keys.svo_state(RUN, 1)], heard

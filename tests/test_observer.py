@@ -60,6 +60,7 @@ def test_the_observer_sees_what_the_peers_recorded(tmp_path):
             *(sys.executable, "-m", "haptic_coop.orchestrator", "run", str(Path(CONFIGS) / "three_users_avg.yaml")),
             *("--clock", "lockstep", "--out", str(out), "--no-plots"),
             *("--set", f"duration_s={N_STEPS / 1000}", "--set", "network.delay_ms=3"),
+            *("--set", "security.mode=tls"),  # its own certificate (the other test: the usrpwd pair)
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -74,6 +75,7 @@ def test_the_observer_sees_what_the_peers_recorded(tmp_path):
             break
     assert found, f"no announcement: {''.join(said)}"
     run_id, endpoints, credentials = found.groups()
+    assert Path(credentials).name == "observer.json" and endpoints.startswith("tls/"), line
     observer, seen_file, log = _observer(tmp_path, run_id, endpoints, credentials)
     rest = threading.Thread(target=lambda: said.extend(run.stderr), daemon=True)  # so the pipe never fills
     rest.start()

@@ -12,6 +12,7 @@ whole). It stops on ctl/exit (the run is over) or at --timeout.
 """
 
 import argparse
+import base64
 import json
 import queue
 import threading
@@ -64,13 +65,13 @@ def main() -> None:
     p = argparse.ArgumentParser(description="follow the state messages of a haptic-coop run")
     p.add_argument("run_id")
     p.add_argument("endpoint", help="the orchestrator's, e.g. tcp/127.0.0.1:7447 (several: comma-separated)")
-    p.add_argument("credentials", help="the run's credentials file (one line user:password)")
+    p.add_argument("credentials", help="the run's credentials (user:password) or, in security.mode tls, its observer.json")
     p.add_argument("--mode", choices=["client", "peer"], default="client")
     p.add_argument("--timeout", type=float, default=60.0, help="stop after this many seconds")
     p.add_argument("--json", metavar="FILE", help="write what it saw: per sender a list of [step, x, v]")
     args = p.parse_args()
 
-    user, _, password = Path(args.credentials).read_text().strip().partition(":")
+    secret = Path(args.credentials).read_text()
     conf = zenoh.Config()
     # client: one link, to the orchestrator's session, which relays the states (either topology);
     # peer: a link to every peer the orchestrator's gossip names too, the states straight from them.
@@ -78,8 +79,15 @@ def main() -> None:
     conf.insert_json5("connect/endpoints", json.dumps(args.endpoint.replace(" ", "").split(",")))
     conf.insert_json5("listen/endpoints", "[]")  # it only dials
     conf.insert_json5("scouting/multicast/enabled", "false")
-    # Admitted as the run's own processes are; it listens nowhere, so it needs no dictionary_file.
-    conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    if secret.lstrip().startswith("{"):  # security.mode tls: the run's observer.json, a certificate of its own
+        ident = json.loads(secret)  # the run's authority, the observer's certificate and key (PEM)
+        pem = {k: base64.b64encode(ident[k].encode()).decode() for k in ("ca_certificate", "certificate", "private_key")}
+        tls = {"root_ca_certificate_base64": pem["ca_certificate"], "enable_mtls": True, "verify_name_on_connect": False}
+        tls |= {"connect_certificate_base64": pem["certificate"], "connect_private_key_base64": pem["private_key"]}
+        conf.insert_json5("transport/link/tls", json.dumps(tls))  # and the endpoint is a tls/ one
+    else:  # usrpwd: admitted as the run's own processes are; it listens nowhere, so it needs no dictionary_file
+        user, _, password = secret.strip().partition(":")
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
 
     inbox: queue.SimpleQueue = queue.SimpleQueue()  # Zenoh's threads only queue (a slow one holds the run back)
     over = threading.Event()
