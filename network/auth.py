@@ -36,8 +36,9 @@ from typing import Any
 # certificate (network.identity) and Zenoh's access control on it (network.access); ``usrpwd``
 # one user/password pair for the whole run (this module); ``none`` an open run, as Zenoh's default.
 SECURITY_MODES = ("tls", "usrpwd", "none")
-# A run whose every process is on this machine: ``usrpwd``, measured no slower than ``tls``
-# there (docs/distributed.md); every other run: ``tls``.
+# A run whose every process is on this machine: ``usrpwd``. On the loopback, where nobody can
+# listen in, TLS's encryption costs lockstep 11 % of its speed (0.89, 0.84-0.90, N = 3) and a
+# realtime step 7 % more CPU (benchmarks/bench_security.py, docs/distributed.md); every other run: ``tls``.
 LOOPBACK_SECURITY = "usrpwd"
 USER = "haptic"  # one user per run; the password is what is secret
 FILE_NAME = "credentials"  # in the run's folder

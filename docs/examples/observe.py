@@ -65,7 +65,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description="follow the state messages of a haptic-coop run")
     p.add_argument("run_id")
     p.add_argument("endpoint", help="the orchestrator's, e.g. tcp/127.0.0.1:7447 (several: comma-separated)")
-    p.add_argument("credentials", help="the run's credentials (user:password) or, in security.mode tls, its observer.json")
+    p.add_argument("credentials", help="the run's credentials (user:password), or in security.mode tls observer.json")
     p.add_argument("--mode", choices=["client", "peer"], default="client")
     p.add_argument("--timeout", type=float, default=60.0, help="stop after this many seconds")
     p.add_argument("--json", metavar="FILE", help="write what it saw: per sender a list of [step, x, v]")
@@ -81,9 +81,10 @@ def main() -> None:
     conf.insert_json5("scouting/multicast/enabled", "false")
     if secret.lstrip().startswith("{"):  # security.mode tls: the run's observer.json, a certificate of its own
         ident = json.loads(secret)  # the run's authority, the observer's certificate and key (PEM)
-        pem = {k: base64.b64encode(ident[k].encode()).decode() for k in ("ca_certificate", "certificate", "private_key")}
-        tls = {"root_ca_certificate_base64": pem["ca_certificate"], "enable_mtls": True, "verify_name_on_connect": False}
+        pem = {k: base64.b64encode(v.encode()).decode() for k, v in ident.items() if isinstance(v, str)}
+        tls = {"root_ca_certificate_base64": pem["ca_certificate"], "enable_mtls": True}
         tls |= {"connect_certificate_base64": pem["certificate"], "connect_private_key_base64": pem["private_key"]}
+        tls["verify_name_on_connect"] = False  # identity is the certificate's name, not its address
         conf.insert_json5("transport/link/tls", json.dumps(tls))  # and the endpoint is a tls/ one
     else:  # usrpwd: admitted as the run's own processes are; it listens nowhere, so it needs no dictionary_file
         user, _, password = secret.strip().partition(":")
