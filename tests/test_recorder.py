@@ -72,3 +72,25 @@ def test_a_row_never_written_is_empty():
     assert np.isnan(got["x_copy"][1]) and np.isnan(got["f_human"][1])
     assert list(got["used_step"][1]) == [-1] * N_USERS and got["t_ns"][1] == 0
     assert got["x_copy"][2] == 2.3 and list(got["used_step"][2]) == [1, -1, 0, -1]
+
+
+def test_rows_sent_while_the_orchestrator_is_away_are_held_and_sent_again_with_those_just_before():
+    away = {"now": False}
+    sent: list[bytes] = []
+    sink = RowSink(None, sent.append, away=lambda: away["now"])
+    sink.write(b"a")
+    sink.write(b"b")  # published, and kept: the link that took them may be lost with the orchestrator
+    away["now"] = True
+    sink.write(b"c")
+    sink.write(b"d")
+    assert sent == [b"a", b"b"] and sink.held == 4
+    sink.release()  # still away: nothing
+    assert sent == [b"a", b"b"]
+    away["now"] = False
+    sink.write(b"e")  # back: what it may have missed, in order, then the new one
+    assert sent == [b"a", b"b", b"a", b"b", b"c", b"d", b"e"] and sink.held == 0
+    away["now"] = True  # gone again after the loop ended: release() alone carries them over
+    sink.release()
+    away["now"] = False
+    sink.release()
+    assert sent[7:] == [b"a", b"b", b"c", b"d", b"e"]  # all of the last RECENT_S

@@ -11,14 +11,19 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
+import numpy as np
+import psutil
 import pytest
-from _runhelp import CONFIGS, assert_no_peer_left
+from _runhelp import CONFIGS, assert_no_peer_left, config
 
+from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.exit_status import ExitStatus
 
 pytestmark = pytest.mark.processes
@@ -103,3 +108,38 @@ def test_outputs_are_as_readable_as_any_file_this_process_makes(tmp_path):
     with open(tmp_path / "b.json", "w"):
         pass
     assert os.stat(path).st_mode & 0o777 == os.stat(tmp_path / "b.json").st_mode & 0o777 != 0o600
+
+
+@pytest.mark.parametrize("small_disk", ["64k"], indirect=True)
+def test_rows_published_while_the_orchestrator_is_away_are_kept(small_disk):
+    """The campaign's defect 2: a full disk (the peers' spools fail: their rows go on rows/<i>) and
+    an orchestrator stopped past the link lease (2 s here). The rows published while it was away
+    are held by each peer and published again when it is back: not one is lost."""
+    out = small_disk / "run"
+    duration_s, lease = 20.0, '{"transport.link.tx.lease": 2000}'
+    sets = ["clock=lockstep", f"duration_s={duration_s}", f"zenoh.options={lease}"]
+    argv = [sys.executable, "-m", "haptic_coop.orchestrator", "run", f"{CONFIGS}/three_users_avg.yaml"]
+    argv += [*(a for s in sets for a in ("--set", s)), "--out", str(out), "--json", "--no-plots"]
+    orch = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+    deadline = time.monotonic() + 60
+    while len([p for p in psutil.Process(orch.pid).children(recursive=True) if "haptic_coop.peer" in p.cmdline()]) < 3:
+        assert time.monotonic() < deadline and orch.poll() is None, "the run did not start"
+        time.sleep(0.05)
+    time.sleep(1.0)  # joined and running (~4 000 steps/s: 20 000 steps outlast the pause's lease)
+    orch.send_signal(signal.SIGSTOP)
+    time.sleep(5.0)
+    orch.send_signal(signal.SIGCONT)
+    stdout, err = orch.communicate(timeout=120)
+    s = json.loads(stdout)
+    fallback = Path(tempfile.gettempdir()) / f"haptic-coop-{s['run_id']}"
+    try:
+        assert orch.returncode == ExitStatus.WRITE_FAILED, err.decode()[-2000:]
+        assert all(p["orchestrator_absent_s"] > 0.0 for p in s["peers"])  # the links did go
+        assert s["verdict"] == {"ok": True, "problems": []}, s["verdict"]
+        steps = int(duration_s * 1000)
+        assert s["steps"] == steps and [p["steps"] for p in s["peers"]] == [steps] * 3
+        x = np.load(fallback / "trace.npz")["x_copy"]
+        assert np.array_equal(x, simulate(config("three_users_avg.yaml", *sets)).x_copy)
+        assert_no_peer_left(s)
+    finally:
+        shutil.rmtree(fallback, ignore_errors=True)

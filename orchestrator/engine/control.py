@@ -30,6 +30,9 @@ from haptic_coop.network.wire.timebase import now_ns
 from haptic_coop.orchestrator.engine.collect import PeerResult
 
 START_LEAD_S = 0.3  # the common start is this far ahead of ctl/start, so every peer hears it in time
+# How long a fetched trace waits for the rows it says were sent: a peer back in touch with an
+# orchestrator that was away publishes the rows it held then, and they may come after its trace.
+ROWS_WAIT_S = 5.0
 
 
 class ControlPlane:
@@ -207,6 +210,18 @@ class ControlPlane:
             return None
         return {name: np.concatenate([p[name] for p in parts]) for name in proto.STREAM_FIELDS}
 
+    def rows_sent_by(self, index: int, rows_sent: int, wait_s: float = ROWS_WAIT_S) -> dict[str, np.ndarray] | None:
+        """:meth:`rows`, once the ``rows_sent`` rows the peer's trace says it sent are here, or after
+        ``wait_s``: a peer whose orchestrator was away publishes the rows it held when it is back,
+        and they may come after its trace."""
+        deadline = time.monotonic() + wait_s
+        while True:
+            arrays = self.rows(index)
+            have = 0 if arrays is None else len(arrays["x_copy"])
+            if have >= rows_sent or time.monotonic() >= deadline:
+                return arrays
+            time.sleep(0.05)
+
     def rows_result(self, index: int, stats: dict) -> PeerResult | None:
         """A PeerResult from the rows alone (a peer that died, or did not answer: its trace up to its last flush)."""
         arrays = self.rows(index)
@@ -308,7 +323,7 @@ class ControlPlane:
                 except proto.ProtocolError as exc:
                     self._reject(f"trace_{exc.reason}")
             if trace is not None:
-                arrays = self.rows(index)
+                arrays = self.rows_sent_by(index, trace.stats["rows_sent"])
                 if arrays is None:
                     return None
                 return PeerResult(index, trace.stats, trace.links, trace.rejected, arrays)

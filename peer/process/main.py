@@ -201,7 +201,8 @@ class PeerProcess:
         )
         # Rows go to the spool file when there is one (a peer on the orchestrator's machine), else
         # on rows/<i>; the publisher also takes over if the spool cannot be written.
-        self.sink = RowSink(self.args.spool, link.rows_pub.put)
+        # rows published while the orchestrator is away would reach nobody: held until it is back
+        self.sink = RowSink(self.args.spool, link.rows_pub.put, away=lambda: link.signals.orchestrator_absent()[0] > 0)
         rec = Recorder(self.n_steps, n, self.index, init if members.has_state(self.index, 0) else None, self.sink)
         site = self.site = Site(
             run_id=self.run_id,
@@ -318,6 +319,7 @@ class PeerProcess:
         deadline = time.monotonic() + self.args.linger
         last = 0.0
         while not sig.exit_requested and not self.orphaned() and time.monotonic() < deadline:
+            site.rec.sink.release()  # the rows held while the orchestrator was away, once it is back
             if time.monotonic() - last > 5 * JOIN_STATUS_S:
                 last = time.monotonic()
                 link.status(**progress(site, link, self.misses()))

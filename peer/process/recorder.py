@@ -14,10 +14,14 @@ also of a peer that dies.
 from __future__ import annotations
 
 import os
+import threading
+import time
+from collections import deque
 from typing import Callable
 
 import numpy as np
 
+from haptic_coop.network.transport import LEASE_MS
 from haptic_coop.network.wire.control import STREAM_COLUMNS, STREAM_FIELDS, rows_message
 
 # Rows go to the sink every ROWS_EVERY steps, ROWS_CHUNK rows per message at most (~1 kB
@@ -30,6 +34,11 @@ ROWS_CHUNK = 64
 # every SPOOL_EVERY steps (a killed peer's spool lacks at most its last SPOOL_EVERY rows).
 SPOOL_EVERY = ROWS_CHUNK
 BUFFER_ROWS = 256  # rows held before a flush is forced (the loop flushes every RowSink.every steps)
+# Published rows held while the orchestrator is away (RowSink): a lockstep hour of 3 users is ~400 MB.
+HOLD_BYTES = 256 * 2**20
+# ... and those published this long before it went: the link lease (network.transport.LEASE_MS,
+# how long a paused orchestrator's link lives on) and a margin; ~5 MB at 1 kHz, 3 users.
+RECENT_S = LEASE_MS / 1000 + 10.0
 
 
 def _empty(dtype: str, n_users: int | None = None):
@@ -39,12 +48,30 @@ def _empty(dtype: str, n_users: int | None = None):
 
 class RowSink:
     """Where flushed rows go: ``spool`` (a path on this machine, appended frame by frame) and/or
-    ``put`` (the rows publisher's put). ``spool_error``: why the spool was given up, if it was."""
+    ``put`` (the rows publisher's put). ``spool_error``: why the spool was given up, if it was.
 
-    def __init__(self, spool: str | None, put: Callable[[bytes], object] | None):
+    ``away()`` says whether the orchestrator is away now (its liveliness token gone: paused past
+    the link lease, cut off). A row published then would reach nobody (Zenoh keeps nothing for
+    a subscriber that is not there), and the rows queued for it when its link was closed are
+    gone with the link. So published rows are held while it is away, in order, up to
+    :data:`HOLD_BYTES`, and the frames published in the :data:`RECENT_S` before it went are
+    kept too; when it is back they are all published again (by the next write, or by
+    :meth:`release`: the peer's linger loop, once its own loop has ended). The orchestrator
+    keeps one copy of each chunk (by its first row), so what it had already costs nothing.
+    Rows beyond the bound are not held: the trace lacks them and the verdict says so
+    (``steps_missing``)."""
+
+    def __init__(
+        self, spool: str | None, put: Callable[[bytes], object] | None, away: Callable[[], bool] = lambda: False
+    ):
         self.put = put
+        self.away = away
         self.spool_error: str | None = None
         self._fd: int | None = None
+        self._held: deque[bytes] = deque()
+        self._held_bytes = 0
+        self._recent: deque[tuple[float, bytes]] = deque()  # (monotonic time, frame) of the last RECENT_S
+        self._lock = threading.Lock()  # write() on the loop thread, release() on the linger loop
         if spool:
             try:
                 self._fd = os.open(spool, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
@@ -69,8 +96,56 @@ class RowSink:
                 self.spool_error = exc.strerror or type(exc).__name__
             os.close(self._fd)
             self._fd = None
-        if self.put is not None:
+        if self.put is None:
+            return
+        with self._lock:
+            if self._held or self.away():
+                self._hold(frame)
+                if not self.away():
+                    self._release_locked()
+                return
+            now = time.monotonic()
+            self._recent.append((now, frame))
+            while self._recent and self._recent[0][0] < now - RECENT_S:
+                self._recent.popleft()
+        self.put(frame)
+
+    def _hold(self, frame: bytes) -> None:
+        if not self._held:  # it just went: what was sent shortly before may be lost with its link
+            self._hold_recent()
+        if self._held_bytes + len(frame) <= HOLD_BYTES:
+            self._held.append(frame)
+            self._held_bytes += len(frame)
+
+    @property
+    def held(self) -> int:
+        """Frames held for an orchestrator that is away."""
+        return len(self._held)
+
+    def release(self) -> None:
+        """Publish what was held, in order, if the orchestrator is back; and, after an absence that
+        began with no write (the peer's loop had ended), the frames of the RECENT_S before it."""
+        with self._lock:
+            if self.away():
+                if not self._held and self._recent:
+                    self._hold_recent()
+            elif self._held:
+                self._release_locked()
+
+    def _hold_recent(self) -> None:
+        for _, old in self._recent:
+            self._held.append(old)
+            self._held_bytes += len(old)
+        self._recent.clear()
+
+    def _release_locked(self) -> None:
+        assert self.put is not None
+        now = time.monotonic()
+        while self._held:
+            frame = self._held.popleft()
+            self._held_bytes -= len(frame)
             self.put(frame)
+            self._recent.append((now, frame))  # on a new link, which may go the same way
 
     def close(self) -> None:
         if self._fd is not None:

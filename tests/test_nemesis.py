@@ -1,0 +1,47 @@
+"""A few seeds of the nemesis campaign (benchmarks/bench_nemesis.py) on every change: real runs under
+random faults, every invariant checked (an honest exit status, nothing collected lost, nothing left
+behind, no hang). The 200-seed campaign and its figures: docs/faults.md.
+
+The seeds are picked to be short and to cover, between them, a peer killed, an orchestrator
+killed and interrupted, a forger with a valid certificate, a full disk, a partition and a slow
+link (the last two, and the disk, as root only: without root the same seeds draw other faults).
+Each campaign violation fixed so far has its seed here too.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.processes
+
+ROOT = Path(__file__).resolve().parent.parent
+SEEDS = [1, 2, 4, 9, 20]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_nemesis", ROOT / "benchmarks" / "bench_nemesis.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_few_seeds_of_the_campaign_violate_nothing(tmp_path):
+    bench = _bench()
+    lines: list[str] = []
+    res = bench.campaign(SEEDS, tmp_path, echo=lines.append)
+    assert res["seeds"] == len(SEEDS)
+    assert sum(res["faults_injected"].values()) >= len(SEEDS) - 1, "\n".join(lines)  # the faults did land
+    assert res["violations"] == dict.fromkeys(bench.INVARIANTS, 0), "\n".join(lines)
+
+
+def test_a_trial_is_a_function_of_its_seed():
+    bench = _bench()
+    a = bench.draw(17, netns_ok=True, root=True)
+    assert a == bench.draw(17, netns_ok=True, root=True)
+    assert a != bench.draw(18, netns_ok=True, root=True)
+    kinds = {f.kind for s in range(60) for f in bench.draw(s, netns_ok=False, root=False).faults}
+    assert kinds and not kinds & {*bench.NETNS_ONLY, *bench.ROOT_ONLY}  # only what this machine can do
