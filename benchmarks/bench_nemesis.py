@@ -2,6 +2,7 @@
 
     python benchmarks/bench_nemesis.py --seeds 200 [--first 0] [--json FILE] [--keep DIR]
     python benchmarks/bench_nemesis.py --only 17,42          # replay given seeds (a violation's)
+    python benchmarks/bench_nemesis.py --tables FILE.json    # docs/faults.md's tables of a campaign
 
 Seed s fixes everything of its trial (random.Random(s)): the clock (lockstep or realtime), N
 (2–6 users), the scheme (traditional, averaged, wave, centralized), where the peers run (local
@@ -19,13 +20,17 @@ faults at random moments of the run, drawn from:
 
 Each trial is ``orchestrator run … --json`` in a session of its own. Checked, per seed:
 
+The Zenoh link lease is the run's 30 s, or 3 s for a third of the seeds, so that a pause or a
+partition outlasts it now and then (the links are lost; the peers go on without the
+orchestrator, and hold the rows they publish for it).
+
 * ``exit``: the exit status is honest. 0 only if the written trace has every planned step of
   every peer and equals the model: the reference (lockstep) or the replay of what the peers
   used (realtime), recomputed here from trace.npz. Otherwise a documented status
   (orchestrator/exit_status.py) with the cause named in ``error``; a SIGKILLed orchestrator's
-  −9, an interrupted one's 130. A run whose faults are all ridden out by design (a pause or a
-  partition shorter than the stall timer and the link lease, a slow link, a forger refused by
-  TLS) must end 0;
+  −9, an interrupted one's 130. A run whose faults are all ridden out by design (an orchestrator
+  paused for up to 8 s, a peer paused or a partition shorter than the link lease, a slow
+  link, a forger refused by TLS) must end 0;
 * ``lost``: every row a surviving peer recorded is in the trace (its rows 0 … steps are
   finite), or the summary names that peer among its problems or in its error;
 * ``left``: no process of the run outlives the command (by its run id, its peers' pids, inside
@@ -58,7 +63,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from haptic_coop.network.transport import open_session
+from haptic_coop.network.transport import LEASE_MS, open_session
 from haptic_coop.network.wire import control as proto
 from haptic_coop.network.wire import keys
 from haptic_coop.network.wire.codec import encode_state
@@ -113,6 +118,7 @@ class Trial:
     delay_ms: float
     loss: float
     faults: list[Fault] = field(default_factory=list)
+    lease_ms: int | None = None  # the Zenoh link lease, if not the run's default (30 s)
 
     def overrides(self) -> list[str]:
         return [
@@ -124,6 +130,7 @@ class Trial:
             f"network.loss={self.loss}",
             f"network.seed={self.seed}",
             f"security.mode={self.security}",
+            *([f'zenoh.options={{"transport.link.tx.lease": {self.lease_ms}}}'] if self.lease_ms else []),
         ]
 
     def benign(self) -> bool:
@@ -131,7 +138,14 @@ class Trial:
         ok = {"peer_stop", "orchestrator_stop", "partition", "slow_link"}
         if self.security == "tls":
             ok.add("forger")
-        return all(f.kind in ok and f.hold_s < min(STALL_S, RIDDEN_OUT_S) + 0.5 for f in self.faults)
+        lease_s = (self.lease_ms or LEASE_MS) / 1000
+        # a peer paused or cut off past the lease has lost its links: it is rightly taken for dead
+        # (the orchestrator, its peers wait for: ORCHESTRATOR_WAIT_S)
+        limit = {"peer_stop": lease_s - 0.5, "partition": lease_s - 0.5}
+        return all(
+            f.kind in ok and f.hold_s < min(STALL_S, RIDDEN_OUT_S, limit.get(f.kind, STALL_S)) + 0.5
+            for f in self.faults
+        )
 
 
 def draw(seed: int, *, netns_ok: bool, root: bool) -> Trial:
@@ -162,6 +176,7 @@ def draw(seed: int, *, netns_ok: bool, root: bool) -> Trial:
     if sum(f.kind == "full_disk" for f in trial.faults) > 1:  # one disk to fill
         first = _first(trial, "full_disk")
         trial.faults = [f for i, f in enumerate(trial.faults) if f.kind != "full_disk" or i == first]
+    trial.lease_ms = rnd.choice((None, None, 3000))  # drawn last: the rest of a seed's trial is as before
     return trial
 
 
@@ -576,9 +591,10 @@ def campaign(seeds: list[int], work: Path, *, echo=print) -> dict:
         where = "netns" if trial.netns else "local"
         faults = ",".join(f"{f['kind']}@{f['at_s']}" for f in rec["faults_done"]) or "none"
         bad = "; ".join(f"{k}: {x}" for k, xs in rec["violations"].items() for x in xs) or "ok"
+        lease = (trial.lease_ms or LEASE_MS) / 1000
         echo(
             f"seed {seed:4d} {trial.clock:8s} N={trial.n} {trial.scheme:11s} {where} {trial.security:6s} "
-            f"faults {faults} -> exit {rec['exit']} ({rec['wall_s']} s): {bad}"
+            f"lease {lease:g} s faults {faults} -> exit {rec['exit']} ({rec['wall_s']} s): {bad}"
         )
     return report(records, time.monotonic() - t0)
 
@@ -598,6 +614,29 @@ def report(records: list[dict], wall_s: float) -> dict:
     }
 
 
+def markdown(res: dict) -> str:
+    """The report as docs/faults.md's tables: faults by kind against the runs' exit statuses, and
+    the violations by invariant."""
+    names = {int(x): x.name for x in ExitStatus} | {-signal.SIGKILL: "KILLED"}
+    exits = sorted({int(r["exit"]) for r in res["records"]})
+    head = "| fault (runs with it) | injected | " + " | ".join(f"{names.get(e, e)} ({e})" for e in exits) + " |"
+    lines = [head, "| --- " * (2 + len(exits)) + "|"]
+    for kind in ("none", *FAULTS):
+        runs = [
+            r
+            for r in res["records"]
+            if kind in {f["kind"] for f in r["faults_done"]} or (kind == "none" and not r["faults_done"])
+        ]
+        if not runs:
+            continue
+        count = Counter(int(r["exit"]) for r in runs)
+        done = len(runs) if kind == "none" else res["faults_injected"][kind]
+        lines.append(f"| {kind} | {done} | " + " | ".join(str(count.get(e, 0)) for e in exits) + " |")
+    lines += ["", "| invariant | violations |", "| --- | --- |"]
+    lines += [f"| {k} | {v} |" for k, v in res["violations"].items()]
+    return "\n".join(lines)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=20)
@@ -605,12 +644,19 @@ def main() -> int:
     p.add_argument("--only", help="comma-separated seeds to run instead")
     p.add_argument("--json", metavar="FILE")
     p.add_argument("--keep", metavar="DIR", help="keep every trial's --out here (default: a temporary folder)")
+    p.add_argument("--markdown", action="store_true", help="also print the tables of docs/faults.md")
+    p.add_argument("--tables", metavar="JSON", help="only print the tables of an earlier campaign's --json")
     a = p.parse_args()
+    if a.tables:
+        print(markdown(json.loads(Path(a.tables).read_text())))
+        return 0
     seeds = [int(s) for s in a.only.split(",")] if a.only else list(range(a.first, a.first + a.seeds))
     with tempfile.TemporaryDirectory(prefix="nemesis-") as tmp:
-        res = campaign(seeds, Path(a.keep or tmp))
+        res = campaign(seeds, Path(a.keep or tmp), echo=lambda line: print(line, flush=True))
     brief = {k: v for k, v in res.items() if k != "records"}
     print(json.dumps(brief, indent=1))
+    if a.markdown:
+        print(markdown(res))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
     return 1 if res["violating_seeds"] else 0

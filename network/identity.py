@@ -32,7 +32,7 @@ import datetime
 import ipaddress
 import json
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -68,7 +68,7 @@ class Identity:
     common_name: str
     ca_certificate: str
     certificate: str
-    private_key: str = field(repr=False)
+    private_key: str
     access_control: dict[str, Any] | None = None
 
     def __repr__(self) -> str:

@@ -11,6 +11,7 @@ Each campaign violation fixed so far has its seed here too.
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -24,7 +25,7 @@ SEEDS = [1, 2, 4, 9, 20]
 def _bench():
     spec = importlib.util.spec_from_file_location("bench_nemesis", ROOT / "benchmarks" / "bench_nemesis.py")
     assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
+    module = sys.modules.setdefault(spec.name, importlib.util.module_from_spec(spec))  # dataclasses look it up
     spec.loader.exec_module(module)
     return module
 
