@@ -118,6 +118,28 @@ def test_an_interrupt_during_the_collect_still_ends_the_run_as_interrupted(monke
     assert_no_peer_left(s)
 
 
+@pytest.mark.parametrize("where", ["kill", "result"])
+def test_an_interrupt_after_the_collect_costs_nothing_collected(monkeypatch, where):
+    """The campaign's seed 67 (a peer killed, then SIGINT as the run ended): a signal while the peers
+    were being stopped or the summary made escaped the run, and the command wrote nothing."""
+    from haptic_coop.orchestrator.engine import launch
+
+    target = {"kill": (launch.PeerGroup, "kill"), "result": (run_mod.Run, "result")}[where]
+    original, fired = getattr(*target), []
+
+    def then_ctrl_c(self, *args, **kwargs):
+        if not fired:
+            fired.append(1)
+            launch.interrupt_handler(signal.SIGINT, None)  # as the signal lands there
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(*target, then_ctrl_c)
+    s = run_mod.execute(config("three_users_avg.yaml", "clock=lockstep", "duration_s=0.3")).summary
+    assert fired and s["interrupted"] is True and s["exit_status"] == ExitStatus.INTERRUPTED
+    assert s["steps"] == 300 and all(p["steps"] == 300 for p in s["peers"])  # every row was kept
+    assert_no_peer_left(s)
+
+
 def _pause_the_orchestrator(tmp_path, pause_s: float, duration_s: float, *sets: str) -> dict:
     """A lockstep CLI run whose orchestrator is stopped for ``pause_s`` once its peers run; its summary."""
     out = tmp_path / "run"

@@ -15,7 +15,7 @@ from haptic_coop.orchestrator.api.run import degraded_line, execute_run, preflig
 from haptic_coop.orchestrator.cli.common import console, load_config, output_dir, print_json, print_table, quiet
 from haptic_coop.orchestrator.cli.live import MISSES_COLUMN, LiveView
 from haptic_coop.orchestrator.engine.host import capacity_warning
-from haptic_coop.orchestrator.engine.launch import install_signal_handlers
+from haptic_coop.orchestrator.engine.launch import ignore_interrupts, install_signal_handlers, take_held_interrupt
 from haptic_coop.orchestrator.engine.run import new_run_id
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.peer.model.membership import membership
@@ -240,14 +240,19 @@ def command(args) -> int:
             on_progress=view.update,
             max_miss_rate=args.max_miss_rate,
         )
-    finally:
+    except BaseException:
         view.close()
-    res.summary["preflight"] = check.as_dict()
-    written = write_run(out, res, run_id=run_id, plots=not getattr(args, "no_plots", False))
-    if args.json:
-        print_json(res.summary)
-    elif not quiet(args):
-        print_summary(res.summary, out, args.overrides)
+        raise
+    with ignore_interrupts():  # from the run's end to its files written: a Ctrl-C then must not cost them
+        view.close()
+        res.summary["preflight"] = check.as_dict()
+        written = write_run(out, res, run_id=run_id, plots=not getattr(args, "no_plots", False))
+        if args.json:
+            print_json(res.summary)
+        elif not quiet(args):
+            print_summary(res.summary, out, args.overrides)
+    if take_held_interrupt():
+        print("orchestrator run: note: interrupted after the run ended; its files were written whole", file=sys.stderr)
     for line in write_error_lines(res.summary, written):
         print(line, file=sys.stderr)
     if res.summary.get("logs_lost"):

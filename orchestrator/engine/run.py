@@ -321,14 +321,22 @@ class Run:
         try:
             self.run_phases()
         finally:
-            self.group.kill()
-            self.logs_lost = self.group.close_logs()
-            self.plane.close()
-            if self.spool_dir is not None:  # every row is read: the trace files are the record
-                shutil.rmtree(self.spool_dir, ignore_errors=True)
-            credentials.remove()
-            janitor.release()
-        return self.result()
+            # a signal from here on must not cut short the clean-up or the result (the campaign's
+            # seed 67: a SIGINT while the summary was made lost the whole run): held, then owed
+            with ignore_interrupts():
+                self.group.kill()
+                self.logs_lost = self.group.close_logs()
+                self.plane.close()
+                if self.spool_dir is not None:  # every row is read: the trace files are the record
+                    shutil.rmtree(self.spool_dir, ignore_errors=True)
+                credentials.remove()
+                janitor.release()
+        with ignore_interrupts():
+            result = self.result()
+            if take_held_interrupt():  # the run ends as interrupted, with everything it collected
+                self.interrupted = True
+                result = self.result()
+        return result
 
     def run_phases(self) -> None:
         """Launch, join, start, supervise; collect whatever happened."""
