@@ -38,7 +38,10 @@ IMPURE = {
 RULES = {
     "network": {"peer", "orchestrator"},
     "peer": {"orchestrator"},
-    "peer/model": {"network", "peer.process", "zenoh", "socket", "time", "os", "threading", "msgpack", "subprocess"},
+    "peer/model": {
+        *("network", "peer.process", "peer.device", "zenoh", "socket", "time", "os", "threading", "msgpack"),
+        "subprocess",
+    },
     "network/shim": IMPURE,
     "network/wire": IMPURE,
     "orchestrator/config": IMPURE,

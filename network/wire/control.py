@@ -60,6 +60,13 @@ STREAM_COLUMNS = (
     ("t_ns", "i8", "ns"),  # when the row's work started (peer clock)
     ("work_ns", "i8", "ns"),  # take + step + publish
     ("lateness_ns", "i8", "ns"),  # how late the update started after its deadline (realtime; 0 in lockstep)
+    # a device that is read (peer.device), at every update: the read's sequence number and time stamp
+    # (the device's monotonic clock), the force written to it (after the limit and the ramp) and the
+    # force it reports applied; 0, 0, NaN, NaN for the model's device
+    ("device_seq", "i8", "count"),
+    ("device_t_ns", "i8", "ns"),
+    ("f_commanded", "f8", "N"),
+    ("f_applied", "f8", "N"),
 )
 STREAM_FIELDS = tuple(name for name, _, _ in STREAM_COLUMNS)
 UNITS = {name: unit for name, _, unit in STREAM_COLUMNS}

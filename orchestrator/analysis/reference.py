@@ -23,7 +23,7 @@ from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.couplers import dead_reckoned
 from haptic_coop.peer.model.dynamics import SiteState
 from haptic_coop.peer.model.membership import IDLE, Membership, membership
-from haptic_coop.peer.model.params import initial_state, server_indices, stacked_params, users_of
+from haptic_coop.peer.model.params import device_indices, initial_state, server_indices, stacked_params, users_of
 from haptic_coop.peer.model.params import n_steps as config_steps
 from haptic_coop.peer.model.profiles import drive
 from haptic_coop.peer.model.site import NAN, SiteModel, first_message, senders_of
@@ -151,6 +151,12 @@ def usable_steps(cfg: Mapping[str, Any], mem: Membership | None = None):
     return usable
 
 
+def recorded_devices(cfg: Mapping[str, Any], trace: Trace) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """The read devices of a run (peer.model.params.device_indices) as :func:`simulate` takes them:
+    row k of the trace's device columns is what update k read."""
+    return {i: (trace.x_device[:, i], trace.v_device[:, i]) for i in device_indices(cfg)}
+
+
 def simulate(
     cfg: Mapping[str, Any],
     used_step: np.ndarray | None = None,
@@ -159,6 +165,7 @@ def simulate(
     backend: str = "auto",
     drops: Mapping[tuple[int, int], int] | None = None,
     members: Membership | None = None,
+    devices: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> Trace:
     """Run all N sites of a resolved config for ``n_steps`` updates (default duration_s · rate_hz).
 
@@ -167,6 +174,9 @@ def simulate(
     ``drops``: unplanned leaves {(viewer, site): first update without it} (peers that died);
     ``members``: a whole membership schedule instead of the config's (the per-phase
     stability check).
+    ``devices``: {user: (x_HD, ẋ_HD)}, arrays of shape (n_steps+1,), for users whose device is read,
+    not simulated (a driver's: peer.device): element k is what update k read, the trace's row k
+    (:func:`recorded_devices`); default: every device is the model's.
     ``backend``: "floats" steps each site's model (peer.model.site.SiteModel, the peer's own)
     with Python floats, as a peer does; "arrays" steps all sites at once on (N,) arrays, for a
     scheme whose update is elementwise (``vectorized``) and a run without membership changes
@@ -183,12 +193,14 @@ def simulate(
         raise ValueError(f"used_step must have shape {(n_steps + 1, n, n)}, got {used_step.shape}")
     scheme = schemes.get(cfg["scheme"])
     vectorized = mem.trivial and getattr(scheme, "vectorized", False)
+    if devices:
+        vectorized = False  # a read device is a per-site input: the sites' own models take it
     if backend == "auto":
         backend = "arrays" if vectorized and n > FLOAT_BACKEND_MAX_USERS else "floats"
     if backend not in ("floats", "arrays"):
         raise ValueError(f"backend must be 'auto', 'floats' or 'arrays', got {backend!r}")
     integrator = cfg.get("integrator", "forward_euler")
-    run = Run(cfg, n, n_steps, used_step, integrator, mem)
+    run = Run(cfg, n, n_steps, used_step, integrator, mem, devices)
     columns = run.arrays() if backend == "arrays" and vectorized else run.sites()
     t = np.arange(n_steps + 1) / float(cfg["rate_hz"])
     return Trace(t, *columns, used_step.copy(), live_rows(mem, n_steps), sent=run.sent, servers=server_indices(cfg))
@@ -203,8 +215,11 @@ class Run:
     (:meth:`sites`, any membership), or every site at once on arrays (:meth:`arrays`, a vectorized
     scheme and no membership changes)."""
 
-    def __init__(self, cfg, n: int, n_steps: int, used_step: np.ndarray, integrator: str, mem: Membership):
+    def __init__(
+        self, cfg, n: int, n_steps: int, used_step: np.ndarray, integrator: str, mem: Membership, devices=None
+    ):
         self.cfg, self.n, self.n_steps, self.integrator, self.mem = cfg, n, n_steps, integrator, mem
+        self.devices = {i: (np.asarray(x).tolist(), np.asarray(v).tolist()) for i, (x, v) in (devices or {}).items()}
         self.scheme = schemes.get(cfg["scheme"])
         self.per_receiver = bool(getattr(self.scheme, "per_receiver", False))
         self.stateful = bool(getattr(self.scheme, "stateful", False))
@@ -236,7 +251,7 @@ class Run:
         the pair it addressed to this site. A row where every site uses one step m of every
         neighbour takes them as a slice of row m (almost every row of a constant delay)."""
         n, mem, rows = self.n, self.mem, self.n_steps + 1
-        models = [SiteModel(self.cfg, i, mem) for i in range(n)]
+        models = [SiteModel(self.cfg, i, mem, self.reader(i)) for i in range(n)]
         nan7 = (NAN,) * 7
         out = [v for i, m in enumerate(models) for v in ((*m.state, 0.0, 0.0, 0.0) if mem.has_state(i, 0) else nan7)]
         per = self.per_receiver
@@ -315,6 +330,13 @@ class Run:
         if per:  # [m, s, r]: the first value of the pair s addressed to r after update m (a wave)
             self.sent = np.array(xo_rows).transpose(0, 2, 1)
         return tuple(np.ascontiguousarray(table[:, :, c]) for c in range(7))
+
+    def reader(self, i: int):
+        """Site i's read device, as its model takes it (k -> (x_HD, ẋ_HD)), or None (the model's device)."""
+        if i not in self.devices:
+            return None
+        xs, vs = self.devices[i]
+        return lambda k: (xs[k], vs[k])
 
     def same_step(self) -> np.ndarray:
         """Per row, the one step m every site uses of every neighbour, or -1 (the general gather).

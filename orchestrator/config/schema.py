@@ -17,9 +17,11 @@ from haptic_coop.orchestrator.config.fields import Finite, NonNegative, Positive
 from haptic_coop.orchestrator.config.hosts import HostConfig, check_hosts, check_security
 from haptic_coop.orchestrator.config.network import NetworkConfig
 from haptic_coop.orchestrator.config.scenario import ForceProfile, HandConfig, check_users
+from haptic_coop.peer.device.driver import REALTIME_ONLY, DeviceError, factory
+from haptic_coop.peer.device.safety import DRIVER_OPTION_KEYS, SAFETY_KEYS
 from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.dynamics import INTEGRATORS
-from haptic_coop.peer.model.params import CLOCKS, ROLES, SERVER, USER
+from haptic_coop.peer.model.params import CLOCKS, DEVICE_MODEL, ROLES, SERVER, USER
 from haptic_coop.peer.model.schemes.wave import WAVE_LINES
 
 
@@ -51,8 +53,41 @@ class CouplingConfig(_Strict):
 
 
 class DeviceOverride(_Strict):
-    mass_kg: Positive | None = None
-    damping: NonNegative | None = None
+    """A user's device: the model's (``driver: model``, m_HD and b_HD) or a driver's (peer.device:
+    its position and velocity read each update, the coupler force commanded through the safety
+    layer's limit, ramp and watchdog). docs/devices.md."""
+
+    mass_kg: Positive | None = None  # m_HD (driver model)
+    damping: NonNegative | None = None  # b_HD [N·s/m] (driver model)
+    driver: str = DEVICE_MODEL  # model, replay, fake, touch, forcedimension, an installed one, or module:ATTRIBUTE
+    force_limit_n: NonNegative | None = None  # |F| commanded at most [N] (default peer.device.safety's)
+    ramp_s: NonNegative | None = None  # force output ramps up over this long once armed [s]
+    watchdog_s: Positive | None = None  # no command for this long: force zero, latched [s]
+    source: str | None = None  # replay: a run folder, its trace.npz, or a CSV of t, x[, v]
+    source_user: Annotated[int, _NoBool, Field(ge=0)] | None = None  # replay: which user of that run
+    axis: Annotated[int, _NoBool, Field(ge=0, le=2)] | None = None  # touch, forcedimension: x, y or z
+    options: dict[str, Any] = {}  # anything else the driver takes (a lab's own)
+
+    @model_validator(mode="after")
+    def _driver(self):
+        model_keys = [k for k in ("mass_kg", "damping") if getattr(self, k) is not None]
+        driver_keys = [k for k in DRIVER_KEYS if getattr(self, k) not in (None, {})]
+        if self.driver == DEVICE_MODEL:
+            if driver_keys:
+                raise ValueError(f"{driver_keys[0]}: only for a device driver, and driver is {DEVICE_MODEL!r}")
+            return self
+        if model_keys:
+            raise ValueError(f"{model_keys[0]}: the model's device parameter, but driver is {self.driver!r}")
+        try:
+            factory(self.driver)
+        except DeviceError as exc:
+            raise ValueError(str(exc).removeprefix("device.")) from None
+        if self.driver == "replay" and not self.source:
+            raise ValueError("source: driver 'replay' needs one (a run folder, its trace.npz, or a CSV)")
+        return self
+
+
+DRIVER_KEYS = (*SAFETY_KEYS, *DRIVER_OPTION_KEYS, "options")  # a driver's keys: none with the model's device
 
 
 class CouplingOverride(_Strict):
@@ -81,6 +116,11 @@ class UserConfig(_Strict):
     def _one_drive(self):
         given = [k for k in ("force_n", "force", "hand") if getattr(self, k) is not None]
         if self.role == SERVER:  # none needed (Config._server_nodes refuses one that pushes)
+            return self
+        if self.device is not None and self.device.driver != DEVICE_MODEL:  # a person is at that device
+            if given:
+                raise ValueError(f"{given[0]}: the user's device is driver {self.device.driver!r}: its hand is real")
+            self.force_n = 0.0  # F_h is not modelled (the trace's f_human: 0)
             return self
         if len(given) != 1:
             got = " and ".join(given) if given else "none"
@@ -192,6 +232,14 @@ class Config(_Strict):
         servers = int(getattr(schemes.get(self.scheme), "servers", 0))
         x0 = self.svo.x0_m
         self.users = humans + [UserConfig(force_n=0.0, x0_m=x0, role=SERVER) for _ in range(servers)]
+        return self
+
+    @model_validator(mode="after")
+    def _devices_need_a_clock(self):
+        for i, u in enumerate(self.users):
+            if u.device is not None and u.device.driver in REALTIME_ONLY and self.clock == "lockstep":
+                real = f"users[{i}].device.driver: {u.device.driver!r} is a real device"
+                raise ConfigError(f"{real}: it takes clock realtime, not lockstep")
         return self
 
     @model_validator(mode="after")

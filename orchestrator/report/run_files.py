@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from haptic_coop.orchestrator.analysis.reference import simulate
+from haptic_coop.orchestrator.analysis.reference import recorded_devices, simulate
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report.atomic import write_atomic, write_text_atomic
 from haptic_coop.orchestrator.report.compare import clock_of
@@ -26,7 +26,7 @@ from haptic_coop.orchestrator.report.plots import plot_delta, plot_positions, ru
 from haptic_coop.orchestrator.report.traces import write_csv, write_npz
 from haptic_coop.peer.model.profiles import drive
 
-TIMING_FIELDS = ("lateness_ns", "work_ns", "t_ns")
+TIMING_FIELDS = ("lateness_ns", "work_ns", "t_ns", "device_seq", "device_t_ns", "f_commanded", "f_applied")
 _REPLACED_BY_WRITE_FAILED = {ExitStatus.OK, ExitStatus.PEER_FAILED, ExitStatus.INVALID_RESULT}
 
 
@@ -145,7 +145,9 @@ def figures(summary: dict, trace, lateness: Sequence[np.ndarray]) -> list[tuple[
     reference = None  # a simulate run's trace is the reference itself
     if peers:
         with np.errstate(over="ignore", invalid="ignore"):
-            reference = simulate(cfg, n_steps=trace.n_steps, drops=drops_in(summary))
+            reference = simulate(
+                cfg, n_steps=trace.n_steps, drops=drops_in(summary), devices=recorded_devices(cfg, trace)
+            )
     period_ns = 1e9 / float(cfg["rate_hz"])
     missed = np.zeros(trace.n_steps + 1, dtype=bool)
     for late in lateness:

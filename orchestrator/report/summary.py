@@ -29,7 +29,7 @@ import numpy as np
 
 from haptic_coop.network.wire.control import SITE_COLUMNS, drops_of
 from haptic_coop.orchestrator.analysis.metrics import delta_live
-from haptic_coop.orchestrator.analysis.reference import Trace, simulate, usable_steps
+from haptic_coop.orchestrator.analysis.reference import Trace, recorded_devices, simulate, usable_steps
 from haptic_coop.orchestrator.analysis.stability import phase_verdicts, trace_verdict, window_against
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.peer.model import schemes
@@ -211,10 +211,11 @@ def divergence(cfg: dict, trace: Trace, model: Trace) -> dict[str, Any] | None:
 
 def compare_with_model(cfg: dict, trace: Trace, steps: int, drops=None) -> dict[str, Any]:
     """Final state, Δ and the errors against the seeded reference and against the replay of what was used."""
-    ref = simulate(cfg, n_steps=steps, drops=drops)
+    devices = recorded_devices(cfg, trace)  # a read device is the model's input: what the run read
+    ref = simulate(cfg, n_steps=steps, drops=drops, devices=devices)
     late = int(np.sum(trace.used_step != ref.used_step))
     # The simulator is deterministic: a replay of the seeded used steps is the reference itself.
-    replay = ref if late == 0 else simulate(cfg, used_step=trace.used_step, n_steps=steps, drops=drops)
+    replay = ref if late == 0 else simulate(cfg, used_step=trace.used_step, n_steps=steps, drops=drops, devices=devices)
     stable, basis = run_stable(cfg, trace, drops)
     ref_final = final_positions(ref)
     return dict(
@@ -244,7 +245,8 @@ def compare_with_failures(
     """As :func:`compare_with_model` for a run in which peers died (module docstring), over the recorded entries."""
     n = len(cfg["users"])
     alive = [i for i in range(n) if i not in failed]
-    ref = simulate(cfg, n_steps=steps, drops=drops)
+    devices = recorded_devices(cfg, trace)
+    ref = simulate(cfg, n_steps=steps, drops=drops, devices=devices)
     used = trace.used_step.copy()
     recorded = np.ones(trace.x_copy.shape, bool)  # the dead peers' rows after their last chunk are missing
     for i in failed:
@@ -252,7 +254,7 @@ def compare_with_failures(
         have = 0 if r is None else min(len(r.arrays["x_copy"]), steps + 1)
         used[have:, i, :] = ref.used_step[have:, i, :]
         recorded[have:, i] = False
-    replay = simulate(cfg, used_step=used, n_steps=steps, drops=drops)
+    replay = simulate(cfg, used_step=used, n_steps=steps, drops=drops, devices=devices)
     if replay.sent is not None:  # a dead peer sent nothing after its last collected row
         for i in failed:
             r = results[i] if i < len(results) else None

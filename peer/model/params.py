@@ -18,6 +18,9 @@ CLOCKS = ("realtime", "lockstep")
 # ``servers`` count: ``centralized``), listed after the users in the resolved ``users``.
 USER, SERVER = "user", "server"
 ROLES = (USER, SERVER)
+# A user's device: the model's simulated one (m_HD, b_HD), or a driver's (peer.device): then
+# its position and velocity are read each update, not integrated.
+DEVICE_MODEL = "model"
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +83,17 @@ def is_server(node: Mapping[str, Any]) -> bool:
 def human_indices(cfg: Mapping[str, Any]) -> list[int]:
     """The indices of the users (the nodes with a device): whose copies (or views) Δ is taken over."""
     return [i for i, u in enumerate(users_of(cfg)) if not is_server(u)]
+
+
+def device_driver(node: Mapping[str, Any]) -> str:
+    """The driver of a resolved ``users`` entry's device (:data:`DEVICE_MODEL`: the simulated one)."""
+    return (node.get("device") or {}).get("driver") or DEVICE_MODEL
+
+
+def device_indices(cfg: Mapping[str, Any]) -> list[int]:
+    """The users whose device is read from a driver (peer.device), not simulated: their device
+    position and velocity at update k are an input of the model (the trace's row k)."""
+    return [i for i, u in enumerate(users_of(cfg)) if device_driver(u) != DEVICE_MODEL]
 
 
 def server_indices(cfg: Mapping[str, Any]) -> list[int]:

@@ -20,7 +20,7 @@ addressed to it (``per_receiver``: network.wire.codec version 3, :func:`inbox_te
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 from haptic_coop.peer.model import schemes
 from haptic_coop.peer.model.couplers import dead_reckoned
@@ -81,7 +81,9 @@ class SiteModel:
     ``params``: the parameters of the lean path (:meth:`update`), every sender held.
     """
 
-    def __init__(self, cfg: dict, index: int, mem: Membership):
+    def __init__(
+        self, cfg: dict, index: int, mem: Membership, device: Callable[[int], tuple[float, float]] | None = None
+    ):
         self.cfg = cfg
         self.index = index
         self.scheme = schemes.get(cfg["scheme"])
@@ -107,6 +109,32 @@ class SiteModel:
         else:
             self.node = None
             self._update = self.scheme.update
+        if device is not None:
+            self.update, self.advance = self._sensed(device)  # type: ignore[method-assign]
+
+    def _sensed(self, device: Callable[[int], tuple[float, float]]) -> tuple[Callable, Callable]:
+        """A device that is read, not simulated: ``device(k)`` is its (x_HD [m], ẋ_HD [m/s]) when
+        update k begins (a driver's reading in the peer; the trace's row k in the reference). Update k
+        takes it as the device part of the state it steps from, and it stays the device part of the
+        state it makes (row k records what update k read); the copy integrates as always."""
+        update, advance = self.update, self.advance
+
+        def sensed_update(k: int, steps: Sequence[int], xs: Sequence[float], vs: Sequence[float]) -> StepForces:
+            x, v = device(k)
+            self.state = self.state._replace(x_device=x, v_device=v)
+            forces = update(k, steps, xs, vs)
+            self.state = self.state._replace(x_device=x, v_device=v)
+            return forces
+
+        def sensed_advance(k, view, steps, xs, vs):
+            x, v = device(k)
+            if self.state.x_copy == self.state.x_copy:  # it has a state (NaN before it joined)
+                self.state = self.state._replace(x_device=x, v_device=v)
+            out = advance(k, view, steps, xs, vs)
+            self.state = self.state._replace(x_device=x, v_device=v)
+            return out
+
+        return sensed_update, sensed_advance
 
     def message(self) -> tuple:
         """What this site sends after its last update (the scheme's message: a pair, or a pair per receiver)."""

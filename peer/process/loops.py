@@ -24,6 +24,8 @@ from haptic_coop.network.shim.schedule import constant_link
 from haptic_coop.network.wire import control as proto
 from haptic_coop.network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state, encode_vector
 from haptic_coop.network.wire.timebase import now_ns
+from haptic_coop.peer.device.driver import Reading
+from haptic_coop.peer.device.safety import SafeDevice
 from haptic_coop.peer.model.divergence import DIVERGED_M, diverged
 from haptic_coop.peer.model.dynamics import SiteState
 from haptic_coop.peer.model.membership import IDLE, UPDATE, View, membership
@@ -77,14 +79,22 @@ class Site:
         publish: Callable[[bytes], Any],
         lockstep: bool,
         raise_at: int | None = None,
+        device: SafeDevice | None = None,
     ):
         self.run_id = run_id
         self.index = index
         self.cfg = cfg
         self.membership = membership(cfg)
         n = len(users_of(cfg))
-        self.model = SiteModel(cfg, index, self.membership)  # the state and the step: the reference's own code
+        self.device = device
+        self.reading: Reading | None = None  # the device's, read at the start of the update
+        sensed = None if device is None else self._sensed
+        # the state and the step: the reference's own code (a read device: its input, as the trace's rows are there)
+        self.model = SiteModel(cfg, index, self.membership, sensed)
         self._model_update = self.model.update
+        if device is not None:  # read, update, command in one tick (peer.device; docs/devices.md)
+            self.update = self._device_update  # type: ignore[method-assign]
+            self.slow_update = self._device_slow_update  # type: ignore[method-assign]
         self.inbox = inbox
         self.rec = recorder
         self._publish = publish
@@ -249,6 +259,34 @@ class Site:
             self.diverged_at = k
         if not every:  # some sender not held yet (a joiner not heard from): back here next update
             self._set_next(k + 1)
+
+    # ------------------------------------------------------------ a device that is read
+
+    def _sensed(self, k: int) -> tuple[float, float]:
+        r = self.reading
+        assert r is not None
+        return r.position_m, r.velocity_m_s
+
+    def _device_update(self, k: int, t: int) -> None:
+        """:meth:`update` with the device read first and the coupler force (its −F_VC) commanded last."""
+        assert self.device is not None
+        self.reading = self.device.read()
+        Site.update(self, k, t)
+        self._command(k)
+
+    def _device_slow_update(self, k: int, t: int) -> None:
+        assert self.device is not None
+        self.reading = self.device.read()
+        Site.slow_update(self, k, t)
+        self._command(k)
+
+    def _command(self, k: int) -> None:
+        assert self.device is not None and self.reading is not None
+        f_vc = self.rec.f_coupling[self.rec.slot(k)]
+        commanded = self.device.command(-f_vc if f_vc == f_vc else 0.0)  # F_VC pulls the device back (eq. 1)
+        r, c = self.rec.slot(k), self.rec.columns
+        c["device_seq"][r], c["device_t_ns"][r] = self.reading.sequence, self.reading.time_ns
+        c["f_commanded"][r], c["f_applied"][r] = commanded, self.reading.force_n
 
     def drops_in_run(self) -> dict[str, int]:
         """``dropped`` as reported (status, trace stats): {peer: first update without it}, inside the run only

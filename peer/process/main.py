@@ -56,8 +56,10 @@ from haptic_coop.network.shim.schedule import NEVER
 from haptic_coop.network.transport import free_port, loopback_endpoint, use_site_runtime
 from haptic_coop.network.wire import control as proto
 from haptic_coop.network.wire import keys
+from haptic_coop.peer.device.driver import DeviceError
+from haptic_coop.peer.device.safety import SafeDevice, from_config
 from haptic_coop.peer.model.membership import membership
-from haptic_coop.peer.model.params import initial_state, users_of
+from haptic_coop.peer.model.params import DEVICE_MODEL, device_driver, initial_state, users_of
 from haptic_coop.peer.model.params import n_steps as config_steps
 from haptic_coop.peer.model.site import inbox_terms, senders_of
 from haptic_coop.peer.process.clock import RealtimeClock, tune_for_realtime
@@ -101,6 +103,7 @@ class PeerProcess:
         self.link: PeerLink | None = None
         self.site: Site | None = None
         self.sink: RowSink | None = None
+        self.device: SafeDevice | None = None  # a device a driver reads (peer.device); None: the model's
         self.clock: RealtimeClock | None = None
         self.cfg: dict = {}
         self.n_steps = 0
@@ -213,12 +216,23 @@ class PeerProcess:
             publish=link.state_pub.put,
             lockstep=self.clock_kind == "lockstep",
             raise_at=self.fault.get("raise_at"),
+            device=self.open_device(cfg),
         )
         link.on_gone = site.on_gone
         for j in link.signals.gone():  # declared dead before the site existed
             site.on_gone(j)
         link.announce()
         return link
+
+    def open_device(self, cfg: dict) -> SafeDevice | None:
+        """This user's device if a driver reads it (peer.device), opened with force zero; None: the model's."""
+        user = users_of(cfg)[self.index]
+        if device_driver(user) == DEVICE_MODEL:
+            return None
+        global _DEVICE
+        device = from_config(user["device"], rate_hz=float(cfg["rate_hz"]), user=self.index, base_dir=os.getcwd())
+        _DEVICE = self.device = device.open()
+        return device
 
     def orphaned(self) -> bool:
         """The orchestrator is gone: the launching process died, or its token has been away
@@ -268,6 +282,8 @@ class PeerProcess:
                 self.clock = RealtimeClock(start_ns, period_ns(self.cfg["rate_hz"]))
                 run_realtime(site, link, self.clock, self.n_steps, float(self.cfg["rate_hz"]), self.orphaned)
         finally:
+            if self.device is not None:  # force zero before anything else: the run is over, however
+                self.device.estop("the run ended")
             self.cpu_s = time.process_time() - cpu0
             gc.enable()
 
@@ -291,6 +307,8 @@ class PeerProcess:
         say(f"peer {self.index}: running ({self.clock_kind}, {self.n_steps} steps)")
         site.rec.flush()  # row 0 (the initial state): even a peer killed at once has a trace
         t_wall = time.monotonic()
+        if self.device is not None:
+            self.device.arm()  # force output on, through the ramp
         try:
             self.loop(link, site)
         except BaseException as exc:  # an error in the loop, or SIGTERM: say so, keep the rows
@@ -372,6 +390,8 @@ class PeerProcess:
         return proto.trace_message(stats, links, rejected, {})
 
     def close(self) -> None:
+        if self.device is not None:
+            self.device.close()  # force zero, then the driver
         if self.sink is not None:
             self.sink.close()
         if self.link is not None:
@@ -506,9 +526,23 @@ def leave_within(grace_s: float | None = None) -> None:
     faulthandler.dump_traceback_later(EXIT_GRACE_S if grace_s is None else grace_s, exit=True)
 
 
+_DEVICE: SafeDevice | None = None  # this process's device, if a driver reads it: zeroed first on a signal
+
+
+def _zero_device() -> None:
+    if _DEVICE is not None:
+        _DEVICE.estop("signal")
+
+
 def _terminate(signum, frame):
+    _zero_device()
     leave_within()
     raise SystemExit(128 + signum)
+
+
+def _interrupt(signum, frame):
+    _zero_device()
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -525,6 +559,7 @@ def main(argv: list[str] | None = None) -> int:
         return proto.PeerExit.USAGE
     # SIGTERM (launcher's kill, PDEATHSIG) → an orderly stop through SystemExit.
     signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGINT, _interrupt)  # a device's force goes to zero before anything else
     peer = PeerProcess(args)
     try:
         return int(peer.run())
@@ -532,7 +567,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except SystemExit as exc:
         return int(exc.code or 0)
-    except (UsageError, CredentialsError) as exc:
+    except (UsageError, CredentialsError, DeviceError) as exc:
         say(f"peer {args.index}: error: {exc}", err=True)
         return proto.PeerExit.USAGE
     except Refused as exc:
