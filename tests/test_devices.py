@@ -22,6 +22,7 @@ from _runhelp import assert_no_peer_left, config
 from haptic_coop.orchestrator.analysis.reference import recorded_devices, simulate
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.peer.device.check import check
 from haptic_coop.peer.device.driver import DeviceError
 from haptic_coop.peer.device.fake import FakeDevice
 from haptic_coop.peer.device.replay import ReplayDriver, recorded_readings
@@ -162,3 +163,23 @@ def test_a_run_replaying_an_earlier_runs_device_reproduces_its_copies_to_the_bit
     assert s["reference_max_error_m"] == 0.0  # the reference takes the recorded device as the input
     assert np.array_equal(simulate(second, devices=recorded_devices(second, b.trace)).x_copy, b.trace.x_copy)
     assert_no_peer_left(s)
+
+
+def test_device_check_reads_then_pushes_within_the_limit_and_leaves_force_zero():
+    fake = FakeDevice()
+    dev = SafeDevice(fake, force_limit_n=0.1, ramp_s=0.0, watchdog_s=3600.0)
+    res = check(dev, seconds=0.05, force_n=0.5, ramp_s=0.02, rate_hz=1000.0)
+    assert res.reads == 50 + 40 and res.sequence_gaps == 0 and res.force_limit_n == 0.1
+    assert res.force_commanded_max_n == pytest.approx(0.1) and res.force_applied_max_n == pytest.approx(0.1)
+    assert res.moved_under_force_m > 0 and res.position_first_m == 0.0  # pushed along +x, from rest
+    assert fake.writes[-1][1] == 0.0 and fake.closed
+
+
+def test_device_check_of_a_missing_sdk_or_a_bad_option_is_one_line_and_exit_2(cli):
+    for argv, said in (
+        (("device", "check", "fake", "--option", "nope=1"), "options: unknown 'nope'"),
+        (("device", "check", "forcedimension"), "pip install 'haptic-coop[forcedimension]'"),
+    ):
+        proc = cli(*argv)
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.strip().count("\n") == 0 and said in proc.stderr, proc.stderr

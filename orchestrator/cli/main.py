@@ -78,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scale(sub)
     _add_sweep(sub)
     _add_config(sub)
+    _add_device(sub)
     _add_plot(sub)
     _add_compare(sub)
     return parser
@@ -214,6 +215,36 @@ def _add_config(sub) -> None:
     p.add_argument("--json", action="store_true", help="JSON instead of YAML")
     p.add_argument("--list", action="store_true", help="list the shipped configs")
     p.set_defaults(module="config")
+
+
+def _add_device(sub) -> None:
+    p = sub.add_parser("device", help="a haptic device: check that it reads and takes a small force")
+    what = p.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    c = what.add_parser("check", help="read a device for a few seconds, then a small force ramp within its limit")
+    c.add_argument("target", help="a driver's name (fake, touch, forcedimension, …) or a config naming one")
+    c.add_argument("--user", type=int, default=0, help="with a config: the user whose device to check (default 0)")
+    c.add_argument(
+        "--option",
+        dest="options",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="with a driver's name: a users[i].device key (force_limit_n, axis, …) or a driver option",
+    )
+    c.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="with a config: override a key (repeatable)",
+    )
+    c.add_argument("--seconds", type=float, default=2.0, help="how long to read with force zero [s]")
+    c.add_argument("--force-n", type=float, default=0.2, help="the ramp's top force [N], within the device's limit")
+    c.add_argument("--rate-hz", type=float, default=1000.0, help="with a driver's name: the read rate [Hz]")
+    c.add_argument("--json", action="store_true", help="print the result as JSON")
+    c.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    c.set_defaults(module="device")
 
 
 def _add_plot(sub) -> None:

@@ -74,6 +74,9 @@ class SafeDevice:
 
     def open(self) -> SafeDevice:
         self.driver.open()
+        nominal = getattr(self.driver, "max_force_n", None)  # a driver may learn it only once open
+        if nominal is not None:
+            self.limit_n = min(self.limit_n, nominal)
         self._open = True
         self._write(0.0)
         self._watchdog = threading.Thread(target=self._watch, name="device-watchdog", daemon=True)

@@ -71,6 +71,7 @@ JOIN_STATUS_S = 0.1  # status period while joining and lingering [s]
 # A peer whose orchestrator's token went away waits this long for it to come back before
 # giving up [s]: a paused (SIGSTOP) or briefly unreachable orchestrator does not cost the run.
 ORCHESTRATOR_WAIT_S = 60.0
+DEVICE_SWITCH_INTERVAL_S = 0.0005  # the GIL's switch interval with a device that is read (open_device)
 # From the moment a peer leaves to its end, at most this long [s] (a clean close takes well under
 # a second; the tether's SIGTERM → SIGKILL grace is shorter, so a remote peer is ended by that first).
 EXIT_GRACE_S = 5.0
@@ -230,6 +231,9 @@ class PeerProcess:
         if device_driver(user) == DEVICE_MODEL:
             return None
         global _DEVICE
+        # A driver's servo callback run by its SDK's own thread (the Touch's scheduler) waits for the
+        # GIL: at CPython's 5 ms switch interval a 1 kHz servo tick could wait five periods for it.
+        sys.setswitchinterval(DEVICE_SWITCH_INTERVAL_S)
         device = from_config(user["device"], rate_hz=float(cfg["rate_hz"]), user=self.index, base_dir=os.getcwd())
         _DEVICE = self.device = device.open()
         return device
