@@ -183,3 +183,15 @@ def test_device_check_of_a_missing_sdk_or_a_bad_option_is_one_line_and_exit_2(cl
         proc = cli(*argv)
         assert proc.returncode == 2, proc.stderr
         assert proc.stderr.strip().count("\n") == 0 and said in proc.stderr, proc.stderr
+
+
+def test_a_simulation_replaying_a_simulations_device_is_that_simulation(tmp_path):
+    import haptic_coop as hc
+
+    first = hc.simulate(config("three_users_avg.yaml", "duration_s=0.5"), out=tmp_path / "a", plots=False)
+    sets = [f"users[1].device={{driver: replay, source: {tmp_path / 'a'}}}", "users[1].force_n=null"]
+    again = hc.simulate(config("three_users_avg.yaml", "duration_s=0.5", *sets))  # a resolved config, validated again
+    copies = [f"x_copy_{i}_m" for i in range(3)]
+    assert all(np.array_equal(again.trace[c], first.trace[c]) for c in copies)
+    with pytest.raises(ConfigError, match=r"users\[1\]\.device\.driver: 'fake' is read from a device"):
+        hc.simulate(config("three_users_avg.yaml", "users[1].device={driver: fake}", "users[1].force_n=null"))

@@ -17,6 +17,7 @@ from haptic_coop.orchestrator.api.results import Result
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.report.folders import output_dir
 from haptic_coop.orchestrator.report.summary import membership_summary, scheme_outputs
+from haptic_coop.peer.model.params import n_steps as config_steps
 
 __all__ = ["simulate", "simulation_summary", "write_simulation"]
 
@@ -79,6 +80,35 @@ def write_simulation(out: Path, cfg: dict, trace, summary: dict[str, Any], *, pl
     return [*files, out / "summary.json"]
 
 
+def replayed_devices(cfg: dict) -> dict:
+    """The devices a simulation of ``cfg`` reads (peer.device.replay): the recordings of its ``replay``
+    users, as the reference takes them. ConfigError for any other driver: a simulation has nobody
+    at a real device, and its model's device would not be that user."""
+    from haptic_coop.peer.device.replay import recorded_readings
+    from haptic_coop.peer.model.params import device_driver, device_indices
+
+    out, rate = {}, float(cfg["rate_hz"])
+    for i in device_indices(cfg):
+        user = cfg["users"][i]
+        if device_driver(user) != "replay":
+            raise ConfigError(
+                f"users[{i}].device.driver: {device_driver(user)!r} is read from a device; a simulation has none "
+                "(replay a recording of it: driver replay)"
+            )
+        d, rows = user["device"], config_steps(cfg) + 1
+        try:
+            x, v = recorded_readings(d["source"], i if d.get("source_user") is None else d["source_user"], rate)
+        except ValueError as exc:
+            raise ConfigError(f"users[{i}].device.{exc}") from None
+        out[i] = (_held(x, rows), _held(v, rows))
+    return out
+
+
+def _held(a: np.ndarray, rows: int) -> np.ndarray:
+    """``a`` cut or extended to ``rows``, its last value held (as the replay driver holds it)."""
+    return a[:rows] if len(a) >= rows else np.concatenate([a, np.full(rows - len(a), a[-1])])
+
+
 def simulate(config: ConfigSource, *, out: str | Path | None = None, plots: bool = True) -> Result:
     """The reference simulation of ``config``, in this process (no peers, no network: the shim's
     seeded decisions are applied as the peers apply them).
@@ -100,7 +130,7 @@ def simulate(config: ConfigSource, *, out: str | Path | None = None, plots: bool
     folder = output_dir(out, option="out")
     start = time.perf_counter()
     with np.errstate(over="ignore", invalid="ignore"):
-        trace = reference(cfg)
+        trace = reference(cfg, devices=replayed_devices(cfg))
     summary = simulation_summary(cfg, trace, time.perf_counter() - start)
     if folder is not None:
         write_simulation(folder, cfg, trace, summary, plots=plots)

@@ -118,6 +118,7 @@ class UserConfig(_Strict):
         if self.role == SERVER:  # none needed (Config._server_nodes refuses one that pushes)
             return self
         if self.device is not None and self.device.driver != DEVICE_MODEL:  # a person is at that device
+            given = [k for k in given if not (k == "force_n" and self.force_n == 0.0)]  # as resolved: none
             if given:
                 raise ValueError(f"{given[0]}: the user's device is driver {self.device.driver!r}: its hand is real")
             self.force_n = 0.0  # F_h is not modelled (the trace's f_human: 0)
