@@ -3,9 +3,10 @@ random faults, every invariant checked (an honest exit status, nothing collected
 behind, no hang). The 200-seed campaign and its figures: docs/faults.md.
 
 The seeds are picked to be short and to cover, between them, a peer killed, an orchestrator
-killed and interrupted, a forger with a valid certificate, a full disk, a partition and a slow
-link (the last two, and the disk, as root only: without root the same seeds draw other faults).
-Each campaign violation fixed so far has its seed here too.
+killed, interrupts, a forger with a valid certificate and a slow link between namespaces (as
+root; without root the same seeds draw other faults); a full disk and a partition have tests of
+their own (test_run_disk.py, test_run_hosts.py). Each campaign violation fixed so far has its
+seed here too: 118 (a signal as the run ended lost everything).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import pytest
 pytestmark = pytest.mark.processes
 
 ROOT = Path(__file__).resolve().parent.parent
-SEEDS = [1, 2, 4, 9, 20]
+SEEDS = [1, 2, 9, 20, 118]  # 118: the campaign's violation (a signal as the run ended); 67 is its netns twin
 
 
 def _bench():
