@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from _runhelp import assert_no_peer_left, config
 
+from haptic_coop.orchestrator.analysis.human_force import estimated_human_force
 from haptic_coop.orchestrator.analysis.reference import recorded_devices, simulate
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.engine.run import execute
@@ -195,3 +196,25 @@ def test_a_simulation_replaying_a_simulations_device_is_that_simulation(tmp_path
     assert all(np.array_equal(again.trace[c], first.trace[c]) for c in copies)
     with pytest.raises(ConfigError, match=r"users\[1\]\.device\.driver: 'fake' is read from a device"):
         hc.simulate(config("three_users_avg.yaml", "users[1].device={driver: fake}", "users[1].force_n=null"))
+
+
+def test_the_human_force_a_recorded_motion_implies_is_the_models_own(tmp_path, cli):
+    """A model device's recorded motion gives back the F_h that moved it (a sine push, a hand), to
+    rounding; played as a csv force profile it drives the copies as the original did."""
+    sets = ["duration_s=0.5", "users[0].force={kind: sine, amplitude_n: 3, frequency_hz: 2}", "users[0].force_n=null"]
+    sets += [
+        "users[2].hand={stiffness: 200, damping: 5, target: {kind: constant, position_m: 0.1}}",
+        "users[2].force_n=null",
+    ]
+    cfg = config("three_users_avg.yaml", *sets)
+    trace = simulate(cfg)
+    for user in (0, 2):
+        t, f_h = estimated_human_force(cfg, trace, user)
+        assert np.allclose(f_h, trace.f_human[1:, user], rtol=0, atol=1e-9) and t[1] == 0.001
+    import haptic_coop as hc
+
+    hc.simulate(cfg, out=tmp_path / "a", plots=False)
+    proc = cli("device", "force", str(tmp_path / "a"), "--user", "0", "--out", str(tmp_path / "f.csv"))
+    assert proc.returncode == 0, proc.stderr
+    played = config("three_users_avg.yaml", *sets, f"users[0].force={{kind: csv, path: {tmp_path / 'f.csv'}}}")
+    assert np.allclose(simulate(played).x_copy, trace.x_copy, rtol=0, atol=1e-12)

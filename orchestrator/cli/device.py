@@ -1,4 +1,6 @@
 """`orchestrator device check TARGET`: read a device for a few seconds, then push it gently (peer.device.check).
+`orchestrator device force RUN_DIR --user I`: the human force a recorded run's device motion implies, as a
+CSV a ``force: {kind: csv}`` profile plays (orchestrator.analysis.human_force).
 
 TARGET is a driver's name (``fake``, ``touch``, ``forcedimension``, an installed one, or
 ``package.module:ATTRIBUTE``; its keys with ``--option KEY=VALUE``), or a config whose
@@ -49,6 +51,8 @@ class argparse_like:
 
 
 def command(args) -> int:
+    if args.action == "force":
+        return force(args)
     device, rate_hz = _device(args)
     try:
         result = check(
@@ -70,4 +74,33 @@ def command(args) -> int:
         for key, value in result.as_dict().items():
             table.add_row(key, f"{value:.6g}" if isinstance(value, float) else str(value))
         print_table(table)
+    return 0
+
+
+def force(args) -> int:
+    """The CSV of ``device force``: ``t_s,force_n`` per update of the user's recorded device."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from haptic_coop.orchestrator.analysis.human_force import estimated_human_force
+    from haptic_coop.orchestrator.analysis.reference import Trace
+    from haptic_coop.orchestrator.report.traces import read_npz
+
+    run = Path(args.run)
+    try:
+        cfg = json.loads((run / "summary.json").read_text())["config"]
+        trace = Trace(**read_npz(run / "trace.npz"))
+    except (OSError, KeyError, ValueError) as exc:
+        raise ConfigError(f"{run}: not a saved run with summary.json and trace.npz ({exc})") from None
+    if not 0 <= args.user < trace.n_users:
+        raise ConfigError(f"--user: {run} has users 0 … {trace.n_users - 1}, got {args.user}")
+    t, f_h = estimated_human_force(cfg, trace, args.user, mass_kg=args.mass_kg, damping=args.damping)
+    out = Path(args.out) if args.out else run / f"force-{args.user}.csv"
+    np.savetxt(out, np.column_stack([t, f_h]), delimiter=",", header="t_s,force_n", comments="", fmt="%.17g")
+    if args.json:
+        print_json({"path": str(out), "updates": len(f_h)})
+    elif not quiet(args):
+        print(f"{out}: F_h of {len(f_h)} updates (users[i].force: {{kind: csv, path: {out}}})")
     return 0

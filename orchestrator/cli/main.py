@@ -245,6 +245,15 @@ def _add_device(sub) -> None:
     c.add_argument("--json", action="store_true", help="print the result as JSON")
     c.add_argument("--quiet", action="store_true", help="print nothing but errors")
     c.set_defaults(module="device")
+    f = what.add_parser("force", help="the human force a saved run's device motion implies, as a force profile CSV")
+    f.add_argument("run", help="the run folder (summary.json, trace.npz)")
+    f.add_argument("--user", type=int, default=0, help="whose device (default 0)")
+    f.add_argument("--out", help="the CSV to write (default: RUN/force-<user>.csv)")
+    f.add_argument("--mass-kg", type=float, help="the device's m_HD [kg] (default: the run's config)")
+    f.add_argument("--damping", type=float, help="the device's b_HD [N·s/m] (default: the run's config)")
+    f.add_argument("--json", action="store_true", help="print the written file as JSON")
+    f.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    f.set_defaults(module="device")
 
 
 def _add_plot(sub) -> None:
