@@ -29,8 +29,9 @@ orchestrator, and hold the rows they publish for it).
   used (realtime), recomputed here from trace.npz. Otherwise a documented status
   (orchestrator/exit_status.py) with the cause named in ``error``; a SIGKILLed orchestrator's
   −9, an interrupted one's 130. A run whose faults are all ridden out by design (an orchestrator
-  paused for up to 8 s, a peer paused or a partition shorter than the link lease, a slow
-  link, a forger refused by TLS) must end 0;
+  paused for up to 8 s, but not from the peers' start-up past their connect timeout; a peer
+  paused or a partition shorter than the link lease; a slow link; a forger refused by TLS)
+  must end 0;
 * ``lost``: every row a surviving peer recorded is in the trace (its rows 0 … steps are
   finite), or the summary names that peer among its problems or in its error;
 * ``left``: no process of the run outlives the command (by its run id, its peers' pids, inside
@@ -70,6 +71,7 @@ from haptic_coop.network.wire.codec import encode_state
 from haptic_coop.orchestrator.analysis.preflight import preflight
 from haptic_coop.orchestrator.analysis.reference import Trace, simulate
 from haptic_coop.orchestrator.config import load, resolved
+from haptic_coop.orchestrator.engine.run import CONNECT_PER_PEER_S, CONNECT_TIMEOUT_S
 from haptic_coop.orchestrator.exit_status import ExitStatus
 from haptic_coop.orchestrator.report.traces import read_npz
 from haptic_coop.peer.model.params import n_steps as config_steps
@@ -143,9 +145,20 @@ class Trial:
         # (the orchestrator, its peers wait for: ORCHESTRATOR_WAIT_S)
         limit = {"peer_stop": lease_s - 0.5, "partition": lease_s - 0.5}
         return all(
-            f.kind in ok and f.hold_s < min(STALL_S, RIDDEN_OUT_S, limit.get(f.kind, STALL_S)) + 0.5
+            f.kind in ok
+            and f.hold_s < min(STALL_S, RIDDEN_OUT_S, limit.get(f.kind, STALL_S)) + 0.5
+            and not self.outlasts_the_connect(f)
             for f in self.faults
         )
+
+    def outlasts_the_connect(self, f: Fault) -> bool:
+        """An orchestrator paused from the peers' start-up past their connect timeout: each peer gives
+        up ("cannot reach the orchestrator", exit 1 naming it: the documented answer, not a run to
+        ride out). The campaign's seed 121, 0.63 s + 6.83 s against 6.25 s; counted from the peers'
+        launch (the fault clock's zero), so a pause that began once they were in is counted too."""
+        nodes = self.n + (1 if self.scheme == "centralized" else 0)
+        connect_s = CONNECT_TIMEOUT_S + CONNECT_PER_PEER_S * nodes
+        return f.kind == "orchestrator_stop" and f.at_s < connect_s <= f.at_s + f.hold_s + 0.5
 
 
 def draw(seed: int, *, netns_ok: bool, root: bool) -> Trial:
