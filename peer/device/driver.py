@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any, Callable, NamedTuple, Protocol
 
 from haptic_coop.peer.model.params import DEVICE_MODEL
@@ -88,6 +87,8 @@ class Driver(Protocol):
 
 def names() -> tuple[str, ...]:
     """The built-in and installed drivers' names (``model`` first)."""
+    from importlib import metadata  # ~20 ms: only when a driver is looked up, not in every peer
+
     installed = sorted(ep.name for ep in metadata.entry_points(group=ENTRY_POINTS) if ep.name not in BUILT_IN)
     return (MODEL, *BUILT_IN, *installed)
 
@@ -109,6 +110,8 @@ def factory(name: str) -> Callable[..., Driver]:
     """The callable that makes driver ``name`` (DeviceError naming what is wrong)."""
     if name in BUILT_IN:
         return _load(BUILT_IN[name], name)
+    from importlib import metadata
+
     installed = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINTS)}
     if name in installed:
         try:

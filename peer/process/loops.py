@@ -17,15 +17,13 @@ the lean path: take, step, publish, record.
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from haptic_coop.network.shim.inbox import Inbox
 from haptic_coop.network.shim.schedule import constant_link
 from haptic_coop.network.wire import control as proto
 from haptic_coop.network.wire.codec import MAX_BATCH, StateMessage, encode_batch, encode_state, encode_vector
 from haptic_coop.network.wire.timebase import now_ns
-from haptic_coop.peer.device.driver import Reading
-from haptic_coop.peer.device.safety import SafeDevice
 from haptic_coop.peer.model.divergence import DIVERGED_M, diverged
 from haptic_coop.peer.model.dynamics import SiteState
 from haptic_coop.peer.model.membership import IDLE, UPDATE, View, membership
@@ -34,6 +32,10 @@ from haptic_coop.peer.model.site import SiteModel
 from haptic_coop.peer.process.clock import RealtimeClock
 from haptic_coop.peer.process.link import TICK_S, PeerLink
 from haptic_coop.peer.process.recorder import Recorder
+
+if TYPE_CHECKING:  # a peer with the model's device never imports peer.device
+    from haptic_coop.peer.device.driver import Reading
+    from haptic_coop.peer.device.safety import SafeDevice
 
 STATUS_HZ = 10.0
 WAKE = proto.WAKE
