@@ -18,8 +18,10 @@ for trust). :func:`names` lists the built-in and installed ones in their order o
 from __future__ import annotations
 
 import importlib
-from importlib import metadata
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from importlib import metadata
 
 from haptic_coop.peer.model.schemes import averaged, centralized, traditional, wave
 from haptic_coop.peer.model.schemes.mean import MeanCoupled
@@ -58,6 +60,8 @@ __all__ = ["BUILT_IN", "ENTRY_POINTS", "MeanCoupled", "Scheme", "SchemeError", "
 def _entry_points() -> dict[str, metadata.EntryPoint]:
     global _installed
     if _installed is None:
+        from importlib import metadata  # ~20 ms: not for a built-in scheme's name (every peer's start)
+
         _installed = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINTS) if ep.name not in BUILT_IN}
     return _installed
 
