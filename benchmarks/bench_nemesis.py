@@ -35,8 +35,9 @@ orchestrator, and hold the rows they publish for it).
 * ``lost``: every row a surviving peer recorded is in the trace (its rows 0 … steps are
   finite), or the summary names that peer among its problems or in its error;
 * ``left``: no process of the run outlives the command (by its run id, its peers' pids, inside
-  the namespaces), no secret file (``credentials``, ``identity/``), row spool or private
-  temporary folder is left;
+  the namespaces), no secret file (``credentials``, ``identity/``) or row spool is left, and
+  nothing in the command's own temporary directory (its TMPDIR, one per trial) but what a full
+  disk made it save there instead;
 * ``hang``: the command ends within 60 s + 3 × the duration + the faults' holds.
 
 Output: per seed a line; at the end seeds, faults injected by kind, outcomes by exit status,
@@ -207,15 +208,17 @@ def _first(trial: Trial, kind: str) -> int:
 class Command:
     """``orchestrator run`` of a trial, in a session of its own; its stderr read as it comes."""
 
-    def __init__(self, trial: Trial, out: Path, hosts: list[dict] | None, cfg_path: Path):
+    def __init__(self, trial: Trial, out: Path, hosts: list[dict] | None, cfg_path: Path, tmp: Path):
         argv = [sys.executable, "-m", "haptic_coop.orchestrator", "run", str(cfg_path), "--out", str(out)]
         argv += ["--json", "--no-plots", "--no-live"]
         for o in trial.overrides():
             argv += ["--set", o]
         if hosts is not None:
             argv += ["--set", "hosts=" + json.dumps(hosts)]
+        self.tmp = tmp  # the command's own temporary directory: what it leaves there is its own
+        env = {**os.environ, "TMPDIR": str(tmp)}
         self.proc = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True, cwd=ROOT
+            argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True, cwd=ROOT, env=env
         )
         self.stderr: list[str] = []
         self.stdout = ""
@@ -473,7 +476,7 @@ def check_lost(summary: dict | None, run_dir: Path, said: list[str]) -> list[str
     return out
 
 
-def check_left(cmd: Command, out: Path, lab, tmp_before: set[str], full_disk: bool) -> list[str]:
+def check_left(cmd: Command, out: Path, lab) -> list[str]:
     """The ``left`` invariant's violations: processes, secrets, spools, temporary folders."""
     deadline = time.monotonic() + 5.0
     while True:
@@ -488,11 +491,9 @@ def check_left(cmd: Command, out: Path, lab, tmp_before: set[str], full_disk: bo
     for p in out.rglob("*"):
         if p.name in ("credentials", "identity") or p.name.startswith("rows-"):
             found.append(f"{p} left behind")
-    # /tmp: this run's spool (by its id), and a private folder of secrets (a run writes one only when
-    # it cannot write its --out: the full disk; other processes on the host may make their own)
-    ours = (f"rows-{cmd.run_id}-",) + (("haptic-run-",) if full_disk else ())
-    tmp_now = {p.name for p in Path(tempfile.gettempdir()).iterdir() if cmd.run_id and p.name.startswith(ours)}
-    found += [f"/tmp/{name} left behind" for name in sorted(tmp_now - tmp_before)]
+    # its temporary directory (TMPDIR): nothing but what a full disk made it save there instead
+    # (haptic-coop-<run id>, named in its error line: the trial's output, not a leftover)
+    found += [f"{p} left behind" for p in sorted(cmd.tmp.iterdir()) if not p.name.startswith("haptic-coop-")]
     return found
 
 
@@ -527,7 +528,6 @@ def run_trial(trial: Trial, work: Path) -> dict:
     out_parent = work / f"seed-{trial.seed}"
     shutil.rmtree(out_parent, ignore_errors=True)  # an earlier campaign's, in the same --keep
     out_parent.mkdir(parents=True)
-    tmp_before = {p.name for p in Path(tempfile.gettempdir()).iterdir()}
     record: dict = {"trial": asdict(trial), "violations": {}}
     try:
         if lab is not None:
@@ -538,7 +538,9 @@ def run_trial(trial: Trial, work: Path) -> dict:
             subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)], check=True)
         out = (disk or out_parent) / "run"
         cfg_path = CONFIG
-        cmd = Command(trial, out, lab.hosts() if lab is not None else None, cfg_path)
+        tmp = out_parent / "tmp"
+        tmp.mkdir()
+        cmd = Command(trial, out, lab.hosts() if lab is not None else None, cfg_path, tmp)
         nemesis = Nemesis(trial, cmd, lab, out, disk, n_nodes)
         if cmd.wait_running(n_nodes):
             nemesis.start()
@@ -568,7 +570,7 @@ def run_trial(trial: Trial, work: Path) -> dict:
         said = [line.strip() for line in cmd.stderr]
         v["exit"] = check_exit(trial, rc, summary, out, cfg, {f["kind"] for f in nemesis.done}, said)
         v["lost"] = check_lost(summary, out, said)
-        v["left"] = check_left(cmd, out_parent, lab, tmp_before, "full_disk" in kinds)
+        v["left"] = check_left(cmd, out_parent, lab)
     finally:
         if disk is not None:
             subprocess.run(["umount", "-l", str(disk)], capture_output=True, check=False)
