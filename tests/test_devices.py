@@ -21,6 +21,7 @@ from _runhelp import assert_no_peer_left, config
 
 from haptic_coop.orchestrator.analysis.human_force import estimated_human_force
 from haptic_coop.orchestrator.analysis.reference import recorded_devices, simulate
+from haptic_coop.orchestrator.cli.main import main as cli_main
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.engine.run import execute
 from haptic_coop.peer.device.check import check
@@ -176,14 +177,14 @@ def test_device_check_reads_then_pushes_within_the_limit_and_leaves_force_zero()
     assert fake.writes[-1][1] == 0.0 and fake.closed
 
 
-def test_device_check_of_a_missing_sdk_or_a_bad_option_is_one_line_and_exit_2(cli):
+def test_device_check_of_a_missing_sdk_or_a_bad_option_is_one_line_and_exit_2(capsys):
     for argv, said in (
-        (("device", "check", "fake", "--option", "nope=1"), "options: unknown 'nope'"),
-        (("device", "check", "forcedimension"), "pip install 'haptic-coop[forcedimension]'"),
+        (["device", "check", "fake", "--option", "nope=1"], "options: unknown 'nope'"),
+        (["device", "check", "forcedimension"], "pip install 'haptic-coop[forcedimension]'"),
     ):
-        proc = cli(*argv)
-        assert proc.returncode == 2, proc.stderr
-        assert proc.stderr.strip().count("\n") == 0 and said in proc.stderr, proc.stderr
+        assert cli_main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.strip().count("\n") == 0 and said in err, err
 
 
 def test_a_simulation_replaying_a_simulations_device_is_that_simulation(tmp_path):
@@ -198,7 +199,7 @@ def test_a_simulation_replaying_a_simulations_device_is_that_simulation(tmp_path
         hc.simulate(config("three_users_avg.yaml", "users[1].device={driver: fake}", "users[1].force_n=null"))
 
 
-def test_the_human_force_a_recorded_motion_implies_is_the_models_own(tmp_path, cli):
+def test_the_human_force_a_recorded_motion_implies_is_the_models_own(tmp_path, capsys):
     """A model device's recorded motion gives back the F_h that moved it (a sine push, a hand), to
     rounding; played as a csv force profile it drives the copies as the original did."""
     sets = ["duration_s=0.5", "users[0].force={kind: sine, amplitude_n: 3, frequency_hz: 2}", "users[0].force_n=null"]
@@ -214,7 +215,6 @@ def test_the_human_force_a_recorded_motion_implies_is_the_models_own(tmp_path, c
     import haptic_coop as hc
 
     hc.simulate(cfg, out=tmp_path / "a", plots=False)
-    proc = cli("device", "force", str(tmp_path / "a"), "--user", "0", "--out", str(tmp_path / "f.csv"))
-    assert proc.returncode == 0, proc.stderr
+    assert cli_main(["device", "force", str(tmp_path / "a"), "--user", "0", "--out", str(tmp_path / "f.csv")]) == 0
     played = config("three_users_avg.yaml", *sets, f"users[0].force={{kind: csv, path: {tmp_path / 'f.csv'}}}")
     assert np.allclose(simulate(played).x_copy, trace.x_copy, rtol=0, atol=1e-12)

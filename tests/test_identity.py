@@ -70,7 +70,7 @@ def test_a_foreign_or_expired_certificate_gets_no_link(authority, hub, tmp_path)
     links = {}
     for name, ident in cases.items():
         with open_session({}, listen=[], connect=[ep], credentials_file=_file(tmp_path, ident, name)) as s:
-            links[name] = _wait_links(s, 1, timeout_s=3.0 if name == "valid" else 1.0)  # a valid one: ~50 ms
+            links[name] = _wait_links(s, 1, timeout_s=3.0 if name == "valid" else 0.6)  # a valid one: ~50 ms
     assert links == {"valid": 1, "foreign": 0, "expired": 0}
     with open_session({}, listen=[], connect=[ep.replace("tls/", "tcp/")]) as plain:  # no TLS at all
         assert _wait_links(plain, 1, timeout_s=0.5) == 0

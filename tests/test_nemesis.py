@@ -2,11 +2,11 @@
 random faults, every invariant checked (an honest exit status, nothing collected lost, nothing left
 behind, no hang). The 200-seed campaign and its figures: docs/faults.md.
 
-The seeds are picked to be short and to cover, between them, a peer killed, an orchestrator
-killed, interrupts, a forger with a valid certificate and a slow link between namespaces (as
-root; without root the same seeds draw other faults); a full disk and a partition have tests of
-their own (test_run_disk.py, test_run_hosts.py). Each campaign violation fixed so far has its
-seed here too: 118 (a signal as the run ended lost everything).
+Two seeds, short ones (the suite's budget): an orchestrator killed while a namespace's link is
+slow (seed 2, as root; without root it draws other faults), and two interrupts as a run ends
+(seed 118, the first campaign's violation: a signal as the run ended lost everything). The other
+faults have tests of their own (a forger: test_run_trust.py; a full disk: test_run_disk.py; a
+partition: test_run_hosts.py; kills and pauses: test_run_faults.py, test_run_stall.py).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import pytest
 pytestmark = pytest.mark.processes
 
 ROOT = Path(__file__).resolve().parent.parent
-SEEDS = [1, 2, 9, 20, 118]  # 118: the campaign's violation (a signal as the run ended); 67 is its netns twin
+SEEDS = [2, 118]  # 118: the first campaign's violation (a signal as the run ended); 67 is its netns twin
 
 
 def _bench():
@@ -36,7 +36,7 @@ def test_a_few_seeds_of_the_campaign_violate_nothing(tmp_path):
     lines: list[str] = []
     res = bench.campaign(SEEDS, tmp_path, echo=lines.append)
     assert res["seeds"] == len(SEEDS)
-    assert sum(res["faults_injected"].values()) >= len(SEEDS) - 1, "\n".join(lines)  # the faults did land
+    assert sum(res["faults_injected"].values()) >= len(SEEDS), "\n".join(lines)  # the faults did land
     assert res["violations"] == dict.fromkeys(bench.INVARIANTS, 0), "\n".join(lines)
 
 

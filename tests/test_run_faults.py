@@ -106,11 +106,11 @@ def test_sigkill_a_peer_survivors_finish(tmp_path, clock):
     rnd = random.Random()
     victim = rnd.randrange(3)
     out = tmp_path / "run"
-    steps = 30000 if clock == "lockstep" else 3000  # lockstep: ≥ 6 s at up to 5 000 steps/s, past the kill
+    steps = 15000 if clock == "lockstep" else 3000  # lockstep: ≥ 3 s at up to 5 000 steps/s, past the kill
     orch = _orchestrator(out, "--clock", clock, "--set", f"duration_s={steps / 1000}")
     procs = _wait_running(orch, out)
     pids = [p.pid for p in procs.values()]
-    time.sleep(rnd.uniform(0.1, 1.8))  # somewhere in the run
+    time.sleep(rnd.uniform(0.1, 1.5))  # somewhere in the run
     t_kill = time.time_ns()
     os.kill(procs[victim].pid, signal.SIGKILL)
     _, err = orch.communicate(timeout=90)

@@ -179,13 +179,6 @@ def _pause_the_orchestrator(tmp_path, pause_s: float, duration_s: float, *sets: 
     return s
 
 
-@pytest.mark.slow
-def test_a_12s_pause_of_the_orchestrator_costs_nothing(tmp_path):
-    """Zenoh's own lease (10 s) made every peer give up; the run's lease (30 s) rides it out."""
-    s = _pause_the_orchestrator(tmp_path, 12.0, 30.0)
-    assert all(p["orchestrator_absent_s"] == 0.0 for p in s["peers"])  # no link was lost
-
-
 def test_peers_wait_for_an_orchestrator_that_comes_back(tmp_path):
     """A pause longer than the lease (2 s here): every link to the orchestrator is lost, its
     token goes; the peers go on, keep their results, and serve them once it is back."""

@@ -297,6 +297,9 @@ def test_with_tls_a_holder_of_peer_1s_certificate_cannot_speak_as_peer_2_or_the_
         peer_1 = os.path.join(os.path.dirname(plane.credentials_file), "peer-1.json")
         sess = open_session({}, listen=[], connect=eps, credentials_file=peer_1)
         keep.append(sess)
+        deadline = time.monotonic() + 5.0  # TLS handshakes: the links come some ms after the open
+        while len(list(sess.info.peers_zid())) < len(eps) and time.monotonic() < deadline:
+            time.sleep(0.01)
         seen["links"] = len(list(sess.info.peers_zid()))
         for name, message in (("gone", lambda: proto.gone_message(2, 0)), ("stop", proto.stop_message)):
             for _ in range(20):
