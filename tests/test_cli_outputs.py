@@ -280,3 +280,22 @@ def test_live_view_of_a_run_in_a_terminal_and_not_when_piped(cli, tmp_path, cloc
     assert f"{clock} run" in bar_only and "Δ [m]" not in bar_only
     piped = cli(*args, "--out", tmp_path / "piped")
     assert piped.returncode == 0 and "Δ [m]" not in piped.stdout + piped.stderr and f"{clock} run" not in piped.stderr
+
+
+def test_a_signal_after_the_command_is_done_cannot_replace_its_status(monkeypatch):
+    """The campaign's seed 149: a SIGINT landing as the interpreter shut down ended the command by the
+    signal (status −2) after its run had ended 3. Once main() has its status, late signals are ignored."""
+    import signal
+
+    from haptic_coop.orchestrator.cli.main import main
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    try:
+        assert main(["config", "three_users_avg.yaml", "--json"]) == 0  # a caller's argv: its handlers stay
+        assert all(signal.getsignal(s) is before[s] for s in before)
+        monkeypatch.setattr("sys.argv", ["orchestrator", "config", "three_users_avg.yaml", "--json"])
+        assert main() == 0  # the process's own command: it ends next, whatever signal comes
+        assert all(signal.getsignal(s) is signal.SIG_IGN for s in before)
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
 from importlib import metadata
 
@@ -309,6 +310,20 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `orchestrator … | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return ExitStatus.OK
+    finally:
+        if argv is None:  # the process's own command line (not a caller's argv): the process ends next
+            ignore_late_signals()
+
+
+def ignore_late_signals() -> None:
+    """The command's work is done and its status known: a Ctrl-C or SIGTERM from here to the
+    interpreter's exit must not replace that status (the campaign's seed 149: a SIGINT as Python
+    shut down ended the command by the signal, status −2, after a run that had ended 3)."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except (ValueError, OSError):  # not the main thread (a caller's own)
+            pass
 
 
 if __name__ == "__main__":
