@@ -26,7 +26,7 @@ from haptic_coop.peer.model.params import DEVICE_MODEL
 
 __all__ = [
     *("BUILT_IN", "ENTRY_POINTS", "MODEL", "REALTIME_ONLY", "Context", "DeviceError", "Driver", "Reading"),
-    *("create", "factory", "names"),
+    *("axis_of", "create", "factory", "given_options", "names"),
 ]
 
 MODEL = DEVICE_MODEL  # the simulated device of the model: no driver at all
@@ -83,6 +83,25 @@ class Driver(Protocol):
     def write_force(self, force_n: float) -> None: ...
 
     def close(self) -> None: ...
+
+
+def given_options(options: dict[str, Any] | None, allowed: set[str], name: str) -> dict[str, Any]:
+    """A driver's options that are set (the config's unset keys arrive as None); ValueError naming the
+    first one ``name`` does not take."""
+    given = {k: v for k, v in (options or {}).items() if v is not None}
+    unknown = sorted(set(given) - allowed)
+    if unknown:
+        raise ValueError(f"options: unknown {unknown[0]!r} (driver {name!r} takes {sorted(allowed)})")
+    return given
+
+
+def axis_of(value: Any) -> int:
+    """The config's ``axis`` (0, 1, 2 = x, y, z; None: 0), checked."""
+    if value is None:
+        return 0
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 2:
+        raise ValueError(f"axis: must be 0, 1 or 2 (x, y, z), got {value!r}")
+    return value
 
 
 def names() -> tuple[str, ...]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from haptic_coop.peer.device.driver import Context, Reading
+from haptic_coop.peer.device.driver import Context, Reading, given_options
 
 __all__ = ["FakeDevice"]
 
@@ -24,10 +24,7 @@ class FakeDevice:
     """See the module docstring; ``options`` are the config's ``users[i].device.options``."""
 
     def __init__(self, options: dict[str, Any] | None = None, context: Context | None = None):
-        o = dict(options or {})
-        unknown = sorted(set(o) - _OPTIONS)
-        if unknown:
-            raise ValueError(f"options: unknown {unknown[0]!r} (the fake device takes {sorted(_OPTIONS)})")
+        o = given_options(options, _OPTIONS, "fake")
         ctx = context or Context()
         self.mass_kg = float(o.get("mass_kg", 0.5))
         self.damping = float(o.get("damping", 5.0))

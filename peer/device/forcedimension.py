@@ -32,7 +32,7 @@ import math
 import time
 from typing import Any, Callable
 
-from haptic_coop.peer.device.driver import Context, DeviceError, Reading
+from haptic_coop.peer.device.driver import Context, DeviceError, Reading, axis_of, given_options
 
 __all__ = ["ForceDimensionDriver"]
 
@@ -73,14 +73,6 @@ def _sdk() -> tuple[Any, Any, Any]:
         ) from None
 
 
-def _axis(value: Any) -> int:
-    if value is None:
-        return 0
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 2:
-        raise ValueError(f"axis: must be 0, 1 or 2 (x, y, z), got {value!r}")
-    return value
-
-
 def watchdog_units(watchdog_s: float) -> int:
     """``watchdog_s`` [s] in DHD's watchdog units (125 µs, rounded up so it is never shorter);
     ValueError outside 1 … 255 units."""
@@ -108,11 +100,8 @@ class ForceDimensionDriver:
         *,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ):
-        o = {k: v for k, v in (options or {}).items() if v is not None}  # unset config keys arrive as None
-        unknown = sorted(set(o) - _OPTIONS)
-        if unknown:
-            raise ValueError(f"options: unknown {unknown[0]!r} (driver {NAME!r} takes {sorted(_OPTIONS)})")
-        self.axis = _axis(o.get("axis"))
+        o = given_options(options, _OPTIONS, NAME)
+        self.axis = axis_of(o.get("axis"))
         self.watchdog_s = float(o.get("watchdog_s", DEFAULT_WATCHDOG_S))
         self.watchdog_units = watchdog_units(self.watchdog_s)
         self.sdk_watchdog = o.get("sdk_watchdog", True)

@@ -38,7 +38,7 @@ import threading
 import time
 from typing import Any, Callable, NamedTuple
 
-from haptic_coop.peer.device.driver import Context, DeviceError, Reading
+from haptic_coop.peer.device.driver import Context, DeviceError, Reading, axis_of, given_options
 
 __all__ = ["TouchDriver"]
 
@@ -85,14 +85,6 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
 
 
-def _axis(value: Any) -> int:
-    if value is None:
-        return 0
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 2:
-        raise ValueError(f"axis: must be 0, 1 or 2 (x, y, z), got {value!r}")
-    return value
-
-
 class TouchDriver:
     """See the module's docstring. ``options``: ``axis`` (0), ``device_name`` (OpenHaptics's
     configured name, ``"Default Device"``), ``servo_timeout_s`` (0.1 s)."""
@@ -104,11 +96,8 @@ class TouchDriver:
         *,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ):
-        o = {k: v for k, v in (options or {}).items() if v is not None}  # unset config keys arrive as None
-        unknown = sorted(set(o) - _OPTIONS)
-        if unknown:
-            raise ValueError(f"options: unknown {unknown[0]!r} (driver {NAME!r} takes {sorted(_OPTIONS)})")
-        self.axis = _axis(o.get("axis"))
+        o = given_options(options, _OPTIONS, NAME)
+        self.axis = axis_of(o.get("axis"))
         self.device_name = str(o.get("device_name", "Default Device"))
         self.servo_timeout_s = float(o.get("servo_timeout_s", DEFAULT_SERVO_TIMEOUT_S))
         if not (math.isfinite(self.servo_timeout_s) and self.servo_timeout_s > 0):
