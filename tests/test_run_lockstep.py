@@ -112,12 +112,17 @@ def test_stability_verdict_of_a_run(mass_kg, stable):
 
 
 def test_join_timeout_names_missing_peer():
-    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=0.2")
+    """Also: in security.mode none, what the run announces names no credentials file."""
+    cfg = config("three_users_avg.yaml", "clock=lockstep", "duration_s=0.2", "security.mode=none")
     t = time.monotonic()
-    res = execute(cfg, join_timeout_s=3, external=[2])  # peer 2 "on another host" never comes
+    said: list[str] = []
+    res = execute(cfg, join_timeout_s=3, external=[2], announce=said.append)  # peer 2 "on another host" never comes
     assert time.monotonic() - t < 20
     assert res.summary["error"] and "[2] never joined" in res.summary["error"]
     assert_no_peer_left(res.summary)
+    assert len(said) == 2 and said[0].endswith("; no credentials (security.mode none)"), said
+    assert said[1].startswith(f"start peer 2 by hand: peer --run-id {res.summary['run_id']} --index 2 --connect tcp/")
+    assert "credentials" not in said[1] and said[1].endswith(" [--listen tcp/<this host>:<port>]"), said
 
 
 def test_ctrl_c_writes_partial_run_and_leaves_no_peer(tmp_path):

@@ -296,8 +296,10 @@ class Run:
             )
             return self.result()
         if self.announce is not None:  # what a lab's own observer needs (docs/wire.md)
+            held = credentials.observer_file
             self.announce(
-                f"run {self.run_id}: orchestrator on {', '.join(self.listen)}; credentials {credentials.observer_file}"
+                f"run {self.run_id}: orchestrator on {', '.join(self.listen)}; "
+                + ("no credentials (security.mode none)" if held is None else f"credentials {held}")
             )
         timeouts = ["--connect-timeout", f"{self.connect_timeout_s:g}", "--join-timeout"]
         timeouts.append(f"{self.join_timeout_s + 10.0:g}")  # the orchestrator gives up first
@@ -408,9 +410,16 @@ class Run:
             self.announce(
                 f"start peer {i} by hand: peer --run-id {self.run_id} --index {i} "
                 + " ".join(f"--connect {ep}" for ep in self.listen)
-                + f" --credentials {self.credentials.node_files[i]} [--listen {proto}/<this host>:<port>]"
-                + " (on another host: copy that file there, mode 0600)"
+                + self.handed(i, f" [--listen {proto}/<this host>:<port>]")
             )
+
+    def handed(self, i: int, listen: str) -> str:
+        """The rest of peer i's by-hand command line: its secret (none in security.mode none), ``listen``."""
+        assert self.credentials is not None
+        held = self.credentials.node_files[i]
+        if held is None:
+            return listen
+        return f" --credentials {held}{listen} (on another host: copy that file there, mode 0600)"
 
     def refusals(self) -> str:
         assert self.plane is not None
