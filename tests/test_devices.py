@@ -137,6 +137,8 @@ def test_replay_reads_what_the_recorded_update_read(tmp_path):
     "sets, message",
     [
         (["users[0].device={driver: nope}"], r"users\[0\]\.device: driver: must be one of 'model'"),
+        (["users[0].device={driver: 'lab_gone:Hand'}", "users[0].force_n=null"], "cannot import lab_gone"),
+        (["users[0].device={driver: 'haptic_coop.peer.device.fake:Nope'}"], r"device\.fake has no Nope$"),
         (["users[0].device={driver: replay}", "users[0].force_n=null"], "source: driver 'replay' needs one"),
         (["users[0].device={driver: fake}"], "force_n: the user's device is driver 'fake'"),
         (["users[0].device={mass_kg: 1, source: x}"], "source: only for a device driver"),

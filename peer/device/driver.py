@@ -18,10 +18,10 @@ device (m_HD, b_HD), stepped by the model itself.
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple, Protocol
 
+from haptic_coop.peer import plugins
 from haptic_coop.peer.model.params import DEVICE_MODEL
 
 __all__ = [
@@ -106,41 +106,22 @@ def axis_of(value: Any) -> int:
 
 def names() -> tuple[str, ...]:
     """The built-in and installed drivers' names (``model`` first)."""
-    from importlib import metadata  # ~20 ms: only when a driver is looked up, not in every peer
-
-    installed = sorted(ep.name for ep in metadata.entry_points(group=ENTRY_POINTS) if ep.name not in BUILT_IN)
-    return (MODEL, *BUILT_IN, *installed)
-
-
-def _load(path: str, name: str) -> Callable[..., Any]:
-    module, _, attribute = path.partition(":")
-    try:
-        obj: Any = importlib.import_module(module)
-    except ImportError as exc:
-        raise DeviceError(f"device.driver {name!r}: cannot import {module} ({exc})") from None
-    for part in attribute.split("."):
-        if not hasattr(obj, part):
-            raise DeviceError(f"device.driver {name!r}: {module} has no {attribute}")
-        obj = getattr(obj, part)
-    return obj
+    return (MODEL, *BUILT_IN, *sorted(plugins.entry_points(ENTRY_POINTS, built_in=BUILT_IN)))
 
 
 def factory(name: str) -> Callable[..., Driver]:
     """The callable that makes driver ``name`` (DeviceError naming what is wrong)."""
-    if name in BUILT_IN:
-        return _load(BUILT_IN[name], name)
-    from importlib import metadata
-
-    installed = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINTS)}
-    if name in installed:
-        try:
-            return installed[name].load()
-        except Exception as exc:  # noqa: BLE001 — a lab's package can fail to import in any way
-            raise DeviceError(f"device.driver {name!r}: its entry point fails to load ({exc})") from None
-    if ":" in name and all(p.isidentifier() for p in name.replace(":", ".").split(".")):
-        return _load(name, name)
-    listed = ", ".join(repr(n) for n in names())
-    raise DeviceError(f"device.driver: must be one of {listed} (or a package.module:ATTRIBUTE), got {name!r}")
+    try:
+        if name in BUILT_IN:
+            return plugins.load_path(BUILT_IN[name])
+        # an installed one of a built-in's name does not shadow it (as for schemes)
+        made = plugins.find(name, plugins.entry_points(ENTRY_POINTS, built_in=BUILT_IN))
+    except plugins.PluginError as exc:
+        raise DeviceError(f"device.driver {name!r}: {exc.problem}") from None
+    if made is None:
+        listed = ", ".join(repr(n) for n in names())
+        raise DeviceError(f"device.driver: must be one of {listed} (or a package.module:ATTRIBUTE), got {name!r}")
+    return made
 
 
 def create(name: str, options: dict[str, Any], context: Context) -> Driver:

@@ -17,12 +17,12 @@ for trust). :func:`names` lists the built-in and installed ones in their order o
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from importlib import metadata
 
+from haptic_coop.peer import plugins
 from haptic_coop.peer.model.schemes import averaged, centralized, traditional, wave
 from haptic_coop.peer.model.schemes.mean import MeanCoupled
 
@@ -60,9 +60,7 @@ __all__ = ["BUILT_IN", "ENTRY_POINTS", "MeanCoupled", "Scheme", "SchemeError", "
 def _entry_points() -> dict[str, metadata.EntryPoint]:
     global _installed
     if _installed is None:
-        from importlib import metadata  # ~20 ms: not for a built-in scheme's name (every peer's start)
-
-        _installed = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINTS) if ep.name not in BUILT_IN}
+        _installed = plugins.entry_points(ENTRY_POINTS, built_in=BUILT_IN)
     return _installed
 
 
@@ -101,19 +99,6 @@ def check(scheme: Scheme, name: str) -> Scheme:
     return scheme
 
 
-def _import(name: str) -> Scheme:
-    module, _, attribute = name.partition(":")
-    try:
-        obj = importlib.import_module(module)
-    except ImportError as exc:
-        raise SchemeError(f"{name!r}: cannot import {module} ({exc})") from None
-    for part in attribute.split("."):
-        if not hasattr(obj, part):
-            raise SchemeError(f"{name!r}: {module} has no {attribute}")
-        obj = getattr(obj, part)
-    return obj
-
-
 def get(name: str) -> Scheme:
     """The scheme called ``name`` (module docstring: built-in, installed, or an import path),
     loaded once per process and checked; SchemeError saying what is wrong otherwise."""
@@ -121,15 +106,11 @@ def get(name: str) -> Scheme:
         return BUILT_IN[name]
     if name in _loaded:
         return _loaded[name]
-    installed = _entry_points()
-    if name in installed:
-        try:
-            obj = installed[name].load()
-        except Exception as exc:  # noqa: BLE001 — a lab's package can fail to import in any way
-            raise SchemeError(f"{name!r}: its entry point {installed[name].value} fails to load ({exc})") from None
-    elif ":" in name and all(p.isidentifier() for p in name.replace(":", ".").split(".")):
-        obj = _import(name)
-    else:
+    try:
+        obj = plugins.find(name, _entry_points())
+    except plugins.PluginError as exc:
+        raise SchemeError(f"{name!r}: {exc.problem}") from None
+    if obj is None:
         listed = " or ".join(repr(n) for n in names())
         raise SchemeError(f"must be one of {listed} (or a package.module:ATTRIBUTE), got {name!r}")
     _loaded[name] = check(obj, name)
