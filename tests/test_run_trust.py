@@ -13,11 +13,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import psutil
@@ -176,6 +178,21 @@ def test_an_outsider_gets_no_session_and_changes_nothing():
     assert_no_peer_left(s)
 
 
+@contextlib.contextmanager
+def _forgers(stop: threading.Event, keep: list) -> Iterator[None]:
+    """Around a forged run: then stop the forging threads and close the forger's session (``keep[0]``)
+    after undeclaring what it declared (``keep[1:]``)."""
+    try:
+        yield
+    finally:
+        stop.set()
+        time.sleep(0.05)
+        for x in keep[1:]:
+            x.undeclare()
+        if keep:
+            keep[0].close()
+
+
 @pytest.mark.parametrize(
     "what,status,kind",
     [
@@ -213,15 +230,8 @@ def test_an_insider_forgery_is_never_ok(what, status, kind, monkeypatch):
         else:
             _forge(sess, plane.run_id, n_steps, what)
 
-    try:
+    with _forgers(stop, keep):
         res = execute(cfg, on_started=insider)
-    finally:
-        stop.set()
-        time.sleep(0.05)
-        for x in keep[1:]:
-            x.undeclare()
-        if keep:
-            keep[0].close()
     s = res.summary
     assert s["exit_status"] != ExitStatus.OK, s
     assert s["error"], s
@@ -310,15 +320,8 @@ def test_with_tls_a_holder_of_peer_1s_certificate_cannot_speak_as_peer_2_or_the_
         threading.Thread(target=_forge_done, args=args, daemon=True).start()
         threading.Thread(target=_forge_states, args=(sess, plane, plane.run_id, n_steps, stop, 2), daemon=True).start()
 
-    try:
+    with _forgers(stop, keep):
         res = execute(cfg, on_started=forger)
-    finally:
-        stop.set()
-        time.sleep(0.05)
-        for x in keep[1:]:
-            x.undeclare()
-        if keep:
-            keep[0].close()
     s = res.summary
     assert seen["links"] == 4, seen  # the forger did reach the orchestrator and the three peers
     assert s["exit_status"] == 0 and s["error"] is None and s["verdict"] == {"ok": True, "problems": []}, s["error"]
