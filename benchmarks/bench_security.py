@@ -126,6 +126,21 @@ def one_run(n: int, clock: str, duration_s: float, mode: str) -> dict[str, Any]:
 # ---------------------------------------------------------------- statistics
 
 
+# What each case's tables show: (the row's key, the table's title, its numbers' format).
+QUANTITIES: dict[str, tuple[tuple[str, str, str], ...]] = {
+    "lockstep": (
+        ("steps_per_s", "lockstep speed [steps/s], {seconds:g} s runs", ".1f"),
+        ("execute_s", "lockstep execute() wall [s]", ".3f"),
+        ("setup_s", "lockstep setup = execute() − loop wall [s]", ".3f"),
+    ),
+    "realtime": (
+        ("cpu_us_per_step", "realtime CPU per step [µs], {seconds:g} s runs", ".1f"),
+        ("execute_s", "realtime execute() wall [s]", ".3f"),
+        ("setup_s", "realtime setup = execute() − loop wall [s]", ".3f"),
+    ),
+}
+
+
 def ratio(a: float | None, b: float | None) -> float | None:
     return b / a if a is not None and b is not None and a != 0 else None
 
@@ -286,43 +301,21 @@ def main() -> int:
         save()
         raise
 
-    stats = {
-        "lockstep": {
-            "steps_per_s": quantity_stats(lock, "steps_per_s"),
-            "execute_s": quantity_stats(lock, "execute_s"),
-            "setup_s": quantity_stats(lock, "setup_s"),
-        },
-        "realtime": {
-            "cpu_us_per_step": quantity_stats(real, "cpu_us_per_step"),
-            "miss_rate": miss_rates(real),
-            "execute_s": quantity_stats(real, "execute_s"),
-            "setup_s": quantity_stats(real, "setup_s"),
-        },
+    rows = {"lockstep": lock, "realtime": real}
+    stats: dict[str, dict[str, Any]] = {
+        case: {key: quantity_stats(rows[case], key) for key, _, _ in QUANTITIES[case]} for case in QUANTITIES
     }
-    steal = [r[k]["steal"] for rows in (lock, real) for r in rows for k in ("A", "B") if r[k]["steal"] is not None]
-    out["cases"] = {"lockstep": {"pairs": lock, **stats["lockstep"]}, "realtime": {"pairs": real, **stats["realtime"]}}
+    stats["realtime"]["miss_rate"] = miss_rates(real)
+    steal = [r[k]["steal"] for case in rows.values() for r in case for k in ("A", "B") if r[k]["steal"] is not None]
+    out["cases"] = {case: {"pairs": rows[case], **stats[case]} for case in rows}
     out["steal_range"] = [min(steal), max(steal)] if steal else None
     out["steal_median"] = statistics.median(steal) if steal else None
     out["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
-    print_table(
-        f"lockstep speed [steps/s], {args.lockstep_s:g} s runs",
-        lock,
-        "steps_per_s",
-        ".1f",
-        stats["lockstep"]["steps_per_s"],
-    )
-    print_table("lockstep execute() wall [s]", lock, "execute_s", ".3f", stats["lockstep"]["execute_s"])
-    print_table("lockstep setup = execute() − loop wall [s]", lock, "setup_s", ".3f", stats["lockstep"]["setup_s"])
-    print_table(
-        f"realtime CPU per step [µs], {args.realtime_s:g} s runs",
-        real,
-        "cpu_us_per_step",
-        ".1f",
-        stats["realtime"]["cpu_us_per_step"],
-    )
-    print_table("realtime execute() wall [s]", real, "execute_s", ".3f", stats["realtime"]["execute_s"])
-    print_table("realtime setup = execute() − loop wall [s]", real, "setup_s", ".3f", stats["realtime"]["setup_s"])
+    for case, quantities in QUANTITIES.items():
+        seconds = args.lockstep_s if case == "lockstep" else args.realtime_s
+        for key, title, spec in quantities:
+            print_table(title.format(seconds=seconds), rows[case], key, spec, stats[case][key])
     m = stats["realtime"]["miss_rate"]
     print(f"\nrealtime deadline miss rate   (A = {A_MODE}, B = {B_MODE})")
     for r in real:
