@@ -629,6 +629,18 @@ def report(records: list[dict], wall_s: float) -> dict:
     }
 
 
+def code_version() -> str | None:
+    """The commit the campaign runs (``<sha>-dirty`` with uncommitted changes); None outside git."""
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+
+    try:
+        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def markdown(res: dict) -> str:
     """The report as docs/faults.md's tables: faults by kind against the runs' exit statuses, and
     the violations by invariant."""
@@ -666,8 +678,10 @@ def main() -> int:
         print(markdown(json.loads(Path(a.tables).read_text())))
         return 0
     seeds = [int(s) for s in a.only.split(",")] if a.only else list(range(a.first, a.first + a.seeds))
+    code = code_version()
     with tempfile.TemporaryDirectory(prefix="nemesis-") as tmp:
         res = campaign(seeds, Path(a.keep or tmp), echo=lambda line: print(line, flush=True))
+    res = {"code": code, "command": " ".join(["benchmarks/bench_nemesis.py", *sys.argv[1:]]), **res}
     brief = {k: v for k, v in res.items() if k != "records"}
     print(json.dumps(brief, indent=1))
     if a.markdown:

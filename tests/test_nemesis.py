@@ -12,6 +12,7 @@ partition: test_run_hosts.py; kills and pauses: test_run_faults.py, test_run_sta
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -47,3 +48,13 @@ def test_a_trial_is_a_function_of_its_seed():
     assert a != bench.draw(18, netns_ok=True, root=True)
     kinds = {f.kind for s in range(60) for f in bench.draw(s, netns_ok=False, root=False).faults}
     assert kinds and not kinds & {*bench.NETNS_ONLY, *bench.ROOT_ONLY}  # only what this machine can do
+
+
+def test_the_docs_tables_are_the_campaigns_recorded_result():
+    """docs/faults.md shows what benchmarks/results/nemesis.json holds (``--tables``), and that
+    campaign names the code it ran."""
+    bench = _bench()
+    res = json.loads((ROOT / "benchmarks" / "results" / "nemesis.json").read_text())
+    assert bench.markdown(res) in (ROOT / "docs" / "faults.md").read_text()
+    assert res["seeds"] == len(res["records"]) and res["code"] and not res["code"].endswith("-dirty")
+    assert f"code {res['code'][:7]}" in (ROOT / "docs" / "faults.md").read_text()
