@@ -8,7 +8,7 @@ from typing import Sequence
 
 from haptic_coop.orchestrator.analysis import scaling
 from haptic_coop.orchestrator.analysis.sweep import SweepRow
-from haptic_coop.orchestrator.report.plots import fit_title
+from haptic_coop.orchestrator.report.plots import fit_title, pyplot
 from haptic_coop.orchestrator.report.styles import scheme_style
 
 WARMUP_S = 0.5  # realtime runs: the steady miss rate leaves out the loop's first 0.5 s (engine.scale)
@@ -28,10 +28,7 @@ def boundary_label(key: str) -> str:
 
 
 def plot_sweep(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     vary = rows[0].vary
     fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=110)
@@ -57,11 +54,9 @@ def plot_sweep(rows: Sequence[SweepRow], path: Path, title: str) -> Path:
 def plot_mass(rows: Sequence[scaling.ScaleRow], path: Path, title: str) -> Path:
     """Minimum total mass m_O and copy mass m_O/N against N (log-log), per scheme, and the paper's
     ratio of its two schemes' masses (orchestrator.analysis.scaling.mass_ratios)."""
-    import matplotlib
     import matplotlib.ticker
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (ax, ax_r) = plt.subplots(1, 2, figsize=(11, 4.3), dpi=110, gridspec_kw={"width_ratios": [3, 2]})
     for scheme in dict.fromkeys(r.scheme for r in rows):
@@ -124,11 +119,8 @@ def plot_realtime(runs: Sequence[dict], path: Path, title: str) -> Path:
     ``runs`` may hold several measurement series (key "series"); each is one line, repeats
     of one N folded to their median.
     """
-    import matplotlib
-    import matplotlib.ticker
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), dpi=110)
     total = axes[2].twinx()
@@ -263,10 +255,7 @@ def plot_grid(
     numeric order; past MAX_LEGEND_LINES coloured by a colour map with its bar); two numeric keys →
     a heat map on the values' true spacing (ρ on a diverging scale centred on 1), unstable points
     crossed out. Later keys: the first value. Every axis names its key's unit."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     def numeric(key: str) -> bool:
         return all(_is_number(r[key]) for r in rows)
@@ -331,8 +320,8 @@ def _heat_map(fig, ax, rows: Sequence[dict], kx: str, ky: str, metric: str, labe
 def _lines(fig, ax, rows: Sequence[dict], kx: str, series: str | None, metric: str, label: str) -> None:
     """``metric`` against ``kx``, a line per value of ``series`` (plot_grid)."""
     import matplotlib.colors
-    import matplotlib.pyplot as plt
 
+    plt = pyplot()
     if series is None:
         values: list = [None]
     elif series == "scheme":

@@ -111,13 +111,11 @@ def compare_rows(runs: Sequence[SavedRun]) -> list[dict[str, Any]]:
 def plot_compare(runs: Sequence[SavedRun], out: Path) -> list[Path]:
     """compare_positions.png (every run's copies x_O(t), one colour per run, one line style per user, and
     the last quarter zoomed, where Δ lives) and compare_delta.png (Δ(t) of every run)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
-    from haptic_coop.orchestrator.report.plots import user_style
+    from haptic_coop.orchestrator.report.plots import pyplot, user_style
+
+    plt = pyplot()
 
     out.mkdir(parents=True, exist_ok=True)
     names = labels(runs)

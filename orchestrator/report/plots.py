@@ -8,17 +8,26 @@ without a state (not joined yet, left) has NaN there, so its lines begin and end
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
+from haptic_coop.orchestrator.analysis.metrics import delta_live, live_mean
+from haptic_coop.orchestrator.analysis.stability import stiffness_key
+from haptic_coop.orchestrator.report.atomic import write_atomic
+from haptic_coop.peer.model.params import server_indices
 
-from haptic_coop.orchestrator.analysis.metrics import delta_live, live_mean  # noqa: E402
-from haptic_coop.orchestrator.analysis.stability import stiffness_key  # noqa: E402
-from haptic_coop.orchestrator.report.atomic import write_atomic  # noqa: E402
-from haptic_coop.peer.model.params import server_indices  # noqa: E402
+
+def pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend (no display needed), imported at the first figure: it
+    costs ~0.3 s, which a command that draws nothing (--no-plots, --json) does not pay."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # before pyplot: the backend is chosen once
+    import matplotlib.pyplot as plt
+
+    return plt
+
 
 _WHAT = {"join": "joins", "leave": "leaves", "dropped": "dropped"}
 
@@ -105,6 +114,7 @@ def plot_positions(
     varying = bool(np.any(np.nanmax(f_h, axis=0, initial=-np.inf) > np.nanmin(f_h, axis=0, initial=np.inf)))
     extra = ["force"] if varying else []
     extra.append("relative")
+    plt = pyplot()
     fig, axes = plt.subplots(
         1 + len(extra),
         1,
@@ -246,7 +256,7 @@ def plot_delta(trace, path: str | Path, title: str = "", events=(), final: tuple
     Δ is 0 throughout); saves a PNG. ``final``: (Δ [m], its label) drawn as the final value, as the
     tables take it (default: the last row's Δ, the summary's ``delta_final_m``)."""
     d = delta_live(trace.x_copy, trace.viewers)
-    fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
+    fig, ax = pyplot().subplots(figsize=(8, 3.5), dpi=110)
     positive = np.isfinite(d) & (d > 0)
     if positive.any():
         ax.semilogy(trace.t_s[positive], d[positive], lw=1.2)
@@ -283,5 +293,5 @@ def _save(fig, path: str | Path) -> Path:
         fig.tight_layout()
         write_atomic(p, lambda f: fig.savefig(f, format="png"))
     finally:
-        plt.close(fig)
+        pyplot().close(fig)
     return p
