@@ -276,6 +276,8 @@ def test_live_view_of_a_run_in_a_terminal_and_not_when_piped(cli, tmp_path, cloc
     deltas = [float(d) for d in re.findall(r"│ Δ \[m\] │.*?│ +(\d\.\d{3}e[-+]\d\d) │", seen)]
     assert deltas and deltas[-1] == pytest.approx(summary["delta_final_m"], rel=1e-3)  # the final positions' Δ
     assert ("deadline misses [%]" in seen) == (clock == "realtime")  # lockstep has no deadlines
+    if clock == "realtime":
+        return  # what --no-live and a pipe show depends on no clock: lockstep's runs are the faster
     bar_only = _plain(_in_a_terminal(*args, "--no-live", "--out", str(tmp_path / "bar")))
     assert f"{clock} run" in bar_only and "Δ [m]" not in bar_only
     piped = cli(*args, "--out", tmp_path / "piped")

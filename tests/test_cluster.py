@@ -153,29 +153,39 @@ def test_a_point_whose_worker_dies_too_often_is_reported(tmp_path):
     assert len(remote.rows) == 6 and all(r.get("stable") is True for r in remote.rows if not r.get("point_error"))
 
 
-def test_a_scheduler_that_does_not_answer_is_one_line_and_exit_2(cli):
+def _sweep_on(address: str, capsys) -> tuple[int, str]:
+    """``orchestrator sweep … --scheduler address`` in this process: (exit status, its stderr)."""
+    from haptic_coop.orchestrator.cli.main import main
+
+    status = main(["sweep", "three_users_avg.yaml", "--vary", "svo.mass_kg=0.1,0.2", "--scheduler", address])
+    return status, capsys.readouterr().err
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line_and_exit_2(capsys, monkeypatch):
+    """In this process, with the wait cut to 1 s (the command's own path is the first test's)."""
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 1.0)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # nothing listens there once closed
     address = f"tcp://127.0.0.1:{port}"
     start = time.monotonic()
-    proc = cli("sweep", "three_users_avg.yaml", "--vary", "svo.mass_kg=0.1,0.2", "--scheduler", address)
-    assert time.monotonic() - start < 10 + 5  # the interpreter's start aside
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    status, err = _sweep_on(address, capsys)
+    assert time.monotonic() - start < 1 + 5
+    assert status == 2, err
+    lines = err.strip().splitlines()
     assert lines[-1].startswith(f"orchestrator sweep: error: --scheduler {address}: no Dask scheduler answers there")
-    assert "Traceback" not in proc.stderr
-    assert executors.CONNECT_TIMEOUT_S <= 5
+    assert "Traceback" not in err
 
 
-def test_a_cluster_without_workers_is_one_line_and_exit_2(tmp_path, cli):
+def test_a_cluster_without_workers_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 1.0)
     c = Cluster(tmp_path, workers=0)
     try:
-        proc = cli("sweep", "three_users_avg.yaml", "--vary", "svo.mass_kg=0.1,0.2", "--scheduler", c.address)
+        status, err = _sweep_on(c.address, capsys)
     finally:
         c.close()
-    assert proc.returncode == 2, proc.stderr
-    line = proc.stderr.strip().splitlines()[-1]
+    assert status == 2, err
+    line = err.strip().splitlines()[-1]
     assert line == f"orchestrator sweep: error: --scheduler {c.address}: the cluster has no workers " + (
-        "(none joined within 5 s)"
+        "(none joined within 1 s)"
     )

@@ -31,7 +31,10 @@ def cfg():
 
 @pytest.fixture(scope="module")
 def rows(cfg):
-    return {(r.n, r.scheme): r for r in scaling.scale_rows(cfg, [2, 3, 4, 6, 8])}
+    """The paper's two schemes at every N the tests take, and every scheme at N = 3."""
+    paper = ["traditional", "averaged"]
+    made = scaling.scale_rows(cfg, [3]) + scaling.scale_rows(cfg, [2, 4, 6, 8], paper)
+    return {(r.n, r.scheme): r for r in made}
 
 
 def test_config_for_gives_the_papers_pattern(cfg):
