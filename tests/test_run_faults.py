@@ -192,7 +192,8 @@ def _held_port():
     [
         (["--no-such-option"], "peer 1 did not start: exited with status 2"),
         ("port", "is the port taken"),
-        (["--fault", "unreachable"], "cannot reach the orchestrator"),
+        # (its own connect timeout cut to 1.5 s: the last --connect-timeout is the one taken)
+        (["--fault", "unreachable", "--connect-timeout", "1.5"], "cannot reach the orchestrator"),
     ],
 )
 def test_peer_never_starts(tmp_path, fault, expect):

@@ -31,6 +31,7 @@ import yaml
 from _netlab import Lab, Sshd, netns_pids, remove_stale, sockets, sshd_unavailable, unavailable
 from _runhelp import CONFIGS, assert_no_peer_left, config, wait_running, when_step
 
+import haptic_coop.orchestrator.engine.run as run_mod
 from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.engine.run import execute
 from haptic_coop.orchestrator.exit_status import ExitStatus
@@ -132,12 +133,14 @@ def test_a_namespace_that_cannot_be_entered_is_named(netlab, tmp_path):
     assert lab.pids() == []
 
 
-def test_a_namespace_cut_off_mid_run_is_a_dead_peer(netlab):
+def test_a_namespace_cut_off_mid_run_is_a_dead_peer(netlab, monkeypatch):
+    # its token is gone once the lease runs out; that it stays away 5 s more is the default's business
+    monkeypatch.setattr(run_mod, "TOKEN_GRACE_S", 1.0)
     lab = netlab(3)
     victim = 1
-    # 20 000 steps: at ~5 000 lockstep steps/s a cut placed at step 300 lands mid-run on a loaded machine
+    # 12 000 steps: at ~5 000 lockstep steps/s a cut placed at step 300 lands mid-run on a loaded machine
     # too (with 4 000 it once landed after the last step); the survivors stall until the lease, then finish
-    cfg = _cfg(lab.hosts(), "duration_s=20.0", "zenoh.options=" + json.dumps(FAST_FAILURE))
+    cfg = _cfg(lab.hosts(), "duration_s=12.0", "zenoh.options=" + json.dumps(FAST_FAILURE))
     res = execute(cfg, on_started=lambda group, plane: when_step(plane, victim, 300, lambda: lab.link_down(victim)))
     s = res.summary
     assert s["exit_status"] == ExitStatus.PEER_FAILED == 3, s["error"]
@@ -145,9 +148,9 @@ def test_a_namespace_cut_off_mid_run_is_a_dead_peer(netlab):
     assert f"peer {victim} failed at step" in s["error"]
     for p in s["peers"]:
         if p["index"] == victim:
-            assert p["failed"] and 300 <= p["last_step"] < 20_000
+            assert p["failed"] and 300 <= p["last_step"] < 12_000
         else:
-            assert p["steps"] == 20_000 and not p.get("failed")
+            assert p["steps"] == 12_000 and not p.get("failed")
     assert s["replay_max_error_m"] == 0.0  # the survivors used exactly what the trace says
     assert lab.pids() == [], "a process was left in a namespace"
     assert_no_peer_left(s)

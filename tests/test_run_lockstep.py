@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from _runhelp import CONFIGS, assert_no_peer_left, config
+from _runhelp import CONFIGS, assert_no_peer_left, config, wait_running
 
 from haptic_coop.orchestrator.analysis.reference import simulate
 from haptic_coop.orchestrator.engine.run import execute
@@ -142,11 +142,8 @@ def test_ctrl_c_writes_partial_run_and_leaves_no_peer(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
-    deadline = time.monotonic() + 30
-    logs = out / "logs"
-    while time.monotonic() < deadline and not (logs.exists() and len(list(logs.glob("*.log"))) == 3):
-        time.sleep(0.1)
-    time.sleep(4.0)  # joined and running by now
+    wait_running(proc, out, 3)
+    time.sleep(0.5)  # some steps into the run
     proc.send_signal(signal.SIGINT)
     table, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err.decode()

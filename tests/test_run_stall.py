@@ -64,8 +64,8 @@ def test_a_straggler_is_named_and_the_result_is_still_exact():
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_a_stalled_peer_is_told_from_a_dead_one(clock, monkeypatch):
     monkeypatch.setattr(run_mod, "STALL_S", 3.0)
-    # lockstep runs ~5 000 steps/s: 20 000 of them, so that the stop lands mid-run on a loaded machine too
-    steps = 20_000 if clock == "lockstep" else 5_000
+    # lockstep runs ~5 000 steps/s: 10 000 of them, so that the stop lands mid-run on a loaded machine too
+    steps = 10_000 if clock == "lockstep" else 5_000
     cfg = config("three_users_avg.yaml", f"clock={clock}", f"duration_s={steps / 1000}")
 
     def stop(group, plane) -> None:  # at its step 500, not after a time
