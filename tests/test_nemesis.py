@@ -2,8 +2,9 @@
 random faults, every invariant checked (an honest exit status, nothing collected lost, nothing left
 behind, no hang). The 200-seed campaign and its figures: docs/faults.md.
 
-Two seeds, short ones (the suite's budget): an orchestrator killed while a namespace's link is
-slow (seed 2, as root; without root it draws other faults), and two interrupts as a run ends
+Two seeds, short ones (the suite's budget): an orchestrator SIGKILLed 0.9 s into a run of four
+netns peers (seed 2, as root: its peers must leave their namespaces and its secrets go; the slow
+link it also draws would come later; without root it draws other faults), and two interrupts as a run ends
 (seed 118, the first campaign's violation: a signal as the run ended lost everything). The other
 faults have tests of their own (a forger: test_run_trust.py; a full disk: test_run_disk.py; a
 partition: test_run_hosts.py; kills and pauses: test_run_faults.py, test_run_stall.py).
