@@ -3,8 +3,8 @@ the same minutes (not timed tests).
 
     python benchmarks/bench_cli.py --base c4816a0 [--pairs 7] [--json FILE]
 
-A runs the package from a detached git worktree of ``--base`` (put first on PYTHONPATH, so its peers
-are the base's too); B runs the installed one (this tree, for an editable install). Each command is
+A runs the package from a detached git worktree of ``--base``, B from this tree, each put first on
+PYTHONPATH the same way (so each side's peers are its own too). Each command is
 run A B A B …, one warm-up pair first; per pair B/A, the median and range, and the hypervisor's CPU
 steal over each run (/proc/stat). These commands are mostly the interpreter's start and imports, so
 this is where an import moved or a wait added at start-up shows.
@@ -47,13 +47,22 @@ def once(args: list[str], env: dict[str, str], work: Path) -> tuple[float, float
     return time.monotonic() - start, steal_between(ticks, cpu_ticks())
 
 
+def tree_env(tree: Path, work: Path, name: str) -> dict[str, str]:
+    """The environment that runs ``haptic_coop`` from the folder ``tree``. Both sides are found the
+    same way: a PYTHONPATH entry ``work/name`` holding a link to their tree, compiled."""
+    (work / name).mkdir()
+    (work / name / "haptic_coop").symlink_to(tree)
+    # compiled once, now: under PYTHONDONTWRITEBYTECODE a tree without .pyc files is compiled anew
+    # by every run (a fresh worktree measured ×1.1 of itself compiled)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "-x", r"/\.venv/|/build/", str(tree)], check=True)
+    return {**os.environ, "PYTHONPATH": str(work / name)}
+
+
 def base_tree(commit: str, work: Path) -> dict[str, str]:
     """The environment that runs ``haptic_coop`` from a worktree of ``commit`` (made under ``work``)."""
     tree = work / "base"
     subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(tree), commit], check=True)
-    (work / "path").mkdir()
-    (work / "path" / "haptic_coop").symlink_to(tree)
-    return {**os.environ, "PYTHONPATH": str(work / "path")}
+    return tree_env(tree, work, "path_a")
 
 
 def compare(pairs: int, env_a: dict[str, str], env_b: dict[str, str], work: Path) -> dict[str, dict]:
@@ -94,8 +103,7 @@ def main() -> None:
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
     work = Path(tempfile.mkdtemp(prefix="bench-cli-"))
     try:
-        env_b = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-        results = compare(args.pairs, base_tree(args.base, work), env_b, work)
+        results = compare(args.pairs, base_tree(args.base, work), tree_env(ROOT, work, "path_b"), work)
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(work / "base")], check=False)
         subprocess.run(["rm", "-rf", str(work)], check=False)
