@@ -251,16 +251,22 @@ class PeerProcess:
         others = set(range(link.n_users)) - {self.index}
         sig = link.signals
         deadline = time.monotonic() + self.args.join_timeout
+        sent_at, sent_phase = 0.0, None
         while not sig.started.is_set():
             if self.orphaned():
                 sig.request_stop()
                 return False
             link.phase = "ready" if others <= set(link.peers_seen()) else "joining"
-            link.status(**progress(site, link, 0))
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            # at once when ready (a token's arrival wakes this loop), else every JOIN_STATUS_S
+            if link.phase != sent_phase or now - sent_at >= JOIN_STATUS_S:
+                link.status(**progress(site, link, 0))
+                sent_at, sent_phase = now, link.phase
+            if now > deadline:
                 self.error = f"not started within {self.args.join_timeout:g} s (peers seen: {link.peers_seen()})"
                 return False
-            sig.started.wait(JOIN_STATUS_S)
+            sig.wake.wait(JOIN_STATUS_S)  # set on ctl/start, a token come or gone, a stop
+            sig.wake.clear()
         return not sig.stop_requested
 
     # ------------------------------------------------------------ the run
