@@ -52,7 +52,7 @@ class Signals:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.started = threading.Event()  # set on ctl/start, and on stop/exit/orphaned (ends the join wait)
-        self.wake = threading.Event()  # anything happened (the linger loop waits on it)
+        self.wake = threading.Event()  # anything happened (the join and linger loops wait on it)
         self.start_ns: int | None = None
         self.stop_requested = False
         self.exit_requested = False
