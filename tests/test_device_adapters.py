@@ -691,3 +691,13 @@ def test_fd_missing_dhd_library_is_one_line(monkeypatch):
     with pytest.raises(DeviceError) as err:
         ForceDimensionDriver({}, Context())
     _assert_one_line(err.value, "device.driver 'forcedimension':", "libdrd", "FDSDK")
+
+
+def test_a_time_option_out_of_range_is_named(touch):
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match=r"^watchdog_s: must be a time > 0 s, got "):
+            watchdog_units(bad)
+        with pytest.raises(ValueError, match=r"^servo_timeout_s: must be a time > 0 s, got "):
+            _touch({"servo_timeout_s": bad})
+    with pytest.raises(ValueError, match=r"^watchdog_s: DHD's watchdog is at most 0.031875 s \(255 × 125 µs\)"):
+        watchdog_units(0.04)

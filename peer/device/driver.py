@@ -18,6 +18,7 @@ device (m_HD, b_HD), stepped by the model itself.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple, Protocol
 
@@ -26,7 +27,7 @@ from haptic_coop.peer.model.params import DEVICE_MODEL
 
 __all__ = [
     *("BUILT_IN", "ENTRY_POINTS", "MODEL", "REALTIME_ONLY", "Context", "DeviceError", "Driver", "Reading"),
-    *("axis_of", "create", "factory", "given_options", "names"),
+    *("axis_of", "create", "factory", "given_options", "names", "one_line", "positive_time"),
 ]
 
 MODEL = DEVICE_MODEL  # the simulated device of the model: no driver at all
@@ -102,6 +103,20 @@ def axis_of(value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 2:
         raise ValueError(f"axis: must be 0, 1 or 2 (x, y, z), got {value!r}")
     return value
+
+
+def positive_time(key: str, value: Any) -> float:
+    """A driver option that is a time [s], finite and > 0; ValueError naming ``key``."""
+    seconds = float(value)
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"{key}: must be a time > 0 s, got {seconds}")
+    return seconds
+
+
+def one_line(exc: BaseException) -> str:
+    """An SDK's exception as one line of an error (its type, and its message's first line)."""
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
 
 
 def names() -> tuple[str, ...]:

@@ -32,7 +32,15 @@ import math
 import time
 from typing import Any, Callable
 
-from haptic_coop.peer.device.driver import Context, DeviceError, Reading, axis_of, given_options
+from haptic_coop.peer.device.driver import (
+    Context,
+    DeviceError,
+    Reading,
+    axis_of,
+    given_options,
+    one_line,
+    positive_time,
+)
 
 __all__ = ["ForceDimensionDriver"]
 
@@ -48,11 +56,6 @@ _MISSING = (
 )
 
 
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
-
-
 def _sdk() -> tuple[Any, Any, Any]:
     """forcedimension-core's dhd, dhd.expert and constants modules, or DeviceError (one line)."""
     try:
@@ -63,22 +66,19 @@ def _sdk() -> tuple[Any, Any, Any]:
     except ModuleNotFoundError as exc:
         if exc.name in ("forcedimension_core", None):
             raise DeviceError(_MISSING) from None
-        raise DeviceError(
-            f"device.driver {NAME!r}: forcedimension_core cannot be imported ({_one_line(exc)})"
-        ) from None
+        raise DeviceError(f"device.driver {NAME!r}: forcedimension_core cannot be imported ({one_line(exc)})") from None
     except ImportError as exc:  # forcedimension_core.runtime raises it when it cannot load libdrd
         raise DeviceError(
             f"device.driver {NAME!r}: the Force Dimension SDK library (libdrd) cannot be loaded "
-            f"({_one_line(exc)}); install the SDK and set FDSDK to its folder"
+            f"({one_line(exc)}); install the SDK and set FDSDK to its folder"
         ) from None
 
 
 def watchdog_units(watchdog_s: float) -> int:
     """``watchdog_s`` [s] in DHD's watchdog units (125 µs, rounded up so it is never shorter);
     ValueError outside 1 … 255 units."""
-    if not (math.isfinite(watchdog_s) and watchdog_s > 0):
-        raise ValueError(f"watchdog_s: must be a time > 0 s, got {watchdog_s}")
-    units = math.ceil(watchdog_s / WATCHDOG_UNIT_S - 1e-9)  # the tolerance: 0.01 s is 80 units, not 81
+    seconds = positive_time("watchdog_s", watchdog_s)
+    units = math.ceil(seconds / WATCHDOG_UNIT_S - 1e-9)  # the tolerance: 0.01 s is 80 units, not 81
     if units > WATCHDOG_MAX_UNITS:
         raise ValueError(
             f"watchdog_s: DHD's watchdog is at most {WATCHDOG_MAX_UNITS * WATCHDOG_UNIT_S:g} s "
@@ -139,7 +139,7 @@ class ForceDimensionDriver:
             raise
         except Exception as exc:  # noqa: BLE001 — a ctypes SDK fails in many ways (ArgumentError, …): one line
             self.close()
-            raise DeviceError(f"device.driver {NAME!r}: DHD failed to start the device ({_one_line(exc)})") from None
+            raise DeviceError(f"device.driver {NAME!r}: DHD failed to start the device ({one_line(exc)})") from None
         except BaseException:
             self.close()
             raise

@@ -38,7 +38,15 @@ import threading
 import time
 from typing import Any, Callable, NamedTuple
 
-from haptic_coop.peer.device.driver import Context, DeviceError, Reading, axis_of, given_options
+from haptic_coop.peer.device.driver import (
+    Context,
+    DeviceError,
+    Reading,
+    axis_of,
+    given_options,
+    one_line,
+    positive_time,
+)
 
 __all__ = ["TouchDriver"]
 
@@ -72,17 +80,12 @@ def _sdk() -> tuple[Any, Any, Any, Any]:
     except ModuleNotFoundError as exc:
         if exc.name in ("pyOpenHaptics", None):
             raise DeviceError(_MISSING) from None
-        raise DeviceError(f"device.driver {NAME!r}: pyOpenHaptics cannot be imported ({_one_line(exc)})") from None
+        raise DeviceError(f"device.driver {NAME!r}: pyOpenHaptics cannot be imported ({one_line(exc)})") from None
     except OSError as exc:  # pyOpenHaptics loads libHD.so / HD.dll when imported
         raise DeviceError(
-            f"device.driver {NAME!r}: the OpenHaptics library (libHD) cannot be loaded ({_one_line(exc)}); "
+            f"device.driver {NAME!r}: the OpenHaptics library (libHD) cannot be loaded ({one_line(exc)}); "
             "install the OpenHaptics SDK and the Touch device drivers"
         ) from None
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
 
 
 class TouchDriver:
@@ -99,9 +102,7 @@ class TouchDriver:
         o = given_options(options, _OPTIONS, NAME)
         self.axis = axis_of(o.get("axis"))
         self.device_name = str(o.get("device_name", "Default Device"))
-        self.servo_timeout_s = float(o.get("servo_timeout_s", DEFAULT_SERVO_TIMEOUT_S))
-        if not (math.isfinite(self.servo_timeout_s) and self.servo_timeout_s > 0):
-            raise ValueError(f"servo_timeout_s: must be a time > 0 s, got {self.servo_timeout_s}")
+        self.servo_timeout_s = positive_time("servo_timeout_s", o.get("servo_timeout_s", DEFAULT_SERVO_TIMEOUT_S))
         self.clock_ns = clock_ns
         self.sequence = 0
         self.running = False
@@ -123,7 +124,7 @@ class TouchDriver:
             handle = self._hd.init_device(self.device_name)  # None or HD_INVALID_HANDLE when it fails
             why = "" if handle not in (None, invalid) and not self._hd_error() else "HD error"
         except Exception as exc:  # noqa: BLE001 — a ctypes SDK fails in many ways; say it in one line
-            handle, why = None, _one_line(exc)
+            handle, why = None, one_line(exc)
         if why:
             if handle not in (None, invalid):
                 self._hd.close_device(handle)
@@ -169,7 +170,7 @@ class TouchDriver:
             raise
         except Exception as exc:  # noqa: BLE001 — a ctypes SDK fails in many ways; say it in one line
             self.close()
-            raise DeviceError(f"device.driver {NAME!r}: OpenHaptics failed to start ({_one_line(exc)})") from None
+            raise DeviceError(f"device.driver {NAME!r}: OpenHaptics failed to start ({one_line(exc)})") from None
         except BaseException:
             self.close()
             raise
@@ -243,7 +244,7 @@ class TouchDriver:
             hd.set_force(vector)
             sample = _Sample(position * MM, velocity * MM, force, self.clock_ns(), request)
         except Exception as exc:  # noqa: BLE001 — anything: the device must not keep a force
-            self._servo_error = _one_line(exc)
+            self._servo_error = one_line(exc)
             try:
                 hd.set_force([0.0, 0.0, 0.0])
             except Exception:  # noqa: BLE001 — already failing; the error above is the one to report
