@@ -284,9 +284,9 @@ class Site:
 
     def _command(self, k: int) -> None:
         assert self.device is not None and self.reading is not None
-        f_vc = self.rec.f_coupling[self.rec.slot(k)]
-        commanded = self.device.command(-f_vc if f_vc == f_vc else 0.0)  # F_VC pulls the device back (eq. 1)
         r, c = self.rec.slot(k), self.rec.columns
+        f_vc = self.rec.f_coupling[r]
+        commanded = self.device.command(-f_vc if f_vc == f_vc else 0.0)  # F_VC pulls the device back (eq. 1)
         c["device_seq"][r], c["device_t_ns"][r] = self.reading.sequence, self.reading.time_ns
         c["f_commanded"][r], c["f_applied"][r] = commanded, self.reading.force_n
 
