@@ -24,6 +24,7 @@ from haptic_coop.orchestrator.analysis.reference import recorded_devices, simula
 from haptic_coop.orchestrator.cli.main import main as cli_main
 from haptic_coop.orchestrator.config import ConfigError
 from haptic_coop.orchestrator.engine.run import execute
+from haptic_coop.orchestrator.report.plots import run_title
 from haptic_coop.peer.device.check import check
 from haptic_coop.peer.device.driver import DeviceError
 from haptic_coop.peer.device.fake import FakeDevice
@@ -220,3 +221,11 @@ def test_the_human_force_a_recorded_motion_implies_is_the_models_own(tmp_path, c
     assert cli_main(["device", "force", str(tmp_path / "a"), "--user", "0", "--out", str(tmp_path / "f.csv")]) == 0
     played = config("three_users_avg.yaml", *sets, f"users[0].force={{kind: csv, path: {tmp_path / 'f.csv'}}}")
     assert np.allclose(simulate(played).x_copy, trace.x_copy, rtol=0, atol=1e-12)
+
+
+def test_a_figure_says_which_devices_were_read():
+    """A read device is the run's input, not the model's device: the figures' title names it."""
+    model = config("three_users_avg.yaml")
+    read = config("three_users_avg.yaml", "users[2].device={driver: fake}", "users[2].force_n=null")
+    assert run_title(model, "realtime").endswith("T_d = 1 ms")
+    assert run_title(read, "realtime") == run_title(model, "realtime") + ", user 2's device read (fake)"

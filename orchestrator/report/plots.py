@@ -15,7 +15,7 @@ import numpy as np
 from haptic_coop.orchestrator.analysis.metrics import delta_live, live_mean
 from haptic_coop.orchestrator.analysis.stability import stiffness_key
 from haptic_coop.orchestrator.report.atomic import write_atomic
-from haptic_coop.peer.model.params import server_indices
+from haptic_coop.peer.model.params import device_driver, device_indices, server_indices
 
 
 def pyplot() -> Any:
@@ -51,7 +51,8 @@ def _mark(ax, marks) -> None:
 def run_title(cfg, what: str) -> str:
     """A figure title with the parameters a reader needs: the config's name, ``what`` (e.g. the
     clock), scheme, N (the users; "+ server" for a scheme's server node), m_O, the stiffness that
-    holds the scheme together (K_T, or K_VC for a server's object) and the delay."""
+    holds the scheme together (K_T, or K_VC for a server's object), the delay, and the users whose
+    device is read from a driver rather than simulated."""
     servers = len(server_indices(cfg))
     n = f"{len(cfg['users']) - servers}" + (" + server" if servers else "")
     key = stiffness_key(cfg)
@@ -61,6 +62,7 @@ def run_title(cfg, what: str) -> str:
         f"{cfg.get('name', 'run')}: {what}, {cfg['scheme']}, N = {n}, "
         f"m_O = {cfg['svo']['mass_kg']:g} kg, {symbol} = {cfg[section][field]:g} N/m, "
         f"T_d = {cfg['network']['delay_ms']:g} ms"
+        + "".join(f", user {i}'s device read ({device_driver(cfg['users'][i])})" for i in device_indices(cfg))
     )
 
 
